@@ -1,0 +1,36 @@
+# peglab: `make help` lists the targets. `run` and `test` install into .venv first (once; later calls reuse it).
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+PYTEST_ARGS ?=
+
+.DEFAULT_GOAL := help
+.PHONY: help install run test test-all lint clean
+
+help: ## list the targets
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-10s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade --quiet pip
+	$(PY) -m pip install --quiet torch==2.13.0  # the CPU wheel first, so nothing pulls a CUDA build
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP) ## create .venv and install peglab with its pinned dependencies (idempotent)
+
+run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at the tiny budget
+	$(PY) -m peglab $(ARGS)
+
+test: $(STAMP) ## run the test suite (without the tests marked slow)
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test-all: $(STAMP) ## run every test, the slow ones too
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+lint: $(STAMP) ## ruff over the package and the tests
+	$(PY) -m ruff check peglab tests
+
+clean: ## remove outputs/ (all cell folders!) and caches; keeps .venv
+	rm -rf outputs .pytest_cache .ruff_cache

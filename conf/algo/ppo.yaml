@@ -1,0 +1,18 @@
+# PPO without the terminal constraint: the policy and the critic read [e] only (SPEC §3, paper V-D left).
+# Settings: paper Table I, the rest as OpenAI baselines PPO2.
+name: ppo
+integral_input: false  # policy input [e]
+frames_per_batch: 2048  # baselines' nsteps=2048 with 1 env; here num_envs envs x (2048 / num_envs) steps
+num_epochs: 10  # optimisation epochs per batch
+num_minibatches: 4  # minibatches per epoch (512 frames each)
+lr: 1.0e-4  # Adam learning rate, constant
+adam_eps: 1.0e-5  # Adam epsilon (baselines)
+clip_epsilon: 0.1  # PPO clip range
+clip_value: true  # clip the value update with clip_epsilon too (baselines)
+vf_coef: 1.0  # the paper's "vf coefficient": weight on 0.5 (V - R)^2 as in baselines
+entropy_coeff: 0.0  # entropy bonus (off)
+max_grad_norm: 0.5  # global gradient-norm clip over actor and critic
+gamma: 0.99  # discount; GAE is computed on the [envs, time] batch with these, never the loss's defaults
+lmbda: 0.95  # GAE lambda
+normalize_advantage: true  # advantages normalised per minibatch (baselines)
+init_log_std: 0.0  # initial log-std of the state-independent Gaussian head (baselines: 0)

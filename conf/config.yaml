@@ -1,0 +1,39 @@
+# peglab: one training cell = env + algo + net + scale + seed. Any key below can be overridden on the command
+# line (`python -m peglab algo=ppo net=64 seed=3 env.num_envs=8`); `-m` sweeps (`-m seed=0,1 net=16,32`).
+# Types live in peglab/config.py (RunConfig); a typo'd key or a wrong type fails when the config is composed.
+defaults:
+  - peglab_schema  # the typed schema, registered by peglab.cli
+  - env: peg
+  - algo: ppo_tc
+  - net: "32"
+  - scale: tiny
+  - _self_
+
+seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories
+eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
+final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
+device: cpu  # cpu, cuda or cuda:N
+threads: 0  # torch threads for this cell; 0 keeps torch's default (all cores)
+name: default  # the folder under out_dir that holds this run's cells
+out_dir: outputs  # root of all cell folders
+logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
+progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
+
+hydra:
+  run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>, no timestamps
+    dir: ${out_dir}/${name}/${scale.name}/${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+  sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
+    dir: ${out_dir}/${name}/${scale.name}
+    subdir: ${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+  job:
+    name: peglab
+    chdir: false  # cells write to their folder by explicit path; the working directory never changes
+  output_subdir: .hydra  # Hydra's own record of the composed config and overrides, inside the cell folder
+  help:
+    app_name: peglab
+    header: |
+      peglab: reproduce "Example When Local Optimal Policies Contain Unstable Control" (Song, Slotine, Pham).
+      Trains and evaluates one cell (env + algo + net + scale + seed); -m sweeps. Override any key: key=value.
+    footer: |
+      Show the composed config: python -m peglab --cfg job.  Sweep: python -m peglab -m seed=0,1 net=16,32.
+      README.md lists the groups and the files each cell writes.

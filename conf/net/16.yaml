@@ -1,0 +1,5 @@
+# 16: 3 hidden layers of 16 tanh units for the actor and, unless net.critic says otherwise, the critic.
+actor: 16  # hidden width of the actor (the paper's 3x16)
+critic: ${.actor}  # hidden width of the critic; override alone with net.critic=32
+depth: 3  # hidden layers
+activation: tanh

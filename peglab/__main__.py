@@ -1,0 +1,3 @@
+from peglab.cli import main
+
+main()

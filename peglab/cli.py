@@ -1,0 +1,69 @@
+"""The command line: `python -m peglab [overrides]`. The only module that knows Hydra.
+
+Hydra composes `conf/` onto the typed schema (`peglab.config.RunConfig`), the result is validated, and the cell
+runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from peglab import names
+from peglab.config import RunConfig, validate
+from peglab.mirror import check_logger
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
+
+
+def to_run_config(cfg: DictConfig) -> RunConfig:
+    """The typed, validated config of a composed Hydra config (raises ValueError on a cross-field rule)."""
+    run_cfg = OmegaConf.to_object(cfg)
+    assert isinstance(run_cfg, RunConfig)
+    validate(run_cfg)
+    check_logger(run_cfg.logger)
+    return run_cfg
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Compose and validate a config as the command line would (for tests and notebooks)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return to_run_config(hydra_compose(config_name="config", overrides=list(overrides)))
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"peglab: cell done: {summary['cell_dir']}"]
+    first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
+    if first is not None:
+        lines.append(f"  training return (mean per episode): first 10% {first:.1f}, last 10% {last:.1f} "
+                     f"over {summary['episodes']} episodes")
+    for dist, d in summary["final_error_fractions"].items():
+        fr = ", ".join(f"> {thr}: {100 * d[m]:.2f}%" for m, thr in names.ERROR_THRESHOLDS.items())
+        lines.append(f"  final error on {d['n']} test trajectories ({dist} distribution, episode "
+                     f"{summary['eval_mark']}): {fr}")
+    lines.append(f"  files: {names.CONFIG_FILE} {names.PROVENANCE_FILE} {names.CURVE_FILE} {names.EVAL_FILE} "
+                 f"{names.SUMMARY_FILE} {names.CHECKPOINT_DIR}/ {names.DONE_FILE} (see docs/outputs.md)")
+    return "\n".join(lines)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def main(cfg: DictConfig) -> None:
+    from peglab.train import run_cell  # imported here so that --help and config errors stay fast
+
+    try:
+        run_cfg = to_run_config(cfg)
+        summary = run_cell(run_cfg, HydraConfig.get().runtime.output_dir)
+    except ValueError as exc:
+        print(f"peglab: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    print(format_summary(summary))

@@ -1,0 +1,251 @@
+"""Typed run configuration: the schema every composed config is checked against.
+
+Types live here, values and their one-line comments live in `conf/*.yaml`, once. Hydra composes the YAML onto
+`RunConfig` (so a typo'd key or a wrong type fails at composition); `validate()` then checks the cross-field rules
+and raises a `ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
+module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+ACTION_MODES = ("absolute", "incremental")
+DU_PENALTIES = ("norm", "squared")
+LOGGERS = ("none", "csv", "tensorboard", "wandb")
+PROGRESS = ("auto", "bar", "log", "none")
+DISTRIBUTIONS = ("train", "shifted")
+ALGOS = ("ppo", "ppo_tc")
+ACTIVATIONS = ("tanh",)
+MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
+
+
+@dataclass
+class ShiftConfig:
+    tau_rel: float = 0.5
+    K_rel: float = 0.5
+    K_sur_rel: float = 1.0
+    K_sur_min: float = 1.0
+
+
+@dataclass
+class EnvConfig:
+    name: str = "peg"
+    dt: float = 0.002
+    tau_x: float = 0.0437
+    tau_z: float = 0.01
+    K1_range: list[float] = field(default_factory=lambda: [-0.01, 0.01])
+    K2_range: list[float] = field(default_factory=lambda: [-0.01, 0.01])
+    K_sur_range: list[float] = field(default_factory=lambda: [1.0, 31.0])
+    x_d_range: list[float] = field(default_factory=lambda: [1.2, 2.8])
+    f_d_range: list[float] = field(default_factory=lambda: [-2.0, -0.1])
+    x0_range: list[float] = field(default_factory=lambda: [1.0, 3.0])
+    z0_range: list[float] = field(default_factory=lambda: [0.05, 1.0])
+    u_x_clip: list[float] = field(default_factory=lambda: [1.0, 3.0])
+    u_z_clip: list[float] = field(default_factory=lambda: [-3.0, 1.0])
+    w_du: float = 0.5
+    du_penalty: str = "norm"
+    action_mode: str = "absolute"
+    train_horizon: int = 4000
+    test_horizon: int = 8000
+    num_envs: int = 16
+    shift: ShiftConfig = field(default_factory=ShiftConfig)
+
+
+@dataclass
+class AlgoConfig:
+    name: str = "ppo_tc"
+    integral_input: bool = True
+    frames_per_batch: int = 2048
+    num_epochs: int = 10
+    num_minibatches: int = 4
+    lr: float = 1e-4
+    adam_eps: float = 1e-5
+    clip_epsilon: float = 0.1
+    clip_value: bool = True
+    vf_coef: float = 1.0
+    entropy_coeff: float = 0.0
+    max_grad_norm: float = 0.5
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    normalize_advantage: bool = True
+    init_log_std: float = 0.0
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.frames_per_batch // self.num_minibatches
+
+    @property
+    def critic_coeff(self) -> float:
+        """TorchRL's weight on its l2 value loss `(V - R)^2`: baselines' `vf_coef` weighs `0.5 (V - R)^2`."""
+        return 0.5 * self.vf_coef
+
+
+@dataclass
+class NetConfig:
+    actor: int = 32
+    critic: int = 32
+    depth: int = 3
+    activation: str = "tanh"
+
+
+@dataclass
+class ScaleConfig:
+    name: str = "tiny"
+    episodes: int = 64
+    checkpoint_marks: list[int] = field(default_factory=lambda: [32, 64])
+    eval_marks: list[int] = field(default_factory=lambda: [64])
+    eval_trajectories: int = 64
+    eval_distributions: list[str] = field(default_factory=lambda: ["train"])
+
+
+@dataclass
+class RunConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    net: NetConfig = field(default_factory=NetConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
+    seed: int = 0
+    eval_seed: int = MAX_SEED
+    final_window: int = 5
+    device: str = "cpu"
+    threads: int = 0
+    name: str = "default"
+    out_dir: str = "outputs"
+    logger: str = "none"
+    progress: str = "auto"
+
+    @property
+    def steps_per_env(self) -> int:
+        """Steps each of the `num_envs` parallel envs runs per collected batch."""
+        return self.algo.frames_per_batch // self.env.num_envs
+
+
+def _fail(key: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"config key '{key}' = {value!r} is invalid: {allowed}")
+
+
+def _check_choice(key: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        _fail(key, value, "allowed values are " + ", ".join(allowed))
+
+
+def _check_positive(key: str, value: float) -> None:
+    if not value > 0:
+        _fail(key, value, "must be > 0")
+
+
+def _check_range(key: str, value: list[float]) -> None:
+    if len(value) != 2:
+        _fail(key, value, "must be a [low, high] pair")
+    if value[0] > value[1]:
+        _fail(key, value, f"low {value[0]} is above high {value[1]}")
+
+
+def _check_marks(key: str, marks: list[int], episodes: int) -> None:
+    if list(marks) != sorted(set(marks)):
+        _fail(key, marks, "must be strictly increasing")
+    for m in marks:
+        if not 0 < m <= episodes:
+            _fail(key, marks, f"every mark must lie in (0, scale.episodes={episodes}]")
+
+
+def resolve_device(device: str) -> torch.device:
+    """The torch device named by `device`, or a ValueError saying what is allowed here."""
+    allowed = "cpu, cuda or cuda:N (cuda only where torch sees a CUDA device)"
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        _fail("device", device, allowed)
+    if dev.type not in ("cpu", "cuda"):
+        _fail("device", device, allowed)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            _fail("device", device, "this machine has no CUDA device torch can use; use device=cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            _fail("device", device, f"this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return dev
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Check the cross-field rules of a composed config; return it unchanged or raise ValueError."""
+    env, algo, net, scale = cfg.env, cfg.algo, cfg.net, cfg.scale
+    for key in ("dt", "tau_x", "tau_z", "w_du"):
+        value = getattr(env, key)
+        if key == "w_du":
+            if value < 0:
+                _fail("env.w_du", value, "must be >= 0")
+        else:
+            _check_positive(f"env.{key}", value)
+    for key in ("tau_x", "tau_z"):
+        if getattr(env, key) <= env.dt:
+            _fail(f"env.{key}", getattr(env, key), f"must exceed env.dt={env.dt} (Euler step of a first-order lag)")
+    for key in ("K1_range", "K2_range", "K_sur_range", "x_d_range", "f_d_range", "x0_range", "z0_range",
+                "u_x_clip", "u_z_clip"):
+        _check_range(f"env.{key}", getattr(env, key))
+    if env.K_sur_range[0] <= 0:
+        _fail("env.K_sur_range", env.K_sur_range, "surface stiffness must be > 0")
+    if env.f_d_range[1] >= 0:
+        _fail("env.f_d_range", env.f_d_range, "desired forces must be < 0 (compressive force is negative)")
+    _check_choice("env.du_penalty", env.du_penalty, DU_PENALTIES)
+    _check_choice("env.action_mode", env.action_mode, ACTION_MODES)
+    for key in ("train_horizon", "test_horizon", "num_envs"):
+        _check_positive(f"env.{key}", getattr(env, key))
+    if env.test_horizon < cfg.final_window:
+        _fail("env.test_horizon", env.test_horizon, f"must be >= final_window={cfg.final_window}")
+    _check_positive("final_window", cfg.final_window)
+    for key in ("tau_rel", "K_rel"):
+        value = getattr(env.shift, key)
+        if not 0 <= value < 1:
+            _fail(f"env.shift.{key}", value, "must lie in [0, 1) so the shifted parameter keeps its sign")
+    if env.shift.K_sur_rel < 0:
+        _fail("env.shift.K_sur_rel", env.shift.K_sur_rel, "must be >= 0")
+    if env.shift.K_sur_min >= env.K_sur_range[1] * (1 + env.shift.K_sur_rel):
+        _fail("env.shift.K_sur_min", env.shift.K_sur_min, "no shifted K_sur can exceed it")
+
+    _check_choice("algo.name", algo.name, ALGOS)
+    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "lr", "adam_eps", "clip_epsilon",
+                "max_grad_norm"):
+        _check_positive(f"algo.{key}", getattr(algo, key))
+    for key in ("vf_coef", "entropy_coeff"):
+        if getattr(algo, key) < 0:
+            _fail(f"algo.{key}", getattr(algo, key), "must be >= 0")
+    for key in ("gamma", "lmbda"):
+        if not 0 <= getattr(algo, key) <= 1:
+            _fail(f"algo.{key}", getattr(algo, key), "must lie in [0, 1]")
+    if algo.frames_per_batch % env.num_envs:
+        _fail("algo.frames_per_batch", algo.frames_per_batch,
+              f"must be a multiple of env.num_envs={env.num_envs} (each env runs the same number of steps)")
+    if algo.frames_per_batch % algo.num_minibatches:
+        _fail("algo.num_minibatches", algo.num_minibatches,
+              f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
+
+    for key in ("actor", "critic", "depth"):
+        _check_positive(f"net.{key}", getattr(net, key))
+    _check_choice("net.activation", net.activation, ACTIVATIONS)
+
+    _check_positive("scale.episodes", scale.episodes)
+    _check_positive("scale.eval_trajectories", scale.eval_trajectories)
+    _check_marks("scale.checkpoint_marks", scale.checkpoint_marks, scale.episodes)
+    _check_marks("scale.eval_marks", scale.eval_marks, scale.episodes)
+    for dist in scale.eval_distributions:
+        _check_choice("scale.eval_distributions", dist, DISTRIBUTIONS)
+
+    if not 0 <= cfg.seed < MAX_SEED:
+        _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
+    if cfg.eval_seed < MAX_SEED:
+        _fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
+    if cfg.threads < 0:
+        _fail("threads", cfg.threads, "must be >= 0 (0 keeps torch's default)")
+    _check_choice("logger", cfg.logger, LOGGERS)
+    _check_choice("progress", cfg.progress, PROGRESS)
+    resolve_device(cfg.device)
+    return cfg
+
+
+def to_dict(cfg: RunConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,79 @@
+"""The peg-touching task as a batched TorchRL environment (`batch_size=[num_envs]`), a thin adapter over `PegSim`.
+
+Observations: `error` (e_k) and `error_integral` (sigma_k), both [num_envs, 2]; a policy chooses which to read.
+Time limit: `truncated` (and `done`) after `horizon` steps, never `terminated` (SPEC §1: no early termination).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from peglab.config import EnvConfig
+from peglab.sim import PegSim
+
+OBS_KEYS = ("error", "error_integral")
+
+
+class PegEnv(EnvBase):
+    """`num_envs` independent peg-touching trajectories stepped as one batch."""
+
+    batch_locked = True
+
+    def __init__(self, cfg: EnvConfig, *, num_envs: int | None = None, seed: int, distribution: str = "train",
+                 horizon: int | None = None, device: torch.device | str = "cpu"):
+        n = cfg.num_envs if num_envs is None else num_envs
+        super().__init__(batch_size=torch.Size([n]), device=torch.device(device))
+        self.cfg = cfg
+        self.horizon = cfg.train_horizon if horizon is None else horizon
+        self.sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=self.device)
+        self._resume_pending = False
+        shape = (n, 2)
+        self.observation_spec = Composite(
+            error=Unbounded(shape, device=self.device), error_integral=Unbounded(shape, device=self.device),
+            shape=(n,), device=self.device,
+        )
+        self.action_spec = Unbounded(shape, device=self.device)
+        self.reward_spec = Unbounded((n, 1), device=self.device)
+        done = Categorical(2, (n, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(done=done, terminated=done.clone(), truncated=done.clone(), shape=(n,),
+                                   device=self.device)
+
+    def _observation(self) -> dict[str, torch.Tensor]:
+        s = self.sim.state
+        return {"error": s.error, "error_integral": s.error_integral}
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        if self._resume_pending:  # the first reset after load_state_dict hands back the restored state
+            self._resume_pending = False
+        else:
+            mask = None
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict.get("_reset").reshape(self.batch_size)
+            self.sim.reset(mask)
+        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        return TensorDict({**self._observation(), "done": false, "terminated": false.clone(),
+                           "truncated": false.clone()}, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward = self.sim.step(tensordict.get("action"))
+        truncated = (self.sim.state.step >= self.horizon).unsqueeze(-1)
+        return TensorDict({
+            **self._observation(), "reward": reward.unsqueeze(-1), "done": truncated.clone(),
+            "terminated": torch.zeros_like(truncated), "truncated": truncated,
+        }, batch_size=self.batch_size, device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self.sim.generator.manual_seed(seed)
+
+    # The env's whole state (trajectories, generator) travels in checkpoints; after loading it, the collector's
+    # initial reset returns the restored observation instead of drawing new trajectories.
+    def state_dict(self, *args, **kwargs) -> dict:  # noqa: D102
+        return self.sim.state_dict()
+
+    def load_state_dict(self, state_dict: dict, *args, **kwargs) -> None:  # noqa: D102
+        self.sim.load_state_dict(state_dict)
+        self._resume_pending = True

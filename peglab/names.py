@@ -1,0 +1,48 @@
+"""Names of the cell files, their columns and their metrics: shared by writers, the aggregator and figures.
+
+Torch-free on purpose, so that the aggregator can import it without importing torch.
+"""
+
+# ---- cell files (see docs/outputs.md)
+CONFIG_FILE = "config.yaml"  # the resolved config of the cell
+PROVENANCE_FILE = "provenance.json"  # git SHA, versions, device, times, status
+CURVE_FILE = "curve.csv"  # tidy training curve: one row per (iteration, metric)
+EVAL_FILE = "eval.csv"  # one row per evaluated trajectory
+SUMMARY_FILE = "summary.json"  # headline numbers of a finished cell
+CHECKPOINT_DIR = "checkpoints"  # ep<episodes>.pt at the scale's checkpoint marks
+DONE_FILE = "DONE"  # written last, atomically: the cell is complete
+
+# ---- statuses recorded in provenance.json
+RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
+
+# ---- trajectory parameters, goals and initial states (columns of eval.csv)
+PARAM_NAMES = ("tau_x", "tau_z", "K1", "K2", "K_sur")
+GOAL_NAMES = ("x_d", "f_d")
+INIT_NAMES = ("x0", "z0")
+
+# ---- curve.csv: columns and metric names
+CURVE_COLUMNS = ("iteration", "frames", "episodes", "metric", "value")
+TRAIN_RETURN = "train_return"  # one row per finished training episode, `episodes` = that episode's number
+LOSS_OBJECTIVE = "loss_objective"  # per iteration: means over the update's minibatches
+LOSS_CRITIC = "loss_critic"
+LOSS_ENTROPY = "loss_entropy"
+KL_APPROX = "kl_approx"
+CLIP_FRACTION = "clip_fraction"
+GRAD_NORM = "grad_norm"
+ACTION_STD = "action_std"  # exp(log_std), mean over the two action dims
+EVAL_RETURN = "eval_return"  # per evaluation mark and distribution: mean deterministic return, first 4000 steps
+FRAC_ERR_GT_04 = "frac_final_error_gt_0.4"
+FRAC_ERR_GT_02 = "frac_final_error_gt_0.2"
+ERROR_THRESHOLDS = {FRAC_ERR_GT_04: 0.4, FRAC_ERR_GT_02: 0.2}
+
+# ---- eval.csv: columns
+EVAL_MARK = "mark"  # training episodes at evaluation
+DISTRIBUTION = "distribution"  # train or shifted
+TRAJ = "traj"  # trajectory index within the evaluation batch
+FINAL_ERROR = "final_error"  # mean over the final window of ||e_k||_2
+FINAL_E_X = "final_e_x"  # mean over the final window of |e_x|
+FINAL_E_F = "final_e_f"  # mean over the final window of |e_f|
+RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
+RETURN = "return"  # sum of rewards over the whole test horizon
+EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
+EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)

@@ -1,0 +1,89 @@
+"""Actors and critics, registered by algorithm name (`conf/algo/<name>.yaml` <-> `ACTORS[<name>]`).
+
+Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-independent log-std and an unsquashed mean
+(the env clips). Its deterministic action is the mean, which `mean_module(actor)` exposes as a plain
+`nn.Module` taking `(error, error_integral)` tensors, for the batched evaluation rollout.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+
+from peglab.config import RunConfig
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh}
+
+
+def mlp(in_dim: int, out_dim: int, width: int, depth: int, activation: str) -> nn.Sequential:
+    """`depth` hidden layers of `width` units (the paper's "3x32" is depth 3, width 32)."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for _ in range(depth):
+        layers += [nn.Linear(d, width), ACTIVATIONS[activation]()]
+        d = width
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+def policy_in_keys(cfg: RunConfig) -> list[str]:
+    """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (SPEC §3)."""
+    return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
+
+
+class ConcatMLP(nn.Module):
+    """y = MLP(concat(inputs)): the unconstrained networks of PPO's actor mean and of every critic."""
+
+    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str):
+        super().__init__()
+        self.net = mlp(n_in, n_out, width, depth, activation)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat(inputs, dim=-1))
+
+
+def mlp_mean(cfg: RunConfig) -> nn.Module:
+    return ConcatMLP(2 * len(policy_in_keys(cfg)), 2, cfg.net.actor, cfg.net.depth, cfg.net.activation)
+
+
+class GaussianHead(nn.Module):
+    """Wraps a mean module; adds a learned, state-independent log-std."""
+
+    def __init__(self, mean: nn.Module, init_log_std: float):
+        super().__init__()
+        self.mean = mean
+        self.log_std = nn.Parameter(torch.full((2,), float(init_log_std)))
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.mean(*inputs)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+MEAN_MODULES: dict[str, Callable[[RunConfig], nn.Module]] = {
+    "ppo": mlp_mean,
+    "ppo_tc": mlp_mean,
+}
+
+
+def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
+    keys = policy_in_keys(cfg)
+    head = GaussianHead(MEAN_MODULES[cfg.algo.name](cfg), cfg.algo.init_log_std)
+    module = TensorDictModule(head, in_keys=keys, out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
+                               distribution_class=IndependentNormal, return_log_prob=True)
+    return actor.to(device)
+
+
+def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
+    keys = policy_in_keys(cfg)
+    net = ConcatMLP(2 * len(keys), 1, cfg.net.critic, cfg.net.depth, cfg.net.activation)
+    return ValueOperator(net, in_keys=keys).to(device)
+
+
+def mean_module(actor: ProbabilisticActor) -> nn.Module:
+    """The actor's deterministic action as an `nn.Module` of the policy's input tensors."""
+    return actor.module[0].module.mean

@@ -1,0 +1,170 @@
+"""Batched peg-touching physics in pure torch (SPEC §1): one implementation shared by training and evaluation.
+
+`PegSim` holds N independent trajectories as tensors of shape [N] (or [N, 2]) and advances all of them with one
+call, with no Python loop over trajectories. Per-trajectory parameters, goals and initial states come from a
+`torch.Generator` the simulator owns, so a seed fixes every trajectory. `PegEnv` (env.py) adapts it to TorchRL;
+the evaluation rollout drives it directly.
+
+Conventions (SPEC §1): f = K_sur min(z - g(x), 0) <= 0, e = [x_d - x, f_d - f], sigma_k = sigma_{k-1} + dt e_k
+(includes the current error), u absolute position commands clipped by the plant, r_k = -(||e_{k+1}|| +
+w_du ||u_k - u_{k-1}||) with u_{-1} = (x_0, z_0). The penalty uses the raw command the policy emitted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from peglab.config import EnvConfig
+
+MAX_REJECTION_ROUNDS = 1000
+
+
+def _uniform(n: int, lo_hi: list[float], gen: torch.Generator, device: torch.device) -> torch.Tensor:
+    lo, hi = float(lo_hi[0]), float(lo_hi[1])
+    return lo + (hi - lo) * torch.rand(n, generator=gen, device=device, dtype=torch.float32)
+
+
+def sample_trajectories(cfg: EnvConfig, n: int, gen: torch.Generator, distribution: str,
+                        device: torch.device) -> dict[str, torch.Tensor]:
+    """Draw parameters mu, goals and initial states for n trajectories (a dict of [n] tensors).
+
+    `shifted` is the generalisation test's distribution [V-E-2]: a nominal mu from the training distribution, then
+    tau_i (1 + U[-tau_rel, tau_rel]), K_j (1 + U[-K_rel, K_rel]), K_sur (1 + U[-K_sur_rel, K_sur_rel]), the K_sur
+    shift redrawn until K_sur > K_sur_min.
+    """
+    if distribution not in ("train", "shifted"):
+        raise ValueError(f"distribution {distribution!r} is invalid: allowed values are train, shifted")
+    out = {
+        "tau_x": torch.full((n,), cfg.tau_x, device=device),
+        "tau_z": torch.full((n,), cfg.tau_z, device=device),
+        "K1": _uniform(n, cfg.K1_range, gen, device),
+        "K2": _uniform(n, cfg.K2_range, gen, device),
+        "K_sur": _uniform(n, cfg.K_sur_range, gen, device),
+    }
+    if distribution == "shifted":
+        s = cfg.shift
+        for key, rel in (("tau_x", s.tau_rel), ("tau_z", s.tau_rel), ("K1", s.K_rel), ("K2", s.K_rel)):
+            out[key] = out[key] * (1 + _uniform(n, [-rel, rel], gen, device))
+        nominal = out["K_sur"]
+        k_sur = nominal * (1 + _uniform(n, [-s.K_sur_rel, s.K_sur_rel], gen, device))
+        for _ in range(MAX_REJECTION_ROUNDS):
+            bad = k_sur <= s.K_sur_min
+            if not bool(bad.any()):
+                break
+            redraw = nominal * (1 + _uniform(n, [-s.K_sur_rel, s.K_sur_rel], gen, device))
+            k_sur = torch.where(bad, redraw, k_sur)
+        else:
+            raise ValueError(f"env.shift: no shifted K_sur above K_sur_min={s.K_sur_min} after "
+                             f"{MAX_REJECTION_ROUNDS} redraws; widen env.K_sur_range or env.shift.K_sur_rel")
+        out["K_sur"] = k_sur
+    out["x_d"] = _uniform(n, cfg.x_d_range, gen, device)
+    out["f_d"] = _uniform(n, cfg.f_d_range, gen, device)
+    out["x0"] = _uniform(n, cfg.x0_range, gen, device)
+    out["z0"] = _uniform(n, cfg.z0_range, gen, device)
+    return out
+
+
+def surface(x: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor) -> torch.Tensor:
+    """g(x) = K1 sin x + K2 cos x."""
+    return K1 * torch.sin(x) + K2 * torch.cos(x)
+
+
+def contact_force(x: torch.Tensor, z: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor,
+                  K_sur: torch.Tensor) -> torch.Tensor:
+    """f = K_sur min(z - g(x), 0): compressive force is negative."""
+    return K_sur * torch.clamp(z - surface(x, K1, K2), max=0.0)
+
+
+@dataclass
+class SimState:
+    """Everything that evolves in a trajectory (all [N] or [N, 2] tensors)."""
+
+    x: torch.Tensor
+    z: torch.Tensor
+    error: torch.Tensor  # e_k, [N, 2]
+    error_integral: torch.Tensor  # sigma_k, [N, 2]
+    u_prev: torch.Tensor  # u_{k-1}, [N, 2]
+    step: torch.Tensor  # k, [N] int64
+
+
+class PegSim:
+    """N peg-touching trajectories advanced together (SPEC §1)."""
+
+    def __init__(self, cfg: EnvConfig, n: int, *, seed: int, distribution: str = "train",
+                 device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        self.n = n
+        self.distribution = distribution
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.dt = float(cfg.dt)
+        self.u_lo = torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=self.device)
+        self.u_hi = torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device)
+        self.traj: dict[str, torch.Tensor] = {}
+        self.state: SimState | None = None
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------------- plumbing
+    def _error(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        t = self.traj
+        f = contact_force(x, z, t["K1"], t["K2"], t["K_sur"])
+        return torch.stack([t["x_d"] - x, t["f_d"] - f], dim=-1)
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Start new trajectories: all of them, or those where the boolean [N] `mask` is set."""
+        fresh = sample_trajectories(self.cfg, self.n, self.generator, self.distribution, self.device)
+        if mask is None or self.state is None:
+            self.traj = fresh
+        else:
+            self.traj = {k: torch.where(mask, fresh[k], v) for k, v in self.traj.items()}
+        t = self.traj
+        x, z = t["x0"], t["z0"]
+        error = self._error(x, z)
+        state = SimState(
+            x=x, z=z, error=error, error_integral=self.dt * error,
+            u_prev=torch.stack([x, z], dim=-1), step=torch.zeros(self.n, dtype=torch.long, device=self.device),
+        )
+        if mask is not None and self.state is not None:
+            old, m1, m2 = self.state, mask, mask.unsqueeze(-1)
+            state = SimState(
+                x=torch.where(m1, state.x, old.x), z=torch.where(m1, state.z, old.z),
+                error=torch.where(m2, state.error, old.error),
+                error_integral=torch.where(m2, state.error_integral, old.error_integral),
+                u_prev=torch.where(m2, state.u_prev, old.u_prev), step=torch.where(m1, state.step, old.step),
+            )
+        self.state = state
+
+    # ------------------------------------------------------------------------------------------------ physics
+    def step(self, u: torch.Tensor) -> torch.Tensor:
+        """Apply commands u [N, 2]; advance one dt; return the rewards r_k [N]."""
+        s, t, cfg = self.state, self.traj, self.cfg
+        y = torch.stack([s.x, s.z], dim=-1)
+        command = u if cfg.action_mode == "absolute" else y + u
+        command = torch.maximum(torch.minimum(command, self.u_hi), self.u_lo)
+        rate = self.dt / torch.stack([t["tau_x"], t["tau_z"]], dim=-1)
+        y_next = y + rate * (command - y)
+        x, z = y_next.unbind(-1)
+        error = self._error(x, z)
+        du = u - s.u_prev
+        du_cost = du.pow(2).sum(-1) if cfg.du_penalty == "squared" else torch.linalg.vector_norm(du, dim=-1)
+        reward = -(torch.linalg.vector_norm(error, dim=-1) + cfg.w_du * du_cost)
+        self.state = SimState(x=x, z=z, error=error, error_integral=s.error_integral + self.dt * error,
+                              u_prev=u, step=s.step + 1)
+        return reward
+
+    # ------------------------------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict:
+        s = self.state
+        return {
+            "generator": self.generator.get_state(),
+            "traj": {k: v.clone() for k, v in self.traj.items()},
+            "state": {f: getattr(s, f).clone() for f in SimState.__dataclass_fields__},
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.generator.set_state(sd["generator"].cpu())  # generator states are CPU byte tensors on every device
+        self.traj = {k: v.to(self.device) for k, v in sd["traj"].items()}
+        self.state = SimState(**{k: v.to(self.device) for k, v in sd["state"].items()})

@@ -1,0 +1,214 @@
+"""A cell's files on disk: atomic writes, append-only tidy tables, provenance, checkpoints and the done marker.
+
+Every file that marks progress is written to a temporary name and renamed, so a crash never leaves a half-written
+file that a later run trusts. Tables are appended and flushed row by row, so a partial run still loads; on resume
+they are cut back to the checkpoint they resume from. Torch is imported only where checkpoints are read or written.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from peglab import names
+
+RUNTIME_KEYS = ("device", "threads", "logger", "progress", "out_dir")  # may change when a cell is resumed
+PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
+
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def atomic_write(path: Path, data: str | bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder and an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's 0600 would hide results from the rest of a group
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def git_state() -> dict[str, Any]:
+    """SHA and dirty flag of the git checkout peglab runs from (None where it is not a checkout)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                             check=True, timeout=10).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, check=True, timeout=10).stdout
+        return {"git_sha": sha, "git_dirty": bool(status.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"git_sha": None, "git_dirty": None}
+
+
+def package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for pkg in PACKAGES:
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two nested dicts differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b), key=str):
+            out += _diff_keys(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+class Table:
+    """An append-only CSV table with a fixed header, flushed after every batch of rows."""
+
+    def __init__(self, path: Path, columns: Sequence[str]):
+        self.path, self.columns = path, tuple(columns)
+
+    def append(self, rows: Iterable[Sequence[Any]]) -> None:
+        new = not self.path.exists()
+        with open(self.path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(self.columns)
+            w.writerows(rows)
+            f.flush()
+
+    def read(self) -> list[dict[str, str]]:
+        if not self.path.exists():
+            return []
+        with open(self.path, newline="") as f:
+            return list(csv.DictReader(f))
+
+    def keep(self, predicate: Callable[[dict[str, str]], bool]) -> None:
+        """Rewrite the table atomically with only the rows `predicate` accepts (used when resuming)."""
+        if not self.path.exists():
+            return
+        rows = [r for r in self.read() if predicate(r)]
+        lines = [",".join(self.columns)] + [",".join(r[c] for c in self.columns) for r in rows]
+        atomic_write(self.path, "\n".join(lines) + "\n")
+
+
+class CellFiles:
+    """The folder of one cell and the files in it (names.py documents each)."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        self.config = self.root / names.CONFIG_FILE
+        self.provenance = self.root / names.PROVENANCE_FILE
+        self.summary = self.root / names.SUMMARY_FILE
+        self.done = self.root / names.DONE_FILE
+        self.checkpoints = self.root / names.CHECKPOINT_DIR
+        self.curve = Table(self.root / names.CURVE_FILE, names.CURVE_COLUMNS)
+        self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS)
+
+    def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> None:
+        """Create the folder and write config.yaml, or check that an existing cell ran the same config.
+
+        Keys in `runtime_keys` (device, threads, ...) may differ between a run and its resumption; any other
+        difference is refused, so one folder never mixes two configs.
+        """
+        import yaml
+
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe = self.root / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise ValueError(f"output folder {self.root} is not writable ({exc.strerror}): "
+                             "choose another with out_dir=...") from exc
+        if self.config.exists():
+            try:
+                old = yaml.safe_load(self.config.read_text())
+            except yaml.YAMLError as exc:
+                raise ValueError(f"{self.config} is not valid YAML ({exc}); delete the cell folder to start over") \
+                    from exc
+            semantic = {k: v for k, v in config.items() if k not in runtime_keys}
+            old_semantic = {k: v for k, v in (old or {}).items() if k not in runtime_keys}
+            if semantic != old_semantic:
+                diff = sorted(_diff_keys(old_semantic, semantic))
+                raise ValueError(
+                    f"cell folder {self.root} holds a run with a different config (differs in: {', '.join(diff)}); "
+                    "rerun with the same config to resume it, give this run its own folder (another "
+                    "out_dir=... or experiment=...), or delete the folder to start over")
+        atomic_write(self.config, yaml.safe_dump(config, sort_keys=False))
+
+    def read_summary(self) -> dict[str, Any]:
+        return json.loads(self.summary.read_text())
+
+    # ---------------------------------------------------------------------------------------------- provenance
+    def read_provenance(self) -> dict[str, Any]:
+        return json.loads(self.provenance.read_text()) if self.provenance.exists() else {}
+
+    def write_provenance(self, **fields: Any) -> dict[str, Any]:
+        prov = self.read_provenance()
+        prov.update(fields)
+        atomic_write(self.provenance, json.dumps(prov, indent=2, default=str) + "\n")
+        return prov
+
+    def start(self, device: str) -> None:
+        prov = self.read_provenance()
+        runs = prov.get("runs", []) + [{"start": now(), "host": platform.node()}]
+        self.write_provenance(**git_state(), packages=package_versions(), python=platform.python_version(),
+                              device=device, start_time=prov.get("start_time", now()), end_time=None,
+                              status=names.RUNNING, error=None, runs=runs)
+
+    def finish(self, status: str, error: str | None = None) -> None:
+        self.write_provenance(status=status, end_time=now(), error=error)
+
+    def mark_done(self, summary: dict[str, Any]) -> None:
+        atomic_write(self.summary, json.dumps(summary, indent=2) + "\n")
+        self.finish(names.DONE)
+        atomic_write(self.done, now() + "\n")
+
+    # ---------------------------------------------------------------------------------------- checkpoints
+    def checkpoint_path(self, episodes: int) -> Path:
+        return self.checkpoints / f"ep{episodes:06d}.pt"
+
+    def latest_checkpoint(self) -> Path | None:
+        found = sorted(self.checkpoints.glob("ep*.pt")) if self.checkpoints.exists() else []
+        return found[-1] if found else None
+
+    def save_checkpoint(self, episodes: int, state: dict[str, Any]) -> Path:
+        import io
+
+        import torch
+
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        path = self.checkpoint_path(episodes)
+        atomic_write(path, buf.getvalue())
+        return path
+
+    @staticmethod
+    def load_checkpoint(path: Path) -> dict[str, Any]:
+        import torch
+
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a truncated or foreign file: say which one
+            raise ValueError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}); "
+                             "delete it to resume from the previous checkpoint") from exc

@@ -1,0 +1,278 @@
+"""One training cell: a function of (config, folder) that trains, evaluates and writes the cell's files.
+
+    config -> PegEnv -> actor/critic -> Collector -> GAE on [envs, time] -> ClipPPOLoss minibatches -> cell files
+
+Training is indexed by episodes (one `train_horizon`-step trajectory per env). At the scale's checkpoint marks the
+cell saves everything needed to continue exactly (networks, optimiser, env state and generator, every RNG,
+counters); rerunning the cell resumes from its latest checkpoint and cuts its tables back to it, so a resumed run
+writes the same rows as one run straight through.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from peglab import names
+from peglab.config import RunConfig, resolve_device
+from peglab.env import PegEnv
+from peglab.evaluate import rollout
+from peglab.mirror import make_mirror
+from peglab.policy import build_actor, build_critic, mean_module
+from peglab.progress import Progress
+from peglab.store import CellFiles
+
+CHECKPOINT_VERSION = 1
+SHIFTED_SEED_OFFSET = 1  # the shifted test distribution uses eval_seed + 1
+
+
+@dataclass
+class Counters:
+    iteration: int = 0  # collected batches
+    frames: int = 0  # environment steps, all envs together
+    episodes: int = 0  # finished training trajectories
+
+
+@dataclass
+class CellEvent:
+    """What a callback sees after each iteration (tests use it to interrupt a cell at a known point)."""
+
+    counters: Counters
+    checkpoint: Path | None
+
+
+# ------------------------------------------------------------------------------------------------ algorithm
+def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
+    a = cfg.algo
+    loss = ClipPPOLoss(
+        actor, critic, clip_epsilon=a.clip_epsilon, entropy_bonus=a.entropy_coeff > 0,
+        entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
+        loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
+        clip_value=a.clip_epsilon if a.clip_value else None,
+    )
+    gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
+    return loss, gae
+
+
+def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
+               cfg: RunConfig) -> dict[str, float]:
+    """`num_epochs` passes over the flat batch in `num_minibatches` shuffled minibatches; mean statistics."""
+    a = cfg.algo
+    sums: dict[str, float] = {}
+    n = data.shape[0]
+    steps = 0
+    for _ in range(a.num_epochs):
+        for idx in torch.randperm(n, device=data.device).split(a.minibatch_size):
+            out = loss_module(data[idx])
+            total = out["loss_objective"] + out["loss_critic"]
+            if "loss_entropy" in out.keys():
+                total = total + out["loss_entropy"]
+            optim.zero_grad(set_to_none=True)
+            total.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm)
+            optim.step()
+            stats = {names.LOSS_OBJECTIVE: out["loss_objective"], names.LOSS_CRITIC: out["loss_critic"],
+                     names.KL_APPROX: out["kl_approx"], names.CLIP_FRACTION: out["clip_fraction"],
+                     names.GRAD_NORM: grad_norm}
+            if "loss_entropy" in out.keys():
+                stats[names.LOSS_ENTROPY] = out["loss_entropy"]
+            for k, v in stats.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach().mean())
+            steps += 1
+    result = {k: v / steps for k, v in sums.items()}
+    for k, v in result.items():
+        if not math.isfinite(v):
+            raise FloatingPointError(f"non-finite {k} = {v} in the PPO update")
+    return result
+
+
+def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
+    """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
+    returns: list[float] = []
+    cum = reward.cumsum(dim=1)
+    base = torch.zeros_like(running)
+    ends = done.nonzero().tolist()
+    for env_idx, t in sorted(ends, key=lambda e: (e[1], e[0])):
+        returns.append(float(running[env_idx] + cum[env_idx, t] - base[env_idx]))
+        running[env_idx] = 0.0
+        base[env_idx] = cum[env_idx, t]
+    running += cum[:, -1] - base
+    return returns
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
+                    files: CellFiles) -> list[tuple]:
+    """Evaluate the deterministic policy on each configured distribution; write eval rows; return curve rows."""
+    policy = mean_module(actor)
+    curve_rows = []
+    for dist in cfg.scale.eval_distributions:
+        seed = cfg.eval_seed + (SHIFTED_SEED_OFFSET if dist == "shifted" else 0)
+        res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon, seed=seed,
+                      distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
+                      device=device)
+        cols = {k: v.cpu().tolist() for k, v in res.items()}
+        n = cfg.scale.eval_trajectories
+        files.eval.append([mark, dist, i, *(cols[c][i] for c in names.EVAL_COLUMNS[3:])] for i in range(n))
+        err = res[names.FINAL_ERROR]
+        summary = {names.EVAL_RETURN: float(res[names.RETURN_TRAIN_HORIZON].mean())}
+        for metric, thr in names.ERROR_THRESHOLDS.items():
+            summary[metric] = float((err > thr).float().mean())
+        for metric, value in summary.items():
+            curve_rows.append((counters.iteration, counters.frames, counters.episodes, f"{metric}/{dist}", value))
+    return curve_rows
+
+
+# ------------------------------------------------------------------------------------------------ the cell
+def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None
+             ) -> dict[str, Any]:
+    """Train, evaluate and write one cell into `cell_dir`; resume from its latest checkpoint if it has one.
+
+    Returns the cell's summary (also written to summary.json). A cell already marked done is not rerun.
+    """
+    files = CellFiles(cell_dir)
+    files.prepare(dataclasses.asdict(cfg))
+    if files.done.exists():
+        return files.read_summary()
+    device = resolve_device(cfg.device)
+    files.start(str(device))
+    try:
+        summary = _train(cfg, files, device, callback)
+    except KeyboardInterrupt:
+        files.finish(names.INTERRUPTED, "interrupted (KeyboardInterrupt)")
+        raise
+    except BaseException as exc:
+        files.finish(names.FAILED, "".join(traceback.format_exception(exc)))
+        raise
+    files.mark_done(summary)
+    return summary
+
+
+def _rng_state(device: torch.device) -> dict[str, Any]:
+    state = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
+           callback: Callable[[CellEvent], None] | None) -> dict[str, Any]:
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    env = PegEnv(cfg.env, seed=cfg.seed, device=device)
+    actor, critic = build_actor(cfg, device), build_critic(cfg, device)
+    params = list(actor.parameters()) + list(critic.parameters())
+    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps)
+    counters, running = Counters(), torch.zeros(cfg.env.num_envs, device=device)
+    rng_state = None
+
+    ckpt_path = files.latest_checkpoint()
+    if ckpt_path is not None:
+        state = files.load_checkpoint(ckpt_path)
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint {ckpt_path} has version {state.get('version')!r}, this peglab writes "
+                             f"{CHECKPOINT_VERSION}; delete the cell folder to start over")
+        actor.load_state_dict(state["actor"])
+        critic.load_state_dict(state["critic"])
+        optim.load_state_dict(state["optim"])
+        env.load_state_dict(state["env"])
+        counters = Counters(**state["counters"])
+        running = state["running_return"].to(device)
+        rng_state = state["rng"]
+        files.curve.keep(lambda r: int(r["iteration"]) <= counters.iteration)
+        files.eval.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
+    else:  # a fresh start: drop rows a run that died before its first checkpoint may have left
+        for table in (files.curve, files.eval):
+            table.path.unlink(missing_ok=True)
+
+    collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,
+                          device=device, auto_register_policy_transforms=False)
+    if rng_state is not None:  # restored last: nothing above may draw from the global generators
+        _set_rng_state(rng_state, device)
+    loss_module, gae = make_loss(cfg, actor, critic)
+    mirror = make_mirror(cfg.logger, files.root)
+    progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
+    ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > counters.episodes]
+    eval_marks = [m for m in cfg.scale.eval_marks if m > counters.episodes]
+    try:
+        if counters.episodes < cfg.scale.episodes:
+            for batch in collector:
+                counters.iteration += 1
+                counters.frames += batch.numel()
+                with torch.no_grad():
+                    gae(batch)
+                stats = ppo_update(batch.reshape(-1), loss_module, optim, params, cfg)
+                stats[names.ACTION_STD] = float(actor.module[0].module.log_std.detach().exp().mean())
+                returns = finished_episodes(batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1),
+                                            running)
+                rows = [(counters.iteration, counters.frames, counters.episodes + i + 1, names.TRAIN_RETURN, r)
+                        for i, r in enumerate(returns)]
+                counters.episodes += len(returns)
+                rows += [(counters.iteration, counters.frames, counters.episodes, k, v) for k, v in stats.items()]
+                while eval_marks and eval_marks[0] <= counters.episodes:
+                    rows += evaluate_policy(cfg, actor, device, eval_marks.pop(0), counters, files)
+                files.curve.append(rows)
+                mirror.log(rows)
+                saved = None
+                finished = counters.episodes >= cfg.scale.episodes
+                if (ckpt_marks and ckpt_marks[0] <= counters.episodes) or finished:
+                    while ckpt_marks and ckpt_marks[0] <= counters.episodes:
+                        ckpt_marks.pop(0)
+                    saved = files.save_checkpoint(counters.episodes, {
+                        "version": CHECKPOINT_VERSION, "actor": actor.state_dict(), "critic": critic.state_dict(),
+                        "optim": optim.state_dict(), "env": env.state_dict(),
+                        "counters": dataclasses.asdict(counters), "running_return": running.cpu(),
+                        "rng": _rng_state(device)})
+                progress.update(counters.episodes, counters.frames, returns)
+                if callback is not None:
+                    callback(CellEvent(counters=counters, checkpoint=saved))
+                if finished:
+                    break
+    finally:
+        progress.close()
+        mirror.close()
+        collector.shutdown()
+    return summarize(cfg, files)
+
+
+def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
+    """Headline numbers of a finished cell, read back from its own tables."""
+    curve = files.curve.read()
+    returns = [float(r["value"]) for r in curve if r["metric"] == names.TRAIN_RETURN]
+    k = max(1, len(returns) // 10)
+    last_mark = cfg.scale.eval_marks[-1] if cfg.scale.eval_marks else None
+    fractions: dict[str, dict[str, float]] = {}
+    for r in files.eval.read():
+        if int(r[names.EVAL_MARK]) != last_mark:
+            continue
+        d = fractions.setdefault(r[names.DISTRIBUTION], {"n": 0, **{m: 0 for m in names.ERROR_THRESHOLDS}})
+        d["n"] += 1
+        for metric, thr in names.ERROR_THRESHOLDS.items():
+            d[metric] += float(r[names.FINAL_ERROR]) > thr
+    for d in fractions.values():
+        for metric in names.ERROR_THRESHOLDS:
+            d[metric] = d[metric] / d["n"]
+    return {
+        "episodes": len(returns),
+        "train_return_first_10pct": sum(returns[:k]) / k if returns else None,
+        "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
+        "eval_mark": last_mark,
+        "final_error_fractions": fractions,
+        "cell_dir": str(files.root),
+    }
