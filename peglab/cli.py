@@ -6,6 +6,8 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 
 from __future__ import annotations
 
+import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -21,6 +23,20 @@ from peglab.mirror import check_logger
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
+
+# Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
+# options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512` work as typed.
+NUMERIC_GROUPS = ("net",)
+_NUMERIC_CHOICE = re.compile(r"^(?P<key>[+~]?(?:override\s+)?(?:%s))=(?P<values>\d+(?:,\d+)*)$" % "|".join(NUMERIC_GROUPS))
+
+
+def quote_numeric_choices(args: list[str]) -> list[str]:
+    """`net=32,256` -> `net='32','256'`; every other argument unchanged."""
+    out = []
+    for arg in args:
+        m = _NUMERIC_CHOICE.match(arg)
+        out.append(f"{m['key']}=" + ",".join(f"'{v}'" for v in m["values"].split(",")) if m else arg)
+    return out
 
 
 def to_run_config(cfg: DictConfig) -> RunConfig:
@@ -38,7 +54,7 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
     from hydra import initialize_config_dir
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return to_run_config(hydra_compose(config_name="config", overrides=list(overrides)))
+        return to_run_config(hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides))))
 
 
 def format_summary(summary: dict) -> str:
@@ -56,14 +72,34 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _remove_hydra_leftovers(cell_dir: Path) -> None:
+    """Hydra makes the cell folder before the config is checked; a refused config leaves no folder behind."""
+    if (cell_dir / names.CONFIG_FILE).exists():
+        return  # a real cell lives here
+    shutil.rmtree(cell_dir / ".hydra", ignore_errors=True)
+    (cell_dir / "peglab.log").unlink(missing_ok=True)
+    for folder in (cell_dir, *cell_dir.parents):
+        try:
+            folder.rmdir()  # only empty folders, and only up to the first one that is not empty
+        except OSError:
+            break
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     from peglab.train import run_cell  # imported here so that --help and config errors stay fast
 
+    cell_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         run_cfg = to_run_config(cfg)
-        summary = run_cell(run_cfg, HydraConfig.get().runtime.output_dir)
+        summary = run_cell(run_cfg, cell_dir)
     except ValueError as exc:
+        _remove_hydra_leftovers(cell_dir)
         print(f"peglab: error: {exc}", file=sys.stderr)
         sys.exit(2)
     print(format_summary(summary))
+
+
+def main() -> None:
+    sys.argv[1:] = quote_numeric_choices(sys.argv[1:])
+    _hydra_main()

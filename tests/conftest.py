@@ -1,0 +1,28 @@
+"""Shared helpers: small configs composed exactly as the command line composes them."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from peglab.cli import compose
+
+# A cell small enough for unit tests: 256-step episodes, 4 batches of 2048 frames, a short evaluation.
+TINY = ["env.train_horizon=256", "env.test_horizon=512", "scale.episodes=32", "scale.checkpoint_marks=[16,32]",
+        "scale.eval_marks=[16,32]", "scale.eval_trajectories=32", "progress=none", "threads=1"]
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_state():
+    """Cells set threads and seeds; keep tests independent of each other."""
+    threads, rng = torch.get_num_threads(), torch.get_rng_state()
+    yield
+    torch.set_num_threads(threads)
+    torch.set_rng_state(rng)
+
+
+@pytest.fixture
+def tiny_cfg():
+    def make(*overrides: str):
+        return compose([*TINY, *overrides])
+    return make

@@ -1,0 +1,112 @@
+"""Every config file composes; bad input fails before any work with a message naming the key."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ConfigKeyError, ValidationError
+
+from peglab.cli import CONF_DIR, compose
+from peglab.config import RunConfig
+
+CONF = Path(CONF_DIR)
+GROUPS = {g: sorted(p.stem for p in (CONF / g).glob("*.yaml")) for g in ("env", "algo", "net", "scale")}
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
+def test_every_config_file_composes(group, option):
+    cfg = compose([f"{group}={option}"])
+    assert isinstance(cfg, RunConfig)
+    if group == "net":
+        assert cfg.net.actor == cfg.net.critic == int(option)
+    elif group in ("algo", "scale", "env"):
+        assert getattr(cfg, group).name == option
+
+
+def test_defaults_are_the_papers_settings():
+    cfg = compose()
+    a = cfg.algo
+    assert (cfg.algo.name, cfg.net.actor, cfg.net.depth, cfg.seed) == ("ppo_tc", 32, 3, 0)
+    assert (a.entropy_coeff, a.lr, a.vf_coef, a.max_grad_norm, a.gamma, a.lmbda) == (0.0, 1e-4, 1.0, 0.5, 0.99, 0.95)
+    assert (a.num_minibatches, a.clip_epsilon, a.num_epochs, a.frames_per_batch) == (4, 0.1, 10, 2048)
+    assert cfg.steps_per_env == 128 and a.minibatch_size == 512 and a.critic_coeff == 0.5
+    assert (cfg.env.train_horizon, cfg.env.test_horizon, cfg.env.dt) == (4000, 8000, 0.002)
+
+
+def test_overrides_reach_the_typed_config():
+    cfg = compose(["algo=ppo", "net=64", "seed=3", "env.num_envs=8", "net.critic=16"])
+    assert (cfg.algo.name, cfg.algo.integral_input, cfg.net.actor, cfg.net.critic) == ("ppo", False, 64, 16)
+    assert (cfg.seed, cfg.env.num_envs, cfg.steps_per_env) == (3, 8, 256)
+
+
+@pytest.mark.parametrize("override,exc,words", [
+    ("env.num_envz=3", ConfigCompositionException, "num_envz"),
+    ("sede=1", ConfigCompositionException, "sede"),
+    ("env.num_envs=abc", ConfigCompositionException, "num_envs"),
+    ("algo.lr=fast", ConfigCompositionException, "lr"),
+    ("algo=foo", ConfigCompositionException, "ppo_tc"),
+    ("net=33", ConfigCompositionException, "512"),
+])
+def test_composition_errors_name_the_key(override, exc, words):
+    with pytest.raises((exc, ConfigKeyError, ValidationError)) as info:
+        compose([override])
+    text = str(info.value) + str(getattr(info.value, "__cause__", ""))
+    assert words in text
+
+
+@pytest.mark.parametrize("override,words", [
+    ("env.num_envs=0", "env.num_envs"),
+    ("env.num_envs=7", "algo.frames_per_batch"),
+    ("algo.num_minibatches=3", "algo.num_minibatches"),
+    ("env.dt=0", "env.dt"),
+    ("env.K_sur_range=[31,1]", "env.K_sur_range"),
+    ("env.f_d_range=[-1,0.5]", "env.f_d_range"),
+    ("env.test_horizon=3", "env.test_horizon"),
+    ("scale.eval_marks=[100000]", "scale.eval_marks"),
+    ("scale.checkpoint_marks=[32,16]", "scale.checkpoint_marks"),
+    ("scale.eval_distributions=[moon]", "scale.eval_distributions"),
+    ("algo.gamma=1.5", "algo.gamma"),
+    ("env.action_mode=relative", "env.action_mode"),
+    ("device=tpu", "device"),
+    ("seed=-1", "seed"),
+    ("logger=mlflow", "logger"),
+])
+def test_cross_field_rules_raise_value_errors(override, words):
+    with pytest.raises(ValueError, match=f"'{words}'"):
+        compose([override])
+
+
+def test_cuda_without_cuda_is_refused():
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match="no CUDA device"):
+        compose(["device=cuda"])
+
+
+def test_cli_reports_bad_values_before_work(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "peglab", "env.num_envs=0", f"out_dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "config key 'env.num_envs' = 0 is invalid: must be > 0" in proc.stderr
+    assert not list(tmp_path.rglob("curve.csv")) and not list(tmp_path.rglob("config.yaml"))
+
+
+def test_cli_reports_typos_before_work(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "peglab", "algo.lrr=1", f"out_dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "lrr" in proc.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_shows_the_composed_config():
+    proc = subprocess.run([sys.executable, "-m", "peglab", "net=64", "--cfg", "job"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0
+    assert "actor: 64" in proc.stdout and "name: ppo_tc" in proc.stdout
