@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-all lint clean
+.PHONY: help install run test test-slow lint clean
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-10s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -26,8 +26,8 @@ run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at
 test: $(STAMP) ## run the test suite (without the tests marked slow)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
-test-all: $(STAMP) ## run every test, the slow ones too
-	$(PY) -m pytest $(PYTEST_ARGS)
+test-slow: $(STAMP) ## run only the tests marked slow (learning at the quick scale: minutes)
+	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 lint: $(STAMP) ## ruff over the package and the tests
 	$(PY) -m ruff check peglab tests

@@ -27,7 +27,8 @@ ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 # Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
 # options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512` work as typed.
 NUMERIC_GROUPS = ("net",)
-_NUMERIC_CHOICE = re.compile(r"^(?P<key>[+~]?(?:override\s+)?(?:%s))=(?P<values>\d+(?:,\d+)*)$" % "|".join(NUMERIC_GROUPS))
+_GROUP_KEYS = "|".join(NUMERIC_GROUPS)
+_NUMERIC_CHOICE = re.compile(rf"^(?P<key>[+~]?(?:{_GROUP_KEYS}))=(?P<values>\d+(?:,\d+)*)$")
 
 
 def quote_numeric_choices(args: list[str]) -> list[str]:

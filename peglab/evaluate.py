@@ -10,9 +10,18 @@ import torch
 from torch import nn
 
 from peglab.config import EnvConfig
-from peglab.names import (FINAL_E_F, FINAL_E_X, FINAL_ERROR, GOAL_NAMES, INIT_NAMES, PARAM_NAMES, RETURN,
-                          RETURN_TRAIN_HORIZON)
+from peglab.names import (
+    FINAL_E_F,
+    FINAL_E_X,
+    FINAL_ERROR,
+    GOAL_NAMES,
+    INIT_NAMES,
+    PARAM_NAMES,
+    RETURN,
+    RETURN_TRAIN_HORIZON,
+)
 from peglab.sim import PegSim
+
 
 @torch.inference_mode()
 def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,

@@ -7,7 +7,7 @@ Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-indepen
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from tensordict.nn import TensorDictModule

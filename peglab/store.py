@@ -14,9 +14,10 @@ import os
 import platform
 import subprocess
 import tempfile
+from collections.abc import Callable, Iterable, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 from peglab import names
 
@@ -29,7 +30,7 @@ os.umask(_UMASK)
 
 
 def now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def atomic_write(path: Path, data: str | bytes) -> None:
