@@ -8,7 +8,9 @@ defaults:
   - net: "32"
   - scale: tiny
   - _self_
+  - experiment: null  # a preset (conf/experiment/*.yaml) applied over everything above
 
+job: cell  # cell: train (or, for algo=pi, only evaluate) one cell | landscape: experiment=landscape sets it
 seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
@@ -18,6 +20,17 @@ name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
 progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
+audit:  # the stability audit at every evaluation mark (design §7); see peglab/stability/audit.py
+  samples: 20000  # (mu, goal) draws, one sampled state each
+  contact_fraction: 0.5  # share of sampled states in contact
+  x_spread: 0.05  # sampled positions x = x_d + U[-x_spread, x_spread]
+  force_min: -3.0  # in-contact states have a contact force uniform in [force_min, 0)
+  sigma_spread: [0.001, 0.0005]  # sampled sigma = sigma* (the goal equilibrium's) + U[-spread, spread] per channel
+  newton_iters: 50  # damped-Newton iterations for pi(0, sigma*) = u*
+  newton_tol: 1.0e-4  # ||pi(0, sigma*) - u*|| below this counts as an equilibrium
+  rho_tol: 1.0e-9  # rho(J*) > 1 + rho_tol counts as unstable
+  cert_rtol: 1.0e-4  # relative tolerance of the certified-set checks (float32 Jacobians)
+  distributions: [train, shifted]  # audited distributions
 
 hydra:
   run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>, no timestamps

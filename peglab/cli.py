@@ -68,8 +68,13 @@ def format_summary(summary: dict) -> str:
         fr = ", ".join(f"> {thr}: {100 * d[m]:.2f}%" for m, thr in names.ERROR_THRESHOLDS.items())
         lines.append(f"  final error on {d['n']} test trajectories ({dist} distribution, episode "
                      f"{summary['eval_mark']}): {fr}")
+    if summary.get("audit"):
+        shown = ("eq_missing", "eq_unstable", "not_certified")
+        for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
+            fr = ", ".join(f"{m} {100 * summary['audit'][f'{dist}/{m}']:.2f}%" for m in shown)
+            lines.append(f"  stability audit ({dist} distribution): {fr}")
     lines.append(f"  files: {names.CONFIG_FILE} {names.PROVENANCE_FILE} {names.CURVE_FILE} {names.EVAL_FILE} "
-                 f"{names.SUMMARY_FILE} {names.CHECKPOINT_DIR}/ {names.DONE_FILE} (see docs/outputs.md)")
+                 f"{names.AUDIT_FILE} {names.SUMMARY_FILE} {names.CHECKPOINT_DIR}/ {names.DONE_FILE} (see docs/outputs.md)")
     return "\n".join(lines)
 
 
@@ -88,17 +93,28 @@ def _remove_hydra_leftovers(cell_dir: Path) -> None:
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
-    from peglab.train import run_cell  # imported here so that --help and config errors stay fast
-
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         run_cfg = to_run_config(cfg)
-        summary = run_cell(run_cfg, cell_dir)
+        if run_cfg.job == "landscape":
+            print(run_landscape_job(run_cfg, cell_dir))
+        else:
+            from peglab.train import run_cell  # imported here so that --help and config errors stay fast
+
+            print(format_summary(run_cell(run_cfg, cell_dir)))
     except ValueError as exc:
         _remove_hydra_leftovers(cell_dir)
         print(f"peglab: error: {exc}", file=sys.stderr)
         sys.exit(2)
-    print(format_summary(summary))
+
+
+def run_landscape_job(cfg: RunConfig, folder: Path) -> str:
+    from peglab.aggregate.landscape import landscape_figure
+    from peglab.landscape import run_landscape
+
+    run_landscape(cfg, folder)
+    written = landscape_figure(folder, dt=cfg.env.dt)
+    return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
 
 
 def main() -> None:

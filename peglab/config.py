@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 import torch
 
@@ -19,7 +19,9 @@ DU_PENALTIES = ("norm", "squared")
 LOGGERS = ("none", "csv", "tensorboard", "wandb")
 PROGRESS = ("auto", "bar", "log", "none")
 DISTRIBUTIONS = ("train", "shifted")
-ALGOS = ("ppo", "ppo_tc")
+JOBS = ("cell", "landscape")
+ALGOS = ("ppo", "ppo_tc", "cppo", "cppo_robust", "pi")
+CONSTRAINED_ALGOS = ("cppo", "cppo_robust")
 ACTIVATIONS = ("tanh",)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
 
@@ -57,6 +59,28 @@ class EnvConfig:
 
 
 @dataclass
+class ConstraintConfig:
+    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi."""
+
+    certify_for: str = "train"
+    theta: list[float] = field(default_factory=lambda: [0.9, 0.9])
+    h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])
+    init_std: float = 0.5
+    alpha0: float = 0.3
+    in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])
+    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])
+
+
+@dataclass
+class PIGains:
+    """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, channels (x, f)."""
+
+    kp: list[float] = field(default_factory=lambda: [10.0, 0.125])
+    ki: list[float] = field(default_factory=lambda: [240.0, 15.6])
+    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])
+
+
+@dataclass
 class AlgoConfig:
     name: str = "ppo_tc"
     integral_input: bool = True
@@ -74,6 +98,8 @@ class AlgoConfig:
     lmbda: float = 0.95
     normalize_advantage: bool = True
     init_log_std: float = 0.0
+    constraint: Optional[ConstraintConfig] = None  # C-PPO only
+    pi: Optional[PIGains] = None  # the PI baseline only
 
     @property
     def minibatch_size(self) -> int:
@@ -104,11 +130,37 @@ class ScaleConfig:
 
 
 @dataclass
+class AuditConfig:
+    samples: int = 20000
+    contact_fraction: float = 0.5
+    x_spread: float = 0.05
+    force_min: float = -3.0
+    sigma_spread: list[float] = field(default_factory=lambda: [0.001, 0.0005])
+    newton_iters: int = 50
+    newton_tol: float = 1e-4
+    rho_tol: float = 1e-9
+    cert_rtol: float = 1e-4
+    distributions: list[str] = field(default_factory=lambda: ["train", "shifted"])
+
+
+@dataclass
+class LandscapeConfig:
+    p_range: list[float] = field(default_factory=lambda: [0.0, 0.6])
+    q_range: list[float] = field(default_factory=lambda: [5.0, 400.0])
+    n_p: int = 25
+    n_q: int = 21
+    trajectories: int = 64
+
+
+@dataclass
 class RunConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     net: NetConfig = field(default_factory=NetConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)
+    audit: AuditConfig = field(default_factory=AuditConfig)
+    landscape: LandscapeConfig = field(default_factory=LandscapeConfig)
+    job: str = "cell"
     seed: int = 0
     eval_seed: int = MAX_SEED
     final_window: int = 5
@@ -224,6 +276,32 @@ def validate(cfg: RunConfig) -> RunConfig:
         _fail("algo.num_minibatches", algo.num_minibatches,
               f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
 
+    if algo.name in CONSTRAINED_ALGOS:
+        if algo.constraint is None:
+            _fail("algo.constraint", None, f"algo={algo.name} needs its constraint section (see conf/algo/cppo.yaml)")
+        if not algo.integral_input:
+            _fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
+        if env.action_mode != "absolute":
+            _fail("env.action_mode", env.action_mode, f"algo={algo.name} is certified for absolute commands only")
+        for key in ("theta", "h_lo", "in_scale", "bias"):
+            if len(getattr(algo.constraint, key)) != 2:
+                _fail(f"algo.constraint.{key}", getattr(algo.constraint, key), "must give one value per channel (x, f)")
+        for key in ("init_std", "alpha0"):
+            _check_positive(f"algo.constraint.{key}", getattr(algo.constraint, key))
+        if not algo.constraint.alpha0 < 1:
+            _fail("algo.constraint.alpha0", algo.constraint.alpha0, "must lie in (0, 1)")
+        from peglab.stability.bounds import certified_bounds
+
+        certified_bounds(env, algo.constraint)  # raises if the bounds leave the certified region
+    if algo.name == "pi":
+        if algo.pi is None:
+            _fail("algo.pi", None, "algo=pi needs its gains (see conf/algo/pi.yaml)")
+        for key in ("kp", "ki", "bias"):
+            if len(getattr(algo.pi, key)) != 2:
+                _fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
+        if not algo.integral_input:
+            _fail("algo.integral_input", False, "algo=pi reads [e, sigma]: must be true")
+
     for key in ("actor", "critic", "depth"):
         _check_positive(f"net.{key}", getattr(net, key))
     _check_choice("net.activation", net.activation, ACTIVATIONS)
@@ -234,6 +312,29 @@ def validate(cfg: RunConfig) -> RunConfig:
     _check_marks("scale.eval_marks", scale.eval_marks, scale.episodes)
     for dist in scale.eval_distributions:
         _check_choice("scale.eval_distributions", dist, DISTRIBUTIONS)
+
+    au = cfg.audit
+    for key in ("samples", "newton_iters", "newton_tol", "cert_rtol"):
+        _check_positive(f"audit.{key}", getattr(au, key))
+    if not 0 <= au.contact_fraction <= 1:
+        _fail("audit.contact_fraction", au.contact_fraction, "must lie in [0, 1]")
+    if au.x_spread < 0:
+        _fail("audit.x_spread", au.x_spread, "must be >= 0")
+    if au.force_min >= 0:
+        _fail("audit.force_min", au.force_min, "must be < 0 (contact forces are negative)")
+    if len(au.sigma_spread) != 2 or min(au.sigma_spread) < 0:
+        _fail("audit.sigma_spread", au.sigma_spread, "must be two non-negative spreads (x, f)")
+    for dist in au.distributions:
+        _check_choice("audit.distributions", dist, DISTRIBUTIONS)
+
+    _check_choice("job", cfg.job, JOBS)
+    la = cfg.landscape
+    for key in ("p_range", "q_range"):
+        _check_range(f"landscape.{key}", getattr(la, key))
+    for key in ("n_p", "n_q", "trajectories"):
+        _check_positive(f"landscape.{key}", getattr(la, key))
+    if cfg.job == "landscape" and algo.name != "pi":
+        _fail("algo", algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
 
     if not 0 <= cfg.seed < MAX_SEED:
         _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
@@ -249,3 +350,10 @@ def validate(cfg: RunConfig) -> RunConfig:
 
 def to_dict(cfg: RunConfig) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> RunConfig:
+    """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated."""
+    from omegaconf import OmegaConf
+
+    return validate(OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), data)))

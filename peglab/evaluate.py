@@ -25,12 +25,15 @@ from peglab.sim import PegSim
 
 @torch.inference_mode()
 def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,
-            integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu"
-            ) -> dict[str, torch.Tensor]:
-    """Run `policy` deterministically on n fresh trajectories for `horizon` steps; per-trajectory metrics."""
+            integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu",
+            trajectories: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """Run `policy` deterministically on n fresh trajectories (or the given ones) for `horizon` steps.
+
+    Returns per-trajectory metrics and the trajectories' parameters, goals and initial states.
+    """
     if horizon < final_window:
         raise ValueError(f"horizon={horizon} is shorter than the final-error window final_window={final_window}")
-    sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=device)
+    sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=device, trajectories=trajectories)
     zeros = torch.zeros(n, device=sim.device)
     ret, ret_train, err_sum, ex_sum, ef_sum = (zeros.clone() for _ in range(5))
     train_h = min(cfg.train_horizon, horizon)

@@ -8,6 +8,7 @@ CONFIG_FILE = "config.yaml"  # the resolved config of the cell
 PROVENANCE_FILE = "provenance.json"  # git SHA, versions, device, times, status
 CURVE_FILE = "curve.csv"  # tidy training curve: one row per (iteration, metric)
 EVAL_FILE = "eval.csv"  # one row per evaluated trajectory
+AUDIT_FILE = "audit.csv"  # stability-audit fractions per evaluation mark and distribution
 SUMMARY_FILE = "summary.json"  # headline numbers of a finished cell
 CHECKPOINT_DIR = "checkpoints"  # ep<episodes>.pt at the scale's checkpoint marks
 DONE_FILE = "DONE"  # written last, atomically: the cell is complete
@@ -46,3 +47,12 @@ RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first t
 RETURN = "return"  # sum of rewards over the whole test horizon
 EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
 EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)
+
+# ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
+AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
+
+# ---- the landscape job (experiment=landscape) and its figure
+LANDSCAPE_POINTS_FILE = "landscape_points.csv"  # raw grid: p, q, trajectories, mean_return, fractions
+LANDSCAPE_FILE = "landscape.csv"  # the grid behind the figure, with the analytic stability flags
+LANDSCAPE_FIG_PNG = "landscape.png"
+LANDSCAPE_FIG_PDF = "landscape.pdf"

@@ -15,6 +15,8 @@ from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from peglab.config import RunConfig
+from peglab.constrained import ConstrainedPegMean, PIController
+from peglab.stability.bounds import certified_bounds
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh}
 
@@ -63,10 +65,26 @@ class GaussianHead(nn.Module):
         return loc, self.log_std.exp().expand_as(loc)
 
 
+def constrained_mean(cfg: RunConfig) -> nn.Module:
+    c = cfg.algo.constraint
+    return ConstrainedPegMean(certified_bounds(cfg.env, c), hidden=(cfg.net.actor,) * cfg.net.depth,
+                              in_scale=tuple(c.in_scale), init_std=c.init_std, bias=tuple(c.bias), alpha0=c.alpha0)
+
+
+def pi_mean(cfg: RunConfig) -> nn.Module:
+    g = cfg.algo.pi
+    return PIController(g.kp, g.ki, g.bias)
+
+
+# algo name -> the actor's mean action. Every algorithm but `pi` is trained by PPO.
 MEAN_MODULES: dict[str, Callable[[RunConfig], nn.Module]] = {
     "ppo": mlp_mean,
     "ppo_tc": mlp_mean,
+    "cppo": constrained_mean,
+    "cppo_robust": constrained_mean,
+    "pi": pi_mean,
 }
+UNTRAINED = ("pi",)
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:

@@ -93,7 +93,7 @@ class PegSim:
     """N peg-touching trajectories advanced together (SPEC §1)."""
 
     def __init__(self, cfg: EnvConfig, n: int, *, seed: int, distribution: str = "train",
-                 device: torch.device | str = "cpu"):
+                 device: torch.device | str = "cpu", trajectories: dict[str, torch.Tensor] | None = None):
         self.cfg = cfg
         self.n = n
         self.distribution = distribution
@@ -105,7 +105,11 @@ class PegSim:
         self.u_hi = torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device)
         self.traj: dict[str, torch.Tensor] = {}
         self.state: SimState | None = None
-        self.reset()
+        if trajectories is None:
+            self.reset()
+        else:  # given trajectories (e.g. the same draws repeated for every gain of a landscape row)
+            self.traj = {k: v.to(self.device) for k, v in trajectories.items()}
+            self._start(None)
 
     # ----------------------------------------------------------------------------------------------- plumbing
     def _error(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -120,6 +124,10 @@ class PegSim:
             self.traj = fresh
         else:
             self.traj = {k: torch.where(mask, fresh[k], v) for k, v in self.traj.items()}
+        self._start(mask)
+
+    def _start(self, mask: torch.Tensor | None) -> None:
+        """Put the trajectories selected by `mask` (all if None) at their initial state."""
         t = self.traj
         x, z = t["x0"], t["z0"]
         error = self._error(x, z)

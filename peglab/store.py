@@ -124,6 +124,7 @@ class CellFiles:
         self.checkpoints = self.root / names.CHECKPOINT_DIR
         self.curve = Table(self.root / names.CURVE_FILE, names.CURVE_COLUMNS)
         self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS)
+        self.audit = Table(self.root / names.AUDIT_FILE, names.AUDIT_COLUMNS)
 
     def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> None:
         """Create the folder and write config.yaml, or check that an existing cell ran the same config.

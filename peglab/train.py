@@ -24,16 +24,20 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
-from peglab.config import RunConfig, resolve_device
+from peglab.config import ConstraintConfig, RunConfig, resolve_device
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
 from peglab.mirror import make_mirror
-from peglab.policy import build_actor, build_critic, mean_module
+from peglab.policy import UNTRAINED, build_actor, build_critic, mean_module
+from peglab.stability.audit import METRICS as AUDIT_METRICS
+from peglab.stability.audit import audit_policy
+from peglab.stability.bounds import CertifiedBounds, certified_bounds
 from peglab.progress import Progress
 from peglab.store import CellFiles
 
 CHECKPOINT_VERSION = 1
 SHIFTED_SEED_OFFSET = 1  # the shifted test distribution uses eval_seed + 1
+AUDIT_SEED_OFFSET = 2  # the audit draws from eval_seed + 2 (train) and + 3 (shifted)
 
 
 @dataclass
@@ -111,10 +115,20 @@ def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.T
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
+def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
+    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range)."""
+    return certified_bounds(cfg.env, cfg.algo.constraint or ConstraintConfig())
+
+
 def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
                     files: CellFiles) -> list[tuple]:
-    """Evaluate the deterministic policy on each configured distribution; write eval rows; return curve rows."""
+    """Evaluate and audit the deterministic policy; write eval and audit rows; return curve rows."""
     policy = mean_module(actor)
+    bounds = audit_bounds(cfg)
+    for i, dist in enumerate(cfg.audit.distributions):
+        res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
+                           distribution=dist, seed=cfg.eval_seed + AUDIT_SEED_OFFSET + i, device=device)
+        files.audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
     curve_rows = []
     for dist in cfg.scale.eval_distributions:
         seed = cfg.eval_seed + (SHIFTED_SEED_OFFSET if dist == "shifted" else 0)
@@ -147,7 +161,10 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     device = resolve_device(cfg.device)
     files.start(str(device))
     try:
-        summary = _train(cfg, files, device, callback)
+        if cfg.algo.name in UNTRAINED:
+            summary = _evaluate_only(cfg, files, device)
+        else:
+            summary = _train(cfg, files, device, callback)
     except KeyboardInterrupt:
         files.finish(names.INTERRUPTED, "interrupted (KeyboardInterrupt)")
         raise
@@ -169,6 +186,15 @@ def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
     torch.set_rng_state(state["torch"])
     if device.type == "cuda" and "cuda" in state:
         torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
+    """A policy that is not trained (the PI baseline): evaluated and audited once, at mark 0."""
+    for table in (files.curve, files.eval, files.audit):
+        table.path.unlink(missing_ok=True)
+    actor = build_actor(cfg, device)
+    files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files))
+    return summarize(cfg, files)
 
 
 def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
@@ -198,8 +224,9 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
         rng_state = state["rng"]
         files.curve.keep(lambda r: int(r["iteration"]) <= counters.iteration)
         files.eval.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
+        files.audit.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
     else:  # a fresh start: drop rows a run that died before its first checkpoint may have left
-        for table in (files.curve, files.eval):
+        for table in (files.curve, files.eval, files.audit):
             table.path.unlink(missing_ok=True)
 
     collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,
@@ -257,9 +284,10 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
     curve = files.curve.read()
     returns = [float(r["value"]) for r in curve if r["metric"] == names.TRAIN_RETURN]
     k = max(1, len(returns) // 10)
-    last_mark = cfg.scale.eval_marks[-1] if cfg.scale.eval_marks else None
+    evals = files.eval.read()
+    last_mark = max((int(r[names.EVAL_MARK]) for r in evals), default=None)
     fractions: dict[str, dict[str, float]] = {}
-    for r in files.eval.read():
+    for r in evals:
         if int(r[names.EVAL_MARK]) != last_mark:
             continue
         d = fractions.setdefault(r[names.DISTRIBUTION], {"n": 0, **{m: 0 for m in names.ERROR_THRESHOLDS}})
@@ -275,5 +303,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
         "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
         "eval_mark": last_mark,
         "final_error_fractions": fractions,
+        "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": float(r["value"]) for r in files.audit.read()
+                  if int(r[names.EVAL_MARK]) == last_mark},
         "cell_dir": str(files.root),
     }

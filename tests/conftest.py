@@ -9,7 +9,8 @@ from peglab.cli import compose
 
 # A cell small enough for unit tests: 256-step episodes, 4 batches of 2048 frames, a short evaluation.
 TINY = ["env.train_horizon=256", "env.test_horizon=512", "scale.episodes=32", "scale.checkpoint_marks=[16,32]",
-        "scale.eval_marks=[16,32]", "scale.eval_trajectories=32", "progress=none", "threads=1"]
+        "scale.eval_marks=[16,32]", "scale.eval_trajectories=32", "progress=none", "threads=1",
+        "audit.samples=2000"]
 
 
 @pytest.fixture(autouse=True)

@@ -1,0 +1,15 @@
+# The classical PI controller, no learning (SPEC §3): u_c = bias_c + kp_c e_c + ki_c sigma_c.
+# It goes through the same evaluation, audit and files as the trained policies (at mark 0).
+# Gains chosen analytically, not tuned on returns: ki_c = lam_c kp_c with lam_c = 1/(tau_c - dt) (design A's
+# pole-zero cancellation), which makes the auxiliary error r_c = e_c + lam_c sigma_c contract by
+# |1 - kappa kp_c dt/(tau_c - dt)| per step. Position: kp_x = 10 gives 0.52. Force: kp_f = 0.125 gives
+# 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 (the whole shifted range).
+defaults:
+  - ppo_tc
+  - _self_
+
+name: pi
+pi:
+  kp: [10.0, 0.125]  # proportional gains (x, f)
+  ki: [239.8, 15.625]  # integral gains (x, f) = lam_c kp_c, lam_x = 23.98, lam_z = 125
+  bias: [2.0, 0.0]  # u at zero error and zero integral

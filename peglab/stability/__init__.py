@@ -1,0 +1,8 @@
+"""Stability analysis of the peg task's closed loop (design/cppo.md §4-§8), independent of training code.
+
+- `boundaries`: analytic stability boundaries (the paper's examples, per-channel P and PI Jury regions);
+- `jacobian`: the exact 4x4 discrete closed-loop Jacobian for a given policy Jacobian;
+- `bounds`: C-PPO's certified slope bounds, computed from the config;
+- `audit`: the stability audit of any policy with a mean action;
+- `lmi`: an optional common-metric certificate (needs the `certify` extra, cvxpy).
+"""

@@ -1,0 +1,181 @@
+"""The stability audit of any policy with a mean action (design §7): no rollouts, only Jacobians.
+
+From (mu, goal) draws of the training or the shifted distribution and states around them, it computes the policy
+Jacobian dpi/ds with `vmap(jacrev(...))`, the exact 4x4 closed-loop Jacobian, and the goal equilibrium
+(pi(0, sigma*) = u* = [x_d, g(x_d) + f_d / K_sur], by damped Newton on sigma). It reports the fractions
+
+- eq_missing: no sigma* reaches u* (a steady error or drift is certain);
+- eq_unstable (= eq_unstable_osc + eq_unstable_drift): rho(J*) > 1 at the goal: the trajectory cannot settle
+  there; oscillation if the leading eigenvalue is negative or complex, drift if it is real and > 1;
+- frozen_unstable_contact: rho(J) >= 1 at sampled in-contact states where no command is clipped (neither
+  necessary nor sufficient for failure);
+- jury_violation_x / jury_violation_f: the per-channel Jury conditions fail at those states;
+- not_certified: the policy Jacobian leaves the certified set (q = lam p, no cross terms, h_lo <= p <= h_hi).
+
+A channel whose command is clipped has a zero Jacobian row (the clip is flat there).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.func import jacrev, vmap
+
+from peglab.config import AuditConfig, EnvConfig
+from peglab.sim import sample_trajectories, surface
+from peglab.stability.boundaries import jury_stable
+from peglab.stability.bounds import CertifiedBounds
+from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
+
+METRICS = ("eq_missing", "eq_unstable", "eq_unstable_osc", "eq_unstable_drift", "frozen_unstable_contact",
+           "jury_violation_x", "jury_violation_f", "not_certified")
+
+
+@dataclass
+class AuditResult:
+    fractions: dict[str, float]
+    n: dict[str, int]  # the denominator of each fraction
+    per_sample: dict[str, torch.Tensor]  # per (mu, goal) draw: K_sur, eq_found, rho_star, eq_unstable, ...
+
+
+def _as_state_fn(policy: nn.Module, integral_input: bool):
+    """pi as a function of s = [e_x, e_f, sigma_x, sigma_f] (a policy without the integral input ignores sigma)."""
+    if integral_input:
+        return lambda s: policy(s[..., :2], s[..., 2:])
+    return lambda s: policy(s[..., :2])
+
+
+def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
+    jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
+    return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
+
+
+def _clip_mask(u: torch.Tensor, env: EnvConfig) -> torch.Tensor:
+    lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=u.dtype, device=u.device)
+    hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=u.dtype, device=u.device)
+    return ((u > lo) & (u < hi)).to(u.dtype)  # 1 where the command passes unclipped
+
+
+def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+
+    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
+    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
+    """
+    n = u_star.shape[0]
+    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
+
+    def residual(sig, target):
+        return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
+
+    R = residual(sigma, u_star)
+    active = torch.nonzero(R.norm(dim=-1) > tol).squeeze(-1)
+    for _ in range(iters):
+        if active.numel() == 0:
+            break
+        sa, Ra, ua = sigma[active], R[active], u_star[active]
+        Js = policy_jacobian(fn, torch.cat([torch.zeros_like(sa), sa], -1))[..., 2:].to(torch.float64)
+        step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
+        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
+        t = 1.0
+        for _ in range(halvings):
+            pend = torch.nonzero(~improved).squeeze(-1)
+            cand = sa[pend] + t * step[pend]
+            Rc = residual(cand, ua[pend])
+            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
+            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
+            improved[pend[ok]] = True
+            if bool(improved.all()):
+                break
+            t /= 2
+        sigma[active], R[active] = sa, Ra
+        active = active[improved & (Ra.norm(dim=-1) > tol)]
+    return sigma, R.norm(dim=-1) <= tol
+
+
+def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integral_input: bool,
+                 bounds: CertifiedBounds, distribution: str, seed: int, device: torch.device | str = "cpu"
+                 ) -> AuditResult:
+    """Audit `policy` (a mean-action module of the policy's inputs) on `cfg.samples` draws of `distribution`."""
+    device = torch.device(device)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    n = cfg.samples
+    t = sample_trajectories(env, n, gen, distribution, device)
+    fn = _as_state_fn(policy, integral_input)
+    dt = float(env.dt)
+    a_x, a_z = dt / t["tau_x"], dt / t["tau_z"]
+    K = t["K_sur"]
+
+    with torch.no_grad():
+        # --- goal equilibrium
+        g_star = surface(t["x_d"], t["K1"], t["K2"])
+        u_star = torch.stack([t["x_d"], g_star + t["f_d"] / K], -1)
+        inside = (_clip_mask(u_star, env) == 1).all(-1)
+        sigma_star, found = solve_goal_equilibrium(fn, u_star, cfg.newton_iters, cfg.newton_tol)
+        found = found & inside
+        s_star = torch.cat([torch.zeros_like(sigma_star), sigma_star], -1)
+        Jp_star = policy_jacobian(fn, s_star).to(torch.float64)
+        gp_star = t["K1"] * torch.cos(t["x_d"]) - t["K2"] * torch.sin(t["x_d"])
+        J_star = closed_loop_jacobian(Jp_star[..., :2], Jp_star[..., 2:], K.double(), gp_star.double(),
+                                      a_x.double(), a_z.double(), dt, env.action_mode)
+        rho_star, lead = spectral_radius(J_star)
+        unstable = found & (rho_star > 1 + cfg.rho_tol)
+        drift = unstable & (lead.imag.abs() <= 1e-12) & (lead.real > 0)
+        osc = unstable & ~drift
+
+        # --- sampled states near the goal: x = x_d + U[-x_spread, x_spread], a share in contact with force in
+        # [force_min, 0), the rest above the surface; sigma near sigma*
+        contact = torch.arange(n, device=device) < int(round(cfg.contact_fraction * n))
+        x = t["x_d"] + cfg.x_spread * (2 * torch.rand(n, generator=gen, device=device) - 1)
+        g = surface(x, t["K1"], t["K2"])
+        force = cfg.force_min * torch.rand(n, generator=gen, device=device)
+        gap = (env.z0_range[1]) * torch.rand(n, generator=gen, device=device)
+        z = torch.where(contact, g + force / K, g + gap)
+        f = K * torch.clamp(z - g, max=0.0)
+        e = torch.stack([t["x_d"] - x, t["f_d"] - f], -1)
+        spread = torch.tensor(cfg.sigma_spread, device=device)
+        sig = torch.where(found.unsqueeze(-1), sigma_star, torch.zeros_like(sigma_star))
+        sig = sig + spread * (2 * torch.rand(n, 2, generator=gen, device=device) - 1)
+        S = torch.cat([e, sig], -1)
+        u = fn(S)
+        Jp = policy_jacobian(fn, S).to(torch.float64) * _clip_mask(u, env).double().unsqueeze(-1)
+        Pe, Ps = Jp[..., :2], Jp[..., 2:]
+        kappa = torch.where(contact, K, torch.zeros_like(K)).double()
+        gp = (t["K1"] * torch.cos(x) - t["K2"] * torch.sin(x)).double()
+        J = closed_loop_jacobian(Pe, Ps, kappa, gp, a_x.double(), a_z.double(), dt, env.action_mode)
+        rho, _ = spectral_radius(J)
+        c = contact & (_clip_mask(u, env) == 1).all(-1)  # local-loop metrics: in contact, both commands unclipped
+        jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
+        jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)
+
+        # --- the certified set (design A): structure, no cross terms, slope bounds
+        lam = torch.tensor(bounds.lam, dtype=torch.float64, device=device)
+        lo = torch.tensor(bounds.h_lo, dtype=torch.float64, device=device)
+        hi = torch.tensor(bounds.h_hi, dtype=torch.float64, device=device)
+        p_diag = torch.diagonal(Pe, dim1=-2, dim2=-1)
+        q_diag = torch.diagonal(Ps, dim1=-2, dim2=-1)
+        scale = 1 + p_diag.abs()
+        cross = torch.stack([Pe[:, 0, 1], Pe[:, 1, 0], Ps[:, 0, 1], Ps[:, 1, 0]], -1).abs().amax(-1)
+        structure_ok = (q_diag - lam * p_diag).abs() <= cfg.cert_rtol * lam * scale
+        bounds_ok = (p_diag >= lo * (1 - cfg.cert_rtol)) & (p_diag <= hi * (1 + cfg.cert_rtol))
+        clipped = _clip_mask(u, env) == 0  # a saturated channel is flat: non-expansive, inside the certificate
+        channel_ok = clipped | (structure_ok & bounds_ok)
+        certified = channel_ok.all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
+
+    def frac(mask: torch.Tensor, among: torch.Tensor | None = None) -> tuple[float, int]:
+        among = torch.ones_like(mask) if among is None else among
+        m = int(among.sum())
+        return (float((mask & among).sum()) / m if m else float("nan")), m
+
+    values = {
+        "eq_missing": frac(~found), "eq_unstable": frac(unstable), "eq_unstable_osc": frac(osc),
+        "eq_unstable_drift": frac(drift), "frozen_unstable_contact": frac(rho >= 1, c),
+        "jury_violation_x": frac(~jury_x, c), "jury_violation_f": frac(~jury_f, c),
+        "not_certified": frac(~certified),
+    }
+    return AuditResult(fractions={k: v[0] for k, v in values.items()}, n={k: v[1] for k, v in values.items()},
+                       per_sample={"K_sur": K, "eq_found": found, "rho_star": rho_star, "eq_unstable": unstable})
