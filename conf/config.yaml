@@ -15,7 +15,7 @@ seed: 0  # training seed: network init, exploration noise, minibatch order and t
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
 device: cpu  # cpu, cuda or cuda:N
-threads: 0  # torch threads for this cell; 0 keeps torch's default (all cores)
+threads: 1  # torch threads for this cell (0: torch's default, all cores); 1 measured ~7% faster than 2 at net=32 on 2 cores
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth

@@ -58,6 +58,10 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
         return to_run_config(hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides))))
 
 
+def _percent(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f}%"
+
+
 def format_summary(summary: dict) -> str:
     lines = [f"peglab: cell done: {summary['cell_dir']}"]
     first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
@@ -71,7 +75,7 @@ def format_summary(summary: dict) -> str:
     if summary.get("audit"):
         shown = ("eq_missing", "eq_unstable", "not_certified")
         for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
-            fr = ", ".join(f"{m} {100 * summary['audit'][f'{dist}/{m}']:.2f}%" for m in shown)
+            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
             lines.append(f"  stability audit ({dist} distribution): {fr}")
     lines.append(f"  files: {names.CONFIG_FILE} {names.PROVENANCE_FILE} {names.CURVE_FILE} {names.EVAL_FILE} "
                  f"{names.AUDIT_FILE} {names.SUMMARY_FILE} {names.CHECKPOINT_DIR}/ {names.DONE_FILE} (see docs/outputs.md)")

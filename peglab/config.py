@@ -165,7 +165,7 @@ class RunConfig:
     eval_seed: int = MAX_SEED
     final_window: int = 5
     device: str = "cpu"
-    threads: int = 0
+    threads: int = 1
     name: str = "default"
     out_dir: str = "outputs"
     logger: str = "none"

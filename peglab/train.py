@@ -279,6 +279,11 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
     return summarize(cfg, files)
 
 
+def _finite_or_none(v: float) -> float | None:
+    """JSON has no NaN: a fraction over no samples (e.g. no unclipped contact state) is null."""
+    return v if math.isfinite(v) else None
+
+
 def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
     """Headline numbers of a finished cell, read back from its own tables."""
     curve = files.curve.read()
@@ -303,7 +308,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
         "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
         "eval_mark": last_mark,
         "final_error_fractions": fractions,
-        "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": float(r["value"]) for r in files.audit.read()
-                  if int(r[names.EVAL_MARK]) == last_mark},
+        "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": _finite_or_none(float(r["value"]))
+                  for r in files.audit.read() if int(r[names.EVAL_MARK]) == last_mark},
         "cell_dir": str(files.root),
     }

@@ -14,7 +14,8 @@ from peglab.cli import CONF_DIR, compose
 from peglab.config import RunConfig
 
 CONF = Path(CONF_DIR)
-GROUPS = {g: sorted(p.stem for p in (CONF / g).glob("*.yaml")) for g in ("env", "algo", "net", "scale")}
+GROUPS = {g: sorted(p.stem for p in (CONF / g).glob("*.yaml"))
+          for g in ("env", "algo", "net", "scale", "experiment")}
 
 
 @pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
@@ -25,6 +26,8 @@ def test_every_config_file_composes(group, option):
         assert cfg.net.actor == cfg.net.critic == int(option)
     elif group in ("algo", "scale", "env"):
         assert getattr(cfg, group).name == option
+    elif group == "experiment":
+        assert cfg.name == option
 
 
 def test_defaults_are_the_papers_settings():
@@ -35,6 +38,13 @@ def test_defaults_are_the_papers_settings():
     assert (a.num_minibatches, a.clip_epsilon, a.num_epochs, a.frames_per_batch) == (4, 0.1, 10, 2048)
     assert cfg.steps_per_env == 128 and a.minibatch_size == 512 and a.critic_coeff == 0.5
     assert (cfg.env.train_horizon, cfg.env.test_horizon, cfg.env.dt) == (4000, 8000, 0.002)
+
+
+def test_landscape_experiment_selects_the_pi_job():
+    cfg = compose(["experiment=landscape", "landscape.n_p=3"])
+    assert (cfg.job, cfg.algo.name, cfg.landscape.n_p) == ("landscape", "pi", 3)
+    with pytest.raises(ValueError, match="'algo'"):
+        compose(["experiment=landscape", "algo=ppo_tc"])
 
 
 def test_overrides_reach_the_typed_config():
@@ -74,6 +84,9 @@ def test_composition_errors_name_the_key(override, exc, words):
     ("device=tpu", "device"),
     ("seed=-1", "seed"),
     ("logger=mlflow", "logger"),
+    ("job=train", "job"),
+    ("audit.samples=0", "audit.samples"),
+    ("audit.distributions=[test]", "audit.distributions"),
 ])
 def test_cross_field_rules_raise_value_errors(override, words):
     with pytest.raises(ValueError, match=f"'{words}'"):

@@ -241,3 +241,30 @@ def test_constrained_env_config_must_be_absolute():
         compose(["algo=cppo", "env.action_mode=incremental"])
     with pytest.raises(ValueError, match="algo.constraint.theta"):
         compose(["algo=cppo", "algo.constraint.theta=[1.2,0.9]"])
+
+
+# ------------------------------------------------------------------------------------- LMI certificate
+def test_lmi_certificate_reproduces_the_design_notes_rates():
+    pytest.importorskip("cvxpy")
+    from peglab.stability.lmi import certify_bounds
+
+    env = EnvConfig()
+    nominal = certify_bounds(certified_bounds(env, ConstraintConfig()), env)
+    assert len(nominal["z"]) == 12 and all(c.certified for c in nominal["z"])
+    assert max(c.rho for c in nominal["z"]) == pytest.approx(0.99756, abs=2e-4)  # design §8.2
+    assert nominal["x"][0].rho == pytest.approx(1 - 0.5 * 0.002 / (0.0437 - 0.002), abs=2e-4)  # 1 - c h_lo
+    robust = certified_bounds(env, ConstraintConfig(certify_for="shifted", theta=[0.982, 0.971]))
+    assert all(c.certified for cs in certify_bounds(robust, env).values() for c in cs)
+    # the nominal bounds are not certified for the shifted range (design §8.2: they are not robust)
+    from dataclasses import replace
+
+    nominal_on_shifted = replace(certified_bounds(env, ConstraintConfig()), certify_for="shifted")
+    assert not all(c.certified for c in certify_bounds(nominal_on_shifted, env)["z"])
+
+
+def test_lmi_certificate_without_cvxpy_says_how_to_install(monkeypatch):
+    import peglab.stability.lmi as lmi
+
+    monkeypatch.setattr(lmi, "have_cvxpy", lambda: False)
+    with pytest.raises(ImportError, match=r"pip install 'peglab\[certify\]'"):
+        lmi.certify_bounds(certified_bounds(EnvConfig(), ConstraintConfig()), EnvConfig())
