@@ -77,8 +77,9 @@ def format_summary(summary: dict) -> str:
         for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
             fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
             lines.append(f"  stability audit ({dist} distribution): {fr}")
-    lines.append(f"  files: {names.CONFIG_FILE} {names.PROVENANCE_FILE} {names.CURVE_FILE} {names.EVAL_FILE} "
-                 f"{names.AUDIT_FILE} {names.SUMMARY_FILE} {names.CHECKPOINT_DIR}/ {names.DONE_FILE} (see docs/outputs.md)")
+    files = (names.CONFIG_FILE, names.PROVENANCE_FILE, names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE,
+             names.SUMMARY_FILE, names.CHECKPOINT_DIR + "/", names.DONE_FILE)
+    lines.append(f"  files: {' '.join(files)} (see docs/outputs.md)")
     return "\n".join(lines)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import torch
 
@@ -98,8 +98,8 @@ class AlgoConfig:
     lmbda: float = 0.95
     normalize_advantage: bool = True
     init_log_std: float = 0.0
-    constraint: Optional[ConstraintConfig] = None  # C-PPO only
-    pi: Optional[PIGains] = None  # the PI baseline only
+    constraint: ConstraintConfig | None = None  # C-PPO only
+    pi: PIGains | None = None  # the PI baseline only
 
     @property
     def minibatch_size(self) -> int:

@@ -21,7 +21,8 @@ class MonotoneMLP1D(nn.Module):
     def __init__(self, hidden: tuple[int, ...], in_scale: float = 1.0, init_std: float = 0.5):
         super().__init__()
         dims = (1, *hidden)
-        self.V = nn.ParameterList([nn.Parameter(torch.randn(o, i) * init_std) for i, o in zip(dims[:-1], dims[1:])])
+        shapes = zip(dims[1:], dims[:-1], strict=True)
+        self.V = nn.ParameterList([nn.Parameter(torch.randn(o, i) * init_std) for o, i in shapes])
         self.b = nn.ParameterList([nn.Parameter(torch.zeros(o)) for o in dims[1:]])  # zero bias: N'(0) = 1
         self.v_out = nn.Parameter(torch.randn(dims[-1]) * init_std)
         self.s = float(in_scale)  # input scale; the slope bound does not depend on it
@@ -33,7 +34,7 @@ class MonotoneMLP1D(nn.Module):
         for W in reversed(Ws):
             P = P @ W  # the path sum w^T W_L ... W_1, shape (1,)
         h = (r / self.s).unsqueeze(-1)
-        for W, b in zip(Ws, self.b):
+        for W, b in zip(Ws, self.b, strict=True):
             h = torch.tanh(h @ W.T + b)
         return self.s * (h @ w) / P.squeeze(-1)
 

@@ -29,10 +29,10 @@ from peglab.env import PegEnv
 from peglab.evaluate import rollout
 from peglab.mirror import make_mirror
 from peglab.policy import UNTRAINED, build_actor, build_critic, mean_module
+from peglab.progress import Progress
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds, certified_bounds
-from peglab.progress import Progress
 from peglab.store import CellFiles
 
 CHECKPOINT_VERSION = 1

@@ -6,18 +6,24 @@ import math
 
 import pytest
 import torch
+from test_env import oracle_rollout, peak_to_peak
 from torch.func import jacrev
 
 from peglab.config import ConstraintConfig, EnvConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.evaluate import rollout
 from peglab.stability.audit import audit_policy, policy_jacobian
-from peglab.stability.boundaries import (channel_jacobian, continuous_gain_bound, euler_gain_interval,
-                                         jury_conditions, jury_stable, p_only_interval, pi_oscillation_boundary)
+from peglab.stability.boundaries import (
+    channel_jacobian,
+    continuous_gain_bound,
+    euler_gain_interval,
+    jury_conditions,
+    jury_stable,
+    p_only_interval,
+    pi_oscillation_boundary,
+)
 from peglab.stability.bounds import certified_bounds
 from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
-
-from test_env import oracle_rollout, peak_to_peak
 
 DT = 0.002
 

@@ -3,7 +3,8 @@
 # Gains chosen analytically, not tuned on returns: ki_c = lam_c kp_c with lam_c = 1/(tau_c - dt) (design A's
 # pole-zero cancellation), which makes the auxiliary error r_c = e_c + lam_c sigma_c contract by
 # |1 - kappa kp_c dt/(tau_c - dt)| per step. Position: kp_x = 10 gives 0.52. Force: kp_f = 0.125 gives
-# 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 (the whole shifted range).
+# 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 at the nominal tau_z (with tau_z halved,
+# up to K_sur = 28: the audit finds ~3% of the shifted range unstable).
 defaults:
   - ppo_tc
   - _self_

@@ -75,7 +75,7 @@ def certify_channel(b: ChannelBounds, kappa_range: tuple[float, float], tau_rang
     edges = [k_lo * (k_hi / k_lo) ** (i / intervals) for i in range(intervals + 1)] if k_hi > k_lo else [k_lo] * 2
     a = (dt / tau_range[1], dt / tau_range[0])
     out = []
-    for k0, k1 in zip(edges[:-1], edges[1:]):
+    for k0, k1 in zip(edges[:-1], edges[1:], strict=True):
         Js = vertices(b, (k0, k1), a, dt)
         if not _feasible(Js, 1.0 - 1e-9):
             out.append(IntervalCertificate((k0, k1), math.inf))
