@@ -83,32 +83,43 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _remove_hydra_leftovers(cell_dir: Path) -> None:
+def _remove_hydra_leftovers(cell_dir: Path, out_dir: Path) -> None:
     """Hydra makes the cell folder before the config is checked; a refused config leaves no folder behind."""
     if (cell_dir / names.CONFIG_FILE).exists():
         return  # a real cell lives here
     shutil.rmtree(cell_dir / ".hydra", ignore_errors=True)
     (cell_dir / "peglab.log").unlink(missing_ok=True)
-    for folder in (cell_dir, *cell_dir.parents):
+    out_dir = out_dir.resolve()
+    for folder in (cell_dir.resolve(), *cell_dir.resolve().parents):
+        if folder == out_dir or out_dir not in folder.parents:
+            break  # never above or at out_dir
         try:
-            folder.rmdir()  # only empty folders, and only up to the first one that is not empty
+            folder.rmdir()  # only empty folders, up to the first one that is not empty
         except OSError:
             break
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
+    from peglab.store import CellBusy
+
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         run_cfg = to_run_config(cfg)
         if run_cfg.job == "landscape":
             print(run_landscape_job(run_cfg, cell_dir))
         else:
-            from peglab.train import run_cell  # imported here so that --help and config errors stay fast
+            from peglab.train import CellInterrupted, run_cell  # here, so that --help and config errors stay fast
 
-            print(format_summary(run_cell(run_cfg, cell_dir)))
+            try:
+                print(format_summary(run_cell(run_cfg, cell_dir)))
+            except CellInterrupted as exc:
+                print(f"peglab: {exc}", file=sys.stderr)
+                sys.exit(128 + exc.signum)
+    except CellBusy as exc:
+        print(f"peglab: {exc}", file=sys.stderr)
     except ValueError as exc:
-        _remove_hydra_leftovers(cell_dir)
+        _remove_hydra_leftovers(cell_dir, Path(str(cfg.out_dir)))
         print(f"peglab: error: {exc}", file=sys.stderr)
         sys.exit(2)
 

@@ -10,8 +10,9 @@ CURVE_FILE = "curve.csv"  # tidy training curve: one row per (iteration, metric)
 EVAL_FILE = "eval.csv"  # one row per evaluated trajectory
 AUDIT_FILE = "audit.csv"  # stability-audit fractions per evaluation mark and distribution
 SUMMARY_FILE = "summary.json"  # headline numbers of a finished cell
-CHECKPOINT_DIR = "checkpoints"  # ep<episodes>.pt at the scale's checkpoint marks
+CHECKPOINT_DIR = "checkpoints"  # ep<episodes>-it<iteration>.pt at checkpoint marks, the end and interruptions
 DONE_FILE = "DONE"  # written last, atomically: the cell is complete
+LOCK_FILE = ".lock"  # flock-ed while a process runs the cell
 
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
@@ -56,3 +57,6 @@ LANDSCAPE_POINTS_FILE = "landscape_points.csv"  # raw grid: p, q, trajectories, 
 LANDSCAPE_FILE = "landscape.csv"  # the grid behind the figure, with the analytic stability flags
 LANDSCAPE_FIG_PNG = "landscape.png"
 LANDSCAPE_FIG_PDF = "landscape.pdf"
+
+# ---- the aggregator
+CELLS_FILE = "cells.csv"  # one row per cell found under the aggregated folder, with its status

@@ -7,8 +7,12 @@ they are cut back to the checkpoint they resume from. Torch is imported only whe
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
+import fcntl
+import hashlib
+import io
 import json
 import os
 import platform
@@ -98,18 +102,56 @@ class Table:
             f.flush()
 
     def read(self) -> list[dict[str, str]]:
+        """The rows, checked against the header. A last line without its newline (a write cut short by a kill)
+        is dropped; any other damage is a ValueError naming the file and the line."""
         if not self.path.exists():
             return []
-        with open(self.path, newline="") as f:
-            return list(csv.DictReader(f))
+        try:
+            text = self.path.read_text()
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{self.path} is corrupt (not text: {exc}); delete the cell folder to start over") \
+                from exc
+        if text and not text.endswith("\n"):
+            text = text[: text.rfind("\n") + 1]
+        reader = csv.reader(io.StringIO(text))
+        header = next(reader, None)
+        if header is None:
+            return []
+        if tuple(header) != self.columns:
+            raise ValueError(f"{self.path} has the columns {header}, expected {list(self.columns)} (corrupt, or "
+                             "written by an incompatible peglab); delete the cell folder to start over")
+        rows = []
+        for lineno, values in enumerate(reader, start=2):
+            if len(values) != len(self.columns):
+                raise ValueError(f"{self.path} line {lineno} is corrupt ({len(values)} fields, expected "
+                                 f"{len(self.columns)}); delete the cell folder to start over")
+            rows.append(dict(zip(self.columns, values, strict=True)))
+        return rows
 
     def keep(self, predicate: Callable[[dict[str, str]], bool]) -> None:
         """Rewrite the table atomically with only the rows `predicate` accepts (used when resuming)."""
         if not self.path.exists():
             return
-        rows = [r for r in self.read() if predicate(r)]
-        lines = [",".join(self.columns)] + [",".join(r[c] for c in self.columns) for r in rows]
-        atomic_write(self.path, "\n".join(lines) + "\n")
+        rows = []
+        for r in self.read():
+            try:
+                if predicate(r):
+                    rows.append(r)
+            except ValueError as exc:
+                raise ValueError(f"{self.path} holds a corrupt row {r} ({exc}); delete the cell folder to start "
+                                 "over") from exc
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(self.columns)
+        w.writerows([r[c] for c in self.columns] for r in rows)
+        atomic_write(self.path, buf.getvalue())
+
+    def checksum(self) -> str | None:
+        return hashlib.sha256(self.path.read_bytes()).hexdigest() if self.path.exists() else None
+
+
+class CellBusy(RuntimeError):
+    """Another live process holds the cell's lock."""
 
 
 class CellFiles:
@@ -181,27 +223,57 @@ class CellFiles:
     def finish(self, status: str, error: str | None = None) -> None:
         self.write_provenance(status=status, end_time=now(), error=error)
 
+    def tables(self) -> tuple[Table, ...]:
+        return (self.curve, self.eval, self.audit)
+
+    def checksums(self) -> dict[str, str]:
+        """sha256 of each metrics table, as recorded when the cell is done and verified by the aggregator."""
+        return {t.path.name: c for t in self.tables() if (c := t.checksum()) is not None}
+
     def mark_done(self, summary: dict[str, Any]) -> None:
         atomic_write(self.summary, json.dumps(summary, indent=2) + "\n")
+        self.write_provenance(checksums=self.checksums())
         self.finish(names.DONE)
         atomic_write(self.done, now() + "\n")
 
+    @contextlib.contextmanager
+    def lock(self):
+        """Hold the cell's lock (an flock on `.lock`) or raise CellBusy naming the holder.
+
+        The kernel drops an flock when its process dies, so a lock left by a killed run is simply taken over.
+        (flock is per machine: on a shared filesystem, give concurrent machines different cells.)
+        """
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.root / names.LOCK_FILE
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "unknown"
+                raise CellBusy(f"cell {self.root} is being run by another process ({holder}); skipped") from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} on {platform.node()} since {now()}\n".encode(), 0)
+            yield
+        finally:
+            os.close(fd)  # closing releases the flock
+
     # ---------------------------------------------------------------------------------------- checkpoints
-    def checkpoint_path(self, episodes: int) -> Path:
-        return self.checkpoints / f"ep{episodes:06d}.pt"
+    def checkpoint_path(self, episodes: int, iteration: int) -> Path:
+        return self.checkpoints / f"ep{episodes:06d}-it{iteration:07d}.pt"  # sorts by progress
 
     def latest_checkpoint(self) -> Path | None:
         found = sorted(self.checkpoints.glob("ep*.pt")) if self.checkpoints.exists() else []
         return found[-1] if found else None
 
-    def save_checkpoint(self, episodes: int, state: dict[str, Any]) -> Path:
+    def save_checkpoint(self, episodes: int, iteration: int, state: dict[str, Any]) -> Path:
         import io
 
         import torch
 
         buf = io.BytesIO()
         torch.save(state, buf)
-        path = self.checkpoint_path(episodes)
+        path = self.checkpoint_path(episodes, iteration)
         atomic_write(path, buf.getvalue())
         return path
 

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
+import sys
+import threading
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +41,48 @@ from peglab.store import CellFiles
 CHECKPOINT_VERSION = 1
 SHIFTED_SEED_OFFSET = 1  # the shifted test distribution uses eval_seed + 1
 AUDIT_SEED_OFFSET = 2  # the audit draws from eval_seed + 2 (train) and + 3 (shifted)
+
+
+class TrainingHealthError(FloatingPointError):
+    """Non-finite losses, parameters or actions: the cell stops as failed, saying where."""
+
+
+class CellInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM: the cell wrote a checkpoint at the end of the current iteration and stopped."""
+
+    def __init__(self, signum: int, message: str):
+        super().__init__(message)
+        self.signum = signum
+
+
+class StopRequests:
+    """While active, SIGINT and SIGTERM only ask the cell to stop at the end of the current iteration (after a
+    final checkpoint); a second signal stops at once. Outside the main thread signals are left alone."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
+        self.signum = signum
+        print(f"[peglab] {signal.Signals(signum).name}: stopping after this iteration (again to stop now)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self) -> StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 @dataclass
@@ -155,23 +200,28 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     Returns the cell's summary (also written to summary.json). A cell already marked done is not rerun.
     """
     files = CellFiles(cell_dir)
-    files.prepare(dataclasses.asdict(cfg))
-    if files.done.exists():
-        return files.read_summary()
     device = resolve_device(cfg.device)
-    files.start(str(device))
-    try:
-        if cfg.algo.name in UNTRAINED:
-            summary = _evaluate_only(cfg, files, device)
-        else:
-            summary = _train(cfg, files, device, callback)
-    except KeyboardInterrupt:
-        files.finish(names.INTERRUPTED, "interrupted (KeyboardInterrupt)")
-        raise
-    except BaseException as exc:
-        files.finish(names.FAILED, "".join(traceback.format_exception(exc)))
-        raise
-    files.mark_done(summary)
+    files.prepare(dataclasses.asdict(cfg))
+    with files.lock():  # raises CellBusy if another live process runs this cell
+        if files.done.exists():
+            return files.read_summary()
+        files.start(str(device))
+        try:
+            with StopRequests() as stop:
+                if cfg.algo.name in UNTRAINED:
+                    summary = _evaluate_only(cfg, files, device)
+                else:
+                    summary = _train(cfg, files, device, callback, stop)
+        except CellInterrupted as exc:
+            files.finish(names.INTERRUPTED, str(exc))
+            raise
+        except KeyboardInterrupt:
+            files.finish(names.INTERRUPTED, "interrupted (KeyboardInterrupt) before a checkpoint could be written")
+            raise
+        except BaseException as exc:
+            files.finish(names.FAILED, "".join(traceback.format_exception(exc)))
+            raise
+        files.mark_done(summary)
     return summary
 
 
@@ -198,7 +248,7 @@ def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> di
 
 
 def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
-           callback: Callable[[CellEvent], None] | None) -> dict[str, Any]:
+           callback: Callable[[CellEvent], None] | None, stop: StopRequests) -> dict[str, Any]:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -245,7 +295,17 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
                 counters.frames += batch.numel()
                 with torch.no_grad():
                     gae(batch)
-                stats = ppo_update(batch.reshape(-1), loss_module, optim, params, cfg)
+                where = f"at iteration {counters.iteration} (episodes {counters.episodes}, frames {counters.frames})"
+                if not bool(torch.isfinite(batch["action"]).all()):
+                    raise TrainingHealthError(f"non-finite actions in the collected batch {where}")
+                try:
+                    stats = ppo_update(batch.reshape(-1), loss_module, optim, params, cfg)
+                except FloatingPointError as exc:
+                    raise TrainingHealthError(f"{exc} {where}") from exc
+                bad = [n for n, prm in (*actor.named_parameters(), *critic.named_parameters())
+                       if not bool(torch.isfinite(prm).all())]
+                if bad:
+                    raise TrainingHealthError(f"non-finite parameters {bad} after the PPO update {where}")
                 stats[names.ACTION_STD] = float(actor.module[0].module.log_std.detach().exp().mean())
                 returns = finished_episodes(batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1),
                                             running)
@@ -259,15 +319,19 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
                 mirror.log(rows)
                 saved = None
                 finished = counters.episodes >= cfg.scale.episodes
-                if (ckpt_marks and ckpt_marks[0] <= counters.episodes) or finished:
+                at_mark = bool(ckpt_marks) and ckpt_marks[0] <= counters.episodes
+                if at_mark or finished or stop.requested:
                     while ckpt_marks and ckpt_marks[0] <= counters.episodes:
                         ckpt_marks.pop(0)
-                    saved = files.save_checkpoint(counters.episodes, {
+                    saved = files.save_checkpoint(counters.episodes, counters.iteration, {
                         "version": CHECKPOINT_VERSION, "actor": actor.state_dict(), "critic": critic.state_dict(),
                         "optim": optim.state_dict(), "env": env.state_dict(),
                         "counters": dataclasses.asdict(counters), "running_return": running.cpu(),
                         "rng": _rng_state(device)})
                 progress.update(counters.episodes, counters.frames, returns)
+                if stop.requested and not finished:
+                    raise CellInterrupted(stop.signum, f"interrupted by {signal.Signals(stop.signum).name} {where}; "
+                                                       f"checkpoint {saved.name} written: rerun to resume")
                 if callback is not None:
                     callback(CellEvent(counters=counters, checkpoint=saved))
                 if finished:

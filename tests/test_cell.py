@@ -51,7 +51,7 @@ def test_tiny_cell_writes_its_files(tiny_cfg, tmp_path):
     eval_rows = curve[curve.metric.str.startswith(names.EVAL_RETURN)]
     assert len(eval_rows) == 2
     # checkpoints at the marks, config and provenance
-    assert [p.name for p in sorted(cell.checkpoints.iterdir())] == ["ep000016.pt", "ep000032.pt"]
+    assert [p.name for p in sorted(cell.checkpoints.iterdir())] == ["ep000016-it0000002.pt", "ep000032-it0000004.pt"]
     assert yaml.safe_load(cell.config.read_text())["algo"]["name"] == "ppo_tc"
     prov = json.loads(cell.provenance.read_text())
     assert prov["status"] == names.DONE and prov["device"] == "cpu" and prov["packages"]["torchrl"] == "0.14.1"

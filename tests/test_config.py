@@ -68,40 +68,6 @@ def test_composition_errors_name_the_key(override, exc, words):
     assert words in text
 
 
-@pytest.mark.parametrize("override,words", [
-    ("env.num_envs=0", "env.num_envs"),
-    ("env.num_envs=7", "algo.frames_per_batch"),
-    ("algo.num_minibatches=3", "algo.num_minibatches"),
-    ("env.dt=0", "env.dt"),
-    ("env.K_sur_range=[31,1]", "env.K_sur_range"),
-    ("env.f_d_range=[-1,0.5]", "env.f_d_range"),
-    ("env.test_horizon=3", "env.test_horizon"),
-    ("scale.eval_marks=[100000]", "scale.eval_marks"),
-    ("scale.checkpoint_marks=[32,16]", "scale.checkpoint_marks"),
-    ("scale.eval_distributions=[moon]", "scale.eval_distributions"),
-    ("algo.gamma=1.5", "algo.gamma"),
-    ("env.action_mode=relative", "env.action_mode"),
-    ("device=tpu", "device"),
-    ("seed=-1", "seed"),
-    ("logger=mlflow", "logger"),
-    ("job=train", "job"),
-    ("audit.samples=0", "audit.samples"),
-    ("audit.distributions=[test]", "audit.distributions"),
-])
-def test_cross_field_rules_raise_value_errors(override, words):
-    with pytest.raises(ValueError, match=f"'{words}'"):
-        compose([override])
-
-
-def test_cuda_without_cuda_is_refused():
-    import torch
-
-    if torch.cuda.is_available():
-        pytest.skip("this machine has CUDA")
-    with pytest.raises(ValueError, match="no CUDA device"):
-        compose(["device=cuda"])
-
-
 def test_cli_reports_bad_values_before_work(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "peglab", "env.num_envs=0", f"out_dir={tmp_path}"],
                           capture_output=True, text=True, timeout=120)

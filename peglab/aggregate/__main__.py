@@ -1,6 +1,12 @@
-"""`python -m peglab.aggregate FOLDER`: reduce what FOLDER holds to figures and the CSVs behind them.
+"""`python -m peglab.aggregate FOLDER`: reduce what FOLDER holds to tables and figures.
 
-For now: every landscape job folder under FOLDER (a folder with landscape_points.csv).
+- every cell under FOLDER is read and verified (checksums of its metrics tables); `FOLDER/cells.csv` lists each
+  with its status (done, running, failed, interrupted, corrupt) and headline numbers; corrupt cells are named
+  and left out of every number;
+- every landscape job folder (with landscape_points.csv) gets its figure and the CSV behind it.
+
+Exit status: 0 when everything found is done and verified, 1 when some cells are unfinished or failed, 2 when
+some are corrupt or nothing was found.
 """
 
 from __future__ import annotations
@@ -10,7 +16,9 @@ import sys
 from pathlib import Path
 
 from peglab import names
+from peglab.aggregate.cells import CORRUPT, cells_table, find_cells, status_counts
 from peglab.aggregate.landscape import landscape_figure
+from peglab.store import atomic_write
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -20,18 +28,33 @@ def main(argv: list[str] | None = None) -> int:
     if not args.folder.is_dir():
         print(f"peglab.aggregate: error: {args.folder} is not a folder", file=sys.stderr)
         return 2
-    found = sorted(p.parent for p in args.folder.rglob(names.LANDSCAPE_POINTS_FILE))
-    if not found:
-        print(f"peglab.aggregate: nothing to aggregate under {args.folder}", file=sys.stderr)
-        return 1
-    for folder in found:
+    rc = 0
+    cells = find_cells(args.folder)
+    if cells:
+        table = cells_table(cells)
+        atomic_write(args.folder / names.CELLS_FILE, table.to_csv(index=False))
+        counts = status_counts(cells)
+        print(f"{len(cells)} cells: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+        for c in cells:
+            if c.status != names.DONE:
+                print(f"  {c.status:<11} {c.root}" + (f": {c.problem}" if c.problem else ""))
+        print(f"wrote {args.folder / names.CELLS_FILE}")
+        if counts.get(CORRUPT):
+            rc = 2
+        elif set(counts) != {names.DONE}:
+            rc = 1
+    landscapes = sorted(p.parent for p in args.folder.rglob(names.LANDSCAPE_POINTS_FILE))
+    for folder in landscapes:
         try:
             for path in landscape_figure(folder):
                 print(f"wrote {path}")
         except ValueError as exc:
             print(f"peglab.aggregate: error: {exc}", file=sys.stderr)
-            return 2
-    return 0
+            rc = 2
+    if not cells and not landscapes:
+        print(f"peglab.aggregate: nothing to aggregate under {args.folder}", file=sys.stderr)
+        return 2
+    return rc
 
 
 if __name__ == "__main__":

@@ -1,0 +1,353 @@
+"""Reliability: bad input fails clearly and writes nothing that looks like a result; interruptions lose nothing;
+concurrent launches never train a cell twice; the aggregator trusts only verified cells."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+import yaml
+from conftest import TINY
+
+from peglab import names
+from peglab.aggregate.__main__ import main as aggregate_main
+from peglab.cli import compose
+from peglab.store import CellFiles
+from peglab.train import CellInterrupted, TrainingHealthError, run_cell
+
+RESULT_FILES = (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE, names.SUMMARY_FILE, names.DONE_FILE)
+
+
+def result_files(folder: Path) -> list[Path]:
+    return [p for p in folder.rglob("*") if p.name in RESULT_FILES or p.suffix == ".pt"]
+
+
+class Stop(KeyboardInterrupt):
+    pass
+
+
+def stop_at_first_checkpoint(event):
+    if event.checkpoint is not None:
+        raise Stop
+
+
+def interrupted_cell(cfg, folder: Path) -> CellFiles:
+    """A cell stopped right after its first checkpoint: a realistic folder to damage."""
+    with pytest.raises(Stop):
+        run_cell(cfg, folder, callback=stop_at_first_checkpoint)
+    return CellFiles(folder)
+
+
+# --------------------------------------------------------------------------------- the bad-input catalogue
+# (overrides, the message it must print). Each is refused before any work, leaving no result file.
+CONFIG_CATALOGUE = [
+    (["env.num_envs=0"], "config key 'env.num_envs' = 0 is invalid: must be > 0"),
+    (["env.num_envs=7"], "'algo.frames_per_batch' = 2048 is invalid: must be a multiple of env.num_envs=7"),
+    (["algo.num_minibatches=3"], "'algo.num_minibatches' = 3 is invalid: must divide algo.frames_per_batch"),
+    (["algo.frames_per_batch=0"], "'algo.frames_per_batch' = 0 is invalid: must be > 0"),
+    (["env.dt=0"], "'env.dt' = 0.0 is invalid: must be > 0"),
+    (["env.dt=-0.002"], "'env.dt' = -0.002 is invalid: must be > 0"),
+    (["env.tau_z=0.001"], "'env.tau_z' = 0.001 is invalid: must exceed env.dt=0.002"),
+    (["env.K_sur_range=[31,1]"], "'env.K_sur_range' = [31.0, 1.0] is invalid: low 31.0 is above high 1.0"),
+    (["env.K_sur_range=[]"], "'env.K_sur_range' = [] is invalid: must be a [low, high] pair"),
+    (["env.K_sur_range=[0,31]"], "'env.K_sur_range' = [0.0, 31.0] is invalid: surface stiffness must be > 0"),
+    (["env.x_d_range=[2.8,1.2]"], "'env.x_d_range' = [2.8, 1.2] is invalid: low 2.8 is above high 1.2"),
+    (["env.f_d_range=[-1,0.5]"], "'env.f_d_range' = [-1.0, 0.5] is invalid: desired forces must be < 0"),
+    (["env.test_horizon=3"], "'env.test_horizon' = 3 is invalid: must be >= final_window=5"),
+    (["env.train_horizon=-5"], "'env.train_horizon' = -5 is invalid: must be > 0"),
+    (["env.shift.tau_rel=1.5"], "'env.shift.tau_rel' = 1.5 is invalid: must lie in [0, 1)"),
+    (["env.action_mode=relative"], "'env.action_mode' = 'relative' is invalid: allowed values are absolute, incremental"),
+    (["env.du_penalty=cubic"], "'env.du_penalty' = 'cubic' is invalid: allowed values are norm, squared"),
+    (["algo.gamma=1.5"], "'algo.gamma' = 1.5 is invalid: must lie in [0, 1]"),
+    (["algo.lr=-1"], "'algo.lr' = -1.0 is invalid: must be > 0"),
+    (["net.actor=0"], "'net.actor' = 0 is invalid: must be > 0"),
+    (["scale.episodes=0"], "'scale.episodes' = 0 is invalid: must be > 0"),
+    (["scale.eval_marks=[100000]"], "'scale.eval_marks' = [100000] is invalid: every mark must lie in (0, "),
+    (["scale.checkpoint_marks=[32,16]"], "'scale.checkpoint_marks' = [32, 16] is invalid: must be strictly increasing"),
+    (["scale.eval_distributions=[moon]"], "'scale.eval_distributions' = 'moon' is invalid: allowed values are"),
+    (["algo=cppo", "algo.constraint.theta=[1.2,0.9]"], "'algo.constraint.theta' = [1.2, 0.9] is invalid"),
+    (["algo=cppo", "algo.constraint.h_lo=[50,0.01]"], "'algo.constraint.h_lo' = [50.0, 0.01] is invalid: the x "
+                                                       "lower bound 50.0 must lie in (0, h_hi = 37.53)"),
+    (["algo=cppo", "env.action_mode=incremental"], "'env.action_mode' = 'incremental' is invalid: algo=cppo is "
+                                                   "certified for absolute commands only"),
+    (["device=tpu"], "'device' = 'tpu' is invalid: cpu, cuda or cuda:N"),
+    (["device=banana"], "'device' = 'banana' is invalid"),
+    (["seed=-1"], "'seed' = -1 is invalid: must lie in [0, 1000000000)"),
+    (["eval_seed=3"], "'eval_seed' = 3 is invalid: must be >= 1000000000"),
+    (["logger=mlflow"], "'logger' = 'mlflow' is invalid: allowed values are none, csv, tensorboard, wandb"),
+    (["threads=-2"], "'threads' = -2 is invalid: must be >= 0"),
+    (["audit.samples=0"], "'audit.samples' = 0 is invalid: must be > 0"),
+    (["experiment=landscape", "algo=ppo_tc"], "'algo' = 'ppo_tc' is invalid: job=landscape sweeps the PI"),
+]
+
+
+@pytest.mark.parametrize("overrides,message", CONFIG_CATALOGUE, ids=[" ".join(o) for o, _ in CONFIG_CATALOGUE])
+def test_bad_config_values_are_refused_before_work(overrides, message, tmp_path):
+    with pytest.raises(ValueError) as info:
+        run_cell(compose([*TINY, *overrides, f"out_dir={tmp_path}"]), tmp_path / "cell")
+    assert message in str(info.value)
+    assert not result_files(tmp_path)
+
+
+def test_cuda_without_cuda_is_refused(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match="'device' = 'cuda' is invalid: this machine has no CUDA device"):
+        compose(["device=cuda"])
+
+
+def _damage_checkpoint(cell: CellFiles, how: str) -> Path:
+    ckpt = cell.latest_checkpoint()
+    if how == "truncated":
+        ckpt.write_bytes(ckpt.read_bytes()[:1000])
+    elif how == "corrupted":
+        ckpt.write_bytes(os.urandom(5000))
+    else:  # from an incompatible version
+        state = torch.load(ckpt, weights_only=True)
+        state["version"] = 999
+        torch.save(state, ckpt)
+    return ckpt
+
+
+@pytest.mark.parametrize("how,message", [
+    ("truncated", "cannot be read"),
+    ("corrupted", "cannot be read"),
+    ("incompatible", "has version 999, this peglab writes 1"),
+])
+def test_damaged_checkpoints_are_named_and_nothing_is_written(tiny_cfg, tmp_path, how, message):
+    cfg = tiny_cfg()
+    cell = interrupted_cell(cfg, tmp_path / "cell")
+    ckpt = _damage_checkpoint(cell, how)
+    before = {p: p.stat().st_mtime_ns for p in (cell.curve.path, cell.eval.path, cell.audit.path)
+              if p.exists()}
+    with pytest.raises(ValueError) as info:
+        run_cell(cfg, tmp_path / "cell")
+    assert str(ckpt) in str(info.value) and message in str(info.value)
+    assert not cell.done.exists() and not cell.summary.exists()
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert json.loads(cell.provenance.read_text())["status"] == names.FAILED
+
+
+@pytest.mark.parametrize("damage,message", [
+    (lambda p: p.write_text(p.read_text().replace("\n", "\n1,2\n", 3)), "line 2 is corrupt (2 fields, expected 5)"),
+    (lambda p: p.write_text("a,b,c\n1,2,3\n"), "has the columns ['a', 'b', 'c'], expected"),
+    (lambda p: p.write_bytes(b"\xff\xfe\x00garbage"), "is corrupt (not text"),
+])
+def test_damaged_metrics_tables_are_named_on_resume(tiny_cfg, tmp_path, damage, message):
+    cfg = tiny_cfg()
+    cell = interrupted_cell(cfg, tmp_path / "cell")
+    damage(cell.curve.path)
+    with pytest.raises(ValueError) as info:
+        run_cell(cfg, tmp_path / "cell")
+    assert str(cell.curve.path) in str(info.value) and message in str(info.value)
+    assert not cell.done.exists()
+
+
+def test_a_torn_last_row_is_dropped_not_trusted(tiny_cfg, tmp_path):
+    """A SIGKILL mid-append leaves a last line without its newline: it is cut, never parsed as a short row."""
+    cfg = tiny_cfg("scale.checkpoint_marks=[16]")
+    cell = interrupted_cell(cfg, tmp_path / "cell")
+    with open(cell.curve.path, "a") as f:
+        f.write("1,20")  # looks like iteration 1 if it were trusted
+    run_cell(cfg, tmp_path / "cell")
+    straight = run_cell(cfg, tmp_path / "straight") and pd.read_csv(tmp_path / "straight" / names.CURVE_FILE)
+    pd.testing.assert_frame_equal(pd.read_csv(cell.curve.path), straight)
+
+
+def test_corrupted_config_and_changed_config_are_refused(tiny_cfg, tmp_path):
+    cfg = tiny_cfg()
+    cell = interrupted_cell(cfg, tmp_path / "cell")
+    text = cell.config.read_text()
+    cell.config.write_text("algo: [unclosed\n")
+    with pytest.raises(ValueError, match=r"config.yaml is not valid YAML"):
+        run_cell(cfg, tmp_path / "cell")
+    cell.config.write_text(text)
+    with pytest.raises(ValueError, match=r"differs in: env.K_sur_range"):
+        run_cell(tiny_cfg("env.K_sur_range=[1,20]"), tmp_path / "cell")
+    assert not cell.done.exists()
+
+
+def test_an_unwritable_output_folder_is_refused(tiny_cfg, tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(ValueError, match=r"output folder .*a-file/cell is not writable"):
+        run_cell(tiny_cfg(), blocker / "cell")
+
+
+def test_cli_prints_one_line_and_exits_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "peglab", "env.K_sur_range=[31,1]", f"out_dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1] == ("peglab: error: config key 'env.K_sur_range' = [31.0, 1.0] is "
+                                                    "invalid: low 31.0 is above high 1.0")
+    assert not any(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------------- training health
+def test_a_nan_in_the_loss_fails_the_cell_saying_where(tiny_cfg, tmp_path, monkeypatch):
+    import peglab.train as train
+
+    real = train.make_loss
+    calls = {"n": 0}
+
+    def poisoned(cfg, actor, critic):
+        loss, gae = real(cfg, actor, critic)
+        forward = loss.forward
+
+        def nan_after_two_iterations(td):
+            calls["n"] += 1
+            out = forward(td)
+            if calls["n"] > 2 * cfg.algo.num_epochs * cfg.algo.num_minibatches:  # from iteration 3 on
+                out.set("loss_objective", out["loss_objective"] * float("nan"))
+            return out
+
+        loss.forward = nan_after_two_iterations
+        return loss, gae
+
+    monkeypatch.setattr(train, "make_loss", poisoned)
+    with pytest.raises(TrainingHealthError, match=r"non-finite loss_objective = nan in the PPO update at iteration 3"):
+        run_cell(tiny_cfg(), tmp_path / "cell")
+    prov = json.loads((tmp_path / "cell" / names.PROVENANCE_FILE).read_text())
+    assert prov["status"] == names.FAILED and "at iteration 3 (episodes 16" in prov["error"]
+    curve = pd.read_csv(tmp_path / "cell" / names.CURVE_FILE)
+    assert curve.iteration.max() == 2 and curve.value.notna().all()  # no NaN curve rows were written
+
+
+# --------------------------------------------------------------------------------- interruptions
+KILL_CELL = [*TINY, "env.num_envs=4", "algo.frames_per_batch=512", "env.train_horizon=128", "scale.episodes=48",
+             "scale.checkpoint_marks=[8,16,24,32,40,48]", "scale.eval_marks=[24,48]", "progress=none"]
+
+
+def _start(tmp_path: Path, extra=()) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "peglab", *KILL_CELL, *extra, f"out_dir={tmp_path}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _cell(tmp_path: Path) -> Path:
+    return next(p.parent for p in tmp_path.rglob(names.CONFIG_FILE) if p.parent.name != ".hydra")
+
+
+def _wait_for_rows(cell_dir_parent: Path, iterations: int, proc: subprocess.Popen, timeout=120) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout and proc.poll() is None:
+        curves = list(cell_dir_parent.rglob(names.CURVE_FILE))
+        if curves:
+            try:
+                lines = curves[0].read_text().splitlines()[1:]
+                if lines and max(int(line.split(",")[0]) for line in lines if line.count(",") == 4) >= iterations:
+                    return
+            except (ValueError, OSError):
+                pass
+        time.sleep(0.05)
+
+
+def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_metrics(tmp_path):
+    straight = tmp_path / "straight"
+    assert subprocess.run([sys.executable, "-m", "peglab", *KILL_CELL, f"out_dir={straight}"],
+                          capture_output=True, timeout=300).returncode == 0
+    killed = tmp_path / "killed"
+    rng = random.Random(1234)
+    points = sorted(rng.sample(range(1, 12), 5))  # iterations after which to kill (12 in all)
+    for it in points:
+        proc = _start(killed)
+        _wait_for_rows(killed, it, proc)
+        time.sleep(rng.uniform(0, 0.3))  # anywhere inside the next iteration, checkpoint writes included
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    proc = _start(killed)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    a, b = _cell(straight), _cell(killed)
+    for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
+        pd.testing.assert_frame_equal(pd.read_csv(a / table), pd.read_csv(b / table), obj=table)
+    assert len(json.loads((b / names.PROVENANCE_FILE).read_text())["runs"]) >= 2
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_or_sigint_writes_a_checkpoint_and_marks_the_cell_interrupted(tmp_path, sig):
+    proc = _start(tmp_path)
+    _wait_for_rows(tmp_path, 3, proc)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, err
+    cell = CellFiles(_cell(tmp_path))
+    prov = json.loads(cell.provenance.read_text())
+    assert prov["status"] == names.INTERRUPTED and signal.Signals(sig).name in prov["error"]
+    ckpt = cell.latest_checkpoint()
+    state = torch.load(ckpt, weights_only=True)
+    assert state["counters"]["iteration"] >= 3 and ckpt.name.endswith(f"it{state['counters']['iteration']:07d}.pt")
+    assert f"checkpoint {ckpt.name} written: rerun to resume" in err
+    proc = _start(tmp_path)
+    proc.communicate(timeout=300)
+    assert proc.returncode == 0 and cell.done.exists()
+
+
+def test_interruption_in_process_raises_cell_interrupted(tiny_cfg, tmp_path):
+    def sigterm_self(event):
+        if event.counters.iteration == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(CellInterrupted) as info:
+        run_cell(tiny_cfg(), tmp_path / "cell", callback=sigterm_self)
+    assert info.value.signum == signal.SIGTERM
+    assert CellFiles(tmp_path / "cell").latest_checkpoint().name == "ep000016-it0000003.pt"
+
+
+# --------------------------------------------------------------------------------- concurrency
+def test_two_concurrent_launches_of_a_sweep_train_each_cell_once(tmp_path):
+    cmd = [sys.executable, "-m", "peglab", "-m", "seed=0,1,2,3", *TINY, "scale.episodes=16",
+           "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", f"out_dir={tmp_path}"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    cells = sorted(p.parent for p in tmp_path.rglob(names.DONE_FILE))
+    assert len(cells) == 4
+    for cell in cells:
+        runs = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"]
+        assert len(runs) == 1, cell
+    assert sum(o[0].count("peglab: cell done") for o in outs) >= 4
+
+
+def test_a_stale_lock_left_by_a_killed_process_is_taken_over(tiny_cfg, tmp_path):
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    (cell / names.LOCK_FILE).write_text("pid 999999 on elsewhere since long ago\n")  # no live flock holds it
+    run_cell(tiny_cfg("scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]"), cell)
+    assert (cell / names.DONE_FILE).exists()
+
+
+def test_a_live_lock_makes_the_second_run_skip(tiny_cfg, tmp_path):
+    from peglab.store import CellBusy
+
+    files = CellFiles(tmp_path / "cell")
+    with files.lock():
+        with pytest.raises(CellBusy, match=r"is being run by another process \(pid \d+"):
+            run_cell(tiny_cfg(), tmp_path / "cell")
+
+
+# --------------------------------------------------------------------------------- integrity
+def test_the_aggregator_refuses_a_cell_whose_files_changed(tiny_cfg, tmp_path, capsys):
+    for seed in (0, 1):
+        run_cell(tiny_cfg(f"seed={seed}", "scale.episodes=16", "scale.checkpoint_marks=[16]",
+                          "scale.eval_marks=[16]"), tmp_path / f"s{seed}")
+    assert aggregate_main([str(tmp_path)]) == 0
+    table = pd.read_csv(tmp_path / names.CELLS_FILE)
+    assert list(table.status) == ["done", "done"]
+    evals = tmp_path / "s1" / names.EVAL_FILE
+    evals.write_text(evals.read_text().replace("train", "TRAIN", 1))
+    assert aggregate_main([str(tmp_path)]) == 2
+    out = capsys.readouterr().out
+    assert f"corrupt     {tmp_path / 's1'}: {evals} does not match its recorded checksum" in out
+    table = pd.read_csv(tmp_path / names.CELLS_FILE)
+    assert table.set_index("cell").loc[str(tmp_path / "s1"), "status"] == "corrupt"
+    prov = yaml.safe_load((tmp_path / "s0" / names.PROVENANCE_FILE).read_text())
+    assert set(prov["checksums"]) == {names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE}
