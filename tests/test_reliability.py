@@ -65,7 +65,8 @@ CONFIG_CATALOGUE = [
     (["env.test_horizon=3"], "'env.test_horizon' = 3 is invalid: must be >= final_window=5"),
     (["env.train_horizon=-5"], "'env.train_horizon' = -5 is invalid: must be > 0"),
     (["env.shift.tau_rel=1.5"], "'env.shift.tau_rel' = 1.5 is invalid: must lie in [0, 1)"),
-    (["env.action_mode=relative"], "'env.action_mode' = 'relative' is invalid: allowed values are absolute, incremental"),
+    (["env.action_mode=relative"], "'env.action_mode' = 'relative' is invalid: allowed values are absolute, "
+                                   "incremental"),
     (["env.du_penalty=cubic"], "'env.du_penalty' = 'cubic' is invalid: allowed values are norm, squared"),
     (["algo.gamma=1.5"], "'algo.gamma' = 1.5 is invalid: must lie in [0, 1]"),
     (["algo.lr=-1"], "'algo.lr' = -1.0 is invalid: must be > 0"),
