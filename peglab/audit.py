@@ -20,7 +20,7 @@ from peglab.config import DISTRIBUTIONS, from_dict
 from peglab.policy import UNTRAINED, build_actor, mean_module
 from peglab.stability.audit import METRICS, audit_policy
 from peglab.store import CellFiles
-from peglab.train import AUDIT_SEED_OFFSET, audit_bounds
+from peglab.train import audit_bounds, audit_seed
 
 
 def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dict[str, dict[str, float]]:
@@ -43,9 +43,8 @@ def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dic
     policy, bounds = mean_module(actor), audit_bounds(cfg)
     out = {}
     for dist in distributions:
-        seed = cfg.eval_seed + AUDIT_SEED_OFFSET + DISTRIBUTIONS.index(dist)
         res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
-                           distribution=dist, seed=seed, device=device)
+                           distribution=dist, seed=audit_seed(cfg, dist), device=device)
         out[dist] = {m: res.fractions[m] for m in METRICS} | {"n": cfg.audit.samples}
     return out
 

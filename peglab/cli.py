@@ -109,7 +109,8 @@ def _hydra_main(cfg: DictConfig) -> None:
         if run_cfg.job == "landscape":
             print(run_landscape_job(run_cfg, cell_dir))
         else:
-            from peglab.train import CellInterrupted, run_cell  # here, so that --help and config errors stay fast
+            from peglab.interrupts import CellInterrupted
+            from peglab.train import run_cell  # here, so that --help and config errors stay fast
 
             try:
                 print(format_summary(run_cell(run_cfg, cell_dir)))

@@ -13,8 +13,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
-import sys
-import threading
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,9 +25,10 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
-from peglab.config import ConstraintConfig, RunConfig, resolve_device
+from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig, resolve_device
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
+from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
 from peglab.policy import UNTRAINED, build_actor, build_critic, mean_module
 from peglab.progress import Progress
@@ -39,50 +38,20 @@ from peglab.stability.bounds import CertifiedBounds, certified_bounds
 from peglab.store import CellFiles
 
 CHECKPOINT_VERSION = 1
-SHIFTED_SEED_OFFSET = 1  # the shifted test distribution uses eval_seed + 1
-AUDIT_SEED_OFFSET = 2  # the audit draws from eval_seed + 2 (train) and + 3 (shifted)
+
+
+def eval_seed(cfg: RunConfig, distribution: str) -> int:
+    """Evaluation trajectories: eval_seed (train), eval_seed + 1 (shifted); the same for every cell."""
+    return cfg.eval_seed + DISTRIBUTIONS.index(distribution)
+
+
+def audit_seed(cfg: RunConfig, distribution: str) -> int:
+    """The audit's draws: eval_seed + 2 (train), eval_seed + 3 (shifted)."""
+    return cfg.eval_seed + len(DISTRIBUTIONS) + DISTRIBUTIONS.index(distribution)
 
 
 class TrainingHealthError(FloatingPointError):
     """Non-finite losses, parameters or actions: the cell stops as failed, saying where."""
-
-
-class CellInterrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM: the cell wrote a checkpoint at the end of the current iteration and stopped."""
-
-    def __init__(self, signum: int, message: str):
-        super().__init__(message)
-        self.signum = signum
-
-
-class StopRequests:
-    """While active, SIGINT and SIGTERM only ask the cell to stop at the end of the current iteration (after a
-    final checkpoint); a second signal stops at once. Outside the main thread signals are left alone."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    @property
-    def requested(self) -> bool:
-        return self.signum is not None
-
-    def _handle(self, signum, frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
-        self.signum = signum
-        print(f"[peglab] {signal.Signals(signum).name}: stopping after this iteration (again to stop now)",
-              file=sys.stderr, flush=True)
-
-    def __enter__(self) -> StopRequests:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
 
 
 @dataclass
@@ -170,14 +139,14 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, coun
     """Evaluate and audit the deterministic policy; write eval and audit rows; return curve rows."""
     policy = mean_module(actor)
     bounds = audit_bounds(cfg)
-    for i, dist in enumerate(cfg.audit.distributions):
+    for dist in cfg.audit.distributions:
         res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
-                           distribution=dist, seed=cfg.eval_seed + AUDIT_SEED_OFFSET + i, device=device)
+                           distribution=dist, seed=audit_seed(cfg, dist), device=device)
         files.audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
     curve_rows = []
     for dist in cfg.scale.eval_distributions:
-        seed = cfg.eval_seed + (SHIFTED_SEED_OFFSET if dist == "shifted" else 0)
-        res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon, seed=seed,
+        res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
+                      seed=eval_seed(cfg, dist),
                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
                       device=device)
         cols = {k: v.cpu().tolist() for k, v in res.items()}
@@ -284,6 +253,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
     if rng_state is not None:  # restored last: nothing above may draw from the global generators
         _set_rng_state(rng_state, device)
     loss_module, gae = make_loss(cfg, actor, critic)
+    loss_module.to(device)  # its coefficient buffers live with the networks
     mirror = make_mirror(cfg.logger, files.root)
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
     ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > counters.episodes]

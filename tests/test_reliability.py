@@ -21,8 +21,9 @@ from conftest import TINY
 from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.cli import compose
+from peglab.interrupts import CellInterrupted
 from peglab.store import CellFiles
-from peglab.train import CellInterrupted, TrainingHealthError, run_cell
+from peglab.train import TrainingHealthError, run_cell
 
 RESULT_FILES = (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE, names.SUMMARY_FILE, names.DONE_FILE)
 
