@@ -6,6 +6,7 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import sys
@@ -134,6 +135,32 @@ def run_landscape_job(cfg: RunConfig, folder: Path) -> str:
     return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
 
 
+def one_line(exc: BaseException) -> str:
+    """A Hydra/OmegaConf composition error as one line: what failed, why, and what is allowed."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(exc, MissingConfigException):  # an unknown group option: name the group and its options
+        first = str(exc).strip().splitlines()[0].removeprefix("In 'config': ")
+        opts = getattr(exc, "options", None) or []
+        options = ", ".join(sorted(opts, key=lambda o: (not o.isdigit(), int(o) if o.isdigit() else 0, o)))
+        return f"{first}; available options: {options}" if options else first
+    parts = []
+    for e in (exc, exc.__cause__):
+        if e is None:
+            continue
+        lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+        parts += [ln.rstrip(".") for ln in lines if not ln.startswith(("To append", "reference_type", "object_type"))]
+    return "; ".join(dict.fromkeys(parts))
+
+
 def main() -> None:
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
     sys.argv[1:] = quote_numeric_choices(sys.argv[1:])
-    _hydra_main()
+    os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
+    try:
+        _hydra_main()
+    except (HydraException, OmegaConfBaseException) as exc:
+        print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
+        sys.exit(2)

@@ -185,6 +185,21 @@ def test_an_unwritable_output_folder_is_refused(tiny_cfg, tmp_path):
         run_cell(tiny_cfg(), blocker / "cell")
 
 
+@pytest.mark.parametrize("override,line", [
+    ("algo.lrr=1", "peglab: error: Could not override 'algo.lrr'; Key 'lrr' not in 'AlgoConfig'; full_key: algo.lrr"),
+    ("algo=foo", "peglab: error: Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
+    ("net=33", "peglab: error: Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512"),
+    ("env.num_envs=abc", "peglab: error: Error merging override env.num_envs=abc; Value 'abc' of type 'str' could "
+                         "not be converted to Integer; full_key: env.num_envs"),
+])
+def test_cli_composition_errors_are_one_line(tmp_path, override, line):
+    proc = subprocess.run([sys.executable, "-m", "peglab", override, f"out_dir={tmp_path}"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == line
+    assert not any(tmp_path.iterdir())
+
+
 def test_cli_prints_one_line_and_exits_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "peglab", "env.K_sur_range=[31,1]", f"out_dir={tmp_path}"],
                           capture_output=True, text=True, timeout=120)
