@@ -1,4 +1,4 @@
-"""Actors and critics, registered by algorithm name (`conf/algo/<name>.yaml` <-> `ACTORS[<name>]`).
+"""Actors and critics, registered by algorithm name (`conf/algo/<name>.yaml` <-> `MEAN_MODULES[<name>]`).
 
 Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-independent log-std and an unsquashed mean
 (the env clips). Its deterministic action is the mean, which `mean_module(actor)` exposes as a plain
@@ -102,6 +102,15 @@ def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
     return ValueOperator(net, in_keys=keys).to(device)
 
 
+def gaussian_head(actor: ProbabilisticActor) -> GaussianHead:
+    return actor.module[0].module
+
+
 def mean_module(actor: ProbabilisticActor) -> nn.Module:
     """The actor's deterministic action as an `nn.Module` of the policy's input tensors."""
-    return actor.module[0].module.mean
+    return gaussian_head(actor).mean
+
+
+def action_std(actor: ProbabilisticActor) -> float:
+    """exp(log_std), averaged over the two action dims."""
+    return float(gaussian_head(actor).log_std.detach().exp().mean())

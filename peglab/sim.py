@@ -71,6 +71,11 @@ def surface(x: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor) -> torch.Tensor
     return K1 * torch.sin(x) + K2 * torch.cos(x)
 
 
+def surface_slope(x: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor) -> torch.Tensor:
+    """g'(x) = K1 cos x - K2 sin x."""
+    return K1 * torch.cos(x) - K2 * torch.sin(x)
+
+
 def contact_force(x: torch.Tensor, z: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor,
                   K_sur: torch.Tensor) -> torch.Tensor:
     """f = K_sur min(z - g(x), 0): compressive force is negative."""

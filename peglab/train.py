@@ -30,7 +30,7 @@ from peglab.env import PegEnv
 from peglab.evaluate import rollout
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
-from peglab.policy import UNTRAINED, build_actor, build_critic, mean_module
+from peglab.policy import UNTRAINED, action_std, build_actor, build_critic, mean_module
 from peglab.progress import Progress
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
@@ -276,7 +276,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
                        if not bool(torch.isfinite(prm).all())]
                 if bad:
                     raise TrainingHealthError(f"non-finite parameters {bad} after the PPO update {where}")
-                stats[names.ACTION_STD] = float(actor.module[0].module.log_std.detach().exp().mean())
+                stats[names.ACTION_STD] = action_std(actor)
                 returns = finished_episodes(batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1),
                                             running)
                 rows = [(counters.iteration, counters.frames, counters.episodes + i + 1, names.TRAIN_RETURN, r)

@@ -24,7 +24,7 @@ from torch import nn
 from torch.func import jacrev, vmap
 
 from peglab.config import AuditConfig, EnvConfig
-from peglab.sim import sample_trajectories, surface
+from peglab.sim import sample_trajectories, surface, surface_slope
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
@@ -119,7 +119,7 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         found = found & inside
         s_star = torch.cat([torch.zeros_like(sigma_star), sigma_star], -1)
         Jp_star = policy_jacobian(fn, s_star).to(torch.float64)
-        gp_star = t["K1"] * torch.cos(t["x_d"]) - t["K2"] * torch.sin(t["x_d"])
+        gp_star = surface_slope(t["x_d"], t["K1"], t["K2"])
         J_star = closed_loop_jacobian(Jp_star[..., :2], Jp_star[..., 2:], K.double(), gp_star.double(),
                                       a_x.double(), a_z.double(), dt, env.action_mode)
         rho_star, lead = spectral_radius(J_star)
@@ -141,14 +141,14 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         sig = torch.where(found.unsqueeze(-1), sigma_star, torch.zeros_like(sigma_star))
         sig = sig + spread * (2 * torch.rand(n, 2, generator=gen, device=device) - 1)
         S = torch.cat([e, sig], -1)
-        u = fn(S)
-        Jp = policy_jacobian(fn, S).to(torch.float64) * _clip_mask(u, env).double().unsqueeze(-1)
+        unclipped = _clip_mask(fn(S), env)  # 1 where a channel's command passes the clip
+        Jp = policy_jacobian(fn, S).to(torch.float64) * unclipped.double().unsqueeze(-1)
         Pe, Ps = Jp[..., :2], Jp[..., 2:]
         kappa = torch.where(contact, K, torch.zeros_like(K)).double()
-        gp = (t["K1"] * torch.cos(x) - t["K2"] * torch.sin(x)).double()
+        gp = surface_slope(x, t["K1"], t["K2"]).double()
         J = closed_loop_jacobian(Pe, Ps, kappa, gp, a_x.double(), a_z.double(), dt, env.action_mode)
         rho, _ = spectral_radius(J)
-        c = contact & (_clip_mask(u, env) == 1).all(-1)  # local-loop metrics: in contact, both commands unclipped
+        c = contact & (unclipped == 1).all(-1)  # local-loop metrics: in contact, both commands unclipped
         jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
         jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)
 
@@ -162,7 +162,7 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         cross = torch.stack([Pe[:, 0, 1], Pe[:, 1, 0], Ps[:, 0, 1], Ps[:, 1, 0]], -1).abs().amax(-1)
         structure_ok = (q_diag - lam * p_diag).abs() <= cfg.cert_rtol * lam * scale
         bounds_ok = (p_diag >= lo * (1 - cfg.cert_rtol)) & (p_diag <= hi * (1 + cfg.cert_rtol))
-        clipped = _clip_mask(u, env) == 0  # a saturated channel is flat: non-expansive, inside the certificate
+        clipped = unclipped == 0  # a saturated channel is flat: non-expansive, inside the certificate
         channel_ok = clipped | (structure_ok & bounds_ok)
         certified = channel_ok.all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
 
