@@ -82,3 +82,8 @@ def test_landscape_experiment_writes_its_figure_and_csv(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(tmp_path)], capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0 and "landscape.png" in proc.stdout
+
+
+def test_the_aggregator_never_imports_torch():
+    code = "import sys, peglab.aggregate.__main__; assert 'torch' not in sys.modules, 'torch imported'"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120).returncode == 0
