@@ -35,6 +35,7 @@ def test_ppo_tc_audit_reports_no_certificate(tiny_cfg, tmp_path):
              tmp_path / "cell")
     audit = audit_table(tmp_path / "cell")
     assert audit[(16, "train", "not_certified")] == 1.0  # an unconstrained MLP has q != lam p everywhere
+    assert audit[(16, "shifted", "not_certified")] == 1.0
     assert set(d for _, d, _ in audit) == {"train", "shifted"}
 
 

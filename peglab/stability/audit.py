@@ -10,7 +10,8 @@ Jacobian dpi/ds with `vmap(jacrev(...))`, the exact 4x4 closed-loop Jacobian, an
 - frozen_unstable_contact: rho(J) >= 1 at sampled in-contact states where no command is clipped (neither
   necessary nor sufficient for failure);
 - jury_violation_x / jury_violation_f: the per-channel Jury conditions fail at those states;
-- not_certified: the policy Jacobian leaves the certified set (q = lam p, no cross terms, h_lo <= p <= h_hi).
+- not_certified: the network's Jacobian leaves the certified set (q = lam p, no cross terms, h_lo <= p <= h_hi);
+  1.0 for any unconstrained MLP by structure, 0 for C-PPO by construction.
 
 A channel whose command is clipped has a zero Jacobian row (the clip is flat there).
 """
@@ -142,7 +143,8 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         sig = sig + spread * (2 * torch.rand(n, 2, generator=gen, device=device) - 1)
         S = torch.cat([e, sig], -1)
         unclipped = _clip_mask(fn(S), env)  # 1 where a channel's command passes the clip
-        Jp = policy_jacobian(fn, S).to(torch.float64) * unclipped.double().unsqueeze(-1)
+        Jp_net = policy_jacobian(fn, S).to(torch.float64)  # the network's own Jacobian
+        Jp = Jp_net * unclipped.double().unsqueeze(-1)  # the closed loop's: a clipped channel is flat
         Pe, Ps = Jp[..., :2], Jp[..., 2:]
         kappa = torch.where(contact, K, torch.zeros_like(K)).double()
         gp = surface_slope(x, t["K1"], t["K2"]).double()
@@ -152,19 +154,19 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
         jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)
 
-        # --- the certified set (design A): structure, no cross terms, slope bounds
+        # --- the certified set (design A): structure, no cross terms, slope bounds, checked on the network's own
+        # Jacobian (a clipped command is flat, which is non-expansive and keeps q = lam p)
         lam = torch.tensor(bounds.lam, dtype=torch.float64, device=device)
         lo = torch.tensor(bounds.h_lo, dtype=torch.float64, device=device)
         hi = torch.tensor(bounds.h_hi, dtype=torch.float64, device=device)
-        p_diag = torch.diagonal(Pe, dim1=-2, dim2=-1)
-        q_diag = torch.diagonal(Ps, dim1=-2, dim2=-1)
+        Pe_n, Ps_n = Jp_net[..., :2], Jp_net[..., 2:]
+        p_diag = torch.diagonal(Pe_n, dim1=-2, dim2=-1)
+        q_diag = torch.diagonal(Ps_n, dim1=-2, dim2=-1)
         scale = 1 + p_diag.abs()
-        cross = torch.stack([Pe[:, 0, 1], Pe[:, 1, 0], Ps[:, 0, 1], Ps[:, 1, 0]], -1).abs().amax(-1)
+        cross = torch.stack([Pe_n[:, 0, 1], Pe_n[:, 1, 0], Ps_n[:, 0, 1], Ps_n[:, 1, 0]], -1).abs().amax(-1)
         structure_ok = (q_diag - lam * p_diag).abs() <= cfg.cert_rtol * lam * scale
         bounds_ok = (p_diag >= lo * (1 - cfg.cert_rtol)) & (p_diag <= hi * (1 + cfg.cert_rtol))
-        clipped = unclipped == 0  # a saturated channel is flat: non-expansive, inside the certificate
-        channel_ok = clipped | (structure_ok & bounds_ok)
-        certified = channel_ok.all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
+        certified = (structure_ok & bounds_ok).all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
 
     def frac(mask: torch.Tensor, among: torch.Tensor | None = None) -> tuple[float, int]:
         among = torch.ones_like(mask) if among is None else among
