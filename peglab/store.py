@@ -53,6 +53,11 @@ def atomic_write(path: Path, data: str | bytes) -> None:
         raise
 
 
+def sha256_file(path: Path) -> str:
+    """The hex sha256 of a file: what a cell records for its tables and the aggregator verifies."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def git_state() -> dict[str, Any]:
     """SHA and dirty flag of the git checkout peglab runs from (None where it is not a checkout)."""
     root = Path(__file__).resolve().parent.parent
@@ -147,7 +152,7 @@ class Table:
         atomic_write(self.path, buf.getvalue())
 
     def checksum(self) -> str | None:
-        return hashlib.sha256(self.path.read_bytes()).hexdigest() if self.path.exists() else None
+        return sha256_file(self.path) if self.path.exists() else None
 
 
 class CellBusy(RuntimeError):

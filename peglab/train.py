@@ -209,7 +209,7 @@ def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
 
 def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
     """A policy that is not trained (the PI baseline): evaluated and audited once, at mark 0."""
-    for table in (files.curve, files.eval, files.audit):
+    for table in files.tables():
         table.path.unlink(missing_ok=True)
     actor = build_actor(cfg, device)
     files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files))
@@ -245,7 +245,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
         files.eval.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
         files.audit.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
     else:  # a fresh start: drop rows a run that died before its first checkpoint may have left
-        for table in (files.curve, files.eval, files.audit):
+        for table in files.tables():
             table.path.unlink(missing_ok=True)
 
     collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,

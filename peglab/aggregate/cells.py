@@ -7,7 +7,6 @@ out of every table. Other statuses come from provenance.json: running, failed, i
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ import pandas as pd
 import yaml
 
 from peglab import names
+from peglab.store import sha256_file
 
 CORRUPT = "corrupt"
 CELL_COLUMNS = ("cell", "status", "algo", "net_actor", "net_critic", "seed", "scale", "episodes",
@@ -41,10 +41,6 @@ class Cell:
                 "frac_final_error_gt_0.2": fr.get(names.FRAC_ERR_GT_02), "problem": self.problem}
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def read_cell(root: Path) -> Cell:
     """One cell folder, verified. Never raises for a damaged cell: it comes back `corrupt` with the reason."""
     try:
@@ -68,7 +64,7 @@ def read_cell(root: Path) -> Cell:
         path = root / fname
         if not path.exists():
             return Cell(root, CORRUPT, config, problem=f"{path} is missing")
-        if _sha256(path) != digest:
+        if sha256_file(path) != digest:
             return Cell(root, CORRUPT, config, problem=f"{path} does not match its recorded checksum (changed "
                                                       "after the cell finished)")
     try:
