@@ -19,7 +19,7 @@ DU_PENALTIES = ("norm", "squared")
 LOGGERS = ("none", "csv", "tensorboard", "wandb")
 PROGRESS = ("auto", "bar", "log", "none")
 DISTRIBUTIONS = ("train", "shifted")
-JOBS = ("cell", "landscape")
+JOBS = ("cell", "landscape", "generalize")
 ALGOS = ("ppo", "ppo_tc", "cppo", "cppo_robust", "pi")
 CONSTRAINED_ALGOS = ("cppo", "cppo_robust")
 ACTIVATIONS = ("tanh",)
@@ -127,6 +127,9 @@ class ScaleConfig:
     eval_marks: list[int] = field(default_factory=lambda: [64])
     eval_trajectories: int = 64
     eval_distributions: list[str] = field(default_factory=lambda: ["train"])
+    seeds: list[int] = field(default_factory=lambda: [0, 1])  # the seeds a preset sweeps (`seed` is one cell's)
+    generalization_episode: int = 32  # experiment=generalization evaluates the checkpoint of this episode
+    failure_window: int = 1000  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
 
 
 @dataclass
@@ -170,6 +173,7 @@ class RunConfig:
     out_dir: str = "outputs"
     logger: str = "none"
     progress: str = "auto"
+    restart: bool = False  # true: move a cell folder that holds another config aside and start the cell afresh
 
     @property
     def steps_per_env(self) -> int:
@@ -312,6 +316,17 @@ def validate(cfg: RunConfig) -> RunConfig:
     _check_marks("scale.eval_marks", scale.eval_marks, scale.episodes)
     for dist in scale.eval_distributions:
         _check_choice("scale.eval_distributions", dist, DISTRIBUTIONS)
+    if not scale.seeds or len(set(scale.seeds)) != len(scale.seeds):
+        _fail("scale.seeds", scale.seeds, "must be a non-empty list of distinct seeds")
+    for s in scale.seeds:
+        if not 0 <= s < MAX_SEED:
+            _fail("scale.seeds", scale.seeds, f"every seed must lie in [0, {MAX_SEED})")
+    if cfg.job == "generalize" and scale.generalization_episode not in scale.checkpoint_marks:
+        _fail("scale.generalization_episode", scale.generalization_episode,
+              f"must be one of scale.checkpoint_marks={list(scale.checkpoint_marks)} (its checkpoint is evaluated)")
+    if scale.failure_window == 1 or scale.failure_window < 0:
+        _fail("scale.failure_window", scale.failure_window,
+              "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
 
     au = cfg.audit
     for key in ("samples", "newton_iters", "newton_tol", "cert_rtol"):

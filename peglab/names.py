@@ -14,6 +14,15 @@ CHECKPOINT_DIR = "checkpoints"  # ep<episodes>-it<iteration>.pt at checkpoint ma
 DONE_FILE = "DONE"  # written last, atomically: the cell is complete
 LOCK_FILE = ".lock"  # flock-ed while a process runs the cell
 
+
+
+def cell_name(algo: str, actor: int, critic: int, seed: int) -> str:
+    """A training cell's folder under outputs/<name>/<scale>/ (conf/config.yaml's hydra.sweep.subdir)."""
+    return f"{algo}-net{actor}c{critic}-seed{seed}"
+
+
+GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <sweep dir>/generalization/<cell>
+
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
 
@@ -47,7 +56,9 @@ FINAL_E_F = "final_e_f"  # mean over the final window of |e_f|
 RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
 RETURN = "return"  # sum of rewards over the whole test horizon
 EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
-EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)
+FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
+# that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
+EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS)
 
 # ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")

@@ -25,7 +25,9 @@ from typing import Any
 
 from peglab import names
 
-RUNTIME_KEYS = ("device", "threads", "logger", "progress", "out_dir")  # may change when a cell is resumed
+# Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
+RUNTIME_KEYS = ("device", "threads", "logger", "progress", "out_dir", "restart", "scale.seeds",
+                "scale.generalization_episode")
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 
@@ -79,6 +81,26 @@ def package_versions() -> dict[str, str | None]:
         except metadata.PackageNotFoundError:
             out[pkg] = None
     return out
+
+
+def _drop_keys(config: dict[str, Any], dotted: Sequence[str]) -> dict[str, Any]:
+    """A copy of `config` without the given keys (`a.b` removes b inside a)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items()}
+    for key in dotted:
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            node = node.get(p) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return out
+
+
+def config_diff(old: dict[str, Any], new: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> list[str]:
+    """The semantic keys in which two cell configs differ (runtime keys ignored): [] means the same cell."""
+    return sorted(_diff_keys(_drop_keys(old, runtime_keys), _drop_keys(new, runtime_keys)))
 
 
 def _diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -173,11 +195,14 @@ class CellFiles:
         self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS)
         self.audit = Table(self.root / names.AUDIT_FILE, names.AUDIT_COLUMNS)
 
-    def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> None:
+    def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS, *,
+                restart: bool = False) -> None:
         """Create the folder and write config.yaml, or check that an existing cell ran the same config.
 
-        Keys in `runtime_keys` (device, threads, ...) may differ between a run and its resumption; any other
-        difference is refused, so one folder never mixes two configs.
+        Keys in `runtime_keys` (device, threads, ...; dotted for nested ones) may differ between a run and its
+        resumption; any other difference is refused, so one folder never mixes two configs. With `restart`, a
+        folder holding another config is moved aside (to `<folder>.replaced-<time>`, nothing is deleted) and the
+        cell starts afresh.
         """
         import yaml
 
@@ -195,14 +220,18 @@ class CellFiles:
             except yaml.YAMLError as exc:
                 raise ValueError(f"{self.config} is not valid YAML ({exc}); delete the cell folder to start over") \
                     from exc
-            semantic = {k: v for k, v in config.items() if k not in runtime_keys}
-            old_semantic = {k: v for k, v in (old or {}).items() if k not in runtime_keys}
-            if semantic != old_semantic:
-                diff = sorted(_diff_keys(old_semantic, semantic))
+            diff = config_diff(old or {}, config, runtime_keys)
+            if diff and restart:
+                with self.lock():  # never move a folder another process is running
+                    aside = self.root.with_name(f"{self.root.name}.replaced-{now().replace(':', '')}")
+                    self.root.rename(aside)
+                self.root.mkdir(parents=True)
+            elif diff:
                 raise ValueError(
                     f"cell folder {self.root} holds a run with a different config (differs in: {', '.join(diff)}); "
-                    "rerun with the same config to resume it, give this run its own folder (another "
-                    "out_dir=... or experiment=...), or delete the folder to start over")
+                    "rerun with the same config to resume it, give this run its own folder (name=... or "
+                    "out_dir=...), or force a fresh run with restart=true (the old folder is moved aside, not "
+                    "deleted)")
         atomic_write(self.config, yaml.safe_dump(config, sort_keys=False))
 
     def read_summary(self) -> dict[str, Any]:
@@ -263,7 +292,33 @@ class CellFiles:
         finally:
             os.close(fd)  # closing releases the flock
 
+    def lock_holder(self) -> str | None:
+        """Who holds the cell's lock now ("pid ... on ... since ..."), or None; reads only, takes nothing."""
+        path = self.root / names.LOCK_FILE
+        if not path.exists():
+            return None
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # a shared lock is refused while a run holds it
+            except BlockingIOError:
+                return os.pread(fd, 200, 0).decode(errors="replace").strip() or "unknown"
+            return None
+        finally:
+            os.close(fd)
+
     # ---------------------------------------------------------------------------------------- checkpoints
+    def checkpoint_at(self, episodes: int, num_envs: int) -> Path:
+        """The checkpoint written when training first reached `episodes` (within one round of `num_envs`)."""
+        found = sorted(self.checkpoints.glob("ep*-it*.pt")) if self.checkpoints.is_dir() else []
+        for path in found:
+            ep = int(path.name[2:8])
+            if episodes <= ep < episodes + num_envs:
+                return path
+        have = ", ".join(p.name for p in found) or "none"
+        raise ValueError(f"cell {self.root} has no checkpoint at episode {episodes} (has: {have}); train it first "
+                         f"(experiment=stability) with {episodes} in scale.checkpoint_marks")
+
     def checkpoint_path(self, episodes: int, iteration: int) -> Path:
         return self.checkpoints / f"ep{episodes:06d}-it{iteration:07d}.pt"  # sorts by progress
 
