@@ -1,7 +1,8 @@
 """Batched deterministic evaluation rollout (SPEC §4): N trajectories x H steps as one `PegSim` of batch N.
 
-Only what the metrics need is kept (running sums, never the whole trajectory), so 8000 x 8000 fits in a few
-hundred MB. The policy is any module mapping the policy's input tensors to the mean action.
+Only what the metrics need is kept (running sums and, to classify failures, the last `tail_window` steps of the
+error in a ring buffer; never the whole trajectory), so 8000 x 8000 fits in a few hundred MB. The policy is any
+module mapping the policy's input tensors to the mean action.
 """
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ import torch
 from torch import nn
 
 from peglab.config import EnvConfig
+from peglab.failures import TailRecorder, classify_tails
 from peglab.names import (
+    FAILURE_CLASS,
     FINAL_E_F,
     FINAL_E_X,
     FINAL_ERROR,
@@ -26,10 +29,12 @@ from peglab.sim import PegSim
 @torch.inference_mode()
 def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,
             integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu",
-            trajectories: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+            trajectories: dict[str, torch.Tensor] | None = None, tail_window: int = 0) -> dict[str, torch.Tensor]:
     """Run `policy` deterministically on n fresh trajectories (or the given ones) for `horizon` steps.
 
-    Returns per-trajectory metrics and the trajectories' parameters, goals and initial states.
+    Returns per-trajectory metrics and the trajectories' parameters, goals and initial states; with
+    `tail_window` > 0 also FAILURE_CLASS, the index in peglab.failures.CLASSES of each trajectory's final
+    `tail_window` steps.
     """
     if horizon < final_window:
         raise ValueError(f"horizon={horizon} is shorter than the final-error window final_window={final_window}")
@@ -38,6 +43,8 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     ret, ret_train, err_sum, ex_sum, ef_sum = (zeros.clone() for _ in range(5))
     train_h = min(cfg.train_horizon, horizon)
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
+    tail_window = min(tail_window, horizon)
+    tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
     for k in range(horizon):
         s = sim.state
         inputs = (s.error, s.error_integral) if integral_input else (s.error,)
@@ -45,6 +52,8 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
         ret += reward
         if k < train_h:
             ret_train += reward
+        if tail is not None and k + 1 > horizon - tail_window:
+            tail.push(sim.state.error)
         if k + 1 >= window_start:
             e = sim.state.error
             err_sum += torch.linalg.vector_norm(e, dim=-1)
@@ -53,4 +62,6 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     out = {FINAL_ERROR: err_sum / final_window, FINAL_E_X: ex_sum / final_window,
            FINAL_E_F: ef_sum / final_window, RETURN_TRAIN_HORIZON: ret_train, RETURN: ret}
     out.update({k: sim.traj[k] for k in (*PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)})
+    if tail is not None:
+        out[FAILURE_CLASS] = classify_tails(tail.tail())
     return out
