@@ -10,7 +10,8 @@ defaults:
   - _self_
   - experiment: null  # a preset (conf/experiment/*.yaml) applied over everything above
 
-job: cell  # cell: train (or, for algo=pi, only evaluate) one cell | landscape: experiment=landscape sets it
+job: cell  # cell: train (algo=pi: only evaluate) one cell | generalize: evaluate a trained cell's checkpoint on the
+  # shifted distribution (experiment=generalization sets it) | landscape: experiment=landscape sets it
 seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
@@ -20,6 +21,7 @@ name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
 progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
+restart: false  # true: a cell folder holding another config is moved aside (<folder>.replaced-<time>) and rerun
 audit:  # the stability audit at every evaluation mark (design §7); see peglab/stability/audit.py
   samples: 20000  # (mu, goal) draws, one sampled state each
   contact_fraction: 0.5  # share of sampled states in contact
@@ -38,6 +40,9 @@ hydra:
   sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
     dir: ${out_dir}/${name}/${scale.name}
     subdir: ${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+  callbacks:
+    sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1
+      _target_: peglab.cli.sweep.SweepStatus  # unless every cell is done); python -m peglab.status reads it
   job:
     name: peglab
     chdir: false  # cells write to their folder by explicit path; the working directory never changes

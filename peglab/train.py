@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import yaml
 from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -28,6 +29,7 @@ from peglab import names
 from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig, resolve_device
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
+from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
 from peglab.policy import UNTRAINED, action_std, build_actor, build_critic, mean_module
@@ -35,7 +37,7 @@ from peglab.progress import Progress
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds, certified_bounds
-from peglab.store import CellFiles
+from peglab.store import CellFiles, config_diff, sha256_file
 
 CHECKPOINT_VERSION = 1
 
@@ -148,8 +150,9 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, coun
         res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
                       seed=eval_seed(cfg, dist),
                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
-                      device=device)
+                      device=device, tail_window=cfg.scale.failure_window)
         cols = {k: v.cpu().tolist() for k, v in res.items()}
+        cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in cols[names.FAILURE_CLASS]]
         n = cfg.scale.eval_trajectories
         files.eval.append([mark, dist, i, *(cols[c][i] for c in names.EVAL_COLUMNS[3:])] for i in range(n))
         err = res[names.FINAL_ERROR]
@@ -170,14 +173,16 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     """
     files = CellFiles(cell_dir)
     device = resolve_device(cfg.device)
-    files.prepare(dataclasses.asdict(cfg))
+    files.prepare(dataclasses.asdict(cfg), restart=cfg.restart)
     with files.lock():  # raises CellBusy if another live process runs this cell
         if files.done.exists():
             return files.read_summary()
         files.start(str(device))
         try:
             with StopRequests() as stop:
-                if cfg.algo.name in UNTRAINED:
+                if cfg.job == "generalize":
+                    summary = _generalize(cfg, files, device)
+                elif cfg.algo.name in UNTRAINED:
                     summary = _evaluate_only(cfg, files, device)
                 else:
                     summary = _train(cfg, files, device, callback, stop)
@@ -213,6 +218,40 @@ def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> di
         table.path.unlink(missing_ok=True)
     actor = build_actor(cfg, device)
     files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files))
+    return summarize(cfg, files)
+
+
+def training_cell_dir(cfg: RunConfig) -> Path:
+    """The folder of the training cell a generalize job reads (the sweep layout of conf/config.yaml)."""
+    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / names.cell_name(cfg.algo.name, cfg.net.actor,
+                                                                             cfg.net.critic, cfg.seed)
+
+
+def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
+    """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
+    its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
+    for table in files.tables():
+        table.path.unlink(missing_ok=True)
+    mark = cfg.scale.generalization_episode
+    actor = build_actor(cfg, device)
+    if cfg.algo.name not in UNTRAINED:
+        source = CellFiles(training_cell_dir(cfg))
+        if not source.config.exists():
+            raise ValueError(f"no training cell at {source.root} for this generalization run: run "
+                             f"experiment=stability (same name, scale and seeds) first")
+        src_cfg = yaml.safe_load(source.config.read_text()) or {}
+        diff = [k for k in config_diff(src_cfg, dataclasses.asdict(cfg)) if k != "job"]
+        if diff:
+            raise ValueError(f"the training cell {source.root} ran another config (differs in: {', '.join(diff)}); "
+                             "give this run the same overrides as the training run")
+        ckpt = source.checkpoint_at(mark, cfg.env.num_envs)
+        state = source.load_checkpoint(ckpt)
+        actor.load_state_dict(state["actor"])
+        files.write_provenance(source_checkpoint=str(ckpt), source_checkpoint_sha256=sha256_file(ckpt),
+                               source_episodes=state["counters"]["episodes"])
+    shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
+                                  audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
+    files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files))
     return summarize(cfg, files)
 
 

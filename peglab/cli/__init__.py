@@ -21,24 +21,36 @@ from peglab import names
 from peglab.config import RunConfig, validate
 from peglab.mirror import check_logger
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+# `${peglab_sweep:${scale.seeds}}` in a preset's hydra.sweeper.params: a list as Hydra's sweep syntax ("0,1,2").
+if not OmegaConf.has_resolver("peglab_sweep"):
+    OmegaConf.register_new_resolver("peglab_sweep", lambda values: ",".join(str(v) for v in values))
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 
 # Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
-# options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512` work as typed.
+# options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512c32` work as typed.
 NUMERIC_GROUPS = ("net",)
 _GROUP_KEYS = "|".join(NUMERIC_GROUPS)
-_NUMERIC_CHOICE = re.compile(rf"^(?P<key>[+~]?(?:{_GROUP_KEYS}))=(?P<values>\d+(?:,\d+)*)$")
+_NUMERIC_CHOICE = re.compile(rf"^(?P<key>[+~]?(?:{_GROUP_KEYS}))=(?P<values>\w+(?:,\w+)*)$")
 
 
 def quote_numeric_choices(args: list[str]) -> list[str]:
-    """`net=32,256` -> `net='32','256'`; every other argument unchanged."""
+    """`net=32,256,512c32` -> `net='32','256',512c32`; every other argument unchanged."""
     out = []
     for arg in args:
         m = _NUMERIC_CHOICE.match(arg)
-        out.append(f"{m['key']}=" + ",".join(f"'{v}'" for v in m["values"].split(",")) if m else arg)
+        if m:
+            arg = f"{m['key']}=" + ",".join(f"'{v}'" if v.isdigit() else v for v in m["values"].split(","))
+        out.append(arg)
     return out
+
+
+def flags_first(args: list[str]) -> list[str]:
+    """`experiment=x -m net=32` -> `-m experiment=x net=32`: Hydra's argparse refuses flags between overrides."""
+    flags = [a for a in args if a in ("-m", "--multirun")]
+    return flags + [a for a in args if a not in flags]
 
 
 def to_run_config(cfg: DictConfig) -> RunConfig:
@@ -100,8 +112,18 @@ def _remove_hydra_leftovers(cell_dir: Path, out_dir: Path) -> None:
             break
 
 
+SWEEP_EXIT: int | None = None  # set by peglab.cli.sweep.SweepStatus when a multirun ends: 0 iff every cell is done
+
+
+def _in_multirun() -> bool:
+    from hydra.types import RunMode
+
+    return HydraConfig.get().mode == RunMode.MULTIRUN
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
+    """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed)."""
     from peglab.store import CellBusy
 
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -123,7 +145,16 @@ def _hydra_main(cfg: DictConfig) -> None:
     except ValueError as exc:
         _remove_hydra_leftovers(cell_dir, Path(str(cfg.out_dir)))
         print(f"peglab: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        if not _in_multirun():
+            sys.exit(2)
+    except Exception as exc:
+        if not _in_multirun():
+            raise
+        import traceback
+
+        print(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
+              f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", file=sys.stderr)
+        traceback.print_exc(limit=-3)
 
 
 def run_landscape_job(cfg: RunConfig, folder: Path) -> str:
@@ -143,7 +174,11 @@ def one_line(exc: BaseException) -> str:
         first = str(exc).strip().splitlines()[0].removeprefix("In 'config': ")
         opts = getattr(exc, "options", None) or []
         options = ", ".join(sorted(opts, key=lambda o: (not o.isdigit(), int(o) if o.isdigit() else 0, o)))
-        return f"{first}; available options: {options}" if options else first
+        line = f"{first}; available options: {options}" if options else first
+        if "hydra/launcher" in str(exc):
+            line += ("; the joblib and submitit launchers are optional: pip install -e '.[launchers]' (or "
+                     "hydra-joblib-launcher / hydra-submitit-launcher)")
+        return line
     parts = []
     for e in (exc, exc.__cause__):
         if e is None:
@@ -157,10 +192,12 @@ def main() -> None:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    sys.argv[1:] = quote_numeric_choices(sys.argv[1:])
+    sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
     try:
         _hydra_main()
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    if SWEEP_EXIT:
+        sys.exit(SWEEP_EXIT)

@@ -1,0 +1,190 @@
+"""Sweeps that lose nothing: what a sweep launched, where each cell stands, and the sweep's exit status.
+
+A sweep (`python -m peglab ... -m`) records its definition in `<sweep dir>/sweeps/<experiment>-<hash>.yaml`
+(the command line's overrides and the preset's `hydra.sweeper.params`) when it starts. From that record the
+cells it asked for are expanded again, exactly as Hydra's basic sweeper expands them, composed one by one, and
+looked up in their folders without launching anything:
+
+    done      DONE marker written and the folder's config is the cell's config
+    failed    the cell raised; provenance.json holds the traceback (the sweep went on)
+    running   another live process holds the cell's lock
+    interrupted  stopped by a signal or killed (its lock is free): rerunning resumes it from its checkpoint
+    pending   no run of this cell yet
+    changed   the folder holds a run with another config: rerun with restart=true to start it afresh
+    invalid   the cell's config is refused (the message says why)
+
+`python -m peglab.status <sweep dir>` prints this table; a multirun prints it when it ends and exits 1 unless
+every cell is done. Part of the CLI layer: it composes configs with Hydra.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.experimental.callback import Callback
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from peglab import names
+
+SWEEPS_DIR = "sweeps"  # under the sweep dir: one record per launched sweep definition
+PENDING, CHANGED, INVALID = "pending", "changed", "invalid"
+STATUS_ORDER = (names.DONE, names.FAILED, names.RUNNING, names.INTERRUPTED, PENDING, CHANGED, INVALID)
+
+
+@dataclass
+class CellState:
+    subdir: str  # the cell's folder, relative to the sweep dir
+    status: str
+    detail: str = ""
+
+
+def expand(overrides: list[str], params: dict[str, str]) -> list[list[str]]:
+    """The jobs' override lists, in launch order: the basic sweeper's own expansion (command line wins)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    parsed = OverridesParser.create().parse_overrides([f"{k}={v}" for k, v in params.items()] + list(overrides))
+    (batch,) = BasicSweeper.split_arguments(parsed, None)
+    return batch
+
+
+def write_record(config: DictConfig) -> Path:
+    """Save the sweep's definition under <sweep dir>/sweeps/ (the same definition keeps its file)."""
+    from peglab.store import atomic_write, now
+
+    overrides = [str(o) for o in config.hydra.overrides.task]
+    params = {str(k): str(v) for k, v in OmegaConf.to_container(config.hydra.sweeper.params, resolve=True).items()}
+    experiment = config.hydra.runtime.choices.get("experiment") or "sweep"
+    digest = hashlib.sha256(json.dumps([overrides, params]).encode()).hexdigest()[:8]
+    path = Path(config.hydra.sweep.dir) / SWEEPS_DIR / f"{experiment}-{digest}.yaml"
+    atomic_write(path, yaml.safe_dump({"overrides": overrides, "params": params, "launched": now()},
+                                      sort_keys=False))
+    return path
+
+
+def _compose(overrides: list[str]) -> DictConfig:
+    from peglab.cli import CONF_DIR
+
+    gh = GlobalHydra.instance()
+    if not gh.is_initialized():
+        from hydra import initialize_config_dir
+
+        initialize_config_dir(config_dir=CONF_DIR, version_base="1.3")
+    return gh.hydra.compose_config("config", overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False)
+
+
+def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
+    """Compose one job of a sweep and read its folder: never launches, never writes."""
+    from peglab.cli import to_run_config
+    from peglab.store import config_diff
+
+    try:
+        cfg = _compose(job_overrides)
+        subdir = str(cfg.hydra.sweep.subdir)
+        with open_dict(cfg):
+            del cfg["hydra"]  # what the task function sees
+        run_cfg = to_run_config(cfg)
+    except Exception as exc:  # a refused config is a state of the sweep, not a crash of this command
+        return CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])
+    root = sweep_dir / subdir
+    config_path = root / names.CONFIG_FILE
+    if not config_path.exists():
+        return CellState(subdir, PENDING)
+    try:
+        old = yaml.safe_load(config_path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        return CellState(subdir, CHANGED, f"{config_path} cannot be read ({exc})")
+    diff = config_diff(old, dataclasses.asdict(run_cfg))
+    if diff:
+        return CellState(subdir, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true")
+    return folder_state(root, subdir)
+
+
+def folder_state(root: Path, subdir: str) -> CellState:
+    """The status of a cell folder from its DONE marker, its lock and provenance.json."""
+    from peglab.store import CellFiles
+
+    files = CellFiles(root)
+    if files.done.exists():
+        return CellState(subdir, names.DONE)
+    try:
+        prov = files.read_provenance()
+    except (OSError, ValueError):
+        prov = {}
+    if files.lock_holder() is not None:
+        return CellState(subdir, names.RUNNING, files.lock_holder() or "")
+    status = prov.get("status")
+    error = (prov.get("error") or "").strip().splitlines()
+    detail = error[-1] if error else ""
+    if status == names.FAILED:
+        return CellState(subdir, names.FAILED, detail)
+    if status in (names.RUNNING, names.INTERRUPTED):  # "running" with a free lock: the process died
+        return CellState(subdir, names.INTERRUPTED, detail or "killed: rerun to resume from its checkpoint")
+    return CellState(subdir, PENDING)
+
+
+def sweep_states(sweep_dir: Path) -> list[CellState]:
+    """Every cell of every sweep recorded under `sweep_dir`, once each, in launch order."""
+    records = sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml"))
+    seen: dict[str, CellState] = {}
+    for rec in records:
+        data = yaml.safe_load(rec.read_text()) or {}
+        for job in expand(data.get("overrides", []), data.get("params", {})):
+            state = cell_state(sweep_dir, job)
+            seen.setdefault(state.subdir, state)
+    return list(seen.values())
+
+
+def format_states(states: list[CellState]) -> str:
+    counts = Counter(s.status for s in states)
+    width = max((len(s.subdir) for s in states), default=4)
+    lines = [f"{'cell':<{width}}  status       detail"]
+    lines += [f"{s.subdir:<{width}}  {s.status:<11}  {s.detail}".rstrip() for s in states]
+    lines.append(f"{len(states)} cells: " + ", ".join(f"{counts[k]} {k}" for k in STATUS_ORDER if counts[k]))
+    return "\n".join(lines)
+
+
+def exit_status(states: list[CellState]) -> int:
+    return 0 if states and all(s.status == names.DONE for s in states) else 1
+
+
+class SweepStatus(Callback):
+    """Hydra callback (conf/config.yaml): records the sweep, then prints its status table and sets the exit code."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self.record = write_record(config)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        from peglab import cli
+
+        sweep_dir = Path(config.hydra.sweep.dir)
+        data = yaml.safe_load(self.record.read_text())
+        states = [cell_state(sweep_dir, job) for job in expand(data["overrides"], data["params"])]
+        print(f"peglab: sweep {sweep_dir} ({self.record.name}):\n{format_states(states)}", file=sys.stderr)
+        cli.SWEEP_EXIT = exit_status(states)
+
+
+def status_main(argv: list[str] | None = None) -> int:
+    """`python -m peglab.status SWEEP_DIR`: the status of every recorded sweep's cells; launches nothing."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m peglab.status", description=status_main.__doc__)
+    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>)")
+    args = ap.parse_args(argv)
+    if not (args.folder / SWEEPS_DIR).is_dir():
+        print(f"peglab.status: error: {args.folder} holds no sweep record ({SWEEPS_DIR}/); is it a sweep folder "
+              "(outputs/<name>/<scale>)?", file=sys.stderr)
+        return 2
+    states = sweep_states(args.folder)
+    print(format_states(states))
+    return exit_status(states)
