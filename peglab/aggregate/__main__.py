@@ -3,6 +3,9 @@
 - every cell under FOLDER is read and verified (checksums of its metrics tables); `FOLDER/cells.csv` lists each
   with its status (done, running, failed, interrupted, corrupt) and headline numbers; corrupt cells are named
   and left out of every number;
+- every sweep folder (outputs/<name>/<scale>) holding cells gets `report/`: the paper's four figures (PNG, PDF),
+  the CSV behind each, claims.csv and report.md (peglab.aggregate.paper), from its done, verified cells;
+  missing, failed and corrupt cells are listed there, never averaged over in silence;
 - every landscape job folder (with landscape_points.csv) gets its figure and the CSV behind it.
 
 Exit status: 0 when everything found is done and verified, 1 when some cells are unfinished or failed, 2 when
@@ -15,10 +18,25 @@ import argparse
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 from peglab import names
-from peglab.aggregate.cells import CORRUPT, cells_table, find_cells, status_counts
+from peglab.aggregate.cells import CORRUPT, Cell, cells_table, find_cells, status_counts
+from peglab.aggregate.data import load_pool
 from peglab.aggregate.landscape import landscape_figure
+from peglab.aggregate.paper import write_paper
 from peglab.store import atomic_write
+
+REPORT_DIR = "report"  # under each sweep folder
+
+
+def group_by_sweep(cells: list[Cell]) -> dict[Path, list[Cell]]:
+    """Cells by the sweep folder they belong to (a generalization cell to the folder above generalization/)."""
+    out: dict[Path, list[Cell]] = {}
+    for c in cells:
+        root = c.root.parent.parent if c.root.parent.name == names.GENERALIZATION_DIR else c.root.parent
+        out.setdefault(root, []).append(c)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,6 +61,19 @@ def main(argv: list[str] | None = None) -> int:
             rc = 2
         elif set(counts) != {names.DONE}:
             rc = 1
+        for root, members in sorted(group_by_sweep(cells).items()):
+            try:
+                pool = load_pool(members)
+            except (ValueError, OSError, pd.errors.ParserError) as exc:
+                print(f"peglab.aggregate: error: {root}: {exc}", file=sys.stderr)
+                rc = 2
+                continue
+            if pool.curve.empty and pool.general.empty and pool.pi_eval.empty:
+                continue
+            out = root / REPORT_DIR
+            out.mkdir(exist_ok=True)
+            for path in write_paper(pool, out):
+                print(f"wrote {path}")
     landscapes = sorted(p.parent for p in args.folder.rglob(names.LANDSCAPE_POINTS_FILE))
     for folder in landscapes:
         try:

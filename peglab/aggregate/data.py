@@ -1,0 +1,115 @@
+"""The cells of a sweep folder as tidy tables, and the grid each experiment preset asks for (torch-free).
+
+Reads only cell files that `cells.read_cell` verified (done, checksums match). Rows a resumed run appended twice
+are deduplicated (the last copy wins). An experiment's expected cells come from its preset in
+`conf/experiment/<name>.yaml` (`hydra.sweeper.params`: algo and net lists) and the scale's `seeds` recorded in the
+cells' configs, so a partial sweep lists what is missing instead of averaging fewer seeds in silence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from peglab import names
+from peglab.aggregate.cells import Cell
+from peglab.aggregate.stats import dedupe_rows
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+EXPERIMENTS = ("terminal_constraint", "stability", "generalization", "overfitting")
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One (algo, actor width, critic width): a line of a figure; seeds are its replicates."""
+
+    algo: str
+    actor: int
+    critic: int
+
+    @property
+    def label(self) -> str:
+        net = f"3x{self.actor}" if self.actor == self.critic else f"3x{self.actor}/3x{self.critic}"
+        return f"{self.algo} {net}"
+
+
+def _net_option(option: str) -> tuple[int, int]:
+    data = yaml.safe_load((CONF_DIR / "net" / f"{option}.yaml").read_text())
+    actor = int(data["actor"])
+    critic = data.get("critic", actor)
+    return actor, actor if isinstance(critic, str) else int(critic)  # "${.actor}": the actor's width
+
+
+def _options(value: object) -> list[str]:
+    return [v.strip().strip("'\"") for v in str(value).split(",") if v.strip()]
+
+
+def preset_arms(experiment: str) -> list[Arm]:
+    """The (algo, net) grid of a preset, in its order."""
+    params = yaml.safe_load((CONF_DIR / "experiment" / f"{experiment}.yaml").read_text())["hydra"]["sweeper"]["params"]
+    return [Arm(a, *_net_option(n)) for a in _options(params["algo"]) for n in _options(params["net"])]
+
+
+@dataclass
+class Pool:
+    """Every verified cell of one sweep folder, as tables with algo/actor/critic/seed columns."""
+
+    scale: dict = field(default_factory=dict)
+    cells: list[Cell] = field(default_factory=list)  # all cells found, any status
+    curve: pd.DataFrame = field(default_factory=pd.DataFrame)  # training cells' curve.csv rows
+    eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # training cells' eval.csv rows
+    general: pd.DataFrame = field(default_factory=pd.DataFrame)  # generalization cells' eval.csv rows
+    pi_eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # algo=pi cells (train and shifted)
+
+    def expected(self, experiment: str) -> list[tuple[Arm, int]]:
+        seeds = self.scale.get("seeds") or []
+        return [(arm, s) for arm in preset_arms(experiment) for s in seeds]
+
+    def status_of(self, arm: Arm, seed: int, generalization: bool = False) -> str:
+        """done, another status, or missing: the cell's state in this folder."""
+        for c in self.cells:
+            cfg = c.config
+            if (_is_general(c) == generalization and cfg.get("algo", {}).get("name") == arm.algo
+                    and cfg.get("net", {}).get("actor") == arm.actor and cfg.get("net", {}).get("critic") == arm.critic
+                    and cfg.get("seed") == seed):
+                return c.status
+        return "missing"
+
+
+def _is_general(cell: Cell) -> bool:
+    return cell.config.get("job") == "generalize"
+
+
+def _read(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, keep_default_na=False, na_values=[""])
+
+
+def load_pool(cells: list[Cell]) -> Pool:
+    """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ)."""
+    done = [c for c in cells if c.status == names.DONE]
+    scales = {yaml.safe_dump(c.config.get("scale", {}), sort_keys=True) for c in done}
+    if len(scales) > 1:
+        raise ValueError(f"the folder mixes cells of {len(scales)} scale configurations; aggregate one "
+                         "outputs/<name>/<scale> folder at a time")
+    pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells)
+    curves, evals, general, pis = [], [], [], []
+    for c in done:
+        ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
+               "critic": c.config["net"]["critic"], "seed": c.config["seed"], "cell": str(c.root)}
+        ev = _read(c.root / names.EVAL_FILE).assign(**ids)
+        ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
+        if ids["algo"] == "pi":
+            pis.append(ev)
+        elif _is_general(c):
+            general.append(ev)
+        else:
+            evals.append(ev)
+            cu = _read(c.root / names.CURVE_FILE)
+            cu = cu[cu["metric"] == names.TRAIN_RETURN].assign(**ids)
+            curves.append(dedupe_rows(cu, ["episodes"]))
+    cat = lambda frames: pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()  # noqa: E731
+    pool.curve, pool.eval, pool.general, pool.pi_eval = cat(curves), cat(evals), cat(general), cat(pis)
+    return pool

@@ -1,0 +1,107 @@
+"""The paper aggregator on synthetic cells small enough to check by hand (no training)."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+import pytest
+
+from peglab import names
+from peglab.aggregate.__main__ import main as aggregate_main
+from peglab.aggregate.cells import find_cells
+from peglab.aggregate.data import load_pool, preset_arms
+from peglab.aggregate.paper import NOT_RUN, REPRODUCED, claims, final_returns, stability_table
+from peglab.store import CellFiles
+
+SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajectories": 4, "seeds": [0, 1],
+         "generalization_episode": 10, "checkpoint_marks": [10, 20]}
+
+
+def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", actor=32, critic=32, dist="train",
+              duplicate_tail=None):
+    """A done cell written through the same CellFiles API the trainer uses (so checksums are real)."""
+    files = CellFiles(root)
+    files.prepare({"algo": {"name": algo}, "net": {"actor": actor, "critic": critic}, "seed": seed,
+                   "scale": SCALE, "job": job})
+    files.start("cpu")
+    rows = [(e, e * 100, e, names.TRAIN_RETURN, r) for e, r in enumerate(returns, start=1)]
+    if duplicate_tail:  # a resumed run re-appends its last rows with the values it recomputed
+        rows += [(e, e * 100, e, names.TRAIN_RETURN, r) for e, r in duplicate_tail]
+    files.curve.append(rows)
+    eval_rows = []
+    for mark, errs in errors.items():
+        for i, err in enumerate(errs):
+            cls = (classes or {}).get((mark, i), "stuck")
+            eval_rows.append([mark, dist, i, err, err / 10, err, -10.0 * (1 + err), -20.0, 0.04, 0.04, 1, 1, 15,
+                              2.0, -1.0, 2.0, 0.5, cls])
+    files.eval.append(eval_rows)
+    files.mark_done({"episodes": len(returns)})
+
+
+@pytest.fixture
+def pool_dir(tmp_path):
+    sweep = tmp_path / "paper" / "tiny"
+    ten = [-100.0] * 10
+    # ppo_tc seed 0: 1 of 4 above 0.4 (oscillating) and 2 of 4 above 0.2 at mark 20; a resumed duplicate of
+    # episodes 19-20 whose last copy (-50, -30) must win; seed 1: every trajectory settled
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=ten + [-90.0] * 8 + [-999.0, -999.0],
+              errors={10: [0.1, 0.1, 0.1, 0.1], 20: [0.5, 0.1, 0.3, 0.05]}, classes={(20, 0): "oscillating"},
+              duplicate_tail=[(19, -50.0), (20, -30.0)])
+    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=ten + [-80.0] * 10,
+              errors={10: [0.1] * 4, 20: [0.1] * 4})
+    for seed in (0, 1):
+        make_cell(sweep / f"cppo-net32c32-seed{seed}", "cppo", seed, returns=[-70.0] * 20,
+                  errors={10: [0.01] * 4, 20: [0.01] * 4})
+    return sweep
+
+
+def test_hand_checked_statistics(pool_dir):
+    pool = load_pool(find_cells(pool_dir))
+    ppo, cppo = preset_arms("stability")
+    # final return = mean of the last 10% (2 of 20) episodes, after dedupe: seed 0 (-50 - 30) / 2 = -40, seed 1 -80
+    fr = final_returns(pool, ppo)
+    assert fr.to_dict() == {0: -40.0, 1: -80.0}
+    t = stability_table(pool, [ppo, cppo]).set_index(["algo", "mark"])
+    row = t.loc[("ppo_tc", 20)]
+    assert row["frac_gt_0.4"] == pytest.approx(0.125)  # mean of 1/4 and 0/4 over the two seeds
+    assert row["frac_gt_0.2"] == pytest.approx(0.25)  # mean of 2/4 and 0/4
+    assert (row["frac_gt_0.4_lo"], row["frac_gt_0.4_hi"]) == (0.0, 0.25)  # the only bootstrap means: 0, .125, .25
+    assert row["n"] == 2 and row["failures_gt_0.4"] == 1 and row["oscillating"] == 1 and row["stuck"] == 0
+    assert row["eval_return"] == pytest.approx((-10 * (1.5 + 1.1 + 1.3 + 1.05) / 4 - 11) / 2)
+    assert t.loc[("cppo", 20), "frac_gt_0.2"] == 0
+    by_claim = {c.claim: c for c in claims(pool)}
+    zero = by_claim["C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark"]
+    assert zero.verdict == REPRODUCED and "0%" in zero.ours
+    assert by_claim["ppo_tc 3x32: final training return"].verdict == NOT_RUN  # 20 episodes < the paper's 9000
+    assert by_claim["ppo_tc 3x32: final training return"].ours == "-60 [-80, -40] (n=2)"
+
+
+def test_partial_and_corrupt_sweeps_are_listed_not_averaged(pool_dir, capsys):
+    eval_csv = pool_dir / "cppo-net32c32-seed1" / names.EVAL_FILE
+    eval_csv.write_text(eval_csv.read_text()[:-40])  # truncated after the cell finished
+    rc = aggregate_main([str(pool_dir)])
+    out = capsys.readouterr().out
+    assert rc == 2
+    assert f"corrupt     {pool_dir / 'cppo-net32c32-seed1'}: {eval_csv} does not match its recorded checksum" in out
+    report = (pool_dir / "report" / "report.md").read_text()
+    assert "cppo 3x32 seed 1 (corrupt)" in report
+    assert "`stability`: 3 of 4 cells done" in report
+    for exp in ("terminal_constraint", "stability", "generalization", "overfitting"):
+        for ext in ("png", "pdf", "csv"):
+            assert (pool_dir / "report" / f"{exp}.{ext}").stat().st_size > 0
+    # the stability numbers use the one remaining C-PPO seed: n=1, never a silent n=2
+    table = pd.read_csv(pool_dir / "report" / "stability.csv")
+    assert set(table[table["algo"] == "cppo"]["n"]) == {1}
+
+
+def test_claims_table_has_a_row_per_claim(pool_dir):
+    assert aggregate_main([str(pool_dir)]) == 0  # all found cells are done; the missing ones are listed in the report
+    claims_csv = pd.read_csv(pool_dir / "report" / "claims.csv", keep_default_na=False)
+    report = (pool_dir / "report" / "report.md").read_text()
+    rows = [ln for ln in report.splitlines() if ln.startswith("| ") and ln.count("|") == 7][1:]  # minus header
+    assert len(rows) == len(claims_csv) >= 20
+    assert set(claims_csv["experiment"]) == {"terminal_constraint", "stability", "generalization", "overfitting"}
+    missing = claims_csv[claims_csv["experiment"] == "overfitting"]
+    assert set(missing["ours"]) == {"n/a"} and set(missing["verdict"]) == {NOT_RUN}
+    assert not any(isinstance(v, float) and math.isnan(v) for v in claims_csv["verdict"])
