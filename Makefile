@@ -4,9 +4,11 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
+SCALE ?= tiny
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow lint clean
+.PHONY: help install run test test-slow lint clean reproduce-paper status
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-10s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -28,6 +30,12 @@ test: $(STAMP) ## run the test suite (without the tests marked slow)
 
 test-slow: $(STAMP) ## run only the tests marked slow (learning at the quick scale: minutes)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
+
+reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~15 min) | quick (~1 h) | paper; JOBS=cells in parallel
+	$(PY) -m peglab.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
+
+status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
+	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
 lint: $(STAMP) ## ruff over the package and the tests
 	$(PY) -m ruff check peglab tests

@@ -23,11 +23,12 @@ def test_every_config_file_composes(group, option):
     cfg = compose([f"{group}={option}"])
     assert isinstance(cfg, RunConfig)
     if group == "net":
-        assert cfg.net.actor == cfg.net.critic == int(option)
+        actor, _, critic = option.partition("c")
+        assert (cfg.net.actor, cfg.net.critic) == (int(actor), int(critic or actor))
     elif group in ("algo", "scale", "env"):
         assert getattr(cfg, group).name == option
-    elif group == "experiment":
-        assert cfg.name == option
+    elif group == "experiment":  # the paper's presets share one pool of cells; landscape has its own folder
+        assert cfg.name == ("landscape" if option == "landscape" else "paper")
 
 
 def test_defaults_are_the_papers_settings():

@@ -188,7 +188,7 @@ def test_an_unwritable_output_folder_is_refused(tiny_cfg, tmp_path):
 @pytest.mark.parametrize("override,line", [
     ("algo.lrr=1", "peglab: error: Could not override 'algo.lrr'; Key 'lrr' not in 'AlgoConfig'; full_key: algo.lrr"),
     ("algo=foo", "peglab: error: Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
-    ("net=33", "peglab: error: Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512"),
+    ("net=33", "peglab: error: Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
     ("env.num_envs=abc", "peglab: error: Error merging override env.num_envs=abc; Value 'abc' of type 'str' could "
                          "not be converted to Integer; full_key: env.num_envs"),
 ])

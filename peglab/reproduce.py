@@ -1,0 +1,117 @@
+"""`make reproduce-paper SCALE=tiny|quick|paper`: every preset of the paper, then the aggregator.
+
+Runs, through the command line (`python -m peglab ... -m`), in an order that trains each (algo, net, seed) cell
+once: terminal_constraint, stability, overfitting (their shared cells are skipped as done), generalization (reads
+the stability cells' checkpoints), the PI baseline on both distributions, then `python -m peglab.aggregate`.
+A failed cell does not stop the rest; rerunning the same command resumes what is unfinished. Each preset's wall
+time is written to `<sweep dir>/reproduce_timings.csv`.
+
+At `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs measured on a 2-core
+machine, one torch thread per cell) and how to send the same sweeps to SLURM instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from peglab.aggregate.data import CONF_DIR, preset_arms
+
+ORDER = ("terminal_constraint", "stability", "overfitting", "generalization")
+# Seconds of one core per training episode (4000 steps x 16 envs / 16 = 4000 frames plus its PPO update),
+# measured here with one torch thread (peglab 0.x, torch 2.13 CPU); C-PPO's monotone nets cost more per step.
+SECONDS_PER_EPISODE = {16: 0.45, 32: 0.47, 64: 0.55, 128: 0.8, 256: 1.5, 512: 2.7}
+CPPO_FACTOR = 1.4
+EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
+
+
+def scale_config(scale: str) -> dict:
+    path = CONF_DIR / "scale" / f"{scale}.yaml"
+    if not path.exists():
+        options = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
+        raise SystemExit(f"reproduce: error: SCALE={scale!r} is not a scale; allowed: {options}")
+    return yaml.safe_load(path.read_text())
+
+
+def estimate_cpu_hours(scale: dict) -> dict[str, float]:
+    """CPU-hours per preset, counting each shared cell for the first preset that trains it."""
+    seen: set = set()
+    out = {}
+    seeds = len(scale["seeds"])
+    for exp in ORDER:
+        secs = 0.0
+        for arm in preset_arms(exp):
+            key = (arm.algo, arm.actor, arm.critic)
+            width = max(arm.actor, arm.critic)
+            if exp == "generalization":
+                secs += seeds * scale["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor]
+                continue
+            if key in seen:
+                continue
+            seen.add(key)
+            train = scale["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
+            train *= CPPO_FACTOR if arm.algo.startswith("cppo") else 1.0
+            evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
+                EVAL_SECONDS_PER_MILLION_STEPS[width]
+            secs += seeds * (train + evals)
+        out[exp] = secs / 3600
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m peglab.reproduce", description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", default="tiny")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="cells run in parallel (joblib)")
+    ap.add_argument("--name", default="paper")
+    ap.add_argument("--out-dir", default="outputs")
+    ap.add_argument("overrides", nargs="*", help="extra overrides for every cell (e.g. device=cuda)")
+    args = ap.parse_args(argv)
+    scale = scale_config(args.scale)
+    if args.scale == "paper":
+        est = estimate_cpu_hours(scale)
+        print("Estimated CPU-hours (one core per cell, measured per-episode costs; a GPU changes this):")
+        for exp, h in est.items():
+            print(f"  {exp:<20} {h:8.1f}")
+        print(f"  {'total':<20} {sum(est.values()):8.1f}  (/ {args.jobs} parallel cells here)")
+        print("To run it on a SLURM cluster instead, send each preset as an array job, e.g.:\n"
+              "  python -m peglab experiment=overfitting scale=paper -m hydra/launcher=submitit_slurm \\\n"
+              "      hydra.launcher.partition=<partition> hydra.launcher.timeout_min=1440 \\\n"
+              "      hydra.launcher.cpus_per_task=1 hydra.launcher.array_parallelism=64\n"
+              "(README.md, 'Clusters'); rerunning skips the cells that are done.")
+    launcher = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"] if _has_joblib() and args.jobs > 1 \
+        else []
+    common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]
+    sweep = Path(args.out_dir) / args.name / args.scale
+    steps = [(exp, ["-m", f"experiment={exp}", *common, *launcher]) for exp in ORDER]
+    steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", *common])]
+    rc = 0
+    timings = []
+    for label, cli in steps:
+        print(f"reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
+        t0 = time.monotonic()
+        res = subprocess.run([sys.executable, "-m", "peglab", *cli])
+        timings.append((label, time.monotonic() - t0, res.returncode))
+        print(f"reproduce: {label}: exit {res.returncode} after {timings[-1][1] / 60:.1f} min", flush=True)
+        rc = rc or res.returncode
+    sweep.mkdir(parents=True, exist_ok=True)
+    (sweep / "reproduce_timings.csv").write_text("step,seconds,exit\n" + "".join(
+        f"{lab},{sec:.1f},{code}\n" for lab, sec, code in timings))
+    agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)])
+    print(f"reproduce: report: {sweep / 'report' / 'report.md'}")
+    return rc or agg.returncode
+
+
+def _has_joblib() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is not None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""Experiment presets and sweeps through the real command line: expansion, resume, failure isolation, launchers."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+
+from peglab import names
+from peglab.cli import CONF_DIR, one_line, quote_numeric_choices
+from peglab.cli.sweep import expand
+
+ROOT = Path(__file__).resolve().parents[1]
+# 256-step training episodes, a 512-step test horizon: a cell takes a few seconds
+FAST = ["env.train_horizon=256", "env.test_horizon=512", "scale.eval_trajectories=16", "audit.samples=500",
+        "progress=none"]
+
+
+def jobs(*overrides: str) -> list[list[str]]:
+    """The cells a sweep with these command-line overrides launches (the basic sweeper's own expansion)."""
+    args = quote_numeric_choices(list(overrides))
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        plain = [a for a in args if "," not in a]  # compose refuses sweeps; the preset's own params come from here
+        cfg = hydra_compose(config_name="config", overrides=plain, return_hydra_config=True)
+        params = {k: str(v) for k, v in cfg.hydra.sweeper.params.items()}
+    return expand(args, params)
+
+
+@pytest.mark.parametrize("experiment,scale,cells", [
+    ("terminal_constraint", "paper", 2 * 3 * 5), ("stability", "paper", 2 * 5), ("generalization", "paper", 2 * 5),
+    ("overfitting", "paper", 2 * 6 * 5), ("overfitting", "quick", 2 * 6 * 2), ("terminal_constraint", "tiny", 12),
+])
+def test_presets_expand_to_their_grid(experiment, scale, cells):
+    batch = jobs(f"experiment={experiment}", f"scale={scale}")
+    assert len(batch) == cells
+    assert len({tuple(j) for j in batch}) == cells  # no cell twice
+
+
+def test_cli_sweeps_narrow_a_preset():
+    batch = jobs("experiment=overfitting", "scale=paper", "net=32,256,512")
+    assert len(batch) == 2 * 3 * 5
+    assert {o for j in batch for o in j if o.startswith("net=")} == {"net='32'", "net='256'", "net='512'"}
+    assert len(jobs("experiment=overfitting", "scale=paper", "seed=3", "algo=cppo")) == 6
+    assert len(jobs("experiment=overfitting", "net=512c32")) == 2 * 2  # a non-numeric option passes through
+
+
+def test_cell_folders_follow_names_cell_name():
+    """Hydra's sweep subdir (conf/config.yaml) and the generalize job's lookup name the same folder."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=["algo=cppo", "net=512c32", "seed=4"],
+                            return_hydra_config=True)
+        assert cfg.hydra.sweep.subdir == names.cell_name("cppo", 512, 32, 4) == "cppo-net512c32-seed4"
+        gen = hydra_compose(config_name="config", overrides=["experiment=generalization", "seed=4"],
+                            return_hydra_config=True)
+        assert gen.hydra.sweep.subdir == f"{names.GENERALIZATION_DIR}/{names.cell_name('ppo_tc', 32, 32, 4)}"
+
+
+def test_missing_launcher_plugin_says_how_to_install():
+    from hydra.errors import MissingConfigException
+
+    exc = MissingConfigException("Could not find 'hydra/launcher/joblib'", "hydra/launcher/joblib",
+                                 options=["basic"])
+    assert "pip install -e '.[launchers]'" in one_line(exc)
+
+
+def peglab(args: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "peglab", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, **kw)
+
+
+def status(sweep: Path) -> dict[str, str]:
+    res = subprocess.run([sys.executable, "-m", "peglab.status", str(sweep)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    return {ln.split()[0]: ln.split()[1] for ln in res.stdout.splitlines()[1:-1]}
+
+
+def runs(cell: Path) -> int:
+    return len(json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"])
+
+
+def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path):
+    args = ["experiment=stability", "-m", *FAST, f"out_dir={tmp_path}", "scale.episodes=64",
+            "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
+    sweep = tmp_path / "paper" / "tiny"
+    order = ["ppo_tc-net32c32-seed0", "ppo_tc-net32c32-seed1", "cppo-net32c32-seed0", "cppo-net32c32-seed1"]
+    victim = sweep / order[2]
+    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not list((victim / names.CHECKPOINT_DIR).glob("ep000016-*.pt")):
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before the third cell ran"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (victim / names.DONE_FILE).exists()
+    assert status(sweep) == {order[0]: "done", order[1]: "done", order[2]: "interrupted", order[3]: "pending"}
+    done_mtimes = {c: (sweep / c / names.DONE_FILE).stat().st_mtime_ns for c in order[:2]}
+
+    res = peglab(args)
+    assert res.returncode == 0, res.stderr
+    assert "4 cells: 4 done" in res.stderr
+    assert {c: (sweep / c / names.DONE_FILE).stat().st_mtime_ns for c in order[:2]} == done_mtimes
+    assert [runs(sweep / c) for c in order] == [1, 1, 2, 1]  # only the killed cell ran again, resumed
+    assert status(sweep) == dict.fromkeys(order, "done")
+
+    gen = peglab(["experiment=generalization", "-m", *args[2:]])
+    assert gen.returncode == 0, gen.stderr
+    prov = json.loads((sweep / names.GENERALIZATION_DIR / order[2] / names.PROVENANCE_FILE).read_text())
+    assert Path(prov["source_checkpoint"]).name.startswith("ep000032-")  # the checkpoint, not retrained
+    agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    assert agg.returncode == 0, agg.stderr
+    report = sweep / "report"
+    for stem in ("terminal_constraint", "stability", "generalization", "overfitting"):
+        for ext in ("png", "pdf", "csv"):
+            assert (report / f"{stem}.{ext}").stat().st_size > 0
+    text = (report / "report.md").read_text()
+    n_claims = len((report / "claims.csv").read_text().strip().splitlines()) - 1
+    assert sum(1 for ln in text.splitlines() if ln.startswith("| ") and ln.count("|") == 7) - 1 == n_claims >= 20
+    assert "`stability`: 4 of 4 cells done" in text and "`generalization`: 4 of 4 cells done" in text
+
+
+INJECT = """
+import sys
+import peglab.train as train
+real = train._train
+def failing(cfg, *args, **kwargs):
+    if cfg.seed == 1:
+        raise RuntimeError("injected failure in seed 1")
+    return real(cfg, *args, **kwargs)
+train._train = failing
+from peglab.cli import main
+sys.argv = ["peglab", *sys.argv[1:]]
+main()
+"""
+
+
+def test_a_failing_cell_does_not_stop_the_sweep(tmp_path):
+    args = ["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=16", "seed=0,1,2", "scale.episodes=16",
+            "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", *FAST, f"out_dir={tmp_path}"]
+    res = subprocess.run([sys.executable, "-c", INJECT, *args], cwd=ROOT, capture_output=True, text=True,
+                         timeout=600)
+    sweep = tmp_path / "paper" / "tiny"
+    assert res.returncode == 1
+    assert "peglab: cell failed:" in res.stderr and "the sweep goes on" in res.stderr
+    assert "3 cells: 2 done, 1 failed" in res.stderr
+    for seed in (0, 2):
+        assert (sweep / f"ppo_tc-net16c16-seed{seed}" / names.DONE_FILE).exists()
+    prov = json.loads((sweep / "ppo_tc-net16c16-seed1" / names.PROVENANCE_FILE).read_text())
+    assert prov["status"] == names.FAILED and "injected failure in seed 1" in prov["error"]
+    assert status(sweep)["ppo_tc-net16c16-seed1"] == "failed"
+    agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    assert agg.returncode == 1  # unfinished work is not a clean exit
+    assert (sweep / "report" / "terminal_constraint.png").exists()
+    assert "ppo_tc 3x16 seed 1 (failed)" in (sweep / "report" / "report.md").read_text()
+
+
+def test_changed_config_is_refused_then_restart_moves_it_aside(tmp_path):
+    base = ["algo=ppo_tc", "net=16", "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]",
+            *FAST, f"out_dir={tmp_path}"]
+    assert peglab(base).returncode == 0
+    cell = tmp_path / "default" / "tiny" / "ppo_tc-net16c16-seed0"
+    changed = peglab([*base, "env.K_sur_range=[1,20]"])
+    assert changed.returncode == 2
+    assert "differs in: env.K_sur_range" in changed.stderr and "restart=true" in changed.stderr
+    again = peglab([*base, "env.K_sur_range=[1,20]", "restart=true"])
+    assert again.returncode == 0, again.stderr
+    aside = list(cell.parent.glob("ppo_tc-net16c16-seed0.replaced-*"))
+    assert len(aside) == 1 and (aside[0] / names.DONE_FILE).exists()  # the old run kept, whole
+    assert yaml.safe_load((cell / names.CONFIG_FILE).read_text())["env"]["K_sur_range"] == [1.0, 20.0]
+
+
+def test_submitit_local_runs_a_two_cell_sweep(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    res = peglab(["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=16", "hydra/launcher=submitit_local",
+                  "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", *FAST,
+                  f"out_dir={tmp_path}"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    sweep = tmp_path / "paper" / "tiny"
+    for seed in (0, 1):
+        assert (sweep / f"ppo_tc-net16c16-seed{seed}" / names.DONE_FILE).exists()
+    assert (sweep / ".submitit").is_dir()  # the jobs really went through submitit
+    assert "2 cells: 2 done" in res.stderr
