@@ -11,7 +11,7 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 .PHONY: help install run test test-slow lint clean reproduce-paper status
 
 help: ## list the targets
-	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-10s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,7 +28,7 @@ run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at
 test: $(STAMP) ## run the test suite (without the tests marked slow)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
-test-slow: $(STAMP) ## run only the tests marked slow (learning at the quick scale: minutes)
+test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc learning over 800 episodes: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~15 min) | quick (~1 h) | paper; JOBS=cells in parallel

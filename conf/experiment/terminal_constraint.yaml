@@ -2,7 +2,7 @@
 # [V-D] Does feeding the integral of the error (the soft terminal constraint) help? PPO without it (algo=ppo,
 # input [e]) against PPO with it (algo=ppo_tc, input [e, sigma]), at three widths, the scale's seeds.
 # `python -m peglab experiment=terminal_constraint -m` runs the grid below; `-m net=32` narrows it (a plain key
-# replaces the preset's sweep of that key; `+net=...` would not: it adds a second sweep of the same group).
+# replaces the preset's sweep of that key; `+net=...` does not: it appends a second net and is refused).
 # Paper: return ~-1000 without the integral, ~-100 with it, similar for all widths.
 name: paper  # every preset shares one pool of cells (outputs/paper/<scale>/): a cell is never trained twice
 hydra:
