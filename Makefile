@@ -8,7 +8,7 @@ SCALE ?= tiny
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow lint clean reproduce-paper status
+.PHONY: help install run test test-slow lint clean reproduce-paper status bench
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -31,14 +31,17 @@ test: $(STAMP) ## run the test suite (without the tests marked slow)
 test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc learning over 800 episodes: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~15 min) | quick (~1 h) | paper; JOBS=cells in parallel
+reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~20 min) | quick (~1 h) | paper; JOBS=cells in parallel
 	$(PY) -m peglab.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
-lint: $(STAMP) ## ruff over the package and the tests
-	$(PY) -m ruff check peglab tests
+bench: $(STAMP) ## benchmarks: peglab vs a pure-torch PPO vs SB3, eval, audit, RSS (~10 min; ARGS=--quick: ~1-2 min)
+	$(PY) -m benchmarks.bench $(ARGS)
+
+lint: $(STAMP) ## ruff over the package, the tests and the benchmarks
+	$(PY) -m ruff check peglab tests benchmarks
 
 clean: ## remove outputs/ (all cell folders!) and caches; keeps .venv
 	rm -rf outputs .pytest_cache .ruff_cache

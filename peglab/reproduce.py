@@ -24,10 +24,11 @@ import yaml
 from peglab.aggregate.data import CONF_DIR, preset_arms
 
 ORDER = ("terminal_constraint", "stability", "overfitting", "generalization")
-# Seconds of one core per training episode (4000 steps x 16 envs / 16 = 4000 frames plus its PPO update),
-# measured here with one torch thread (peglab 0.x, torch 2.13 CPU); C-PPO's monotone nets cost more per step.
-SECONDS_PER_EPISODE = {16: 0.45, 32: 0.47, 64: 0.55, 128: 0.8, 256: 1.5, 512: 2.7}
-CPPO_FACTOR = 1.4
+# Seconds of one core per training episode (4000 frames and their PPO updates), by width: the ppo_tc cells of
+# the SCALE=quick run of 2026-12-13 (two cells in parallel on 2 cores, one torch thread each, torch 2.13 CPU;
+# cell time / 128 episodes). C-PPO's monotone nets measured 1.3x (3x32) to 1.66x (3x256) that.
+SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4.2}
+CPPO_FACTOR = 1.5
 EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
 
 
