@@ -7,6 +7,7 @@ Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-indepen
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -100,6 +101,33 @@ def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
     keys = policy_in_keys(cfg)
     net = ConcatMLP(2 * len(keys), 1, cfg.net.critic, cfg.net.depth, cfg.net.activation)
     return ValueOperator(net, in_keys=keys).to(device)
+
+
+class GaussianSample(nn.Module):
+    """The actor's exploration step fused into one module: (loc, scale, action, log-prob) from the policy's inputs.
+
+    Draws exactly as `ProbabilisticActor` does under exploration (IndependentNormal's rsample: eps from the global
+    generator's `normal_()`, action = loc + eps * scale) and computes the log-prob with Normal's own formula, so a
+    collector driven by it produces the same batch, bit for bit, with one module call per step instead of the
+    distribution machinery (benchmarks/: ~25% of a 3x32 collection step)."""
+
+    def __init__(self, head: GaussianHead):
+        super().__init__()
+        self.head = head
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        loc, scale = self.head(*inputs)
+        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+        action = loc + eps * scale
+        log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
+        return loc, scale, action, log_prob.sum(-1)
+
+
+def collection_policy(actor: ProbabilisticActor, cfg: RunConfig) -> TensorDictModule:
+    """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call."""
+    out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]] if hasattr(actor, "log_prob_keys") else \
+        ["loc", "scale", "action", "action_log_prob"]
+    return TensorDictModule(GaussianSample(gaussian_head(actor)), in_keys=policy_in_keys(cfg), out_keys=out_keys)
 
 
 def gaussian_head(actor: ProbabilisticActor) -> GaussianHead:

@@ -32,7 +32,7 @@ from peglab.evaluate import rollout
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
-from peglab.policy import UNTRAINED, action_std, build_actor, build_critic, mean_module
+from peglab.policy import UNTRAINED, action_std, build_actor, build_critic, collection_policy, mean_module
 from peglab.progress import Progress
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
@@ -79,6 +79,7 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
         clip_value=a.clip_epsilon if a.clip_value else None,
+        functional=False,  # the modules' own parameters, not a functional copy: same numbers, ~8% less per minibatch
     )
     gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
     return loss, gae
@@ -99,7 +100,7 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
                 total = total + out["loss_entropy"]
             optim.zero_grad(set_to_none=True)
             total.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm)
+            grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm, foreach=True)
             optim.step()
             stats = {names.LOSS_OBJECTIVE: out["loss_objective"], names.LOSS_CRITIC: out["loss_critic"],
                      names.KL_APPROX: out["kl_approx"], names.CLIP_FRACTION: out["clip_fraction"],
@@ -263,7 +264,8 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
     env = PegEnv(cfg.env, seed=cfg.seed, device=device)
     actor, critic = build_actor(cfg, device), build_critic(cfg, device)
     params = list(actor.parameters()) + list(critic.parameters())
-    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps)
+    # foreach: the same numbers as the per-tensor loop, ~5% less per minibatch on CPU (benchmarks/)
+    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, foreach=True)
     counters, running = Counters(), torch.zeros(cfg.env.num_envs, device=device)
     rng_state = None
 
@@ -287,8 +289,11 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
         for table in files.tables():
             table.path.unlink(missing_ok=True)
 
-    collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,
-                          device=device, auto_register_policy_transforms=False)
+    # The collector probes its policy once when built; fork_rng keeps that probe off the training stream, so the
+    # fused policy (policy.collection_policy) collects the very batches ProbabilisticActor would.
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        collector = Collector(env, collection_policy(actor, cfg), frames_per_batch=cfg.algo.frames_per_batch,
+                              total_frames=-1, device=device, auto_register_policy_transforms=False)
     if rng_state is not None:  # restored last: nothing above may draw from the global generators
         _set_rng_state(rng_state, device)
     loss_module, gae = make_loss(cfg, actor, critic)

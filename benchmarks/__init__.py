@@ -1,0 +1,1 @@
+"""Benchmarks of peglab (`make bench`): scripts, not part of the product; see benchmarks/bench.py."""

@@ -1,0 +1,541 @@
+"""peglab's benchmark suite: `make bench` (or `python -m benchmarks.bench [options]`, from the repository root).
+
+In one run, side by side and interleaved (round-robin windows: peglab, reference, sb3, peglab, ...), at each width
+W of `--widths` (3xW actor and critic, 16 envs x 128 steps per batch), it measures PPO training throughput in
+env-steps/s of
+
+  (a) peglab: its real training path, `peglab.train.run_cell` on a composed config; a window is a fresh cell whose
+      per-iteration callback timestamps the iterations and stops it after `--warmup` + `--iters-per-window` of
+      them (no evaluation, audit or checkpoint falls inside a window);
+  (b) reference: `benchmarks.reference_ppo`, a compact pure-torch PPO of the identical algorithm (the yardstick);
+  (c) sb3: Stable-Baselines3 PPO on a gymnasium wrapper of the same env (`benchmarks.sb3_ppo`; skipped, saying so,
+      without the `bench` extra),
+
+each window's number being (frames of the timed iterations) / (their wall time), after `--warmup` iterations.
+It reports the median over `--windows` windows with min-max, and the ratios peglab/reference and peglab/sb3 as the
+median (min-max) of the per-round ratios (windows of one round run back to back, so drift cancels).
+
+Also: the evaluation protocol (`peglab.evaluate.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32, with
+failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), each in
+its own process, with its peak RSS; the audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`);
+the peak RSS of a W=32 training cell (its real path, with an evaluation mark and the audit) and of the reference;
+and, for the learning-regression check (`--learning`, on by default except with `--quick`), the training return
+after `--learning-episodes` episodes of peglab and the reference with the same seeds.
+
+It prints the table (Markdown) with the machine, load average, torch threads and versions, and writes it as
+CSV and Markdown to `--out` (default benchmarks/results/, git-ignored). Timings are noisy: compare only numbers
+from the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+IMPLS = ("peglab", "reference", "sb3")
+DEFAULT_OUT = REPO / "benchmarks" / "results"
+FULL = dict(widths="32,256,512", windows=5, iters_per_window=5, warmup=2, eval_n=8000, eval_h=8000,
+            eval_repeats=1, audit_samples=20000, audit_repeats=3, learning=True, learning_episodes=64,
+            learning_seeds="0,1,2", rss=True)
+QUICK = dict(FULL, widths="32,256", windows=2, iters_per_window=3, warmup=1, eval_n=1000, eval_h=2000,
+             audit_repeats=1, learning=False)
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="a small smoke configuration (~1-2 minutes): "
+                   + ", ".join(f"{k}={v}" for k, v in QUICK.items() if FULL[k] != v))
+    p.add_argument("--widths", help=f"comma-separated network widths (default {FULL['widths']})")
+    p.add_argument("--windows", type=int, help=f"timed windows per implementation and width ({FULL['windows']})")
+    p.add_argument("--iters-per-window", type=int, help=f"timed PPO iterations per window ({FULL['iters_per_window']})")
+    p.add_argument("--warmup", type=int, help=f"untimed iterations starting each window, >= 1 ({FULL['warmup']})")
+    p.add_argument("--eval-n", type=int, help=f"evaluation trajectories ({FULL['eval_n']})")
+    p.add_argument("--eval-h", type=int, help=f"evaluation steps per trajectory ({FULL['eval_h']})")
+    p.add_argument("--eval-repeats", type=int, help=f"evaluation runs per implementation ({FULL['eval_repeats']})")
+    p.add_argument("--audit-samples", type=int, help=f"audit samples ({FULL['audit_samples']})")
+    p.add_argument("--audit-repeats", type=int, help=f"audit runs ({FULL['audit_repeats']})")
+    p.add_argument("--learning", action=argparse.BooleanOptionalAction, default=None,
+                   help="report the training return after a fixed budget, peglab vs reference (default: on, "
+                   "off with --quick)")
+    p.add_argument("--learning-episodes", type=int, help=f"its budget in episodes ({FULL['learning_episodes']})")
+    p.add_argument("--learning-seeds", help=f"its seeds ({FULL['learning_seeds']})")
+    p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the evaluation and the memory probes in child processes and report their peak RSS "
+                   "(default: on); --no-rss times the evaluation in this process")
+    p.add_argument("--impls", default=",".join(IMPLS), help="training columns to run (default: all)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as peglab's cells; 0: torch's "
+                   "default)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSV and Markdown (default "
+                   "benchmarks/results/)")
+    p.add_argument("--child", help=argparse.SUPPRESS)  # internal: one measurement in a fresh process
+    args = p.parse_args(argv)
+    for key, value in (QUICK if args.quick else FULL).items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    args.widths = [int(w) for w in str(args.widths).split(",")]
+    args.learning_seeds = [int(s) for s in str(args.learning_seeds).split(",")]
+    args.impls = [i for i in IMPLS if i in args.impls.split(",")]
+    if args.warmup < 1 or args.windows < 1 or args.iters_per_window < 1:
+        p.error("--warmup, --windows and --iters-per-window must be >= 1")
+    return args
+
+
+def set_threads(threads: int) -> None:
+    if threads > 0:
+        torch.set_num_threads(threads)
+
+
+def compose_cfg(width: int, threads: int, *extra: str):
+    from peglab.cli import compose
+
+    return compose([f"net={width}", f"threads={threads}", "progress=none", "logger=none", *extra])
+
+
+def summary(values: list[float], stat: str = "median") -> dict:
+    center = statistics.median(values) if stat == "median" else statistics.fmean(values)
+    return {"center": center, "stat": stat, "min": min(values), "max": max(values), "n": len(values),
+            "values": values}
+
+
+def rss_mib() -> dict[str, float]:
+    """This process's peak (VmHWM) and current (VmRSS) resident set, MiB.
+
+    VmHWM, not getrusage's ru_maxrss: Linux carries the pre-exec high-water mark into a child's ru_maxrss, so a
+    child spawned by a 400 MiB parent would report at least 400 MiB whatever it does itself.
+    """
+    out = {}
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key in ("VmHWM", "VmRSS"):
+                out["peak_rss_mib" if key == "VmHWM" else "rss_mib"] = int(value.split()[0]) / 1024
+    except OSError:  # no procfs: the getrusage figure, an upper bound for a child
+        out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def machine() -> dict[str, str]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    info = {"cpu": cpu, "cores": f"{os.cpu_count()} logical, {usable} usable", "python": platform.python_version(),
+            "torch threads": str(torch.get_num_threads())}
+    for pkg in ("torch", "torchrl", "tensordict", "stable-baselines3", "gymnasium", "numpy"):
+        try:
+            info[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            info[pkg] = "not installed"
+    return info
+
+
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+# ------------------------------------------------------------------------------------------------ training
+class _WindowDone(Exception):
+    """Raised by the window's callback to stop a peglab cell after its timed iterations."""
+
+
+def _throughput(stamps: list[float], warmup: int, iters: int, frames_per_batch: int) -> float:
+    return iters * frames_per_batch / (stamps[warmup + iters - 1] - stamps[warmup - 1])
+
+
+def window_peglab(cfg, warmup: int, iters: int) -> float:
+    """One window of peglab's real training loop (`run_cell`), timestamped by its per-iteration callback."""
+    from peglab.train import CellEvent, run_cell
+
+    stamps: list[float] = []
+
+    def callback(event: CellEvent) -> None:
+        stamps.append(time.perf_counter())
+        if event.counters.iteration >= warmup + iters:
+            raise _WindowDone
+
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        try:
+            run_cell(cfg, Path(tmp) / "cell", callback=callback)
+        except _WindowDone:
+            pass
+    if len(stamps) < warmup + iters:
+        raise RuntimeError(f"the peglab cell ended after {len(stamps)} iterations, before its window")
+    return _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
+
+
+def window_reference(cfg, warmup: int, iters: int) -> float:
+    from benchmarks.reference_ppo import ReferencePPO
+
+    return _throughput(ReferencePPO(cfg).train(warmup + iters), warmup, iters, cfg.algo.frames_per_batch)
+
+
+def window_sb3(cfg, warmup: int, iters: int) -> float:
+    from benchmarks import sb3_ppo
+
+    model = sb3_ppo.make_ppo(cfg, cfg.seed)
+    stamps = sb3_ppo.train_timed(model, warmup + iters, cfg.algo.frames_per_batch)
+    return _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
+
+
+WINDOWS = {"peglab": window_peglab, "reference": window_reference, "sb3": window_sb3}
+
+
+def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int):
+    """A cell that never reaches an episode mark within its window: no evaluation, audit or checkpoint in it."""
+    frames = (warmup + iters + 1) * 2048
+    episodes = 16 * (frames // 4000 + 2)  # beyond the window at the default 16 envs x 4000-step episodes
+    return compose_cfg(width, threads, f"seed={seed}", f"scale.episodes={episodes}", "scale.checkpoint_marks=[]",
+                       "scale.eval_marks=[]")
+
+
+def bench_training(args, impls: list[str], log) -> list[dict]:
+    rows = []
+    for width in args.widths:
+        results: dict[str, list[float]] = {i: [] for i in impls}
+        for r in range(args.windows):
+            cfg = window_cfg(width, args.threads, r, args.warmup, args.iters_per_window)
+            for impl in impls:  # round-robin: one window of each, then the next round
+                results[impl].append(WINDOWS[impl](cfg, args.warmup, args.iters_per_window))
+                log(f"  W={width} round {r + 1}/{args.windows} {impl}: {results[impl][-1]:,.0f} env-steps/s")
+        for impl, values in results.items():
+            rows.append(dict(section="training", metric=f"training W={width}", unit="env-steps/s", impl=impl,
+                             **summary(values)))
+        for other in ("reference", "sb3"):
+            if other in results and "peglab" in results:
+                ratios = [p / o for p, o in zip(results["peglab"], results[other], strict=True)]
+                rows.append(dict(section="training", metric=f"training W={width}", unit="ratio",
+                                 impl=f"peglab/{other}", **summary(ratios)))
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+@torch.inference_mode()
+def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int, final_window: int = 5,
+                  tail_window: int = 0) -> dict[str, torch.Tensor]:
+    """The evaluation protocol in plain eager torch: the same trajectories, physics, metrics and failure tails as
+    `peglab.evaluate.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
+    from peglab.failures import classify_tails
+    from peglab.sim import sample_trajectories
+
+    if env.action_mode != "absolute" or env.du_penalty != "norm":
+        raise ValueError("eager_rollout implements absolute commands with the norm penalty (peglab's defaults)")
+    t = sample_trajectories(env, n, torch.Generator().manual_seed(seed), "train", torch.device("cpu"))
+    dt, w_du = float(env.dt), float(env.w_du)
+    lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]])
+    hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]])
+    rate = dt / torch.stack([t["tau_x"], t["tau_z"]], -1)
+    K1, K2, K_sur, goal_x, goal_f = t["K1"], t["K2"], t["K_sur"], t["x_d"], t["f_d"]
+
+    def error(y: torch.Tensor) -> torch.Tensor:
+        x, z = y[:, 0], y[:, 1]
+        f = K_sur * torch.clamp(z - (K1 * torch.sin(x) + K2 * torch.cos(x)), max=0.0)
+        return torch.stack([goal_x - x, goal_f - f], -1)
+
+    y = torch.stack([t["x0"], t["z0"]], -1)
+    e = error(y)
+    sigma, u_prev = dt * e, y
+    ret, ret_train, err_sum, abs_sum = torch.zeros(n), torch.zeros(n), torch.zeros(n), torch.zeros(n, 2)
+    tail_window = min(tail_window, horizon)
+    tail = torch.empty(n, tail_window, 2)
+    train_h = min(env.train_horizon, horizon)
+    for k in range(horizon):
+        u = net(torch.cat([e, sigma], -1))
+        y = y + rate * (torch.clamp(u, lo, hi) - y)
+        e = error(y)
+        r = -(torch.linalg.vector_norm(e, dim=-1) + w_du * torch.linalg.vector_norm(u - u_prev, dim=-1))
+        sigma, u_prev = sigma + dt * e, u
+        ret += r
+        if k < train_h:
+            ret_train += r
+        if k >= horizon - tail_window:
+            tail[:, k - (horizon - tail_window)] = e
+        if k >= horizon - final_window:
+            err_sum += torch.linalg.vector_norm(e, dim=-1)
+            abs_sum += e.abs()
+    out = {"final_error": err_sum / final_window, "final_e_x": abs_sum[:, 0] / final_window,
+           "final_e_f": abs_sum[:, 1] / final_window, "return_train_horizon": ret_train, "return": ret}
+    if tail_window:
+        out["failure_class"] = classify_tails(tail)
+    return out
+
+
+def eval_peglab(args) -> dict:
+    from peglab.evaluate import rollout
+    from peglab.policy import build_actor, mean_module
+    from peglab.train import eval_seed
+
+    cfg = compose_cfg(32, args.threads)
+    torch.manual_seed(0)
+    policy = mean_module(build_actor(cfg, torch.device("cpu")))
+    start = rss_mib()
+    t0 = time.perf_counter()
+    rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"), distribution="train",
+            integral_input=True, final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+    return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
+
+
+def eval_eager(args) -> dict:
+    from benchmarks.reference_ppo import mlp
+
+    cfg = compose_cfg(32, args.threads)
+    torch.manual_seed(0)  # the same weights as peglab's actor mean at seed 0 (built first, same shapes)
+    net = mlp(4, 2, cfg.net.actor, cfg.net.depth)
+    start = rss_mib()
+    t0 = time.perf_counter()
+    eager_rollout(net, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=cfg.eval_seed,  # = eval_seed(cfg, "train")
+                  final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+    return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
+
+
+def train_cell_rss(args) -> dict:
+    """A real W=32 cell: 16 episodes (32 iterations), then an evaluation mark with the audit, and its checkpoint."""
+    from peglab.train import run_cell
+
+    cfg = compose_cfg(32, args.threads, "scale=tiny", "scale.episodes=16", "scale.checkpoint_marks=[16]",
+                      "scale.eval_marks=[16]")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        run_cell(cfg, Path(tmp) / "cell")
+    return {"seconds": time.perf_counter() - t0, **rss_mib()}
+
+
+def train_reference_rss(args) -> dict:
+    from benchmarks.reference_ppo import ReferencePPO
+
+    cfg = compose_cfg(32, args.threads)
+    t0 = time.perf_counter()
+    ReferencePPO(cfg).train(32)
+    return {"seconds": time.perf_counter() - t0, **rss_mib()}
+
+
+def audit_once(args) -> float:
+    from peglab.policy import build_actor, mean_module
+    from peglab.stability.audit import audit_policy
+    from peglab.train import audit_bounds, audit_seed
+
+    cfg = compose_cfg(32, args.threads, f"audit.samples={args.audit_samples}")
+    torch.manual_seed(0)
+    policy = mean_module(build_actor(cfg, torch.device("cpu")))
+    t0 = time.perf_counter()
+    audit_policy(policy, cfg.env, cfg.audit, integral_input=True, bounds=audit_bounds(cfg), distribution="train",
+                 seed=audit_seed(cfg, "train"), device="cpu")
+    return time.perf_counter() - t0
+
+
+CHILDREN = {"eval-peglab": eval_peglab, "eval-eager": eval_eager, "train-cell": train_cell_rss,
+            "train-reference": train_reference_rss}
+
+
+def run_child(kind: str, args) -> dict:
+    """One measurement in a fresh Python process (its own peak RSS); returns the JSON it prints last."""
+    cmd = [sys.executable, "-m", "benchmarks.bench", "--child", kind, "--threads", str(args.threads),
+           "--eval-n", str(args.eval_n), "--eval-h", str(args.eval_h)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(":"))
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark child {kind} failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_evaluation(args, log) -> list[dict]:
+    rows = []
+    size = f"evaluation {args.eval_n}x{args.eval_h}, W=32"
+    times: dict[str, list[float]] = {"peglab": [], "eager": []}
+    peaks: dict[str, list[float]] = {"peglab": [], "eager": []}
+    for r in range(args.eval_repeats):
+        for impl, kind in (("peglab", "eval-peglab"), ("eager", "eval-eager")):
+            res = run_child(kind, args) if args.rss else CHILDREN[kind](args)
+            times[impl].append(res["seconds"])
+            peaks[impl].append(res["peak_rss_mib"])
+            log(f"  {size} run {r + 1}/{args.eval_repeats} {impl}: {res['seconds']:.2f} s"
+                + (f", peak RSS {res['peak_rss_mib']:.0f} MiB" if args.rss else ""))
+    ratios = [p / e for p, e in zip(times["peglab"], times["eager"], strict=True)]
+    for impl, name in (("peglab", "peglab"), ("eager", "reference")):
+        rows.append(dict(section="evaluation", metric=size, unit="s", impl=name, **summary(times[impl])))
+    rows.append(dict(section="evaluation", metric=size, unit="ratio", impl="peglab/reference", **summary(ratios)))
+    if args.rss:
+        for impl, name in (("peglab", "peglab"), ("eager", "reference")):
+            rows.append(dict(section="memory", metric=f"peak RSS, {size}", unit="MiB", impl=name,
+                             **summary(peaks[impl])))
+        metric = ("peak RSS, training W=32 (peglab: a 16-episode cell with its evaluation mark and audit; "
+                  "reference: 32 iterations)")
+        for impl, kind in (("peglab", "train-cell"), ("reference", "train-reference")):
+            res = run_child(kind, args)
+            log(f"  peak RSS, training W=32, {impl}: {res['peak_rss_mib']:.0f} MiB ({res['seconds']:.1f} s)")
+            rows.append(dict(section="memory", metric=metric, unit="MiB", impl=impl, **summary([res["peak_rss_mib"]])))
+    audits = []
+    for r in range(args.audit_repeats):
+        audits.append(audit_once(args))
+        log(f"  audit {args.audit_samples} samples run {r + 1}/{args.audit_repeats}: {audits[-1]:.2f} s")
+    rows.append(dict(section="audit", metric=f"audit, {args.audit_samples} samples (one distribution)", unit="s",
+                     impl="peglab", **summary(audits)))
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ learning
+def final_return(returns: list[float], num_envs: int) -> float:
+    """Mean return of the last `num_envs` finished episodes (the last round of the parallel envs)."""
+    last = returns[-num_envs:]
+    return sum(last) / len(last)
+
+
+def learning_peglab(cfg) -> list[float]:
+    from peglab import names
+    from peglab.train import run_cell
+
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        run_cell(cfg, Path(tmp) / "cell")
+        with open(Path(tmp) / "cell" / names.CURVE_FILE, newline="") as f:
+            return [float(r["value"]) for r in csv.DictReader(f) if r["metric"] == names.TRAIN_RETURN]
+
+
+def learning_reference(cfg) -> list[float]:
+    from benchmarks.reference_ppo import ReferencePPO
+
+    ref = ReferencePPO(cfg)
+    while len(ref.episode_returns) < cfg.scale.episodes:
+        ref.iteration()
+    return ref.episode_returns[: cfg.scale.episodes]
+
+
+def bench_learning(args, log) -> list[dict]:
+    E = args.learning_episodes
+    finals: dict[str, list[float]] = {"peglab": [], "reference": []}
+    for seed in args.learning_seeds:
+        cfg = compose_cfg(32, args.threads, f"seed={seed}", f"scale.episodes={E}", "scale.checkpoint_marks=[]",
+                          "scale.eval_marks=[]")
+        for impl, fn in (("peglab", learning_peglab), ("reference", learning_reference)):
+            finals[impl].append(final_return(fn(cfg), cfg.env.num_envs))
+            log(f"  learning seed {seed} {impl}: return {finals[impl][-1]:.1f} after {E} episodes")
+    metric = (f"training return after {E} episodes, W=32 (mean of the last {cfg.env.num_envs} episodes; "
+              f"seeds {','.join(map(str, args.learning_seeds))})")
+    diffs = [p - r for p, r in zip(finals["peglab"], finals["reference"], strict=True)]
+    # seeds are the unit of replication: their mean with the min-max
+    rows = [dict(section="learning", metric=metric, unit="return", impl=impl, **summary(v, "mean"))
+            for impl, v in finals.items()]
+    rows.append(dict(section="learning", metric=metric, unit="difference", impl="peglab-reference",
+                     **summary(diffs, "mean")))
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ report
+def _fmt(value: float, unit: str) -> str:
+    if unit == "env-steps/s":
+        return f"{value / 1000:.1f}k" if value >= 1000 else f"{value:.0f}"
+    if unit == "ratio":
+        return f"{value:.2f}"
+    if unit == "difference":
+        return f"{value:.3g}"
+    if unit in ("MiB", "return"):
+        return f"{value:.0f}" if abs(value) >= 100 else f"{value:.1f}"
+    return f"{value:.3g}" if value < 100 else f"{value:.0f}"
+
+
+def _cell(row: dict | None) -> str:
+    if row is None:
+        return ""
+    if row["n"] == 1:
+        return _fmt(row["center"], row["unit"])
+    return f"{_fmt(row['center'], row['unit'])} ({_fmt(row['min'], row['unit'])}–{_fmt(row['max'], row['unit'])})"
+
+
+def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
+    columns = ("peglab", "reference", "sb3", "peglab/reference", "peglab/sb3")
+    lines = ["# peglab benchmark", "", *(f"- {k}: {v}" for k, v in info.items()), "",
+             "| measurement | unit | " + " | ".join(columns) + " |", "|---" * (len(columns) + 2) + "|"]
+    metrics = list(dict.fromkeys(r["metric"] for r in rows))
+    for metric in metrics:
+        group = {r["impl"]: r for r in rows if r["metric"] == metric}
+        unit = next(r["unit"] for r in group.values() if r["unit"] not in ("ratio", "difference"))
+        cells = [_cell(group.get(c)) for c in columns]
+        if "peglab-reference" in group:
+            cells[3] = "diff " + _cell(group["peglab-reference"])
+        lines.append(f"| {metric} | {unit} | " + " | ".join(cells) + " |")
+    lines += ["", "Training: env-steps/s, median (min–max) over windows; ratios are per round (peglab / other "
+              "throughput: higher is better for peglab). reference = benchmarks/reference_ppo.py (pure-torch PPO) for "
+              "training, benchmarks.bench.eager_rollout (eager torch) for the evaluation, whose ratio is peglab / "
+              "eager time (lower is better). Learning: mean (min–max) over seeds.", *notes]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["section", "metric", "impl", "unit", "stat", "center", "min", "max", "n", "values"])
+        for r in rows:
+            w.writerow([r["section"], r["metric"], r["impl"], r["unit"], r["stat"], r["center"], r["min"], r["max"],
+                        r["n"], " ".join(f"{v:.6g}" for v in r["values"])])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    set_threads(args.threads)
+    if args.child:
+        print(json.dumps(CHILDREN[args.child](args)))
+        return {}
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+
+    from benchmarks import sb3_ppo
+
+    notes = []
+    impls = list(args.impls)
+    if "sb3" in impls and not sb3_ppo.AVAILABLE:
+        impls.remove("sb3")
+        notes.append(f"Column sb3 skipped: {sb3_ppo.MISSING}.")
+        log(f"peglab bench: column sb3 skipped: {sb3_ppo.MISSING}")
+    started = datetime.now(UTC)
+    load_start = loadavg()
+    settings = {k: v for k, v in vars(args).items() if k not in ("child", "out")}
+    log(f"peglab bench: {json.dumps(settings, default=str)}")
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    log("training throughput (round-robin windows):")
+    rows += bench_training(args, impls, log)
+    log("evaluation, memory, audit:")
+    rows += bench_evaluation(args, log)
+    if args.learning:
+        log("learning regression:")
+        rows += bench_learning(args, log)
+    info = {"date": started.strftime("%Y-%m-%d %H:%M UTC"), **machine(),
+            "load average (start, end)": f"{load_start}; {loadavg()}", "wall time": f"{time.perf_counter() - t0:.0f} s",
+            "settings": ", ".join(f"{k}={v}" for k, v in settings.items())}
+    table = markdown(rows, info, notes)
+    print("\n" + table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = args.out / f"bench-{started.strftime('%Y%m%d-%H%M%S')}"
+    md_path, csv_path = stem.with_suffix(".md"), stem.with_suffix(".csv")
+    md_path.write_text(table)
+    write_csv(csv_path, rows)
+    log(f"peglab bench: wrote {md_path} and {csv_path}")
+    return {"rows": rows, "table": table, "markdown": md_path, "csv": csv_path, "impls": impls, "info": info}
+
+
+if __name__ == "__main__":
+    main()

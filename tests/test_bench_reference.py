@@ -1,0 +1,184 @@
+"""The benchmark's yardsticks compute what peglab computes (no timing here): benchmarks/reference_ppo.py against
+TorchRL's GAE and ClipPPOLoss as peglab configures them, the eager evaluation rollout against peglab's, the SB3
+gym env against PegSim, and a one-window smoke run of benchmarks/bench.py."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+
+from benchmarks import bench, sb3_ppo
+from benchmarks.reference_ppo import ReferencePPO, gae
+from peglab.cli import compose
+from peglab.env import PegEnv
+from peglab.evaluate import rollout
+from peglab.policy import build_actor, build_critic, gaussian_head
+from peglab.sim import PegSim
+from peglab.train import make_loss, run_cell
+
+CPU = torch.device("cpu")
+# 16 envs x 16 steps, episodes of 8 steps: two truncations inside the batch, one on its last step
+SMALL = ["env.train_horizon=8", "algo.frames_per_batch=256", "progress=none", "threads=1"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """As the cells and the benchmark run (conftest restores the count afterwards)."""
+    torch.set_num_threads(1)
+
+
+def _load_peglab_weights(ref: ReferencePPO, actor, critic) -> None:
+    head = gaussian_head(actor)
+    ref.actor.load_state_dict(head.mean.net.state_dict())
+    ref.critic.load_state_dict(critic.module.net.state_dict())
+    with torch.no_grad():
+        ref.log_std.copy_(head.log_std)
+
+
+@pytest.fixture
+def collected():
+    """One batch collected by peglab's own pieces (PegEnv, actor, Collector) and its GAE, as in _train."""
+    cfg = compose(SMALL)
+    torch.manual_seed(0)
+    env = PegEnv(cfg.env, seed=0, device=CPU)
+    actor, critic = build_actor(cfg, CPU), build_critic(cfg, CPU)
+    collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1, device=CPU,
+                          auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    loss_module, torchrl_gae = make_loss(cfg, actor, critic)
+    with torch.no_grad():
+        torchrl_gae(batch)
+    ref = ReferencePPO(cfg)
+    _load_peglab_weights(ref, actor, critic)
+    return cfg, batch, actor, critic, loss_module, ref
+
+
+def _obs(td) -> torch.Tensor:
+    return torch.cat([td["error"], td["error_integral"]], -1)
+
+
+def test_reference_gae_equals_torchrl_gae(collected):
+    cfg, batch, _, _, _, ref = collected
+    done = batch["next", "done"].squeeze(-1)
+    assert done[:, 7].all() and done[:, 15].all() and not done[:, :7].any()  # truncations mid-batch and at its end
+    b = {"obs": _obs(batch), "next_obs": _obs(batch["next"]), "reward": batch["next", "reward"].squeeze(-1),
+         "done": done}
+    ref.advantages(b)
+    assert torch.allclose(b["value"], batch["state_value"].squeeze(-1), atol=1e-6)
+    assert torch.allclose(b["advantage"], batch["advantage"].squeeze(-1), atol=1e-5)
+    assert torch.allclose(b["value_target"], batch["value_target"].squeeze(-1), atol=1e-5)
+    # by hand at one truncation: the last step of an episode bootstraps from its own final state, nothing more
+    with torch.no_grad():
+        v_final = ref.critic(_obs(batch["next"])[:, 7]).squeeze(-1)
+    delta = b["reward"][:, 7] + cfg.algo.gamma * v_final - b["value"][:, 7]
+    assert torch.allclose(b["advantage"][:, 7], delta, atol=1e-5)
+
+
+def test_reference_loss_and_gradients_equal_clip_ppo_loss(collected):
+    cfg, batch, actor, critic, loss_module, ref = collected
+    torch.manual_seed(1)
+    with torch.no_grad():  # move both policies away from the batch's so that both clips bind
+        for p in (*actor.parameters(), *critic.parameters()):
+            p.add_(0.1 * torch.randn_like(p))
+    _load_peglab_weights(ref, actor, critic)
+    flat = batch.reshape(-1)
+    idx = torch.randperm(flat.shape[0])[: cfg.algo.minibatch_size]
+    mb = flat[idx]
+    out = loss_module(mb)
+    assert float(out["clip_fraction"]) > 0 and float(out["value_clip_fraction"]) > 0
+    objective, value_loss = ref.loss(_obs(mb), mb["action"], mb["action_log_prob"], mb["advantage"].squeeze(-1),
+                                     mb["value_target"].squeeze(-1), mb["state_value"].squeeze(-1))
+    assert abs(objective.item() - out["loss_objective"].item()) < 1e-5
+    assert abs(value_loss.item() - out["loss_critic"].item()) < 1e-5
+
+    (out["loss_objective"] + out["loss_critic"]).backward()
+    (objective + value_loss).backward()
+    head = gaussian_head(actor)
+    pairs = [(head.log_std, ref.log_std), *zip(head.mean.net.parameters(), ref.actor.parameters(), strict=True),
+             *zip(critic.module.net.parameters(), ref.critic.parameters(), strict=True)]
+    for theirs, ours in pairs:
+        assert torch.allclose(theirs.grad, ours.grad, atol=1e-5)
+
+
+def test_reference_reproduces_a_peglab_cell(tmp_path):
+    """Same seed, same settings: two iterations of the reference land on the cell's checkpoint (float rounding)."""
+    cfg = compose(["env.train_horizon=256", "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[]",
+                   "progress=none", "threads=1"])
+    run_cell(cfg, tmp_path / "cell")
+    (ckpt,) = (tmp_path / "cell" / "checkpoints").glob("*.pt")
+    state = torch.load(ckpt, weights_only=True)
+    ref = ReferencePPO(cfg)
+    ref.iteration()
+    ref.iteration()
+    actor = {k.removeprefix("module.0.module.mean.net."): v for k, v in state["actor"].items()}
+    assert torch.allclose(ref.log_std.detach(), actor.pop("module.0.module.log_std"), atol=1e-5)
+    for k, v in ref.actor.state_dict().items():
+        assert torch.allclose(v, actor[k], atol=1e-5), k
+    for k, v in ref.critic.state_dict().items():
+        assert torch.allclose(v, state["critic"]["module.net." + k], atol=1e-5), k
+    with open(tmp_path / "cell" / "curve.csv", newline="") as f:
+        returns = [float(r["value"]) for r in csv.DictReader(f) if r["metric"] == "train_return"]
+    assert returns == pytest.approx(ref.episode_returns, rel=1e-4)
+
+
+def test_gae_by_hand():
+    r = torch.tensor([[1.0, 2.0, 3.0]])
+    v, vn = torch.tensor([[0.5, 0.5, 0.5]]), torch.tensor([[1.0, 1.0, 1.0]])
+    done = torch.tensor([[False, True, False]])
+    adv, ret = gae(r, v, vn, done, gamma=0.5, lmbda=0.5)
+    d = r + 0.5 * vn - v  # [1, 2, 3]: every delta bootstraps; done only stops the carry
+    assert adv.tolist() == [[d[0, 0] + 0.25 * d[0, 1], d[0, 1], d[0, 2]]]
+    assert torch.equal(ret, adv + v)
+
+
+def test_eager_rollout_equals_peglab_rollout():
+    cfg = compose(["progress=none"])
+    torch.manual_seed(0)
+    policy = gaussian_head(build_actor(cfg, CPU)).mean
+    kw = dict(n=32, horizon=300, seed=5, final_window=5, tail_window=100)
+    ours = bench.eager_rollout(policy.net, cfg.env, **kw)
+    theirs = rollout(policy, cfg.env, distribution="train", integral_input=True, **kw)
+    for key, value in ours.items():
+        assert torch.allclose(value.to(theirs[key].dtype), theirs[key], rtol=1e-5, atol=1e-5), key
+
+
+@pytest.mark.skipif(not sb3_ppo.AVAILABLE, reason=sb3_ppo.MISSING)
+def test_gym_env_steps_as_pegsim():
+    cfg = compose(["progress=none"])
+    sim = PegSim(cfg.env, 1, seed=3)
+    env = sb3_ppo.PegGymEnv(cfg.env, seed=0)
+    obs = env.set_trajectory({k: float(v[0]) for k, v in sim.traj.items()})
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(60):
+        s = sim.state
+        assert obs == pytest.approx(torch.cat([s.error, s.error_integral], -1)[0].tolist(), rel=1e-4, abs=1e-5)
+        u = torch.tensor([[2.0, 0.0]]) + torch.randn(1, 2, generator=gen)
+        reward = float(sim.step(u)[0])
+        obs, r, terminated, truncated, _ = env.step(u[0].numpy())
+        assert r == pytest.approx(reward, rel=1e-4, abs=1e-5) and not terminated and not truncated
+
+
+def test_bench_smoke_writes_the_table(tmp_path):
+    res = bench.main(["--quick", "--widths", "32", "--windows", "1", "--iters-per-window", "1", "--warmup", "1",
+                      "--eval-n", "32", "--eval-h", "100", "--audit-samples", "500", "--no-rss", "--no-learning",
+                      "--out", str(tmp_path)])
+    by = {(r["metric"], r["impl"]): r for r in res["rows"]}
+    expected = ["peglab", "reference", "peglab/reference"] + (["sb3", "peglab/sb3"] if sb3_ppo.AVAILABLE else [])
+    for impl in expected:
+        assert by["training W=32", impl]["center"] > 0
+    assert by["evaluation 32x100, W=32", "peglab/reference"]["n"] == 1
+    header = "| measurement | unit | peglab | reference | sb3 | peglab/reference | peglab/sb3 |"
+    assert header in res["table"] and res["markdown"].read_text() == res["table"]
+    with open(res["csv"], newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["impl"] for r in rows if r["metric"] == "training W=32"} == set(expected)
+
+
+def test_child_process_reports_time_and_peak_rss():
+    args = bench.parse_args(["--quick", "--eval-n", "16", "--eval-h", "50"])
+    res = bench.run_child("eval-eager", args)
+    assert res["seconds"] > 0 and res["peak_rss_mib"] >= res["start_rss_mib"] > 0
