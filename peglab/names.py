@@ -15,7 +15,6 @@ DONE_FILE = "DONE"  # written last, atomically: the cell is complete
 LOCK_FILE = ".lock"  # flock-ed while a process runs the cell
 
 
-
 def cell_name(algo: str, actor: int, critic: int, seed: int) -> str:
     """A training cell's folder under outputs/<name>/<scale>/ (conf/config.yaml's hydra.sweep.subdir)."""
     return f"{algo}-net{actor}c{critic}-seed{seed}"

@@ -125,8 +125,7 @@ class GaussianSample(nn.Module):
 
 def collection_policy(actor: ProbabilisticActor, cfg: RunConfig) -> TensorDictModule:
     """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call."""
-    out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]] if hasattr(actor, "log_prob_keys") else \
-        ["loc", "scale", "action", "action_log_prob"]
+    out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
     return TensorDictModule(GaussianSample(gaussian_head(actor)), in_keys=policy_in_keys(cfg), out_keys=out_keys)
 
 

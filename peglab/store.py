@@ -307,6 +307,11 @@ class CellFiles:
         finally:
             os.close(fd)
 
+    def clear_tables(self) -> None:
+        """Delete the metrics tables (a fresh start writes them anew)."""
+        for table in self.tables():
+            table.path.unlink(missing_ok=True)
+
     # ---------------------------------------------------------------------------------------- checkpoints
     def checkpoint_at(self, episodes: int, num_envs: int) -> Path:
         """The checkpoint written when training first reached `episodes` (within one round of `num_envs`)."""

@@ -153,8 +153,9 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, coun
                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
                       device=device, tail_window=cfg.scale.failure_window)
         cols = {k: v.cpu().tolist() for k, v in res.items()}
-        cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in cols[names.FAILURE_CLASS]]
         n = cfg.scale.eval_trajectories
+        classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
+        cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
         files.eval.append([mark, dist, i, *(cols[c][i] for c in names.EVAL_COLUMNS[3:])] for i in range(n))
         err = res[names.FINAL_ERROR]
         summary = {names.EVAL_RETURN: float(res[names.RETURN_TRAIN_HORIZON].mean())}
@@ -215,8 +216,7 @@ def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
 
 def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
     """A policy that is not trained (the PI baseline): evaluated and audited once, at mark 0."""
-    for table in files.tables():
-        table.path.unlink(missing_ok=True)
+    files.clear_tables()
     actor = build_actor(cfg, device)
     files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files))
     return summarize(cfg, files)
@@ -231,8 +231,7 @@ def training_cell_dir(cfg: RunConfig) -> Path:
 def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
     """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
     its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
-    for table in files.tables():
-        table.path.unlink(missing_ok=True)
+    files.clear_tables()
     mark = cfg.scale.generalization_episode
     actor = build_actor(cfg, device)
     if cfg.algo.name not in UNTRAINED:
@@ -286,8 +285,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
         files.eval.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
         files.audit.keep(lambda r: int(r[names.EVAL_MARK]) <= counters.episodes)
     else:  # a fresh start: drop rows a run that died before its first checkpoint may have left
-        for table in files.tables():
-            table.path.unlink(missing_ok=True)
+        files.clear_tables()
 
     # The collector probes its policy once when built; fork_rng keeps that probe off the training stream, so the
     # fused policy (policy.collection_policy) collects the very batches ProbabilisticActor would.

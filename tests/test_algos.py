@@ -88,3 +88,12 @@ def test_landscape_experiment_writes_its_figure_and_csv(tmp_path):
 def test_the_aggregator_never_imports_torch():
     code = "import sys, peglab.aggregate.__main__; assert 'torch' not in sys.modules, 'torch imported'"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120).returncode == 0
+
+
+def test_failure_window_zero_leaves_the_failure_class_column_empty(tiny_cfg, tmp_path):
+    run_cell(tiny_cfg("algo=pi", "scale.failure_window=0"), tmp_path / "off")
+    run_cell(tiny_cfg("algo=pi"), tmp_path / "on")
+    off = pd.read_csv(tmp_path / "off" / names.EVAL_FILE, keep_default_na=False)
+    on = pd.read_csv(tmp_path / "on" / names.EVAL_FILE, keep_default_na=False)
+    assert list(off.columns) == list(names.EVAL_COLUMNS) and set(off[names.FAILURE_CLASS]) == {""}
+    assert set(on[names.FAILURE_CLASS]) <= {"oscillating", "drifting", "stuck"} and len(on) == len(off)

@@ -121,8 +121,9 @@ def folder_state(root: Path, subdir: str) -> CellState:
         prov = files.read_provenance()
     except (OSError, ValueError):
         prov = {}
-    if files.lock_holder() is not None:
-        return CellState(subdir, names.RUNNING, files.lock_holder() or "")
+    holder = files.lock_holder()
+    if holder is not None:
+        return CellState(subdir, names.RUNNING, holder)
     status = prov.get("status")
     error = (prov.get("error") or "").strip().splitlines()
     detail = error[-1] if error else ""
@@ -133,14 +134,17 @@ def folder_state(root: Path, subdir: str) -> CellState:
     return CellState(subdir, PENDING)
 
 
+def record_states(sweep_dir: Path, record: Path) -> list[CellState]:
+    """The cells of one recorded sweep, in launch order."""
+    data = yaml.safe_load(record.read_text()) or {}
+    return [cell_state(sweep_dir, job) for job in expand(data.get("overrides", []), data.get("params", {}))]
+
+
 def sweep_states(sweep_dir: Path) -> list[CellState]:
     """Every cell of every sweep recorded under `sweep_dir`, once each, in launch order."""
-    records = sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml"))
     seen: dict[str, CellState] = {}
-    for rec in records:
-        data = yaml.safe_load(rec.read_text()) or {}
-        for job in expand(data.get("overrides", []), data.get("params", {})):
-            state = cell_state(sweep_dir, job)
+    for rec in sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml")):
+        for state in record_states(sweep_dir, rec):
             seen.setdefault(state.subdir, state)
     return list(seen.values())
 
@@ -168,8 +172,7 @@ class SweepStatus(Callback):
         from peglab import cli
 
         sweep_dir = Path(config.hydra.sweep.dir)
-        data = yaml.safe_load(self.record.read_text())
-        states = [cell_state(sweep_dir, job) for job in expand(data["overrides"], data["params"])]
+        states = record_states(sweep_dir, self.record)
         print(f"peglab: sweep {sweep_dir} ({self.record.name}):\n{format_states(states)}", file=sys.stderr)
         cli.SWEEP_EXIT = exit_status(states)
 
