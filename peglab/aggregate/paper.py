@@ -23,7 +23,7 @@ import pandas as pd
 
 from peglab import names
 from peglab.aggregate.data import Arm, Pool, preset_arms
-from peglab.aggregate.stats import Estimate, bootstrap_mean, wilson
+from peglab.aggregate.stats import Estimate, bootstrap_mean, seed_fractions, wilson
 
 CURVE_BINS = 20
 FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
@@ -96,10 +96,10 @@ def _arm(df: pd.DataFrame, arm: Arm) -> pd.DataFrame:
 
 
 def seed_fraction(df: pd.DataFrame, flag: Callable[[pd.DataFrame], pd.Series]) -> pd.Series:
-    """Per seed: the fraction of that cell's trajectories where `flag` holds."""
+    """Per seed: the fraction of that cell's trajectories where `flag` holds (`stats.seed_fractions`)."""
     if df.empty:
         return pd.Series(dtype=float)
-    return df.assign(_f=flag(df).astype(float)).groupby("seed")["_f"].mean()
+    return seed_fractions(df.assign(_flag=flag(df)), seed_col="seed", flag_col="_flag")
 
 
 def _est(values: pd.Series) -> Estimate:
