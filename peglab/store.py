@@ -215,12 +215,7 @@ class CellFiles:
             raise ValueError(f"output folder {self.root} is not writable ({exc.strerror}): "
                              "choose another with out_dir=...") from exc
         if self.config.exists():
-            try:
-                old = yaml.safe_load(self.config.read_text())
-            except yaml.YAMLError as exc:
-                raise ValueError(f"{self.config} is not valid YAML ({exc}); delete the cell folder to start over") \
-                    from exc
-            diff = config_diff(old or {}, config, runtime_keys)
+            diff = config_diff(self.read_config(), config, runtime_keys)
             if diff and restart:
                 with self.lock():  # never move a folder another process is running
                     aside = self.root.with_name(f"{self.root.name}.replaced-{now().replace(':', '')}")
@@ -233,6 +228,16 @@ class CellFiles:
                     "out_dir=...), or force a fresh run with restart=true (the old folder is moved aside, not "
                     "deleted)")
         atomic_write(self.config, yaml.safe_dump(config, sort_keys=False))
+
+    def read_config(self) -> dict[str, Any]:
+        """The config.yaml the cell ran (ValueError, naming the file, if it is not valid YAML)."""
+        import yaml
+
+        try:
+            return yaml.safe_load(self.config.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{self.config} is not valid YAML ({exc}); delete the cell folder to start over") \
+                from exc
 
     def read_summary(self) -> dict[str, Any]:
         return json.loads(self.summary.read_text())

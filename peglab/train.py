@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -239,8 +238,7 @@ def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[
         if not source.config.exists():
             raise ValueError(f"no training cell at {source.root} for this generalization run: run "
                              f"experiment=stability (same name, scale and seeds) first")
-        src_cfg = yaml.safe_load(source.config.read_text()) or {}
-        diff = [k for k in config_diff(src_cfg, dataclasses.asdict(cfg)) if k != "job"]
+        diff = [k for k in config_diff(source.read_config(), dataclasses.asdict(cfg)) if k != "job"]
         if diff:
             raise ValueError(f"the training cell {source.root} ran another config (differs in: {', '.join(diff)}); "
                              "give this run the same overrides as the training run")

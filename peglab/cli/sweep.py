@@ -86,7 +86,7 @@ def _compose(overrides: list[str]) -> DictConfig:
 def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
     """Compose one job of a sweep and read its folder: never launches, never writes."""
     from peglab.cli import to_run_config
-    from peglab.store import config_diff
+    from peglab.store import CellFiles, config_diff
 
     try:
         cfg = _compose(job_overrides)
@@ -97,13 +97,13 @@ def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
     except Exception as exc:  # a refused config is a state of the sweep, not a crash of this command
         return CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])
     root = sweep_dir / subdir
-    config_path = root / names.CONFIG_FILE
-    if not config_path.exists():
+    files = CellFiles(root)
+    if not files.config.exists():
         return CellState(subdir, PENDING)
     try:
-        old = yaml.safe_load(config_path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        return CellState(subdir, CHANGED, f"{config_path} cannot be read ({exc})")
+        old = files.read_config()
+    except (OSError, ValueError) as exc:
+        return CellState(subdir, CHANGED, f"{files.config} cannot be read ({exc})")
     diff = config_diff(old, dataclasses.asdict(run_cfg))
     if diff:
         return CellState(subdir, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true")
