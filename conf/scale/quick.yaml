@@ -1,9 +1,10 @@
 # quick: the whole paper (all four presets, two seeds) in about an hour on 2 cores. Chosen by measuring: one
-# training episode costs ~0.45 s of one core at 3x16 .. 3x64, ~0.8 s at 3x128, ~1.5 s at 3x256, ~2.7 s at 3x512
-# (C-PPO ~1.4x; peglab/reproduce.py SECONDS_PER_EPISODE), and the 32 training cells' pool is dominated by the
-# overfitting preset's wide nets: 128 episodes per cell is ~100 CPU-minutes, i.e. ~1 h on 2 parallel cells.
-# Enough to see learning and the terminal constraint's effect; the paper's late-training claims (instability
-# after 4000+ episodes, the overfitting collapse near 2000) are reported as "not run at this scale".
+# training episode costs ~0.45 s of one core at 3x16 .. 3x64, ~0.75 s at 3x128, ~1.3 s at 3x256, ~4.2 s at 3x512
+# with two cells in parallel (C-PPO 1.3-1.7x; peglab/reproduce.py SECONDS_PER_EPISODE), and the 32 training cells'
+# pool is dominated by the overfitting preset's wide nets: 128 episodes per cell is ~2 CPU-hours, i.e. ~1 h on 2
+# parallel cells (measured: 60 min, docs/results/quick/).
+# At this budget learning has barely begun (returns ~-7600, ppo and ppo_tc alike), so the paper's level and
+# late-training claims read "not run at this scale"; C-PPO's zero failures already show.
 name: quick
 episodes: 128
 checkpoint_marks: [64, 128]

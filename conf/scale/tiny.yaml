@@ -1,5 +1,5 @@
 # tiny: a smoke-test budget (CI, `make run`, `make reproduce-paper SCALE=tiny`): 32 episodes per cell (~15 s of
-# training at 3x32 on one core, about a minute at 3x512), two evaluation marks, two seeds.
+# training at 3x32 on one core, ~2 min at 3x512, ~3.5 min for cppo at 3x512), two evaluation marks, two seeds.
 name: tiny
 episodes: 32  # training episodes (4000-step trajectories); 16 envs finish 16 episodes at a time
 checkpoint_marks: [16, 32]  # save a resumable checkpoint when training first reaches each of these episodes
