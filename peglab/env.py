@@ -60,7 +60,9 @@ class PegEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         reward = self.sim.step(tensordict.get("action"))
         truncated = (self.sim.state.step >= self.horizon).unsqueeze(-1)
-        return TensorDict({
+        # _new_unsafe: every entry is a fresh tensor of this batch size on this device, so TensorDict's per-key
+        # validation (a measurable share of a 16-env step) is skipped; tests/test_env.py checks the output
+        return TensorDict._new_unsafe({
             **self._observation(), "reward": reward.unsqueeze(-1), "done": truncated.clone(),
             "terminated": torch.zeros_like(truncated), "truncated": truncated,
         }, batch_size=self.batch_size, device=self.device)

@@ -84,6 +84,14 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
     return loss, gae
 
 
+def loss_keys(loss_module: ClipPPOLoss) -> list:
+    """The batch entries a ClipPPOLoss reads when the advantage is precomputed (GAE ran on the batch)."""
+    tk = loss_module.tensor_keys
+    modules = (loss_module.actor_network, loss_module.critic_network)
+    return list(dict.fromkeys([*(k for m in modules for k in m.in_keys), tk.action, tk.sample_log_prob,
+                               tk.advantage, tk.value_target, tk.value]))
+
+
 def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
                cfg: RunConfig) -> dict[str, float]:
     """`num_epochs` passes over the flat batch in `num_minibatches` shuffled minibatches; mean statistics."""
@@ -91,9 +99,12 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
     sums: dict[str, float] = {}
     n = data.shape[0]
     steps = 0
+    data = data.select(*loss_keys(loss_module))  # only what the loss reads: fewer tensors to gather per minibatch
     for _ in range(a.num_epochs):
-        for idx in torch.randperm(n, device=data.device).split(a.minibatch_size):
-            out = loss_module(data[idx])
+        perm = torch.randperm(n, device=data.device)
+        shuffled = data[perm]  # one gather per epoch; minibatch j is rows [j m, (j + 1) m) of it, as perm.split(m)
+        for start in range(0, n, a.minibatch_size):
+            out = loss_module(shuffled[start:start + a.minibatch_size])
             total = out["loss_objective"] + out["loss_critic"]
             if "loss_entropy" in out.keys():
                 total = total + out["loss_entropy"]
@@ -289,7 +300,8 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
     # fused policy (policy.collection_policy) collects the very batches ProbabilisticActor would.
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         collector = Collector(env, collection_policy(actor, cfg), frames_per_batch=cfg.algo.frames_per_batch,
-                              total_frames=-1, device=device, auto_register_policy_transforms=False)
+                              total_frames=-1, device=device, auto_register_policy_transforms=False,
+                              track_traj_ids=False)  # nothing reads ("collector", "traj_ids"); ~15% of collection
     if rng_state is not None:  # restored last: nothing above may draw from the global generators
         _set_rng_state(rng_state, device)
     loss_module, gae = make_loss(cfg, actor, critic)
