@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 from torchrl.collectors import Collector
+from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -31,7 +32,15 @@ from peglab.evaluate import rollout
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
-from peglab.policy import UNTRAINED, action_std, build_actor, build_critic, collection_policy, mean_module
+from peglab.policy import (
+    UNTRAINED,
+    action_std,
+    build_actor,
+    build_critic,
+    collection_policy,
+    gaussian_head,
+    mean_module,
+)
 from peglab.progress import Progress
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
@@ -71,9 +80,29 @@ class CellEvent:
 
 
 # ------------------------------------------------------------------------------------------------ algorithm
+class PegPPOLoss(ClipPPOLoss):
+    """ClipPPOLoss reading the current policy's log-prob straight from the actor's Gaussian head.
+
+    `_get_cur_log_prob` is the hook TorchRL's PPO losses name for custom log-prob logic. This one builds the very
+    distribution `ProbabilisticActor.get_dist` builds (IndependentNormal(loc, scale) of the head's outputs), so the
+    loss, its gradients and every statistic are the same numbers (tests/test_collection.py checks them bit for bit),
+    without the TensorDictModule round trips (measured: ~0.1 ms, 5%, off a 2.1 ms minibatch forward+backward at 3x32;
+    nothing measurable at 3x256)."""
+
+    def _get_cur_log_prob(self, tensordict, params=None):
+        if params is not None or self.functional:  # a functional copy or target parameters: TorchRL's own path
+            return super()._get_cur_log_prob(tensordict, params)
+        action = tensordict.get(self.tensor_keys.action)
+        if action.requires_grad:
+            raise RuntimeError(f"tensordict stored {self.tensor_keys.action} requires grad.")
+        loc, scale = gaussian_head(self.actor_network)(*(tensordict.get(k) for k in self.actor_network.in_keys))
+        dist = IndependentNormal(loc, scale)
+        return dist.log_prob(action), dist, False
+
+
 def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
     a = cfg.algo
-    loss = ClipPPOLoss(
+    loss = PegPPOLoss(
         actor, critic, clip_epsilon=a.clip_epsilon, entropy_bonus=a.entropy_coeff > 0,
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
@@ -96,7 +125,8 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
                cfg: RunConfig) -> dict[str, float]:
     """`num_epochs` passes over the flat batch in `num_minibatches` shuffled minibatches; mean statistics."""
     a = cfg.algo
-    sums: dict[str, float] = {}
+    keys = [names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM]
+    sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
     n = data.shape[0]
     steps = 0
     data = data.select(*loss_keys(loss_module))  # only what the loss reads: fewer tensors to gather per minibatch
@@ -106,21 +136,20 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
         for start in range(0, n, a.minibatch_size):
             out = loss_module(shuffled[start:start + a.minibatch_size])
             total = out["loss_objective"] + out["loss_critic"]
-            if "loss_entropy" in out.keys():
+            entropy = "loss_entropy" in out.keys()
+            if entropy:
                 total = total + out["loss_entropy"]
             optim.zero_grad(set_to_none=True)
             total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm, foreach=True)
             optim.step()
-            stats = {names.LOSS_OBJECTIVE: out["loss_objective"], names.LOSS_CRITIC: out["loss_critic"],
-                     names.KL_APPROX: out["kl_approx"], names.CLIP_FRACTION: out["clip_fraction"],
-                     names.GRAD_NORM: grad_norm}
-            if "loss_entropy" in out.keys():
-                stats[names.LOSS_ENTROPY] = out["loss_entropy"]
-            for k, v in stats.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach().mean())
+            values = [out["loss_objective"], out["loss_critic"], out["kl_approx"], out["clip_fraction"], grad_norm]
+            if entropy:
+                values.append(out["loss_entropy"])
+            step_stats = torch.stack([v.detach().mean() for v in values]).double()
+            sums = step_stats if sums is None else sums + step_stats
             steps += 1
-    result = {k: v / steps for k, v in sums.items()}
+    result = dict(zip([*keys, names.LOSS_ENTROPY], (sums / steps).tolist(), strict=False))
     for k, v in result.items():
         if not math.isfinite(v):
             raise FloatingPointError(f"non-finite {k} = {v} in the PPO update")
