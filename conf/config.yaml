@@ -16,7 +16,9 @@ seed: 0  # training seed: network init, exploration noise, minibatch order and t
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
 device: cpu  # cpu, cuda or cuda:N
-threads: 1  # torch threads for this cell (0: torch's default, all cores); 1 measured ~7% faster than 2 at net=32 on 2 cores
+threads: auto  # torch threads of a cell | auto: its share of the cores (all for a lone cell, 1 each with as many
+  # cells as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
+  # at 3x32, 1.36x at 3x256; 1.34x for evaluation at 3x32) | N: N threads throughout | 0: torch's default (peglab.threads)
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth

@@ -14,6 +14,8 @@ from typing import Any
 
 import torch
 
+from peglab.threads import parse as parse_threads
+
 ACTION_MODES = ("absolute", "incremental")
 DU_PENALTIES = ("norm", "squared")
 LOGGERS = ("none", "csv", "tensorboard", "wandb")
@@ -168,7 +170,7 @@ class RunConfig:
     eval_seed: int = MAX_SEED
     final_window: int = 5
     device: str = "cpu"
-    threads: int = 1
+    threads: str = "auto"  # auto or a count: peglab.threads
     name: str = "default"
     out_dir: str = "outputs"
     logger: str = "none"
@@ -355,8 +357,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
     if cfg.eval_seed < MAX_SEED:
         _fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
-    if cfg.threads < 0:
-        _fail("threads", cfg.threads, "must be >= 0 (0 keeps torch's default)")
+    parse_threads(cfg.threads)
     _check_choice("logger", cfg.logger, LOGGERS)
     _check_choice("progress", cfg.progress, PROGRESS)
     resolve_device(cfg.device)

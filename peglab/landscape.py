@@ -19,6 +19,7 @@ from peglab.constrained import PIController
 from peglab.evaluate import rollout
 from peglab.sim import sample_trajectories
 from peglab.store import Table, atomic_write, now
+from peglab.threads import cell_threads, torch_threads
 
 POINT_COLUMNS = ("p", "q", "trajectories", "mean_return", "frac_final_error_gt_0.2", "frac_unsettled")
 UNSETTLED = 1e-3  # final error above this: the trajectory did not settle at the goal
@@ -28,15 +29,20 @@ def linspace(lo_hi: list[float], n: int) -> torch.Tensor:
     return torch.linspace(float(lo_hi[0]), float(lo_hi[1]), n, dtype=torch.float64)
 
 
-def run_landscape(cfg: RunConfig, out_dir: Path | str) -> Path:
-    """Compute the grid into `out_dir/landscape_points.csv` (resumable row by row); returns its path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def run_landscape(cfg: RunConfig, out_dir: Path | str, *, parallel_cells: int = 1) -> Path:
+    """Compute the grid into `out_dir/landscape_points.csv` (resumable row by row); returns its path.
+
+    Batched rollouts only: `threads=auto` uses this job's share of the cores, as a cell's evaluation does."""
     if cfg.algo.pi is None:
         raise ValueError("config key 'algo' must be pi for the landscape (its position gains are used)")
+    threads = cell_threads(cfg.threads, width=0, parallel_cells=parallel_cells).evaluate
+    with torch_threads(threads):
+        return _run_landscape(cfg, Path(out_dir))
+
+
+def _run_landscape(cfg: RunConfig, out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
     L = cfg.landscape
     ps, qs = linspace(L.p_range, L.n_p), linspace(L.q_range, L.n_q)
     table = Table(out / names.LANDSCAPE_POINTS_FILE, POINT_COLUMNS)

@@ -252,9 +252,10 @@ class CellFiles:
         atomic_write(self.provenance, json.dumps(prov, indent=2, default=str) + "\n")
         return prov
 
-    def start(self, device: str) -> None:
+    def start(self, device: str, **run: Any) -> None:
+        """Mark the cell running; `run` adds fields to this run's entry in `runs` (e.g. its torch threads)."""
         prov = self.read_provenance()
-        runs = prov.get("runs", []) + [{"start": now(), "host": platform.node()}]
+        runs = prov.get("runs", []) + [{"start": now(), "host": platform.node(), **run}]
         self.write_provenance(**git_state(), packages=package_versions(), python=platform.python_version(),
                               device=device, start_time=prov.get("start_time", now()), end_time=None,
                               status=names.RUNNING, error=None, runs=runs)

@@ -46,6 +46,7 @@ from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds, certified_bounds
 from peglab.store import CellFiles, config_diff, sha256_file
+from peglab.threads import CellThreads, cell_threads, torch_threads
 
 CHECKPOINT_VERSION = 1
 
@@ -177,8 +178,15 @@ def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
 
 
 def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
-                    files: CellFiles) -> list[tuple]:
-    """Evaluate and audit the deterministic policy; write eval and audit rows; return curve rows."""
+                    files: CellFiles, threads: int = 0) -> list[tuple]:
+    """Evaluate and audit the deterministic policy with `threads` torch threads (0: as set); write eval and audit
+    rows; return curve rows."""
+    with torch_threads(threads):
+        return _evaluate_policy(cfg, actor, device, mark, counters, files)
+
+
+def _evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
+                     files: CellFiles) -> list[tuple]:
     policy = mean_module(actor)
     bounds = audit_bounds(cfg)
     for dist in cfg.audit.distributions:
@@ -206,27 +214,31 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, coun
 
 
 # ------------------------------------------------------------------------------------------------ the cell
-def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None
-             ) -> dict[str, Any]:
+def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None,
+             parallel_cells: int = 1) -> dict[str, Any]:
     """Train, evaluate and write one cell into `cell_dir`; resume from its latest checkpoint if it has one.
 
-    Returns the cell's summary (also written to summary.json). A cell already marked done is not rerun.
+    `parallel_cells`: how many cells run at once on this machine (the CLI reads it from the Hydra launcher);
+    with `threads=auto` it sets this cell's share of the cores (peglab.threads). Returns the cell's summary (also
+    written to summary.json). A cell already marked done is not rerun.
     """
     files = CellFiles(cell_dir)
     device = resolve_device(cfg.device)
+    threads = cell_threads(cfg.threads, width=max(cfg.net.actor, cfg.net.critic), parallel_cells=parallel_cells)
     files.prepare(dataclasses.asdict(cfg), restart=cfg.restart)
     with files.lock():  # raises CellBusy if another live process runs this cell
         if files.done.exists():
             return files.read_summary()
-        files.start(str(device))
+        files.start(str(device), threads=cfg.threads, parallel_cells=parallel_cells,
+                    torch_threads={"train": threads.train, "evaluate": threads.evaluate})
         try:
-            with StopRequests() as stop:
+            with StopRequests() as stop, torch_threads(threads.train):
                 if cfg.job == "generalize":
-                    summary = _generalize(cfg, files, device)
+                    summary = _generalize(cfg, files, device, threads)
                 elif cfg.algo.name in UNTRAINED:
-                    summary = _evaluate_only(cfg, files, device)
+                    summary = _evaluate_only(cfg, files, device, threads)
                 else:
-                    summary = _train(cfg, files, device, callback, stop)
+                    summary = _train(cfg, files, device, threads, callback, stop)
         except CellInterrupted as exc:
             files.finish(names.INTERRUPTED, str(exc))
             raise
@@ -253,11 +265,11 @@ def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
         torch.cuda.set_rng_state(state["cuda"], device)
 
 
-def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
+def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads) -> dict[str, Any]:
     """A policy that is not trained (the PI baseline): evaluated and audited once, at mark 0."""
     files.clear_tables()
     actor = build_actor(cfg, device)
-    files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files))
+    files.curve.append(evaluate_policy(cfg, actor, device, 0, Counters(), files, threads.evaluate))
     return summarize(cfg, files)
 
 
@@ -267,7 +279,7 @@ def training_cell_dir(cfg: RunConfig) -> Path:
                                                                              cfg.net.critic, cfg.seed)
 
 
-def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[str, Any]:
+def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads) -> dict[str, Any]:
     """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
     its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
     files.clear_tables()
@@ -289,14 +301,13 @@ def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device) -> dict[
                                source_episodes=state["counters"]["episodes"])
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
                                   audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
-    files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files))
+    files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files,
+                                       threads.evaluate))
     return summarize(cfg, files)
 
 
-def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
+def _train(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
            callback: Callable[[CellEvent], None] | None, stop: StopRequests) -> dict[str, Any]:
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     env = PegEnv(cfg.env, seed=cfg.seed, device=device)
     actor, critic = build_actor(cfg, device), build_critic(cfg, device)
@@ -365,7 +376,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device,
                 counters.episodes += len(returns)
                 rows += [(counters.iteration, counters.frames, counters.episodes, k, v) for k, v in stats.items()]
                 while eval_marks and eval_marks[0] <= counters.episodes:
-                    rows += evaluate_policy(cfg, actor, device, eval_marks.pop(0), counters, files)
+                    rows += evaluate_policy(cfg, actor, device, eval_marks.pop(0), counters, files, threads.evaluate)
                 files.curve.append(rows)
                 mirror.log(rows)
                 saved = None

@@ -86,7 +86,8 @@ CONFIG_CATALOGUE = [
     (["seed=-1"], "'seed' = -1 is invalid: must lie in [0, 1000000000)"),
     (["eval_seed=3"], "'eval_seed' = 3 is invalid: must be >= 1000000000"),
     (["logger=mlflow"], "'logger' = 'mlflow' is invalid: allowed values are none, csv, tensorboard, wandb"),
-    (["threads=-2"], "'threads' = -2 is invalid: must be >= 0"),
+    (["threads=-2"], "'threads' = '-2' is invalid: auto, or a thread count >= 0 (0 keeps torch's default)"),
+    (["threads=all"], "'threads' = 'all' is invalid: auto, or a thread count >= 0"),
     (["audit.samples=0"], "'audit.samples' = 0 is invalid: must be > 0"),
     (["experiment=landscape", "algo=ppo_tc"], "'algo' = 'ppo_tc' is invalid: job=landscape sweeps the PI"),
 ]

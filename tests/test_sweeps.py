@@ -18,6 +18,7 @@ from hydra import initialize_config_dir
 from peglab import names
 from peglab.cli import CONF_DIR, one_line, quote_numeric_choices
 from peglab.cli.sweep import expand
+from peglab.threads import usable_cores
 
 ROOT = Path(__file__).resolve().parents[1]
 # 256-step training episodes, a 512-step test horizon: a cell takes a few seconds
@@ -170,6 +171,9 @@ def test_changed_config_is_refused_then_restart_moves_it_aside(tmp_path):
             *FAST, f"out_dir={tmp_path}"]
     assert peglab(base).returncode == 0
     cell = tmp_path / "default" / "tiny" / "ppo_tc-net16c16-seed0"
+    run = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"][0]  # threads=auto, a single run
+    assert run["threads"] == "auto" and run["parallel_cells"] == 1
+    assert run["torch_threads"] == {"train": 1, "evaluate": usable_cores()}  # net=16: one thread for training
     changed = peglab([*base, "env.K_sur_range=[1,20]"])
     assert changed.returncode == 2
     assert "differs in: env.K_sur_range" in changed.stderr and "restart=true" in changed.stderr
@@ -191,3 +195,20 @@ def test_submitit_local_runs_a_two_cell_sweep(tmp_path):
         assert (sweep / f"ppo_tc-net16c16-seed{seed}" / names.DONE_FILE).exists()
     assert (sweep / ".submitit").is_dir()  # the jobs really went through submitit
     assert "2 cells: 2 done" in res.stderr
+    run = json.loads((sweep / "ppo_tc-net16c16-seed0" / names.PROVENANCE_FILE).read_text())["runs"][0]
+    assert run["parallel_cells"] == usable_cores()  # submitit_local may run every cell at once: one thread each
+    assert run["torch_threads"] == {"train": 1, "evaluate": 1}
+
+
+def test_joblib_cells_share_the_cores(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    res = peglab(["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=128", "hydra/launcher=joblib",
+                  "hydra.launcher.n_jobs=2", "scale.episodes=16", "scale.checkpoint_marks=[16]",
+                  "scale.eval_marks=[16]", *FAST, f"out_dir={tmp_path}"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    share = max(1, usable_cores() // 2)
+    for seed in (0, 1):
+        cell = tmp_path / "paper" / "tiny" / f"ppo_tc-net128c128-seed{seed}"
+        run = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"][0]
+        assert run["parallel_cells"] == 2  # hydra.launcher.n_jobs
+        assert run["torch_threads"] == {"train": share, "evaluate": share}  # net=128: the share for training too

@@ -121,6 +121,29 @@ def _in_multirun() -> bool:
     return HydraConfig.get().mode == RunMode.MULTIRUN
 
 
+def parallel_cells() -> int:
+    """How many cells run at once on this machine, read from the Hydra launcher; `threads=auto` gives each cell its
+    share of the cores. One for a single run and for the basic launcher (cells one after the other); joblib's
+    `n_jobs` (-1: all cores, -2: all but one, as joblib counts); one for SLURM, whose job sees only its own
+    allocation (peglab.threads.usable_cores); as many as cores (one thread each) for submitit_local and others."""
+    from peglab.threads import usable_cores
+
+    if not _in_multirun():
+        return 1
+    launcher = HydraConfig.get().launcher
+    target = str(launcher.get("_target_", ""))
+    cores = usable_cores()
+    if target.endswith(".BasicLauncher"):
+        return 1
+    if target.endswith(".JoblibLauncher"):
+        n_jobs = launcher.get("n_jobs")
+        n = 1 if n_jobs is None else int(n_jobs)
+        return max(1, cores + 1 + n if n < 0 else n)
+    if target.endswith(".SlurmLauncher"):
+        return 1
+    return cores
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
     """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed)."""
@@ -130,13 +153,13 @@ def _hydra_main(cfg: DictConfig) -> None:
     try:
         run_cfg = to_run_config(cfg)
         if run_cfg.job == "landscape":
-            print(run_landscape_job(run_cfg, cell_dir))
+            print(run_landscape_job(run_cfg, cell_dir, parallel_cells()))
         else:
             from peglab.interrupts import CellInterrupted
             from peglab.train import run_cell  # here, so that --help and config errors stay fast
 
             try:
-                print(format_summary(run_cell(run_cfg, cell_dir)))
+                print(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells())))
             except CellInterrupted as exc:
                 print(f"peglab: {exc}", file=sys.stderr)
                 sys.exit(128 + exc.signum)
@@ -157,11 +180,11 @@ def _hydra_main(cfg: DictConfig) -> None:
         traceback.print_exc(limit=-3)
 
 
-def run_landscape_job(cfg: RunConfig, folder: Path) -> str:
+def run_landscape_job(cfg: RunConfig, folder: Path, parallel: int = 1) -> str:
     from peglab.aggregate.landscape import landscape_figure
     from peglab.landscape import run_landscape
 
-    run_landscape(cfg, folder)
+    run_landscape(cfg, folder, parallel_cells=parallel)
     written = landscape_figure(folder, dt=cfg.env.dt)
     return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
 
