@@ -109,6 +109,7 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
         clip_value=a.clip_epsilon if a.clip_value else None,
         functional=False,  # the modules' own parameters, not a functional copy: same numbers, ~8% less per minibatch
+        log_explained_variance=False,  # nothing reads it: ~3% less per 3x32 minibatch forward+backward
     )
     gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
     return loss, gae
