@@ -127,7 +127,6 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
                cfg: RunConfig) -> dict[str, float]:
     """`num_epochs` passes over the flat batch in `num_minibatches` shuffled minibatches; mean statistics."""
     a = cfg.algo
-    keys = [names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM]
     sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
     n = data.shape[0]
     steps = 0
@@ -138,20 +137,21 @@ def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, par
         for start in range(0, n, a.minibatch_size):
             out = loss_module(shuffled[start:start + a.minibatch_size])
             total = out["loss_objective"] + out["loss_critic"]
-            entropy = "loss_entropy" in out.keys()
-            if entropy:
+            if "loss_entropy" in out.keys():
                 total = total + out["loss_entropy"]
             optim.zero_grad(set_to_none=True)
             total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm, foreach=True)
             optim.step()
-            values = [out["loss_objective"], out["loss_critic"], out["kl_approx"], out["clip_fraction"], grad_norm]
-            if entropy:
-                values.append(out["loss_entropy"])
-            step_stats = torch.stack([v.detach().mean() for v in values]).double()
+            stats = {names.LOSS_OBJECTIVE: out["loss_objective"], names.LOSS_CRITIC: out["loss_critic"],
+                     names.KL_APPROX: out["kl_approx"], names.CLIP_FRACTION: out["clip_fraction"],
+                     names.GRAD_NORM: grad_norm}
+            if "loss_entropy" in out.keys():
+                stats[names.LOSS_ENTROPY] = out["loss_entropy"]
+            step_stats = torch.stack([v.detach().mean() for v in stats.values()]).double()
             sums = step_stats if sums is None else sums + step_stats
             steps += 1
-    result = dict(zip([*keys, names.LOSS_ENTROPY], (sums / steps).tolist(), strict=False))
+    result = dict(zip(stats, (sums / steps).tolist(), strict=True))
     for k, v in result.items():
         if not math.isfinite(v):
             raise FloatingPointError(f"non-finite {k} = {v} in the PPO update")
