@@ -8,7 +8,7 @@ SCALE ?= tiny
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow lint clean reproduce-paper status bench
+.PHONY: help install run test test-slow lint clean reproduce-paper status bench bench-learning
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -39,6 +39,9 @@ status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SC
 
 bench: $(STAMP) ## benchmarks: peglab vs a pure-torch PPO vs SB3, eval, audit, RSS (~10 min; ARGS=--quick: ~1-2 min)
 	$(PY) -m benchmarks.bench $(ARGS)
+
+bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, vs reference and SB3 (~40 min)
+	$(PY) -m benchmarks.learning $(ARGS)
 
 lint: $(STAMP) ## ruff over the package, the tests and the benchmarks
 	$(PY) -m ruff check peglab tests benchmarks

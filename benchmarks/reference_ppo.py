@@ -13,6 +13,8 @@ the eager-torch limit of the same work:
 - networks: as `peglab.policy` builds them, built in the same order after `torch.manual_seed(seed)` (so the same
   seed gives the same initial weights): `depth` x `width` tanh MLPs for the actor's mean and the critic, a
   state-independent log-std (`algo.init_log_std`), an unsquashed Gaussian sampled as `loc + std * N(0, 1)`;
+  initialised as baselines PPO2 (`net.init=orthogonal`: hidden weights orthogonal with gain sqrt 2, the mean's
+  output layer gain 0.01, the value's 1, biases 0) or left at nn.Linear's default (`net.init=torch_default`);
 - a batch: `algo.frames_per_batch` (2048) frames = 16 envs x 128 steps, on [envs, time];
 - GAE(`gamma`, `lmbda`) on [envs, time] as TorchRL's `GAE` does it for peglab: the value of the pre-reset next
   state is always bootstrapped (a time limit is never a termination), the recursion stops at `done`, and the
@@ -48,6 +50,15 @@ def mlp(n_in: int, n_out: int, width: int, depth: int) -> nn.Sequential:
     return nn.Sequential(*layers, nn.Linear(width if depth else n_in, n_out))
 
 
+def ortho_init_(net: nn.Sequential, gains: tuple[float, float]) -> nn.Sequential:
+    """baselines' `ortho_init`: each linear layer orthogonal with gains[0] (hidden) or gains[1] (the last), bias 0."""
+    layers = [m for m in net.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(layers):
+        torch.nn.init.orthogonal_(layer.weight, gains[i == len(layers) - 1])
+        layer.bias.data.zero_()
+    return net
+
+
 def gaussian_log_prob(action: torch.Tensor, loc: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     """log N(action; loc, exp(log_std)), summed over the action dims."""
     return (-0.5 * ((action - loc) / log_std.exp()).pow(2) - log_std - LOG_SQRT_2PI).sum(-1)
@@ -80,9 +91,16 @@ class ReferencePPO:
         self.sim = PegSim(cfg.env, cfg.env.num_envs, seed=seed)
         self.sim.reset()  # as in peglab, where PegEnv draws once when built and the Collector's first reset again
         self.n_in = 4 if a.integral_input else 2
+        if net.init not in ("orthogonal", "torch_default"):
+            raise ValueError(f"net.init={net.init!r}: the reference knows orthogonal and torch_default")
+        ortho = net.init == "orthogonal"
         self.actor = mlp(self.n_in, 2, net.actor, net.depth)  # built in peglab's order: actor mean, critic
+        if ortho:
+            ortho_init_(self.actor, (math.sqrt(2), 0.01))
         self.log_std = nn.Parameter(torch.full((2,), float(a.init_log_std)))
         self.critic = mlp(self.n_in, 1, net.critic, net.depth)
+        if ortho:
+            ortho_init_(self.critic, (math.sqrt(2), 1.0))
         self.params = [self.log_std, *self.actor.parameters(), *self.critic.parameters()]
         self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps)
         self.steps = a.frames_per_batch // cfg.env.num_envs

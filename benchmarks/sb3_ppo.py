@@ -12,9 +12,11 @@ it step by step against PegSim.
 `make_ppo` builds SB3's PPO with peglab's settings (`RunConfig.algo`): DummyVecEnv of `env.num_envs` envs,
 n_steps = frames_per_batch / num_envs (128), batch_size = the minibatch (512), n_epochs, lr, Adam eps, clip range,
 gamma, GAE lambda, max_grad_norm, no entropy bonus, vf_coef = critic_coeff (both weigh mean (V - R)^2), per-minibatch
-advantage normalisation, `depth` x `width` tanh actor and critic with PyTorch's default init (ortho_init off) and
-log-std init. One difference SB3 does not allow us to remove: its clipped value loss uses the clipped prediction
-alone, where baselines and TorchRL take max(unclipped, clipped) (`clip_range_vf`); the cost is the same.
+advantage normalisation, `depth` x `width` tanh actor and critic initialised as `net.init` says (SB3's
+`ortho_init`, its default, is baselines' scheme: hidden gain sqrt 2, action mean 0.01, value 1, biases 0; off for
+`torch_default`) and log-std init. One difference SB3 does not allow us to remove: its clipped value loss uses the
+clipped prediction alone, where baselines and TorchRL take max(unclipped, clipped) (`clip_range_vf`); the cost is
+the same.
 """
 
 from __future__ import annotations
@@ -112,7 +114,7 @@ def make_ppo(cfg: RunConfig, seed: int):
     a, net, n_envs = cfg.algo, cfg.net, cfg.env.num_envs
     envs = DummyVecEnv([lambda i=i: PegGymEnv(cfg.env, seed * 1000 + i, a.integral_input) for i in range(n_envs)])
     policy_kwargs = dict(net_arch=dict(pi=[net.actor] * net.depth, vf=[net.critic] * net.depth),
-                         activation_fn=torch.nn.Tanh, log_std_init=a.init_log_std, ortho_init=False,
+                         activation_fn=torch.nn.Tanh, log_std_init=a.init_log_std, ortho_init=net.init == "orthogonal",
                          optimizer_kwargs=dict(eps=a.adam_eps))
     return PPO("MlpPolicy", envs, learning_rate=a.lr, n_steps=a.frames_per_batch // n_envs,
                batch_size=a.minibatch_size, n_epochs=a.num_epochs, gamma=a.gamma, gae_lambda=a.lmbda,

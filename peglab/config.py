@@ -25,6 +25,7 @@ JOBS = ("cell", "landscape", "generalize")
 ALGOS = ("ppo", "ppo_tc", "cppo", "cppo_robust", "pi")
 CONSTRAINED_ALGOS = ("cppo", "cppo_robust")
 ACTIVATIONS = ("tanh",)
+INITS = ("orthogonal", "torch_default")  # net.init: baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
 
 
@@ -119,6 +120,7 @@ class NetConfig:
     critic: int = 32
     depth: int = 3
     activation: str = "tanh"
+    init: str = "orthogonal"  # the unconstrained networks' initialisation (policy.init_mlp)
 
 
 @dataclass
@@ -311,6 +313,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     for key in ("actor", "critic", "depth"):
         _check_positive(f"net.{key}", getattr(net, key))
     _check_choice("net.activation", net.activation, ACTIVATIONS)
+    _check_choice("net.init", net.init, INITS)
 
     _check_positive("scale.episodes", scale.episodes)
     _check_positive("scale.eval_trajectories", scale.eval_trajectories)

@@ -38,19 +38,44 @@ def policy_in_keys(cfg: RunConfig) -> list[str]:
     return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
 
 
+HIDDEN_GAIN = math.sqrt(2)  # baselines' mlp: ortho_init(np.sqrt(2)) on every hidden layer
+MEAN_OUTPUT_GAIN = 0.01  # baselines' DiagGaussianPdType.pdfromlatent: the mean layer's init_scale
+VALUE_OUTPUT_GAIN = 1.0  # baselines' policies.py: fc(vf_latent, 'vf', 1), init_scale 1.0
+
+
+def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequential:
+    """Initialise `net`'s linear layers in place (SPEC §3); returns `net`.
+
+    orthogonal: baselines PPO2's `ortho_init`, every hidden layer's weight orthogonal with gain sqrt(2), the output
+    layer's with `output_gain`, all biases 0 (the weight's distribution is the same as baselines' SVD of a Gaussian
+    matrix: a uniformly random semi-orthogonal matrix times the gain). torch_default: nn.Linear's own init, left
+    as built (kaiming-uniform weights and uniform biases; with it PPO settles in a no-contact local optimum)."""
+    if scheme == "torch_default":
+        return net
+    if scheme != "orthogonal":
+        raise ValueError(f"config key 'net.init' = {scheme!r} is invalid: allowed values are orthogonal, torch_default")
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    for layer in linears:
+        nn.init.orthogonal_(layer.weight, gain=output_gain if layer is linears[-1] else HIDDEN_GAIN)
+        nn.init.zeros_(layer.bias)
+    return net
+
+
 class ConcatMLP(nn.Module):
     """y = MLP(concat(inputs)): the unconstrained networks of PPO's actor mean and of every critic."""
 
-    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str):
+    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str, init: str = "torch_default",
+                 output_gain: float = 1.0):
         super().__init__()
-        self.net = mlp(n_in, n_out, width, depth, activation)
+        self.net = init_mlp(mlp(n_in, n_out, width, depth, activation), init, output_gain)
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat(inputs, dim=-1))
 
 
 def mlp_mean(cfg: RunConfig) -> nn.Module:
-    return ConcatMLP(2 * len(policy_in_keys(cfg)), 2, cfg.net.actor, cfg.net.depth, cfg.net.activation)
+    return ConcatMLP(2 * len(policy_in_keys(cfg)), 2, cfg.net.actor, cfg.net.depth, cfg.net.activation,
+                     cfg.net.init, MEAN_OUTPUT_GAIN)
 
 
 class GaussianHead(nn.Module):
@@ -99,7 +124,8 @@ def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
 
 def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
     keys = policy_in_keys(cfg)
-    net = ConcatMLP(2 * len(keys), 1, cfg.net.critic, cfg.net.depth, cfg.net.activation)
+    net = ConcatMLP(2 * len(keys), 1, cfg.net.critic, cfg.net.depth, cfg.net.activation, cfg.net.init,
+                    VALUE_OUTPUT_GAIN)
     return ValueOperator(net, in_keys=keys).to(device)
 
 

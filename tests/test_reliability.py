@@ -72,6 +72,7 @@ CONFIG_CATALOGUE = [
     (["algo.gamma=1.5"], "'algo.gamma' = 1.5 is invalid: must lie in [0, 1]"),
     (["algo.lr=-1"], "'algo.lr' = -1.0 is invalid: must be > 0"),
     (["net.actor=0"], "'net.actor' = 0 is invalid: must be > 0"),
+    (["net.init=xavier"], "'net.init' = 'xavier' is invalid: allowed values are orthogonal, torch_default"),
     (["scale.episodes=0"], "'scale.episodes' = 0 is invalid: must be > 0"),
     (["scale.eval_marks=[100000]"], "'scale.eval_marks' = [100000] is invalid: every mark must lie in (0, "),
     (["scale.checkpoint_marks=[32,16]"], "'scale.checkpoint_marks' = [32, 16] is invalid: must be strictly increasing"),

@@ -1,0 +1,302 @@
+"""`make bench-learning`: does peglab's PPO learn? ppo_tc and cppo 3x32 over several seeds, judged on the
+deterministic policy, beside an independent implementation of the same PPO.
+
+    python -m benchmarks.learning [--seeds 0,1,2] [--episodes 800] [--marks 400,800] [--jobs 2] [--impls reference,sb3]
+
+1. peglab: one sweep through the real CLI (`python -m peglab -m algo=ppo_tc,cppo seed=...`, the joblib launcher
+   with `--jobs` cells at once), scale=quick's evaluation (256 test trajectories of 8000 steps) at each mark.
+   The cells live in `<out>/<name>/quick/`, so an interrupted benchmark resumes where it stopped.
+2. other implementations of ppo_tc (`--impls`), trained with the same seeds and settings and evaluated by the same
+   protocol on the same test trajectories: `reference`, `benchmarks/reference_ppo.py` (pure torch, written to
+   match peglab: same seed, same random stream, so it checks TorchRL's pieces rather than giving another sample),
+   and `sb3`, Stable-Baselines3 PPO (`benchmarks/sb3_ppo.py`: its own code, init and random streams, so an
+   independent run); results in `<out>/<name>/<impl>-seed<seed>.json` (a finished one is not rerun).
+3. a table per (implementation, algorithm, seed, mark): the training return (mean of the last `num_envs`
+   episodes before the mark, stochastic policy), the deterministic return (first 4000 steps of the test
+   trajectories), the fractions with final error > 0.4 and > 0.2, the mean final |e_x| and |e_f|, the action std
+   and the failure classes of the trajectories above 0.4; then the mean over seeds with its min-max. Written to
+   `<out>/<name>/learning.md` and `.csv`.
+
+A benchmark, not a test: 800 episodes take ~6 min of one core per ppo_tc cell, ~9 per cppo cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import pandas as pd
+
+from peglab import names
+
+ROOT = Path(__file__).resolve().parent.parent
+COLUMNS = ("impl", "algo", "seed", "mark", "train_return", "det_return", "frac_gt_0.4", "frac_gt_0.2",
+           "final_e_x", "final_e_f", "action_std", "failures_gt_0_4")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.learning", description=__doc__.split("\n\n")[0])
+    p.add_argument("--algos", default="ppo_tc,cppo", help="algorithms (default ppo_tc,cppo)")
+    p.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
+    p.add_argument("--episodes", type=int, default=800, help="training episodes per cell (default 800)")
+    p.add_argument("--marks", default="400,800", help="evaluation marks in episodes (default 400,800)")
+    p.add_argument("--jobs", type=int, default=2, help="cells (and reference runs) at once (default 2)")
+    p.add_argument("--impls", default="reference,sb3",
+                   help="other implementations of ppo_tc to train and evaluate beside peglab: reference "
+                        "(benchmarks/reference_ppo.py), sb3 (needs the bench extra); '' for none (default both)")
+    p.add_argument("--out", type=Path, default=ROOT / "outputs", help="out_dir of the cells (default outputs/)")
+    p.add_argument("--name", default="bench-learning", help="folder under --out (default bench-learning)")
+    p.add_argument("overrides", nargs="*", help="extra peglab overrides for both sides, e.g. net.init=torch_default")
+    args = p.parse_args(argv)
+    args.seeds = [int(s) for s in args.seeds.split(",")]
+    args.marks = [int(m) for m in args.marks.split(",")]
+    args.algos = args.algos.split(",")
+    args.impls = [i for i in args.impls.split(",") if i]
+    unknown = sorted(set(args.impls) - set(IMPLS))
+    if unknown:
+        p.error(f"--impls: unknown {', '.join(unknown)}; allowed: {', '.join(IMPLS)}")
+    return args
+
+
+def cell_overrides(args) -> list[str]:
+    """The budget: scale=quick's evaluation at --marks, checkpoints every 200 episodes (resume points)."""
+    ckpts = sorted({*range(200, args.episodes, 200), *args.marks, args.episodes})
+    marks = ",".join(map(str, args.marks))
+    return ["scale=quick", f"scale.episodes={args.episodes}", f"scale.checkpoint_marks=[{','.join(map(str, ckpts))}]",
+            f"scale.eval_marks=[{marks}]", f"name={args.name}", f"out_dir={args.out}", "progress=log",
+            *args.overrides]
+
+
+def run_peglab(args) -> int:
+    launcher = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"] if args.jobs > 1 else []
+    cmd = [sys.executable, "-m", "peglab", "-m", f"algo={','.join(args.algos)}",
+           f"seed={','.join(map(str, args.seeds))}", *cell_overrides(args), *launcher]
+    print("$", " ".join(cmd), flush=True)
+    return subprocess.run(cmd, cwd=ROOT).returncode
+
+
+def eval_row(impl: str, algo: str, seed: int, mark: int, ev: pd.DataFrame, train_returns: list[float],
+             action_std: float) -> dict:
+    """One table row from a mark's eval.csv rows (training distribution) and the training returns before it."""
+    err = ev[names.FINAL_ERROR]
+    failing = ev[err > 0.4]
+    classes = failing[names.FAILURE_CLASS].value_counts().to_dict() if len(failing) else {}
+    return dict(impl=impl, algo=algo, seed=seed, mark=mark,
+                train_return=sum(train_returns) / len(train_returns) if train_returns else math.nan,
+                det_return=float(ev[names.RETURN_TRAIN_HORIZON].mean()),
+                **{"frac_gt_0.4": float((err > 0.4).mean()), "frac_gt_0.2": float((err > 0.2).mean())},
+                final_e_x=float(ev[names.FINAL_E_X].mean()), final_e_f=float(ev[names.FINAL_E_F].mean()),
+                action_std=action_std,
+                failures_gt_0_4=" ".join(f"{k} {v}" for k, v in sorted(classes.items())) or "-")
+
+
+def peglab_rows(args, num_envs: int) -> list[dict]:
+    rows = []
+    for algo in args.algos:
+        for seed in args.seeds:
+            cell = args.out / args.name / "quick" / names.cell_name(algo, 32, 32, seed)
+            if not (cell / names.DONE_FILE).exists():
+                print(f"missing or unfinished cell {cell}: left out of the table", flush=True)
+                continue
+            curve = pd.read_csv(cell / names.CURVE_FILE)
+            evals = pd.read_csv(cell / names.EVAL_FILE)
+            returns = curve[curve.metric == names.TRAIN_RETURN]
+            stds = curve[curve.metric == names.ACTION_STD]
+            for mark in args.marks:
+                before = returns[returns.episodes <= mark].value.tolist()[-num_envs:]
+                at = returns[returns.episodes >= mark].iteration.min()  # the iteration that reached the mark
+                std = stds[stds.iteration <= at].value.tolist()
+                ev = evals[(evals[names.EVAL_MARK] == mark) & (evals[names.DISTRIBUTION] == "train")]
+                rows.append(eval_row("peglab", algo, seed, mark, ev, before, std[-1] if std else math.nan))
+    return rows
+
+
+class _Reference:
+    """benchmarks/reference_ppo.py, trained episode by episode."""
+
+    def __init__(self, cfg):
+        from benchmarks.reference_ppo import ReferencePPO
+
+        self.ref = ReferencePPO(cfg)
+
+    def train_to(self, episodes: int) -> None:
+        while len(self.ref.episode_returns) < episodes:
+            self.ref.iteration()
+
+    def returns(self) -> list[float]:
+        return self.ref.episode_returns
+
+    def mean(self, obs):
+        return self.ref.actor(obs)
+
+    def action_std(self) -> float:
+        return float(self.ref.log_std.detach().exp().mean())
+
+
+class _SB3:
+    """Stable-Baselines3 PPO (benchmarks/sb3_ppo.py, peglab's settings and init), trained episode by episode."""
+
+    def __init__(self, cfg):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        from benchmarks.sb3_ppo import make_ppo
+
+        self.model = make_ppo(cfg, cfg.seed)
+        self.frames_per_episode = cfg.env.train_horizon
+        episode_returns: list[float] = []
+        self.episode_returns = episode_returns
+        running = [0.0] * cfg.env.num_envs
+
+        class Returns(BaseCallback):
+            def _on_step(self) -> bool:
+                for i, (r, d) in enumerate(zip(self.locals["rewards"], self.locals["dones"], strict=True)):
+                    running[i] += float(r)
+                    if d:
+                        episode_returns.append(running[i])
+                        running[i] = 0.0
+                return True
+
+        self.callback = Returns()
+
+    def train_to(self, episodes: int) -> None:
+        frames = episodes * self.frames_per_episode - self.model.num_timesteps
+        if frames > 0:
+            self.model.learn(total_timesteps=frames, callback=self.callback, reset_num_timesteps=False,
+                             progress_bar=False)
+
+    def returns(self) -> list[float]:
+        return self.episode_returns
+
+    def mean(self, obs):
+        policy = self.model.policy
+        return policy.action_net(policy.mlp_extractor.forward_actor(obs))
+
+    def action_std(self) -> float:
+        return float(self.model.policy.log_std.detach().exp().mean())
+
+
+IMPLS = {"reference": _Reference, "sb3": _SB3}
+
+
+def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], path: str) -> str:
+    """Train another implementation of ppo_tc with `seed`; at each mark evaluate its mean action as a peglab cell
+    does (same protocol, same test trajectories); write the rows' data to `path` (JSON)."""
+    import torch
+
+    from peglab.cli import compose
+    from peglab.evaluate import rollout
+    from peglab.failures import CLASSES
+    from peglab.train import eval_seed
+
+    torch.set_num_threads(1)
+    cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}"])
+    run = IMPLS[impl](cfg)
+
+    class Mean(torch.nn.Module):  # as peglab's rollout calls a policy: (error, error_integral)
+        def forward(self, *inputs):
+            return run.mean(torch.cat(inputs, -1))
+
+    out = {"impl": impl, "seed": seed, "marks": {}}
+    for mark in marks:
+        run.train_to(mark)
+        with torch.no_grad():
+            res = rollout(Mean(), cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
+                          seed=eval_seed(cfg, "train"), distribution="train", integral_input=True,
+                          final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+        cols = {k: v.tolist() for k, v in res.items()}
+        cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
+        out["marks"][str(mark)] = {"eval": cols, "train_returns": run.returns()[:mark][-cfg.env.num_envs:],
+                                   "action_std": run.action_std()}
+    Path(path).write_text(json.dumps(out))
+    return path
+
+
+def other_path(args, impl: str, seed: int) -> Path:
+    return args.out / args.name / f"{impl}-seed{seed}.json"
+
+
+def run_others(args) -> None:
+    todo = [(impl, s) for impl in args.impls for s in args.seeds if not other_path(args, impl, s).exists()]
+    (args.out / args.name).mkdir(parents=True, exist_ok=True)
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(other_seed, impl, s, cell_overrides(args), args.marks, str(other_path(args, impl, s)))
+                   for impl, s in todo]
+        for f in futures:
+            print("done:", f.result(), flush=True)
+
+
+def other_rows(args) -> list[dict]:
+    rows = []
+    for impl in args.impls:
+        for seed in args.seeds:
+            path = other_path(args, impl, seed)
+            if not path.exists():
+                print(f"missing {path}: left out of the table", flush=True)
+                continue
+            data = json.loads(path.read_text())
+            for mark in args.marks:
+                m = data["marks"][str(mark)]
+                rows.append(eval_row(impl, "ppo_tc", seed, mark, pd.DataFrame(m["eval"]), m["train_returns"],
+                                     m["action_std"]))
+    return rows
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}%"
+
+
+def _span(g: pd.DataFrame, col: str, fmt=lambda v: f"{v:.0f}") -> str:
+    return f"{fmt(g[col].mean())} [{fmt(g[col].min())}, {fmt(g[col].max())}]"
+
+
+def table(rows: list[dict]) -> str:
+    """Per-seed rows, then per (impl, algo, mark) the mean over seeds with [min, max]."""
+    cols = ["impl", "algo", "seed", "mark", "train return", "det. return", "> 0.4", "> 0.2", "final |e_x|",
+            "final |e_f|", "action std", "failures > 0.4"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append(f"| {r['impl']} | {r['algo']} | {r['seed']} | {r['mark']} | {r['train_return']:.0f} | "
+                     f"{r['det_return']:.0f} | {_pct(r['frac_gt_0.4'])} | {_pct(r['frac_gt_0.2'])} | "
+                     f"{r['final_e_x']:.3f} | {r['final_e_f']:.3f} | {r['action_std']:.3f} | {r['failures_gt_0_4']} |")
+    three = lambda v: f"{v:.3f}"  # noqa: E731
+    if rows:
+        for (impl, algo, mark), g in pd.DataFrame(rows).groupby(["impl", "algo", "mark"], sort=False):
+            lines.append(f"| {impl} | {algo} | mean (n={len(g)}) | {mark} | {_span(g, 'train_return')} | "
+                         f"{_span(g, 'det_return')} | {_span(g, 'frac_gt_0.4', _pct)} | "
+                         f"{_span(g, 'frac_gt_0.2', _pct)} | {_span(g, 'final_e_x', three)} | "
+                         f"{_span(g, 'final_e_f', three)} | {_span(g, 'action_std', three)} | |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    args.out = args.out.resolve()
+    rc = run_peglab(args)
+    if "ppo_tc" not in args.algos:
+        args.impls = []
+    run_others(args)
+    from peglab.cli import compose
+
+    num_envs = compose(cell_overrides(args)).env.num_envs
+    rows = peglab_rows(args, num_envs) + other_rows(args)
+    text = table(rows)
+    print(text)
+    folder = args.out / args.name
+    (folder / "learning.md").write_text(text)
+    with open(folder / "learning.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {folder / 'learning.md'} and learning.csv", flush=True)
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
