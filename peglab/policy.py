@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
-from peglab.config import RunConfig
+from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.stability.bounds import certified_bounds
 
@@ -52,8 +52,8 @@ def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequenti
     as built (kaiming-uniform weights and uniform biases; with it PPO settles in a no-contact local optimum)."""
     if scheme == "torch_default":
         return net
-    if scheme != "orthogonal":
-        raise ValueError(f"config key 'net.init' = {scheme!r} is invalid: allowed values are orthogonal, torch_default")
+    if scheme not in INITS:
+        raise ValueError(f"config key 'net.init' = {scheme!r} is invalid: allowed values are {', '.join(INITS)}")
     linears = [m for m in net if isinstance(m, nn.Linear)]
     for layer in linears:
         nn.init.orthogonal_(layer.weight, gain=output_gain if layer is linears[-1] else HIDDEN_GAIN)
@@ -64,8 +64,8 @@ def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequenti
 class ConcatMLP(nn.Module):
     """y = MLP(concat(inputs)): the unconstrained networks of PPO's actor mean and of every critic."""
 
-    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str, init: str = "torch_default",
-                 output_gain: float = 1.0):
+    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str, init: str,
+                 output_gain: float):
         super().__init__()
         self.net = init_mlp(mlp(n_in, n_out, width, depth, activation), init, output_gain)
 

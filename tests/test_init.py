@@ -54,7 +54,7 @@ def test_orthogonal_init_is_baselines_ortho_init(algo):
 
 def test_torch_default_keeps_nn_linear_init():
     actor, critic = built("net.init=torch_default")
-    layers = linears(gaussian_head(actor).mean)
+    layers = linears(gaussian_head(actor).mean.requires_grad_(False))
     assert all(torch.count_nonzero(layer.bias) > 0 for layer in layers)  # nn.Linear's uniform biases
     # kaiming-uniform: |w| <= 1/sqrt(fan_in); the orthogonal mean layer would be ~0.01 / sqrt(2) per entry
     assert float(layers[-1].weight.abs().max()) > 0.05
