@@ -13,9 +13,10 @@ deterministic policy, beside an independent implementation of the same PPO.
    independent run); results in `<out>/<name>/<impl>-seed<seed>.json` (a finished one is not rerun).
 3. a table per (implementation, algorithm, seed, mark): the training return (mean of the last `num_envs`
    episodes before the mark, stochastic policy), the deterministic return (first 4000 steps of the test
-   trajectories), the fractions with final error > 0.4 and > 0.2, the mean final |e_x| and |e_f|, the action std
-   and the failure classes of the trajectories above 0.4; then the mean over seeds with its min-max. Written to
-   `<out>/<name>/learning.md` and `.csv`.
+   trajectories), the fractions with final error > 0.4 and > 0.2, the mean final |e_x| and |e_f|, the action std,
+   the fractions of trajectories ending with the peg pinned at the position box's lower edge (`x at edge`: the
+   command sits below the clip box) or off the surface (`no contact`), and the failure classes of those above
+   0.4; then the mean over seeds with its min-max. Written to `<out>/<name>/learning.md` and `.csv`.
 
 A benchmark, not a test: 800 episodes take ~6 min of one core per ppo_tc cell, ~9 per cppo cell.
 """
@@ -38,7 +39,7 @@ from peglab import names
 
 ROOT = Path(__file__).resolve().parent.parent
 COLUMNS = ("impl", "algo", "seed", "mark", "train_return", "det_return", "frac_gt_0.4", "frac_gt_0.2",
-           "final_e_x", "final_e_f", "action_std", "failures_gt_0_4")
+           "final_e_x", "final_e_f", "action_std", "x_at_edge", "no_contact", "failures_gt_0_4")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -82,22 +83,31 @@ def run_peglab(args) -> int:
     return subprocess.run(cmd, cwd=ROOT).returncode
 
 
+PINNED_TOL = 1e-3  # |final error - the error of a pinned state| below this: the state sits there
+
+
 def eval_row(impl: str, algo: str, seed: int, mark: int, ev: pd.DataFrame, train_returns: list[float],
-             action_std: float) -> dict:
-    """One table row from a mark's eval.csv rows (training distribution) and the training returns before it."""
+             action_std: float, x_lo: float) -> dict:
+    """One table row from a mark's eval.csv rows (training distribution) and the training returns before it.
+
+    Two failure modes read off the files: `x_at_edge`, the fraction of trajectories that end with the peg at the
+    lower edge of the position box (|e_x| = x_d - x_lo: the position command sits below the clip box, where the
+    x channel gets no gradient), and `no_contact`, those that end off the surface (|e_f| = |f_d|: f = 0)."""
     err = ev[names.FINAL_ERROR]
     failing = ev[err > 0.4]
     classes = failing[names.FAILURE_CLASS].value_counts().to_dict() if len(failing) else {}
+    x_at_edge = ((ev[names.FINAL_E_X] - (ev["x_d"] - x_lo)).abs() < PINNED_TOL).mean()
+    no_contact = ((ev[names.FINAL_E_F] - ev["f_d"].abs()).abs() < PINNED_TOL).mean()
     return dict(impl=impl, algo=algo, seed=seed, mark=mark,
                 train_return=sum(train_returns) / len(train_returns) if train_returns else math.nan,
                 det_return=float(ev[names.RETURN_TRAIN_HORIZON].mean()),
                 **{"frac_gt_0.4": float((err > 0.4).mean()), "frac_gt_0.2": float((err > 0.2).mean())},
                 final_e_x=float(ev[names.FINAL_E_X].mean()), final_e_f=float(ev[names.FINAL_E_F].mean()),
-                action_std=action_std,
+                action_std=action_std, x_at_edge=float(x_at_edge), no_contact=float(no_contact),
                 failures_gt_0_4=" ".join(f"{k} {v}" for k, v in sorted(classes.items())) or "-")
 
 
-def peglab_rows(args, num_envs: int) -> list[dict]:
+def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
     rows = []
     for algo in args.algos:
         for seed in args.seeds:
@@ -114,7 +124,7 @@ def peglab_rows(args, num_envs: int) -> list[dict]:
                 at = returns[returns.episodes >= mark].iteration.min()  # the iteration that reached the mark
                 std = stds[stds.iteration <= at].value.tolist()
                 ev = evals[(evals[names.EVAL_MARK] == mark) & (evals[names.DISTRIBUTION] == "train")]
-                rows.append(eval_row("peglab", algo, seed, mark, ev, before, std[-1] if std else math.nan))
+                rows.append(eval_row("peglab", algo, seed, mark, ev, before, std[-1] if std else math.nan, x_lo))
     return rows
 
 
@@ -232,7 +242,7 @@ def run_others(args) -> None:
             print("done:", f.result(), flush=True)
 
 
-def other_rows(args) -> list[dict]:
+def other_rows(args, x_lo: float) -> list[dict]:
     rows = []
     for impl in args.impls:
         for seed in args.seeds:
@@ -244,7 +254,7 @@ def other_rows(args) -> list[dict]:
             for mark in args.marks:
                 m = data["marks"][str(mark)]
                 rows.append(eval_row(impl, "ppo_tc", seed, mark, pd.DataFrame(m["eval"]), m["train_returns"],
-                                     m["action_std"]))
+                                     m["action_std"], x_lo))
     return rows
 
 
@@ -259,19 +269,21 @@ def _span(g: pd.DataFrame, col: str, fmt=lambda v: f"{v:.0f}") -> str:
 def table(rows: list[dict]) -> str:
     """Per-seed rows, then per (impl, algo, mark) the mean over seeds with [min, max]."""
     cols = ["impl", "algo", "seed", "mark", "train return", "det. return", "> 0.4", "> 0.2", "final |e_x|",
-            "final |e_f|", "action std", "failures > 0.4"]
+            "final |e_f|", "action std", "x at edge", "no contact", "failures > 0.4"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         lines.append(f"| {r['impl']} | {r['algo']} | {r['seed']} | {r['mark']} | {r['train_return']:.0f} | "
                      f"{r['det_return']:.0f} | {_pct(r['frac_gt_0.4'])} | {_pct(r['frac_gt_0.2'])} | "
-                     f"{r['final_e_x']:.3f} | {r['final_e_f']:.3f} | {r['action_std']:.3f} | {r['failures_gt_0_4']} |")
+                     f"{r['final_e_x']:.3f} | {r['final_e_f']:.3f} | {r['action_std']:.3f} | {_pct(r['x_at_edge'])} | "
+                     f"{_pct(r['no_contact'])} | {r['failures_gt_0_4']} |")
     three = lambda v: f"{v:.3f}"  # noqa: E731
     if rows:
         for (impl, algo, mark), g in pd.DataFrame(rows).groupby(["impl", "algo", "mark"], sort=False):
             lines.append(f"| {impl} | {algo} | mean (n={len(g)}) | {mark} | {_span(g, 'train_return')} | "
                          f"{_span(g, 'det_return')} | {_span(g, 'frac_gt_0.4', _pct)} | "
                          f"{_span(g, 'frac_gt_0.2', _pct)} | {_span(g, 'final_e_x', three)} | "
-                         f"{_span(g, 'final_e_f', three)} | {_span(g, 'action_std', three)} | |")
+                         f"{_span(g, 'final_e_f', three)} | {_span(g, 'action_std', three)} | "
+                         f"{_span(g, 'x_at_edge', _pct)} | {_span(g, 'no_contact', _pct)} | |")
     return "\n".join(lines) + "\n"
 
 
@@ -284,8 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     run_others(args)
     from peglab.cli import compose
 
-    num_envs = compose(cell_overrides(args)).env.num_envs
-    rows = peglab_rows(args, num_envs) + other_rows(args)
+    env = compose(cell_overrides(args)).env
+    rows = peglab_rows(args, env.num_envs, env.u_x_clip[0]) + other_rows(args, env.u_x_clip[0])
     text = table(rows)
     print(text)
     folder = args.out / args.name

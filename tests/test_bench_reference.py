@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 
+import pandas as pd
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -182,3 +183,19 @@ def test_child_process_reports_time_and_peak_rss():
     args = bench.parse_args(["--quick", "--eval-n", "16", "--eval-h", "50"])
     res = bench.run_child("eval-eager", args)
     assert res["seconds"] > 0 and res["peak_rss_mib"] >= res["start_rss_mib"] > 0
+
+
+def test_learning_table_names_failure_modes_by_hand():
+    """benchmarks/learning.py's row: four trajectories, one pinned at x = 1, one off the surface, two settled."""
+    from benchmarks.learning import eval_row, table
+
+    ev = pd.DataFrame({"final_error": [0.0, 0.0, 1.2, 0.5], "final_e_x": [0.0, 0.0, 1.2, 0.0],
+                       "final_e_f": [0.0, 0.0, 0.0, 0.5], "x_d": [1.5, 2.0, 2.2, 2.5], "f_d": [-1.0, -1.0, -1.0, -0.5],
+                       "return_train_horizon": [-100.0, -200.0, -300.0, -400.0],
+                       "failure_class": ["stuck", "stuck", "stuck", "drifting"]})
+    row = eval_row("peglab", "ppo_tc", 0, 800, ev, [-10.0, -20.0], 0.25, x_lo=1.0)
+    assert row["frac_gt_0.4"] == 0.5 and row["frac_gt_0.2"] == 0.5
+    assert row["x_at_edge"] == 0.25 and row["no_contact"] == 0.25  # 2.2 - 1 = 1.2; |f_d| = 0.5
+    assert row["det_return"] == -250.0 and row["train_return"] == -15.0
+    assert row["failures_gt_0_4"] == "drifting 1 stuck 1"
+    assert "| peglab | ppo_tc | 0 | 800 | -15 | -250 | 50.0% | 50.0% |" in table([row])
