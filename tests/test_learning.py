@@ -28,8 +28,9 @@ def check_learning(cell_dir, *overrides: str) -> None:
     print(f"ppo_tc 800 episodes {' '.join(overrides)}: training return first 10% {first:.1f}, last 10% {last:.1f}; "
           f"deterministic return {det_return:.1f}; final error > 0.4 on {100 * frac:.1f}% of 256")
     assert summary["episodes"] == 800 and summary["eval_mark"] == 800
-    # Measured (seed 0, baselines init): 100% of trajectories within 0.4, deterministic return -652.
-    # With net.init=torch_default: 16% within 0.4, -4140 (the policy settles without contact).
+    # Measured here (seed 0, baselines init): 0% above 0.4, deterministic return -651.8, training return
+    # -9318.6 -> -2695.2. With net.init=torch_default: 84.0% above 0.4, -4139.9, and every test trajectory ends
+    # off the surface (final |e_f| = |f_d|): the policy settles without contact.
     assert frac <= 0.05, f"final error > 0.4 on {100 * frac:.1f}% of the test trajectories (allowed: 5%)"
     assert det_return > -1500, f"deterministic return {det_return:.1f} (required: > -1500)"
     # Early returns are dominated by the exploration noise (std 1) through the Δu penalty.
