@@ -28,7 +28,7 @@ run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at
 test: $(STAMP) ## run the test suite (without the tests marked slow)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
-test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc learning over 800 episodes: ~7 min)
+test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~20 min) | quick (~1 h) | paper; JOBS=cells in parallel
@@ -40,7 +40,7 @@ status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SC
 bench: $(STAMP) ## benchmarks: peglab vs a pure-torch PPO vs SB3, eval, audit, RSS (~10 min; ARGS=--quick: ~1-2 min)
 	$(PY) -m benchmarks.bench $(ARGS)
 
-bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, vs reference and SB3 (~40 min)
+bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (1-2 h)
 	$(PY) -m benchmarks.learning $(ARGS)
 
 lint: $(STAMP) ## ruff over the package, the tests and the benchmarks

@@ -3,8 +3,9 @@
 # with two cells in parallel (C-PPO 1.3-1.7x; peglab/reproduce.py SECONDS_PER_EPISODE), and the 32 training cells'
 # pool is dominated by the overfitting preset's wide nets: 128 episodes per cell is ~2 CPU-hours, i.e. ~1 h on 2
 # parallel cells (measured: 60 min, docs/results/quick/).
-# At this budget learning has barely begun (returns ~-7600, ppo and ppo_tc alike), so the paper's level and
-# late-training claims read "not run at this scale"; C-PPO's zero failures already show.
+# At this budget learning has barely begun, with baselines' init too (ppo_tc 3x32: returns ~-8300, 97.7% of test
+# trajectories above 0.4; README "How PPO learns" for 400 and 800 episodes), so the paper's level and late-training
+# claims read "not run at this scale"; C-PPO's zero failures already show.
 name: quick
 episodes: 128
 checkpoint_marks: [64, 128]
