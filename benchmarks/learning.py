@@ -55,7 +55,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "(benchmarks/reference_ppo.py), sb3 (needs the bench extra); '' for none (default both)")
     p.add_argument("--out", type=Path, default=ROOT / "outputs", help="out_dir of the cells (default outputs/)")
     p.add_argument("--name", default="bench-learning", help="folder under --out (default bench-learning)")
-    p.add_argument("overrides", nargs="*", help="extra peglab overrides for both sides, e.g. net.init=torch_default")
+    p.add_argument("overrides", nargs="*", help="extra peglab overrides for every implementation, e.g. "
+                   "net.init=torch_default; give such a variant its own --name (a cell folder holding another config "
+                   "is refused)")
     args = p.parse_args(argv)
     args.seeds = [int(s) for s in args.seeds.split(",")]
     args.marks = [int(m) for m in args.marks.split(",")]
