@@ -37,11 +37,12 @@ audit:  # the stability audit at every evaluation mark (design §7); see peglab/
   distributions: [train, shifted]  # audited distributions
 
 hydra:
-  run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>, no timestamps
-    dir: ${out_dir}/${name}/${scale.name}/${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+  run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>[-<overrides>], no timestamps; the
+    # suffix names what differs from the groups' defaults (peglab/identity.py), so every sweep gives distinct cells
+    dir: ${out_dir}/${name}/${scale.name}/${peglab_cell:}
   sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
     dir: ${out_dir}/${name}/${scale.name}
-    subdir: ${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+    subdir: ${peglab_cell:}
   callbacks:
     sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1
       _target_: peglab.cli.sweep.SweepStatus  # unless every cell is done); python -m peglab.status reads it

@@ -30,6 +30,7 @@ from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig, resolve_de
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
 from peglab.failures import CLASSES as FAILURE_CLASSES
+from peglab.identity import cell_name
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
 from peglab.policy import (
@@ -216,13 +217,16 @@ def _evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, cou
 
 # ------------------------------------------------------------------------------------------------ the cell
 def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None,
-             parallel_cells: int = 1) -> dict[str, Any]:
+             parallel_cells: int = 1, identity: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train, evaluate and write one cell into `cell_dir`; resume from its latest checkpoint if it has one.
 
     `parallel_cells`: how many cells run at once on this machine (the CLI reads it from the Hydra launcher);
-    with `threads=auto` it sets this cell's share of the cores (peglab.threads). Returns the cell's summary (also
-    written to summary.json). A cell already marked done is not rerun.
+    with `threads=auto` it sets this cell's share of the cores (peglab.threads). `identity`: the overrides that
+    name the cell (peglab.identity; the CLI computes them), recorded in provenance.json and used to find a
+    generalize job's training cell. Returns the cell's summary (also written to summary.json). A cell already
+    marked done is not rerun.
     """
+    identity = dict(identity or {})
     files = CellFiles(cell_dir)
     device = resolve_device(cfg.device)
     threads = cell_threads(cfg.threads, width=max(cfg.net.actor, cfg.net.critic), parallel_cells=parallel_cells)
@@ -232,10 +236,11 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
             return files.read_summary()
         files.start(str(device), threads=cfg.threads, parallel_cells=parallel_cells,
                     torch_threads={"train": threads.train, "evaluate": threads.evaluate})
+        files.write_provenance(identity=identity)
         try:
             with StopRequests() as stop, torch_threads(threads.train):
                 if cfg.job == "generalize":
-                    summary = _generalize(cfg, files, device, threads)
+                    summary = _generalize(cfg, files, device, threads, identity)
                 elif cfg.algo.name in UNTRAINED:
                     summary = _evaluate_only(cfg, files, device, threads)
                 else:
@@ -274,20 +279,20 @@ def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device, threa
     return summarize(cfg, files)
 
 
-def training_cell_dir(cfg: RunConfig) -> Path:
-    """The folder of the training cell a generalize job reads (the sweep layout of conf/config.yaml)."""
-    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / names.cell_name(cfg.algo.name, cfg.net.actor,
-                                                                             cfg.net.critic, cfg.seed)
+def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
+    """The folder of the training cell a generalize job reads: same identity, in the sweep folder."""
+    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / cell_name(dataclasses.asdict(cfg), over)
 
 
-def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads) -> dict[str, Any]:
+def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
+                over: dict[str, Any]) -> dict[str, Any]:
     """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
     its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
     files.clear_tables()
     mark = cfg.scale.generalization_episode
     actor = build_actor(cfg, device)
     if cfg.algo.name not in UNTRAINED:
-        source = CellFiles(training_cell_dir(cfg))
+        source = CellFiles(training_cell_dir(cfg, over))
         if not source.config.exists():
             raise ValueError(f"no training cell at {source.root} for this generalization run: run "
                              f"experiment=stability (same name, scale and seeds) first")

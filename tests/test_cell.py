@@ -13,6 +13,7 @@ import torch
 import yaml
 
 from peglab import names
+from peglab.cli import cell_dir
 from peglab.store import CellFiles
 from peglab.train import run_cell
 
@@ -109,7 +110,8 @@ def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     cells = sorted(p.parent.name for p in tmp_path.rglob(names.DONE_FILE))
-    assert cells == ["ppo_tc-net16c16-seed0", "ppo_tc-net16c16-seed1"]
+    assert cells == sorted(cell_dir([*cmd[5:], f"seed={s}"]).name for s in (0, 1))
+    assert cells[0].startswith("ppo_tc-net16c16-seed0-cfg")  # TINY's overrides: a hashed identity
     assert proc.stdout.count("peglab: cell done") == 2
     for cell in tmp_path.rglob(names.DONE_FILE):
         cfg = yaml.safe_load((cell.parent / names.CONFIG_FILE).read_text())

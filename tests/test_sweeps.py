@@ -10,13 +10,14 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import yaml
 from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 
 from peglab import names
-from peglab.cli import CONF_DIR, one_line, quote_numeric_choices
+from peglab.cli import CONF_DIR, cell_dir, one_line, quote_numeric_choices
 from peglab.cli.sweep import expand
 from peglab.threads import usable_cores
 
@@ -24,6 +25,12 @@ ROOT = Path(__file__).resolve().parents[1]
 # 256-step training episodes, a 512-step test horizon: a cell takes a few seconds
 FAST = ["env.train_horizon=256", "env.test_horizon=512", "scale.eval_trajectories=16", "audit.samples=500",
         "progress=none"]
+
+
+def cell(*overrides: str) -> str:
+    """The folder name (peglab.identity) of the cell these overrides give (`-m` dropped)."""
+    last = {o.split("=", 1)[0]: o for o in overrides if o != "-m" and not o.startswith("hydra")}  # the last wins
+    return cell_dir(list(last.values())).name
 
 
 def jobs(*overrides: str) -> list[list[str]]:
@@ -92,7 +99,8 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
     args = ["experiment=stability", "-m", *FAST, f"out_dir={tmp_path}", "scale.episodes=64",
             "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
     sweep = tmp_path / "paper" / "tiny"
-    order = ["ppo_tc-net32c32-seed0", "ppo_tc-net32c32-seed1", "cppo-net32c32-seed0", "cppo-net32c32-seed1"]
+    order = [cell(*args, f"algo={a}", f"seed={s}") for a in ("ppo_tc", "cppo") for s in (0, 1)]
+    assert order[0].startswith("ppo_tc-net32c32-seed0-cfg") and len(set(order)) == 4  # FAST etc.: a hashed identity
     victim = sweep / order[2]
     proc = subprocess.Popen([sys.executable, "-m", "peglab", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
@@ -154,11 +162,12 @@ def test_a_failing_cell_does_not_stop_the_sweep(tmp_path):
     assert res.returncode == 1
     assert "peglab: cell failed:" in res.stderr and "the sweep goes on" in res.stderr
     assert "3 cells: 2 done, 1 failed" in res.stderr
+    folders = {s: cell(*args, f"seed={s}") for s in (0, 1, 2)}
     for seed in (0, 2):
-        assert (sweep / f"ppo_tc-net16c16-seed{seed}" / names.DONE_FILE).exists()
-    prov = json.loads((sweep / "ppo_tc-net16c16-seed1" / names.PROVENANCE_FILE).read_text())
+        assert (sweep / folders[seed] / names.DONE_FILE).exists()
+    prov = json.loads((sweep / folders[1] / names.PROVENANCE_FILE).read_text())
     assert prov["status"] == names.FAILED and "injected failure in seed 1" in prov["error"]
-    assert status(sweep)["ppo_tc-net16c16-seed1"] == "failed"
+    assert status(sweep)[folders[1]] == "failed"
     agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)], capture_output=True, text=True,
                          cwd=ROOT, timeout=300)
     assert agg.returncode == 1  # unfinished work is not a clean exit
@@ -170,45 +179,79 @@ def test_changed_config_is_refused_then_restart_moves_it_aside(tmp_path):
     base = ["algo=ppo_tc", "net=16", "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]",
             *FAST, f"out_dir={tmp_path}"]
     assert peglab(base).returncode == 0
-    cell = tmp_path / "default" / "tiny" / "ppo_tc-net16c16-seed0"
+    cell = cell_dir(base)
     run = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"][0]  # threads=auto, a single run
     assert run["threads"] == "auto" and run["parallel_cells"] == 1
     assert run["torch_threads"] == {"train": 1, "evaluate": usable_cores()}  # net=16: one thread for training
-    changed = peglab([*base, "env.K_sur_range=[1,20]"])
+    # A folder that holds another config (one written before cells had identities, say) is refused, or moved
+    # aside with restart=true. Today another config gets its own folder, so fake the old layout by hand.
+    changed_cfg = yaml.safe_load((cell / names.CONFIG_FILE).read_text())
+    changed_cfg["env"]["K_sur_range"] = [1.0, 20.0]
+    (cell / names.CONFIG_FILE).write_text(yaml.safe_dump(changed_cfg, sort_keys=False))
+    changed = peglab(base)
     assert changed.returncode == 2
     assert "differs in: env.K_sur_range" in changed.stderr and "restart=true" in changed.stderr
-    again = peglab([*base, "env.K_sur_range=[1,20]", "restart=true"])
+    again = peglab([*base, "restart=true"])
     assert again.returncode == 0, again.stderr
-    aside = list(cell.parent.glob("ppo_tc-net16c16-seed0.replaced-*"))
+    aside = list(cell.parent.glob(f"{cell.name}.replaced-*"))
     assert len(aside) == 1 and (aside[0] / names.DONE_FILE).exists()  # the old run kept, whole
-    assert yaml.safe_load((cell / names.CONFIG_FILE).read_text())["env"]["K_sur_range"] == [1.0, 20.0]
+    assert yaml.safe_load((cell / names.CONFIG_FILE).read_text())["env"]["K_sur_range"] == [1.0, 31.0]
+
+
+def test_a_plain_sweep_of_a_hyperparameter_gives_one_cell_per_value_and_records_a_bad_one(tmp_path):
+    """The README's plain sweep (no preset) over a hyperparameter, with one refused value: distinct cells, the
+    sweep recorded, exit 1, and the aggregator reports the two good values as two arms."""
+    args = ["-m", "net=16", "algo.lr=1e-4,3e-4,-1", "scale.episodes=16", "scale.checkpoint_marks=[16]",
+            "scale.eval_marks=[16]", *FAST, f"out_dir={tmp_path}"]
+    res = peglab(args)
+    assert res.returncode == 1, res.stderr[-3000:]
+    sweep = tmp_path / "default" / "tiny"
+    assert len(list((sweep / "sweeps").glob("sweep-*.yaml"))) == 1
+    assert "3 cells: 2 done, 1 invalid" in res.stderr
+    assert "'algo.lr' = -1.0 is invalid: must be > 0" in res.stderr
+    assert "Warning" not in res.stderr
+    lows, high = cell(*args, "algo.lr=1e-4"), cell(*args, "algo.lr=3e-4")
+    assert lows != high and {p.parent.name for p in sweep.glob("*/DONE")} == {lows, high}
+    prov = json.loads((sweep / high / names.PROVENANCE_FILE).read_text())
+    assert prov["identity"]["algo.lr"] == 0.0003 and "algo.lr" not in \
+        json.loads((sweep / lows / names.PROVENANCE_FILE).read_text())["identity"]
+    agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    assert agg.returncode == 0, agg.stderr
+    cells = pd.read_csv(sweep / names.CELLS_FILE, keep_default_na=False).set_index("cell")
+    assert "algo.lr=0.0003" in cells.loc[str(sweep / high), "overrides"]
+    assert "algo.lr" not in cells.loc[str(sweep / lows), "overrides"]
+    assert "env.train_horizon=256" in cells.loc[str(sweep / lows), "overrides"]  # FAST: shared by both cells
+    curves = pd.read_csv(sweep / "report" / "terminal_constraint.csv")
+    assert set(curves["arm"]) == {"ppo_tc 3x16", "ppo_tc 3x16 [algo.lr=0.0003]"}
 
 
 def test_submitit_local_runs_a_two_cell_sweep(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    res = peglab(["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=16", "hydra/launcher=submitit_local",
-                  "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", *FAST,
-                  f"out_dir={tmp_path}"])
+    args = ["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=16", "hydra/launcher=submitit_local",
+            "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", *FAST, f"out_dir={tmp_path}"]
+    res = peglab(args)
     assert res.returncode == 0, res.stderr[-3000:]
     sweep = tmp_path / "paper" / "tiny"
     for seed in (0, 1):
-        assert (sweep / f"ppo_tc-net16c16-seed{seed}" / names.DONE_FILE).exists()
+        assert (sweep / cell(*args, f"seed={seed}") / names.DONE_FILE).exists()
     assert (sweep / ".submitit").is_dir()  # the jobs really went through submitit
     assert "2 cells: 2 done" in res.stderr
-    run = json.loads((sweep / "ppo_tc-net16c16-seed0" / names.PROVENANCE_FILE).read_text())["runs"][0]
+    run = json.loads((sweep / cell(*args, "seed=0") / names.PROVENANCE_FILE).read_text())["runs"][0]
     assert run["parallel_cells"] == usable_cores()  # submitit_local may run every cell at once: one thread each
     assert run["torch_threads"] == {"train": 1, "evaluate": 1}
 
 
 def test_joblib_cells_share_the_cores(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
-    res = peglab(["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=128", "hydra/launcher=joblib",
-                  "hydra.launcher.n_jobs=2", "scale.episodes=16", "scale.checkpoint_marks=[16]",
-                  "scale.eval_marks=[16]", *FAST, f"out_dir={tmp_path}"])
+    args = ["experiment=terminal_constraint", "-m", "algo=ppo_tc", "net=128", "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2", "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]",
+            *FAST, f"out_dir={tmp_path}"]
+    res = peglab(args)
     assert res.returncode == 0, res.stderr[-3000:]
     share = max(1, usable_cores() // 2)
     for seed in (0, 1):
-        cell = tmp_path / "paper" / "tiny" / f"ppo_tc-net128c128-seed{seed}"
-        run = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"][0]
+        folder = tmp_path / "paper" / "tiny" / cell(*args, f"seed={seed}")
+        run = json.loads((folder / names.PROVENANCE_FILE).read_text())["runs"][0]
         assert run["parallel_cells"] == 2  # hydra.launcher.n_jobs
         assert run["torch_threads"] == {"train": share, "evaluate": share}  # net=128: the share for training too

@@ -9,9 +9,9 @@ name: paper  # the shared pool of cells (see terminal_constraint.yaml)
 job: generalize
 hydra:
   run:  # a single generalization run (e.g. algo=pi) lands where the sweep's would
-    dir: ${out_dir}/${name}/${scale.name}/generalization/${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+    dir: ${out_dir}/${name}/${scale.name}/generalization/${peglab_cell:}
   sweep:
-    subdir: generalization/${algo.name}-net${net.actor}c${net.critic}-seed${seed}
+    subdir: generalization/${peglab_cell:}
   sweeper:
     params:
       algo: ppo_tc,cppo

@@ -15,10 +15,11 @@ import pandas as pd
 import yaml
 
 from peglab import names
+from peglab.identity import label
 from peglab.store import sha256_file
 
 CORRUPT = "corrupt"
-CELL_COLUMNS = ("cell", "status", "algo", "net_actor", "net_critic", "seed", "scale", "episodes",
+CELL_COLUMNS = ("cell", "status", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "episodes",
                 "train_return_last_10pct", "frac_final_error_gt_0.4", "frac_final_error_gt_0.2", "problem")
 
 
@@ -29,13 +30,19 @@ class Cell:
     config: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
     problem: str = ""
+    identity: dict = field(default_factory=dict)  # the overrides that name the cell (peglab.identity); {}: defaults
+
+    @property
+    def overrides(self) -> str:
+        return label(self.identity)
 
     def row(self) -> dict:
         c, s = self.config, self.summary
         fr = s.get("final_error_fractions", {}).get("train", {})
         return {"cell": str(self.root), "status": self.status, "algo": c.get("algo", {}).get("name"),
                 "net_actor": c.get("net", {}).get("actor"), "net_critic": c.get("net", {}).get("critic"),
-                "seed": c.get("seed"), "scale": c.get("scale", {}).get("name"), "episodes": s.get("episodes"),
+                "seed": c.get("seed"), "overrides": self.overrides, "scale": c.get("scale", {}).get("name"),
+                "episodes": s.get("episodes"),
                 "train_return_last_10pct": s.get("train_return_last_10pct"),
                 "frac_final_error_gt_0.4": fr.get(names.FRAC_ERR_GT_04),
                 "frac_final_error_gt_0.2": fr.get(names.FRAC_ERR_GT_02), "problem": self.problem}
@@ -52,26 +59,27 @@ def read_cell(root: Path) -> Cell:
         prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
     except (OSError, json.JSONDecodeError) as exc:
         return Cell(root, CORRUPT, config, problem=f"{prov_path} cannot be read ({exc})")
+    ident = prov.get("identity") or {}  # absent in folders written before cells had identities: the defaults
     if not (root / names.DONE_FILE).exists():
         status = prov.get("status", "pending")
         error = (prov.get("error") or "").strip().splitlines()
         return Cell(root, names.RUNNING if status == names.DONE else status, config,
-                    problem=error[-1] if error else "")
+                    problem=error[-1] if error else "", identity=ident)
+    corrupt = lambda problem: Cell(root, CORRUPT, config, problem=problem, identity=ident)  # noqa: E731
     recorded = prov.get("checksums")
     if not recorded:
-        return Cell(root, CORRUPT, config, problem=f"{prov_path} records no checksums for the metrics tables")
+        return corrupt(f"{prov_path} records no checksums for the metrics tables")
     for fname, digest in recorded.items():
         path = root / fname
         if not path.exists():
-            return Cell(root, CORRUPT, config, problem=f"{path} is missing")
+            return corrupt(f"{path} is missing")
         if sha256_file(path) != digest:
-            return Cell(root, CORRUPT, config, problem=f"{path} does not match its recorded checksum (changed "
-                                                      "after the cell finished)")
+            return corrupt(f"{path} does not match its recorded checksum (changed after the cell finished)")
     try:
         summary = json.loads((root / names.SUMMARY_FILE).read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        return Cell(root, CORRUPT, config, problem=f"{root / names.SUMMARY_FILE} cannot be read ({exc})")
-    return Cell(root, names.DONE, config, summary)
+        return corrupt(f"{root / names.SUMMARY_FILE} cannot be read ({exc})")
+    return Cell(root, names.DONE, config, summary, identity=ident)
 
 
 def find_cells(folder: Path) -> list[Cell]:

@@ -17,6 +17,7 @@ import yaml
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
+from peglab.identity import label
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 EXPERIMENTS = ("terminal_constraint", "stability", "generalization", "overfitting")
@@ -24,16 +25,19 @@ EXPERIMENTS = ("terminal_constraint", "stability", "generalization", "overfittin
 
 @dataclass(frozen=True)
 class Arm:
-    """One (algo, actor width, critic width): a line of a figure; seeds are its replicates."""
+    """One (algo, actor width, critic width, variant): a line of a figure; seeds are its replicates. The variant
+    is what the arm's cells override beyond what every cell of the folder shares (`Pool.common`), e.g.
+    `algo.lr=0.0003`: a `-m algo.lr=1e-4,3e-4` sweep gives two arms."""
 
     algo: str
     actor: int
     critic: int
+    variant: str = ""
 
     @property
     def label(self) -> str:
         net = f"3x{self.actor}" if self.actor == self.critic else f"3x{self.actor}/3x{self.critic}"
-        return f"{self.algo} {net}"
+        return f"{self.algo} {net}" + (f" [{self.variant}]" if self.variant else "")
 
 
 def _net_option(option: str) -> tuple[int, int]:
@@ -55,18 +59,27 @@ def preset_arms(experiment: str) -> list[Arm]:
 
 @dataclass
 class Pool:
-    """Every verified cell of one sweep folder, as tables with algo/actor/critic/seed columns."""
+    """Every verified cell of one sweep folder, as tables with algo/actor/critic/seed/variant columns."""
 
     scale: dict = field(default_factory=dict)
     cells: list[Cell] = field(default_factory=list)  # all cells found, any status
+    common: dict = field(default_factory=dict)  # identity overrides every cell of the folder shares
+    variants: list[str] = field(default_factory=lambda: [""])  # the arms' variants, in order
     curve: pd.DataFrame = field(default_factory=pd.DataFrame)  # training cells' curve.csv rows
     eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # training cells' eval.csv rows
     general: pd.DataFrame = field(default_factory=pd.DataFrame)  # generalization cells' eval.csv rows
     pi_eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # algo=pi cells (train and shifted)
 
+    def arms(self, experiment: str) -> list[Arm]:
+        """The preset's (algo, net) grid, once per variant found in the folder."""
+        return [Arm(a.algo, a.actor, a.critic, v) for v in self.variants for a in preset_arms(experiment)]
+
     def expected(self, experiment: str) -> list[tuple[Arm, int]]:
         seeds = self.scale.get("seeds") or []
-        return [(arm, s) for arm in preset_arms(experiment) for s in seeds]
+        return [(arm, s) for arm in self.arms(experiment) for s in seeds]
+
+    def variant_of(self, cell: Cell) -> str:
+        return label({k: v for k, v in cell.identity.items() if self.common.get(k, _ABSENT) != v})
 
     def status_of(self, arm: Arm, seed: int, generalization: bool = False) -> str:
         """done, another status, or missing: the cell's state in this folder."""
@@ -74,9 +87,27 @@ class Pool:
             cfg = c.config
             if (_is_general(c) == generalization and cfg.get("algo", {}).get("name") == arm.algo
                     and cfg.get("net", {}).get("actor") == arm.actor and cfg.get("net", {}).get("critic") == arm.critic
-                    and cfg.get("seed") == seed):
+                    and cfg.get("seed") == seed and self.variant_of(c) == arm.variant):
                 return c.status
         return "missing"
+
+    def only(self, variant: str) -> Pool:
+        """The same pool restricted to one variant's cells."""
+        pick = lambda df: df[df["variant"] == variant] if not df.empty else df  # noqa: E731
+        return Pool(scale=self.scale, cells=[c for c in self.cells if self.variant_of(c) == variant],
+                    common=self.common, variants=[variant], curve=pick(self.curve), eval=pick(self.eval),
+                    general=pick(self.general), pi_eval=self.pi_eval)
+
+
+_ABSENT = object()
+
+
+def common_overrides(cells: list[Cell]) -> dict:
+    """The identity overrides (key and value) that every cell shares: shown once, not in each arm's label."""
+    if not cells:
+        return {}
+    first = dict(cells[0].identity)
+    return {k: v for k, v in first.items() if all(c.identity.get(k, _ABSENT) == v for c in cells[1:])}
 
 
 def _is_general(cell: Cell) -> bool:
@@ -94,11 +125,14 @@ def load_pool(cells: list[Cell]) -> Pool:
     if len(scales) > 1:
         raise ValueError(f"the folder mixes cells of {len(scales)} scale configurations; aggregate one "
                          "outputs/<name>/<scale> folder at a time")
-    pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells)
+    pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells, common=common_overrides(cells))
+    pool.variants = sorted({pool.variant_of(c) for c in cells if c.config.get("algo", {}).get("name") != "pi"}) \
+        or [""]
     curves, evals, general, pis = [], [], [], []
     for c in done:
         ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
-               "critic": c.config["net"]["critic"], "seed": c.config["seed"], "cell": str(c.root)}
+               "critic": c.config["net"]["critic"], "seed": c.config["seed"], "variant": pool.variant_of(c),
+               "cell": str(c.root)}
         ev = _read(c.root / names.EVAL_FILE).assign(**ids)
         ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
         if ids["algo"] == "pi":

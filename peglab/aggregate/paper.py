@@ -13,6 +13,7 @@ training budget is below the episode the paper reports the claim at (ours is sti
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,8 +23,9 @@ import numpy as np
 import pandas as pd
 
 from peglab import names
-from peglab.aggregate.data import Arm, Pool, preset_arms
+from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.stats import Estimate, bootstrap_mean, seed_fractions, wilson
+from peglab.identity import label
 
 CURVE_BINS = 20
 FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
@@ -92,7 +94,8 @@ def binned_curve(pool: Pool, arm: Arm) -> pd.DataFrame:
 def _arm(df: pd.DataFrame, arm: Arm) -> pd.DataFrame:
     if df.empty:
         return df
-    return df[(df["algo"] == arm.algo) & (df["actor"] == arm.actor) & (df["critic"] == arm.critic)]
+    return df[(df["algo"] == arm.algo) & (df["actor"] == arm.actor) & (df["critic"] == arm.critic)
+              & (df["variant"] == arm.variant)]
 
 
 def seed_fraction(df: pd.DataFrame, flag: Callable[[pd.DataFrame], pd.Series]) -> pd.Series:
@@ -226,10 +229,10 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
             continue
         top = max(float(data[col].max()), tol * 10)
         edges = np.linspace(0, top, 41)
-        for label, g in data.groupby("arm", sort=False):
+        for arm_label, g in data.groupby("arm", sort=False):
             counts, _ = np.histogram(g[col].clip(upper=top), bins=edges)
-            ax.hist(g[col].clip(upper=top), bins=edges, alpha=0.5, label=f"{label} (N={len(g)})")
-            rows += [{"channel": title, "arm": label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
+            ax.hist(g[col].clip(upper=top), bins=edges, alpha=0.5, label=f"{arm_label} (N={len(g)})")
+            rows += [{"channel": title, "arm": arm_label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
                      for lo, hi, c in zip(edges[:-1], edges[1:], counts, strict=True)]
         ax.axvline(tol, color="k", ls=":", lw=1)
         ax.set_yscale("log")
@@ -243,6 +246,13 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
 
 # ------------------------------------------------------------------------------------------------ claims
 def claims(pool: Pool) -> list[Claim]:
+    """The claims of SPEC §5, once per variant (each prefixed with its variant where the folder has several)."""
+    return [dataclasses.replace(c, claim=f"[{v}] {c.claim}") if v else c
+            for v in pool.variants for c in _claims(pool.only(v))]
+
+
+def _claims(pool: Pool) -> list[Claim]:
+    (variant,) = pool.variants
     episodes = int(pool.scale.get("episodes", 0))
     marks = list(pool.scale.get("eval_marks", []))
     out: list[Claim] = []
@@ -252,7 +262,7 @@ def claims(pool: Pool) -> list[Claim]:
         out.append(Claim(exp, claim, paper, ours, _verdict(ok, needs, episodes, n), criterion))
 
     # terminal_constraint: -1000 without the integral, -100 with it, similar for all widths
-    tc = preset_arms("terminal_constraint")
+    tc = pool.arms("terminal_constraint")
     finals = {arm: _est(final_returns(pool, arm)) for arm in tc}
     for arm in tc:
         target = -1000.0 if arm.algo == "ppo" else -100.0
@@ -267,7 +277,7 @@ def claims(pool: Pool) -> list[Claim]:
             f"{min(vals):.3g} .. {max(vals):.3g}", 1 / 2 <= spread <= 2, 9000, len(vals), "widths within a factor 2")
     ratios = []
     for w in sorted({a.actor for a in tc}):
-        a, b = finals.get(Arm("ppo", w, w)), finals.get(Arm("ppo_tc", w, w))
+        a, b = finals.get(Arm("ppo", w, w, variant)), finals.get(Arm("ppo_tc", w, w, variant))
         if a and b and a.n and b.n:
             ratios.append(a.value / b.value)
     add("terminal_constraint", "the integral input improves the return ~10x (ppo / ppo_tc)", "~10x",
@@ -275,7 +285,7 @@ def claims(pool: Pool) -> list[Claim]:
         len(ratios), ">= 5x at every width")
 
     # stability
-    st_arms = preset_arms("stability")
+    st_arms = pool.arms("stability")
     table = stability_table(pool, st_arms)
     ppo_arm, cppo_arm = (next((a for a in st_arms if a.algo == name), None) for name in ("ppo_tc", "cppo"))
     for arm, target in ((ppo_arm, -100.0), (cppo_arm, -70.0)):
@@ -321,7 +331,7 @@ def claims(pool: Pool) -> list[Claim]:
 
     # generalization
     gen_ep = int(pool.scale.get("generalization_episode", 0))
-    for arm in preset_arms("generalization"):
+    for arm in pool.arms("generalization"):
         g = _arm(pool.general, arm) if not pool.general.empty else pool.general
         miss = _est(seed_fraction(g, lambda d: (d[names.FINAL_E_F] > FORCE_TOL) | (d[names.FINAL_E_X] > POSITION_TOL)))
         if arm.algo == "ppo_tc":
@@ -347,12 +357,12 @@ def claims(pool: Pool) -> list[Claim]:
         peak, final = c["mean"].max(), c["mean"].iloc[-1]
         return final < peak - 0.5 * abs(peak), f"peak {peak:.3g}, final {final:.3g}", int(c["n"].min())
 
-    for arm, expect, text in ((Arm("ppo_tc", 256, 256), True, "PPO 3x256 collapses (after rising to ~-100)"),
-                              (Arm("ppo_tc", 512, 512), True, "PPO 3x512 collapses"),
-                              (Arm("cppo", 512, 512), True, "C-PPO 3x512/3x512 is unstable (collapses)"),
-                              (Arm("cppo", 256, 256), False, "C-PPO 3x256 learns (no collapse)"),
-                              (Arm("cppo", 512, 32), False, "C-PPO 3x512/3x32 learns (no collapse)"),
-                              (Arm("ppo_tc", 512, 32), True, "PPO 3x512/3x32 fails (collapses)")):
+    for arm, expect, text in ((Arm("ppo_tc", 256, 256, variant), True, "PPO 3x256 collapses (after rising to ~-100)"),
+                              (Arm("ppo_tc", 512, 512, variant), True, "PPO 3x512 collapses"),
+                              (Arm("cppo", 512, 512, variant), True, "C-PPO 3x512/3x512 is unstable (collapses)"),
+                              (Arm("cppo", 256, 256, variant), False, "C-PPO 3x256 learns (no collapse)"),
+                              (Arm("cppo", 512, 32, variant), False, "C-PPO 3x512/3x32 learns (no collapse)"),
+                              (Arm("ppo_tc", 512, 32, variant), True, "PPO 3x512/3x32 fails (collapses)")):
         ok, ours, n = collapsed(arm)
         add("overfitting", text, "collapses" if expect else "learns", ours,
             None if ok is None else ok == expect, 3000, n,
@@ -389,14 +399,14 @@ def _md_table(rows: list[dict]) -> str:
 def write_paper(pool: Pool, out: Path) -> list[Path]:
     """All four figures, their CSVs, claims.csv and report.md under `out`; returns the paths written."""
     written: list[Path] = []
-    tc = preset_arms("terminal_constraint")
+    tc = pool.arms("terminal_constraint")
     written += curves_figure(pool, out, "terminal_constraint",
                              {"without the integral (ppo)": [a for a in tc if a.algo == "ppo"],
                               "with the integral (ppo_tc)": [a for a in tc if a.algo == "ppo_tc"]})
-    paths, _ = stability_figure(pool, out, preset_arms("stability"))
+    paths, _ = stability_figure(pool, out, pool.arms("stability"))
     written += paths
-    written += generalization_figure(pool, out, preset_arms("generalization"))
-    of = preset_arms("overfitting")
+    written += generalization_figure(pool, out, pool.arms("generalization"))
+    of = pool.arms("overfitting")
     written += curves_figure(pool, out, "overfitting",
                              {"PPO (ppo_tc)": [a for a in of if a.algo == "ppo_tc"],
                               "C-PPO": [a for a in of if a.algo == "cppo"]})
@@ -414,7 +424,9 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
     counts: dict[str, int] = {}
     for c in cl:
         counts[c.verdict] = counts.get(c.verdict, 0) + 1
+    common = label(pool.common)
     parts = [f"# peglab report: {out}\n",
+             *([f"Every cell here overrides its groups' defaults with `{common}`.\n"] if common else []),
              f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
              f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories, seeds {sc.get('seeds')}, "
              f"generalisation at episode {sc.get('generalization_episode')}. The paper: 9000 episodes, 8000 "

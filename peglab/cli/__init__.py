@@ -6,6 +6,7 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import shutil
@@ -17,7 +18,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import names
+from peglab import identity, names
 from peglab.config import RunConfig, validate
 from peglab.mirror import check_logger
 
@@ -28,6 +29,51 @@ if not OmegaConf.has_resolver("peglab_sweep"):
     OmegaConf.register_new_resolver("peglab_sweep", lambda values: ",".join(str(v) for v in values))
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
+
+
+def group_option(group: str, option: str) -> str:
+    """A group override as Hydra's parser needs it: `net='32'` (a bare 32 would be read as an integer)."""
+    return f"{group}='{option}'" if option.isdigit() else f"{group}={option}"
+
+
+@functools.lru_cache(maxsize=64)
+def group_defaults(choices: tuple[tuple[str, str], ...]) -> dict:
+    """The resolved config of these group options alone (no preset, no other override): a cell's defaults."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    overrides = [group_option(g, c) for g, c in choices]
+    gh = GlobalHydra.instance()
+    if gh.is_initialized():
+        cfg = gh.hydra.compose_config("config", overrides, run_mode=RunMode.RUN, with_log_configuration=False)
+    else:
+        from hydra import compose as hydra_compose
+        from hydra import initialize_config_dir
+
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = hydra_compose(config_name="config", overrides=overrides)
+    return _plain(cfg)
+
+
+def _plain(cfg: DictConfig) -> dict:
+    """The resolved config without Hydra's own node."""
+    return OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+
+
+def cell_identity(config: dict, choices: dict) -> dict:
+    """The identity overrides (peglab.identity) of a resolved config composed with these group choices."""
+    key = tuple((g, str(choices[g])) for g in identity.GROUPS if choices.get(g) is not None)
+    return identity.overrides(config, group_defaults(key))
+
+
+def _cell_folder(*, _root_: DictConfig) -> str:
+    """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name."""
+    config = _plain(_root_)
+    return identity.cell_name(config, cell_identity(config, _root_.hydra.runtime.choices))
+
+
+if not OmegaConf.has_resolver("peglab_cell"):
+    OmegaConf.register_new_resolver("peglab_cell", _cell_folder)
 
 # Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
 # options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512c32` work as typed.
@@ -69,6 +115,17 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return to_run_config(hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides))))
+
+
+def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
+    """The folder a single run with these overrides writes (`hydra.run.dir`): for tests, notebooks, benchmarks."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)),
+                            return_hydra_config=True)
+        return Path(str(cfg.hydra.run.dir))
 
 
 def _percent(v: float | None) -> str:
@@ -159,7 +216,8 @@ def _hydra_main(cfg: DictConfig) -> None:
             from peglab.train import run_cell  # here, so that --help and config errors stay fast
 
             try:
-                print(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells())))
+                over = cell_identity(OmegaConf.to_container(cfg, resolve=True), HydraConfig.get().runtime.choices)
+                print(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over)))
             except CellInterrupted as exc:
                 print(f"peglab: {exc}", file=sys.stderr)
                 sys.exit(128 + exc.signum)

@@ -63,7 +63,8 @@ def write_record(config: DictConfig) -> Path:
     from peglab.store import atomic_write, now
 
     overrides = [str(o) for o in config.hydra.overrides.task]
-    params = {str(k): str(v) for k, v in OmegaConf.to_container(config.hydra.sweeper.params, resolve=True).items()}
+    raw = config.hydra.sweeper.get("params")  # None for a plain sweep: no preset, only the command line's lists
+    params = {} if raw is None else {str(k): str(v) for k, v in OmegaConf.to_container(raw, resolve=True).items()}
     experiment = config.hydra.runtime.choices.get("experiment") or "sweep"
     digest = hashlib.sha256(json.dumps([overrides, params]).encode()).hexdigest()[:8]
     path = Path(config.hydra.sweep.dir) / SWEEPS_DIR / f"{experiment}-{digest}.yaml"
@@ -163,14 +164,27 @@ def exit_status(states: list[CellState]) -> int:
 
 
 class SweepStatus(Callback):
-    """Hydra callback (conf/config.yaml): records the sweep, then prints its status table and sets the exit code."""
+    """Hydra callback (conf/config.yaml): records the sweep, then prints its status table and sets the exit code.
+
+    Hydra turns an exception in a callback into a warning; so the exit code starts at 1 and only a status table
+    with every cell done sets it to 0 (a sweep whose record or table failed never exits 0)."""
+
+    record: Path | None = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from peglab import cli
+
+        cli.SWEEP_EXIT = 1
         self.record = write_record(config)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         from peglab import cli
 
+        if self.record is None:
+            print("peglab: error: this sweep was not recorded (see the warning above); its cells' states are "
+                  "unknown", file=sys.stderr)
+            cli.SWEEP_EXIT = 1
+            return
         sweep_dir = Path(config.hydra.sweep.dir)
         states = record_states(sweep_dir, self.record)
         print(f"peglab: sweep {sweep_dir} ({self.record.name}):\n{format_states(states)}", file=sys.stderr)

@@ -1,0 +1,78 @@
+"""A cell's identity: the config values that make its results, as a folder name (torch-free, Hydra-free).
+
+A cell is `<algo>-net<actor>c<critic>-seed<seed>` when it runs its groups' defaults (the YAML of its `algo`, `net`,
+`env` and `scale` options), and that name plus what differs from those defaults otherwise, so every `-m key=a,b`
+sweep gives distinct cells:
+
+    ppo_tc-net32c32-seed0                       the defaults
+    ppo_tc-net32c32-seed0-algo.lr=0.0003        one or two overrides, short and filesystem-safe: readable
+    ppo_tc-net32c32-seed0-cfg3f2a9c1d           more, or long ones: a hash (the overrides are in provenance.json)
+
+Keys that never change a cell's results, or that the folder's path already holds, never split a cell
+(`NOT_IDENTITY`): threads, progress, logger and device are how a cell runs, not what it computes (a run may resume
+on another device: the float-level difference between devices is recorded per run in provenance.json, not made a
+second cell); name, out_dir and scale.name are the path above the cell; seed, algo.name and the widths are in the
+name; job puts its folder elsewhere (generalization/); restart, scale.seeds and scale.generalization_episode
+steer what runs, not what a cell computes. The CLI computes the defaults by composing the groups alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from typing import Any
+
+from peglab import names
+
+NOT_IDENTITY = ("device", "threads", "logger", "progress", "out_dir", "restart", "name", "job", "seed",
+                "algo.name", "net.actor", "net.critic", "scale.name", "scale.seeds", "scale.generalization_episode")
+GROUPS = ("env", "algo", "net", "scale")  # the config groups whose chosen option defines a cell's defaults
+READABLE_MAX = 2  # overrides shown by name; more make a hash
+READABLE_CHARS = 48  # the longest readable suffix
+_SAFE = re.compile(r"^[A-Za-z0-9_.=,+\-\[\]]+$")
+
+
+def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; lists stay values."""
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def overrides(config: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """The dotted keys (sorted) whose value in `config` differs from `defaults`, identity keys only."""
+    have, base = flatten(config), flatten(defaults)
+    keys = sorted(set(have) | set(base))
+    return {k: have.get(k) for k in keys if k not in NOT_IDENTITY and have.get(k) != base.get(k)}
+
+
+def format_value(value: Any) -> str:
+    """A value as it reads on the command line: 0.0003, true, [1.0,20.0], null."""
+    return json.dumps(value, separators=(",", ":")).replace('"', "")
+
+
+def suffix(over: dict[str, Any]) -> str:
+    """'' for the defaults, `-k=v,k2=v2` when short and safe, else `-cfg<8 hex>` of the sorted overrides."""
+    if not over:
+        return ""
+    readable = ",".join(f"{k}={format_value(v)}" for k, v in sorted(over.items()))
+    if len(over) <= READABLE_MAX and len(readable) <= READABLE_CHARS and _SAFE.match(readable):
+        return f"-{readable}"
+    digest = hashlib.sha256(json.dumps(sorted(over.items()), default=str).encode()).hexdigest()[:8]
+    return f"-cfg{digest}"
+
+
+def cell_name(config: dict[str, Any], over: dict[str, Any]) -> str:
+    """The cell folder (relative to its sweep folder) of a resolved config and its identity overrides."""
+    base = names.cell_name(config["algo"]["name"], config["net"]["actor"], config["net"]["critic"], config["seed"])
+    return base + suffix(over)
+
+
+def label(over: dict[str, Any]) -> str:
+    """The overrides as one readable string for tables and figures ('' for the defaults)."""
+    return " ".join(f"{k}={format_value(v)}" for k, v in sorted(over.items()))
