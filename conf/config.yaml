@@ -39,9 +39,9 @@ audit:  # the stability audit at every evaluation mark (design §7); see peglab/
 hydra:
   run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>[-<overrides>], no timestamps; the
     # suffix names what differs from the groups' defaults (peglab/identity.py), so every sweep gives distinct cells
-    dir: ${out_dir}/${name}/${scale.name}/${peglab_cell:}
+    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}/${peglab_cell:}
   sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
-    dir: ${out_dir}/${name}/${scale.name}
+    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}
     subdir: ${peglab_cell:}
   callbacks:
     sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1

@@ -16,8 +16,9 @@ import torch
 import yaml
 
 from peglab import names
+from peglab.algos import spec
 from peglab.config import DISTRIBUTIONS, from_dict
-from peglab.policy import UNTRAINED, build_actor, mean_module
+from peglab.policy import build_actor, mean_module
 from peglab.stability.audit import METRICS, audit_policy
 from peglab.store import CellFiles
 from peglab.train import audit_bounds, audit_seed
@@ -36,7 +37,7 @@ def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dic
         cfg = dataclasses.replace(cfg, audit=dataclasses.replace(cfg.audit, samples=samples))
     device = torch.device("cpu")
     actor = build_actor(cfg, device)
-    if cfg.algo.name not in UNTRAINED:
+    if spec(cfg.algo.name).trained:
         if ckpt is None:
             raise ValueError(f"{cell.root} has no checkpoint to audit yet")
         actor.load_state_dict(CellFiles.load_checkpoint(ckpt)["actor"])

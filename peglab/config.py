@@ -9,24 +9,47 @@ module imports Hydra: code takes a `RunConfig` (or one of its parts) and explici
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
+import warnings
 from dataclasses import dataclass, field
+from enum import Enum, StrEnum
 from typing import Any
 
-import torch
-
+from peglab.algos import ALGOS, spec
+from peglab.stability.bounds import certified_bounds
 from peglab.threads import parse as parse_threads
 
-ACTION_MODES = ("absolute", "incremental")
-DU_PENALTIES = ("norm", "squared")
-LOGGERS = ("none", "csv", "tensorboard", "wandb")
-PROGRESS = ("auto", "bar", "log", "none")
-DISTRIBUTIONS = ("train", "shifted")
-JOBS = ("cell", "landscape", "generalize")
-ALGOS = ("ppo", "ppo_tc", "cppo", "cppo_robust", "pi")
-CONSTRAINED_ALGOS = ("cppo", "cppo_robust")
-ACTIVATIONS = ("tanh",)
-INITS = ("orthogonal", "torch_default")  # net.init: baselines PPO2's ortho_init, or PyTorch's nn.Linear default
+# Choice keys are StrEnums: Hydra refuses a typo when it composes the config (`--cfg job` included), naming the
+# allowed values, and each member compares and formats as its string.
+ActionMode = StrEnum("ActionMode", ["absolute", "incremental"])
+DuPenalty = StrEnum("DuPenalty", ["norm", "squared"])
+Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
+ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
+Distribution = StrEnum("Distribution", ["train", "shifted"])
+Job = StrEnum("Job", ["cell", "landscape", "generalize"])
+Algo = StrEnum("Algo", list(ALGOS))  # the registry's names (peglab.algos)
+Activation = StrEnum("Activation", ["tanh"])
+Init = StrEnum("Init", ["orthogonal", "torch_default"])  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
+EnvName = StrEnum("EnvName", ["peg"])
+
+ACTION_MODES = tuple(ActionMode)
+DU_PENALTIES = tuple(DuPenalty)
+LOGGERS = tuple(Logger)
+PROGRESS = tuple(ProgressMode)
+DISTRIBUTIONS = tuple(m.value for m in Distribution)
+JOBS = tuple(Job)
+INITS = tuple(m.value for m in Init)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
+INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")  # `name`: one folder under out_dir
+
+
+class ConfigWarning(UserWarning):
+    """A config that runs but probably not as meant (each key warned about once per process)."""
+
+
+_WARNED: set[str] = set()
 
 
 @dataclass
@@ -39,7 +62,7 @@ class ShiftConfig:
 
 @dataclass
 class EnvConfig:
-    name: str = "peg"
+    name: EnvName = EnvName.peg
     dt: float = 0.002
     tau_x: float = 0.0437
     tau_z: float = 0.01
@@ -53,8 +76,8 @@ class EnvConfig:
     u_x_clip: list[float] = field(default_factory=lambda: [1.0, 3.0])
     u_z_clip: list[float] = field(default_factory=lambda: [-3.0, 1.0])
     w_du: float = 0.5
-    du_penalty: str = "norm"
-    action_mode: str = "absolute"
+    du_penalty: DuPenalty = DuPenalty.norm
+    action_mode: ActionMode = ActionMode.absolute
     train_horizon: int = 4000
     test_horizon: int = 8000
     num_envs: int = 16
@@ -65,7 +88,7 @@ class EnvConfig:
 class ConstraintConfig:
     """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi."""
 
-    certify_for: str = "train"
+    certify_for: Distribution = Distribution.train
     theta: list[float] = field(default_factory=lambda: [0.9, 0.9])
     h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])
     init_std: float = 0.5
@@ -85,7 +108,7 @@ class PIGains:
 
 @dataclass
 class AlgoConfig:
-    name: str = "ppo_tc"
+    name: Algo = Algo.ppo_tc
     integral_input: bool = True
     frames_per_batch: int = 2048
     num_epochs: int = 10
@@ -119,8 +142,8 @@ class NetConfig:
     actor: int = 32
     critic: int = 32
     depth: int = 3
-    activation: str = "tanh"
-    init: str = "orthogonal"  # the unconstrained networks' initialisation (policy.init_mlp)
+    activation: Activation = Activation.tanh
+    init: Init = Init.orthogonal  # the unconstrained networks' initialisation (policy.init_mlp)
 
 
 @dataclass
@@ -130,7 +153,7 @@ class ScaleConfig:
     checkpoint_marks: list[int] = field(default_factory=lambda: [32, 64])
     eval_marks: list[int] = field(default_factory=lambda: [64])
     eval_trajectories: int = 64
-    eval_distributions: list[str] = field(default_factory=lambda: ["train"])
+    eval_distributions: list[Distribution] = field(default_factory=lambda: [Distribution.train])
     seeds: list[int] = field(default_factory=lambda: [0, 1])  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = 32  # experiment=generalization evaluates the checkpoint of this episode
     failure_window: int = 1000  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
@@ -147,7 +170,7 @@ class AuditConfig:
     newton_tol: float = 1e-4
     rho_tol: float = 1e-9
     cert_rtol: float = 1e-4
-    distributions: list[str] = field(default_factory=lambda: ["train", "shifted"])
+    distributions: list[Distribution] = field(default_factory=lambda: [Distribution.train, Distribution.shifted])
 
 
 @dataclass
@@ -167,7 +190,7 @@ class RunConfig:
     scale: ScaleConfig = field(default_factory=ScaleConfig)
     audit: AuditConfig = field(default_factory=AuditConfig)
     landscape: LandscapeConfig = field(default_factory=LandscapeConfig)
-    job: str = "cell"
+    job: Job = Job.cell
     seed: int = 0
     eval_seed: int = MAX_SEED
     final_window: int = 5
@@ -175,8 +198,8 @@ class RunConfig:
     threads: str = "auto"  # auto or a count: peglab.threads
     name: str = "default"
     out_dir: str = "outputs"
-    logger: str = "none"
-    progress: str = "auto"
+    logger: Logger = Logger.none
+    progress: ProgressMode = ProgressMode.auto
     restart: bool = False  # true: move a cell folder that holds another config aside and start the cell afresh
 
     @property
@@ -186,17 +209,24 @@ class RunConfig:
 
 
 def _fail(key: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"config key '{key}' = {value!r} is invalid: {allowed}")
+    raise ValueError(f"config key '{key}' = {_plain(value)!r} is invalid: {allowed}")
 
 
-def _check_choice(key: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        _fail(key, value, "allowed values are " + ", ".join(allowed))
+def _warn(key: str, message: str) -> None:
+    if key not in _WARNED:
+        _WARNED.add(key)
+        warnings.warn(f"config key '{key}': {message}", ConfigWarning, stacklevel=3)
 
 
 def _check_positive(key: str, value: float) -> None:
     if not value > 0:
         _fail(key, value, "must be > 0")
+
+
+def _check_within(key: str, value: float, lo: float, hi: float, *, open_lo: bool = False,
+                  open_hi: bool = False) -> None:
+    if (value <= lo if open_lo else value < lo) or (value >= hi if open_hi else value > hi):
+        _fail(key, value, f"must lie in {'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}")
 
 
 def _check_range(key: str, value: list[float]) -> None:
@@ -214,33 +244,36 @@ def _check_marks(key: str, marks: list[int], episodes: int) -> None:
             _fail(key, marks, f"every mark must lie in (0, scale.episodes={episodes}]")
 
 
-def resolve_device(device: str) -> torch.device:
-    """The torch device named by `device`, or a ValueError saying what is allowed here."""
-    allowed = "cpu, cuda or cuda:N (cuda only where torch sees a CUDA device)"
-    try:
-        dev = torch.device(device)
-    except RuntimeError:
-        _fail("device", device, allowed)
-    if dev.type not in ("cpu", "cuda"):
-        _fail("device", device, allowed)
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            _fail("device", device, "this machine has no CUDA device torch can use; use device=cpu")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            _fail("device", device, f"this machine has {torch.cuda.device_count()} CUDA device(s)")
-    return dev
+def check_finite(node: Any, key: str = "") -> None:
+    """Every float in a config (lists included) is finite: nan or inf would train or evaluate nonsense."""
+    if dataclasses.is_dataclass(node):
+        for f in dataclasses.fields(node):
+            check_finite(getattr(node, f.name), f"{key}.{f.name}" if key else f.name)
+        return
+    if isinstance(node, float) and not math.isfinite(node):
+        _fail(key, node, "must be a finite number")
+    if isinstance(node, list) and any(isinstance(v, float) and not math.isfinite(v) for v in node):
+        _fail(key, node, "every entry must be a finite number")
 
 
-def validate(cfg: RunConfig) -> RunConfig:
-    """Check the cross-field rules of a composed config; return it unchanged or raise ValueError."""
-    env, algo, net, scale = cfg.env, cfg.algo, cfg.net, cfg.scale
-    for key in ("dt", "tau_x", "tau_z", "w_du"):
-        value = getattr(env, key)
-        if key == "w_du":
-            if value < 0:
-                _fail("env.w_du", value, "must be >= 0")
-        else:
-            _check_positive(f"env.{key}", value)
+def check_name(name: str) -> None:
+    if not NAME_PATTERN.match(name) or name in (".", ".."):
+        _fail("name", name, "must be one folder name (letters, digits, _ . + -; no '/', not '.' or '..'): "
+              "it is the folder under out_dir that holds this run's cells")
+
+
+def check_device(device: str) -> None:
+    """`device` names a torch device peglab runs on: cpu, cuda or cuda:N (whether this machine has it is checked
+    when a cell starts: peglab.device.resolve_device)."""
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        _fail("device", device, "allowed values are cpu, cuda or cuda:N")
+
+
+def validate_env(env: EnvConfig, final_window: int) -> None:
+    for key in ("dt", "tau_x", "tau_z"):
+        _check_positive(f"env.{key}", getattr(env, key))
+    if env.w_du < 0:
+        _fail("env.w_du", env.w_du, "must be >= 0")
     for key in ("tau_x", "tau_z"):
         if getattr(env, key) <= env.dt:
             _fail(f"env.{key}", getattr(env, key), f"must exceed env.dt={env.dt} (Euler step of a first-order lag)")
@@ -251,13 +284,23 @@ def validate(cfg: RunConfig) -> RunConfig:
         _fail("env.K_sur_range", env.K_sur_range, "surface stiffness must be > 0")
     if env.f_d_range[1] >= 0:
         _fail("env.f_d_range", env.f_d_range, "desired forces must be < 0 (compressive force is negative)")
-    _check_choice("env.du_penalty", env.du_penalty, DU_PENALTIES)
-    _check_choice("env.action_mode", env.action_mode, ACTION_MODES)
+    lo, hi = env.u_x_clip
+    if env.x_d_range[0] < lo or env.x_d_range[1] > hi:
+        _fail("env.x_d_range", env.x_d_range, f"goals must lie inside the position box env.u_x_clip={env.u_x_clip} "
+              "(the peg cannot settle outside it)")
+    if env.x0_range[0] < lo or env.x0_range[1] > hi:
+        _warn("env.x0_range", f"{env.x0_range} starts pegs outside the position box env.u_x_clip={env.u_x_clip}")
+    if env.z0_range[0] < env.u_z_clip[0] or env.z0_range[1] > env.u_z_clip[1]:
+        _warn("env.z0_range", f"{env.z0_range} starts pegs outside the height box env.u_z_clip={env.u_z_clip}")
+    g_max = max(map(abs, env.K1_range)) + max(map(abs, env.K2_range))  # |g(x)| <= |K1| + |K2|
+    deepest = env.K_sur_range[0] * (env.u_z_clip[0] - g_max)  # the softest surface, pressed as far as the box allows
+    if env.f_d_range[0] < deepest:
+        _warn("env.f_d_range", f"{env.f_d_range} asks for forces below {deepest:.4g}, which the softest surface "
+              f"(K_sur={env.K_sur_range[0]}) cannot give within env.u_z_clip={env.u_z_clip}")
     for key in ("train_horizon", "test_horizon", "num_envs"):
         _check_positive(f"env.{key}", getattr(env, key))
-    if env.test_horizon < cfg.final_window:
-        _fail("env.test_horizon", env.test_horizon, f"must be >= final_window={cfg.final_window}")
-    _check_positive("final_window", cfg.final_window)
+    if env.test_horizon < final_window:
+        _fail("env.test_horizon", env.test_horizon, f"must be >= final_window={final_window}")
     for key in ("tau_rel", "K_rel"):
         value = getattr(env.shift, key)
         if not 0 <= value < 1:
@@ -267,108 +310,130 @@ def validate(cfg: RunConfig) -> RunConfig:
     if env.shift.K_sur_min >= env.K_sur_range[1] * (1 + env.shift.K_sur_rel):
         _fail("env.shift.K_sur_min", env.shift.K_sur_min, "no shifted K_sur can exceed it")
 
-    _check_choice("algo.name", algo.name, ALGOS)
-    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "lr", "adam_eps", "clip_epsilon",
-                "max_grad_norm"):
+
+def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
+    entry = spec(algo.name)
+    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "adam_eps", "max_grad_norm"):
         _check_positive(f"algo.{key}", getattr(algo, key))
+    _check_within("algo.lr", algo.lr, 0, 1, open_lo=True)
+    _check_within("algo.clip_epsilon", algo.clip_epsilon, 0, 1, open_lo=True, open_hi=True)
+    _check_within("algo.init_log_std", algo.init_log_std, *INIT_LOG_STD_RANGE)
     for key in ("vf_coef", "entropy_coeff"):
         if getattr(algo, key) < 0:
             _fail(f"algo.{key}", getattr(algo, key), "must be >= 0")
     for key in ("gamma", "lmbda"):
-        if not 0 <= getattr(algo, key) <= 1:
-            _fail(f"algo.{key}", getattr(algo, key), "must lie in [0, 1]")
+        _check_within(f"algo.{key}", getattr(algo, key), 0, 1)
     if algo.frames_per_batch % env.num_envs:
         _fail("algo.frames_per_batch", algo.frames_per_batch,
               f"must be a multiple of env.num_envs={env.num_envs} (each env runs the same number of steps)")
     if algo.frames_per_batch % algo.num_minibatches:
         _fail("algo.num_minibatches", algo.num_minibatches,
               f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
-
-    if algo.name in CONSTRAINED_ALGOS:
+    if entry.needs_integral and not algo.integral_input:
+        _fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
+    if entry.constrained:
         if algo.constraint is None:
             _fail("algo.constraint", None, f"algo={algo.name} needs its constraint section (see conf/algo/cppo.yaml)")
-        if not algo.integral_input:
-            _fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
-        if env.action_mode != "absolute":
+        if env.action_mode != ActionMode.absolute:
             _fail("env.action_mode", env.action_mode, f"algo={algo.name} is certified for absolute commands only")
-        for key in ("theta", "h_lo", "in_scale", "bias"):
-            if len(getattr(algo.constraint, key)) != 2:
-                _fail(f"algo.constraint.{key}", getattr(algo.constraint, key), "must give one value per channel (x, f)")
-        for key in ("init_std", "alpha0"):
-            _check_positive(f"algo.constraint.{key}", getattr(algo.constraint, key))
-        if not algo.constraint.alpha0 < 1:
-            _fail("algo.constraint.alpha0", algo.constraint.alpha0, "must lie in (0, 1)")
-        from peglab.stability.bounds import certified_bounds
-
-        certified_bounds(env, algo.constraint)  # raises if the bounds leave the certified region
-    if algo.name == "pi":
+        validate_constraint(algo.constraint, env)
+    if algo.name == Algo.pi:
         if algo.pi is None:
             _fail("algo.pi", None, "algo=pi needs its gains (see conf/algo/pi.yaml)")
         for key in ("kp", "ki", "bias"):
             if len(getattr(algo.pi, key)) != 2:
                 _fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
-        if not algo.integral_input:
-            _fail("algo.integral_input", False, "algo=pi reads [e, sigma]: must be true")
 
+
+def validate_constraint(c: ConstraintConfig, env: EnvConfig) -> None:
+    for key in ("theta", "h_lo", "in_scale", "bias"):
+        if len(getattr(c, key)) != 2:
+            _fail(f"algo.constraint.{key}", getattr(c, key), "must give one value per channel (x, f)")
+    for key in ("init_std", "alpha0"):
+        _check_positive(f"algo.constraint.{key}", getattr(c, key))
+    if not c.alpha0 < 1:
+        _fail("algo.constraint.alpha0", c.alpha0, "must lie in (0, 1)")
+    certified_bounds(env, c)  # raises if the bounds leave the certified region
+
+
+def validate_net(net: NetConfig) -> None:
     for key in ("actor", "critic", "depth"):
         _check_positive(f"net.{key}", getattr(net, key))
-    _check_choice("net.activation", net.activation, ACTIVATIONS)
-    _check_choice("net.init", net.init, INITS)
 
+
+def validate_scale(scale: ScaleConfig, job: str) -> None:
     _check_positive("scale.episodes", scale.episodes)
     _check_positive("scale.eval_trajectories", scale.eval_trajectories)
     _check_marks("scale.checkpoint_marks", scale.checkpoint_marks, scale.episodes)
     _check_marks("scale.eval_marks", scale.eval_marks, scale.episodes)
-    for dist in scale.eval_distributions:
-        _check_choice("scale.eval_distributions", dist, DISTRIBUTIONS)
     if not scale.seeds or len(set(scale.seeds)) != len(scale.seeds):
         _fail("scale.seeds", scale.seeds, "must be a non-empty list of distinct seeds")
     for s in scale.seeds:
         if not 0 <= s < MAX_SEED:
             _fail("scale.seeds", scale.seeds, f"every seed must lie in [0, {MAX_SEED})")
-    if cfg.job == "generalize" and scale.generalization_episode not in scale.checkpoint_marks:
+    if job == Job.generalize and scale.generalization_episode not in scale.checkpoint_marks:
         _fail("scale.generalization_episode", scale.generalization_episode,
               f"must be one of scale.checkpoint_marks={list(scale.checkpoint_marks)} (its checkpoint is evaluated)")
     if scale.failure_window == 1 or scale.failure_window < 0:
         _fail("scale.failure_window", scale.failure_window,
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
 
-    au = cfg.audit
+
+def validate_audit(au: AuditConfig) -> None:
     for key in ("samples", "newton_iters", "newton_tol", "cert_rtol"):
         _check_positive(f"audit.{key}", getattr(au, key))
-    if not 0 <= au.contact_fraction <= 1:
-        _fail("audit.contact_fraction", au.contact_fraction, "must lie in [0, 1]")
+    _check_within("audit.contact_fraction", au.contact_fraction, 0, 1)
     if au.x_spread < 0:
         _fail("audit.x_spread", au.x_spread, "must be >= 0")
     if au.force_min >= 0:
         _fail("audit.force_min", au.force_min, "must be < 0 (contact forces are negative)")
     if len(au.sigma_spread) != 2 or min(au.sigma_spread) < 0:
         _fail("audit.sigma_spread", au.sigma_spread, "must be two non-negative spreads (x, f)")
-    for dist in au.distributions:
-        _check_choice("audit.distributions", dist, DISTRIBUTIONS)
 
-    _check_choice("job", cfg.job, JOBS)
-    la = cfg.landscape
+
+def validate_landscape(la: LandscapeConfig) -> None:
     for key in ("p_range", "q_range"):
         _check_range(f"landscape.{key}", getattr(la, key))
     for key in ("n_p", "n_q", "trajectories"):
         _check_positive(f"landscape.{key}", getattr(la, key))
-    if cfg.job == "landscape" and algo.name != "pi":
-        _fail("algo", algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
 
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Check a composed config section by section, then the rules across sections; return it unchanged or raise
+    ValueError naming the key, the value and what is allowed. Torch-free: nothing here touches a device."""
+    check_finite(cfg)
+    _check_positive("final_window", cfg.final_window)
+    validate_env(cfg.env, cfg.final_window)
+    validate_algo(cfg.algo, cfg.env)
+    validate_net(cfg.net)
+    validate_scale(cfg.scale, cfg.job)
+    validate_audit(cfg.audit)
+    validate_landscape(cfg.landscape)
+    if cfg.job == Job.landscape and cfg.algo.name != Algo.pi:
+        _fail("algo", cfg.algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
     if not 0 <= cfg.seed < MAX_SEED:
         _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
     if cfg.eval_seed < MAX_SEED:
         _fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
+    check_name(cfg.name)
     parse_threads(cfg.threads)
-    _check_choice("logger", cfg.logger, LOGGERS)
-    _check_choice("progress", cfg.progress, PROGRESS)
-    resolve_device(cfg.device)
+    check_device(cfg.device)
     return cfg
 
 
-def to_dict(cfg: RunConfig) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)
+def _plain(value: Any) -> Any:
+    if isinstance(value, Enum):
+        return value.value
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A config (or one of its sections) as plain YAML-able values: choices as their strings."""
+    return _plain(dataclasses.asdict(cfg))
 
 
 def from_dict(data: dict[str, Any]) -> RunConfig:

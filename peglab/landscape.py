@@ -14,8 +14,9 @@ from pathlib import Path
 import torch
 
 from peglab import names
-from peglab.config import RunConfig, resolve_device
+from peglab.config import RunConfig
 from peglab.constrained import PIController
+from peglab.device import resolve_device
 from peglab.evaluate import rollout
 from peglab.sim import sample_trajectories
 from peglab.store import Table, atomic_write, now

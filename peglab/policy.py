@@ -8,13 +8,13 @@ Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-indepen
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
+from peglab.algos import spec
 from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.stability.bounds import certified_bounds
@@ -102,20 +102,9 @@ def pi_mean(cfg: RunConfig) -> nn.Module:
     return PIController(g.kp, g.ki, g.bias)
 
 
-# algo name -> the actor's mean action. Every algorithm but `pi` is trained by PPO.
-MEAN_MODULES: dict[str, Callable[[RunConfig], nn.Module]] = {
-    "ppo": mlp_mean,
-    "ppo_tc": mlp_mean,
-    "cppo": constrained_mean,
-    "cppo_robust": constrained_mean,
-    "pi": pi_mean,
-}
-UNTRAINED = ("pi",)
-
-
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
     keys = policy_in_keys(cfg)
-    head = GaussianHead(MEAN_MODULES[cfg.algo.name](cfg), cfg.algo.init_log_std)
+    head = GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std)
     module = TensorDictModule(head, in_keys=keys, out_keys=["loc", "scale"])
     actor = ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
                                distribution_class=IndependentNormal, return_log_prob=True)

@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from peglab.aggregate.data import CONF_DIR, preset_arms
+from peglab.algos import spec
 
 ORDER = ("terminal_constraint", "stability", "overfitting", "generalization")
 # Seconds of one core per training episode (4000 frames and their PPO updates), by width: the ppo_tc cells of
@@ -57,7 +58,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
                 continue
             seen.add(key)
             train = scale["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
-            train *= CPPO_FACTOR if arm.algo.startswith("cppo") else 1.0
+            train *= CPPO_FACTOR if spec(arm.algo).constrained else 1.0
             evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
                 EVAL_SECONDS_PER_MILLION_STEPS[width]
             secs += seeds * (train + evals)

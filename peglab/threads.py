@@ -14,8 +14,6 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import torch
-
 AUTO = "auto"
 WIDE = 128  # from this actor/critic width on, training gains from more than one thread (measured above)
 ALLOWED = "auto, or a thread count >= 0 (0 keeps torch's default)"
@@ -65,6 +63,8 @@ def cell_threads(threads: str | int, *, width: int, parallel_cells: int = 1,
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with `n` torch threads (0: unchanged) and restore the previous count after it."""
+    import torch  # here: `parse` (config validation) stays torch-free
+
     before = torch.get_num_threads()
     if n > 0 and n != before:
         torch.set_num_threads(n)

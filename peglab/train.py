@@ -26,7 +26,9 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
-from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig, resolve_device
+from peglab.algos import spec
+from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig, to_dict
+from peglab.device import resolve_device
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
 from peglab.failures import CLASSES as FAILURE_CLASSES
@@ -34,7 +36,6 @@ from peglab.identity import cell_name
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.mirror import make_mirror
 from peglab.policy import (
-    UNTRAINED,
     action_std,
     build_actor,
     build_critic,
@@ -230,7 +231,7 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     files = CellFiles(cell_dir)
     device = resolve_device(cfg.device)
     threads = cell_threads(cfg.threads, width=max(cfg.net.actor, cfg.net.critic), parallel_cells=parallel_cells)
-    files.prepare(dataclasses.asdict(cfg), restart=cfg.restart)
+    files.prepare(to_dict(cfg), restart=cfg.restart)
     with files.lock():  # raises CellBusy if another live process runs this cell
         if files.done.exists():
             return files.read_summary()
@@ -241,7 +242,7 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
             with StopRequests() as stop, torch_threads(threads.train):
                 if cfg.job == "generalize":
                     summary = _generalize(cfg, files, device, threads, identity)
-                elif cfg.algo.name in UNTRAINED:
+                elif not spec(cfg.algo.name).trained:
                     summary = _evaluate_only(cfg, files, device, threads)
                 else:
                     summary = _train(cfg, files, device, threads, callback, stop)
@@ -281,7 +282,7 @@ def _evaluate_only(cfg: RunConfig, files: CellFiles, device: torch.device, threa
 
 def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
     """The folder of the training cell a generalize job reads: same identity, in the sweep folder."""
-    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / cell_name(dataclasses.asdict(cfg), over)
+    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / cell_name(to_dict(cfg), over)
 
 
 def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
@@ -291,12 +292,12 @@ def _generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads:
     files.clear_tables()
     mark = cfg.scale.generalization_episode
     actor = build_actor(cfg, device)
-    if cfg.algo.name not in UNTRAINED:
+    if spec(cfg.algo.name).trained:
         source = CellFiles(training_cell_dir(cfg, over))
         if not source.config.exists():
             raise ValueError(f"no training cell at {source.root} for this generalization run: run "
                              f"experiment=stability (same name, scale and seeds) first")
-        diff = [k for k in config_diff(source.read_config(), dataclasses.asdict(cfg)) if k != "job"]
+        diff = [k for k in config_diff(source.read_config(), to_dict(cfg)) if k != "job"]
         if diff:
             raise ValueError(f"the training cell {source.root} ran another config (differs in: {', '.join(diff)}); "
                              "give this run the same overrides as the training run")

@@ -7,8 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra.errors import ConfigCompositionException
-from omegaconf.errors import ConfigKeyError, ValidationError
 
 from peglab.cli import CONF_DIR, compose
 from peglab.config import RunConfig
@@ -54,19 +52,19 @@ def test_overrides_reach_the_typed_config():
     assert (cfg.seed, cfg.env.num_envs, cfg.steps_per_env) == (3, 8, 256)
 
 
-@pytest.mark.parametrize("override,exc,words", [
-    ("env.num_envz=3", ConfigCompositionException, "num_envz"),
-    ("sede=1", ConfigCompositionException, "sede"),
-    ("env.num_envs=abc", ConfigCompositionException, "num_envs"),
-    ("algo.lr=fast", ConfigCompositionException, "lr"),
-    ("algo=foo", ConfigCompositionException, "ppo_tc"),
-    ("net=33", ConfigCompositionException, "512"),
+@pytest.mark.parametrize("override,words", [
+    ("env.num_envz=3", "Could not override 'env.num_envz'; Key 'num_envz' not in 'EnvConfig'; full_key: env.num_envz"),
+    ("sede=1", "Could not override 'sede'; Key 'sede' not in 'RunConfig'"),
+    ("env.num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer; full_key: env.num_envs"),
+    ("algo.lr=fast", "Value 'fast' of type 'str' could not be converted to Float; full_key: algo.lr"),
+    ("algo=foo", "Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
+    ("net=33", "Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
 ])
-def test_composition_errors_name_the_key(override, exc, words):
-    with pytest.raises((exc, ConfigKeyError, ValidationError)) as info:
+def test_composition_errors_name_the_key(override, words):
+    """A typo'd key, a wrong type or an unknown option: one ValueError line, as the command line prints it."""
+    with pytest.raises(ValueError) as info:
         compose([override])
-    text = str(info.value) + str(getattr(info.value, "__cause__", ""))
-    assert words in text
+    assert words in str(info.value)
 
 
 def test_cli_reports_bad_values_before_work(tmp_path):
@@ -90,3 +88,24 @@ def test_cli_shows_the_composed_config():
                           text=True, timeout=120)
     assert proc.returncode == 0
     assert "actor: 64" in proc.stdout and "name: ppo_tc" in proc.stdout
+
+
+def test_the_config_and_the_aggregator_import_no_torch():
+    """The schema, its validation, the algorithm registry and the aggregator are torch-free (STYLE.md)."""
+    code = ("import sys, peglab.config, peglab.algos, peglab.identity, peglab.aggregate.__main__; "
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"
+
+
+def test_every_algo_option_has_a_registry_entry_and_back():
+    from peglab.algos import ALGOS
+
+    options = {p.stem for p in (Path(CONF_DIR) / "algo").glob("*.yaml")}
+    assert options == set(ALGOS)
+    for name, entry in ALGOS.items():
+        cfg = compose([f"algo={name}"])
+        assert cfg.algo.name == name
+        assert not entry.needs_integral or cfg.algo.integral_input
+        assert (cfg.algo.constraint is not None) == entry.constrained

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -25,6 +26,7 @@ from peglab.interrupts import CellInterrupted
 from peglab.store import CellFiles
 from peglab.train import TrainingHealthError, run_cell
 
+ROOT = Path(__file__).resolve().parents[1]
 RESULT_FILES = (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE, names.SUMMARY_FILE, names.DONE_FILE)
 
 
@@ -70,19 +72,20 @@ CONFIG_CATALOGUE = [
                                    "incremental"),
     (["env.du_penalty=cubic"], "'env.du_penalty' = 'cubic' is invalid: allowed values are norm, squared"),
     (["algo.gamma=1.5"], "'algo.gamma' = 1.5 is invalid: must lie in [0, 1]"),
-    (["algo.lr=-1"], "'algo.lr' = -1.0 is invalid: must be > 0"),
+    (["algo.lr=-1"], "'algo.lr' = -1.0 is invalid: must lie in (0, 1]"),
     (["net.actor=0"], "'net.actor' = 0 is invalid: must be > 0"),
     (["net.init=xavier"], "'net.init' = 'xavier' is invalid: allowed values are orthogonal, torch_default"),
     (["scale.episodes=0"], "'scale.episodes' = 0 is invalid: must be > 0"),
     (["scale.eval_marks=[100000]"], "'scale.eval_marks' = [100000] is invalid: every mark must lie in (0, "),
     (["scale.checkpoint_marks=[32,16]"], "'scale.checkpoint_marks' = [32, 16] is invalid: must be strictly increasing"),
-    (["scale.eval_distributions=[moon]"], "'scale.eval_distributions' = 'moon' is invalid: allowed values are"),
+    (["scale.eval_distributions=[moon]"], "'scale.eval_distributions[0]' = 'moon' is invalid: allowed values are "
+                                          "train, shifted"),
     (["algo=cppo", "algo.constraint.theta=[1.2,0.9]"], "'algo.constraint.theta' = [1.2, 0.9] is invalid"),
     (["algo=cppo", "algo.constraint.h_lo=[50,0.01]"], "'algo.constraint.h_lo' = [50.0, 0.01] is invalid: the x "
                                                        "lower bound 50.0 must lie in (0, h_hi = 37.53)"),
     (["algo=cppo", "env.action_mode=incremental"], "'env.action_mode' = 'incremental' is invalid: algo=cppo is "
                                                    "certified for absolute commands only"),
-    (["device=tpu"], "'device' = 'tpu' is invalid: cpu, cuda or cuda:N"),
+    (["device=tpu"], "'device' = 'tpu' is invalid: allowed values are cpu, cuda or cuda:N"),
     (["device=banana"], "'device' = 'banana' is invalid"),
     (["seed=-1"], "'seed' = -1 is invalid: must lie in [0, 1000000000)"),
     (["eval_seed=3"], "'eval_seed' = 3 is invalid: must be >= 1000000000"),
@@ -91,6 +94,24 @@ CONFIG_CATALOGUE = [
     (["threads=all"], "'threads' = 'all' is invalid: auto, or a thread count >= 0"),
     (["audit.samples=0"], "'audit.samples' = 0 is invalid: must be > 0"),
     (["experiment=landscape", "algo=ppo_tc"], "'algo' = 'ppo_tc' is invalid: job=landscape sweeps the PI"),
+    # choice keys are Enums in the schema: refused while the config is composed (`--cfg job` too)
+    (["progress=fancy"], "config key 'progress' = 'fancy' is invalid: allowed values are auto, bar, log, none"),
+    (["logger=tensorbord"], "config key 'logger' = 'tensorbord' is invalid: allowed values are none, csv, "),
+    (["job=train"], "config key 'job' = 'train' is invalid: allowed values are cell, landscape, generalize"),
+    (["algo.name=sac"], "config key 'algo.name' = 'sac' is invalid: allowed values are ppo, ppo_tc, cppo, "),
+    (["algo=cppo", "algo.constraint.certify_for=moon"], "'algo.constraint.certify_for' = 'moon' is invalid"),
+    # every float is finite; keys with a meaningful range have it
+    (["env.tau_x=inf"], "config key 'env.tau_x' = inf is invalid: must be a finite number"),
+    (["env.K1_range=[nan,0.01]"], "'env.K1_range' = [nan, 0.01] is invalid: every entry must be a finite number"),
+    (["algo.lr=nan"], "'algo.lr' = nan is invalid: must be a finite number"),
+    (["algo.init_log_std=50"], "'algo.init_log_std' = 50.0 is invalid: must lie in [-10.0, 2.0]"),
+    (["algo.clip_epsilon=1.5"], "'algo.clip_epsilon' = 1.5 is invalid: must lie in (0, 1)"),
+    (["algo.lr=2"], "'algo.lr' = 2.0 is invalid: must lie in (0, 1]"),
+    (["audit.contact_fraction=2"], "'audit.contact_fraction' = 2.0 is invalid: must lie in [0, 1]"),
+    (["name=../../x"], "config key 'name' = '../../x' is invalid: must be one folder name"),
+    (["name=a/b"], "config key 'name' = 'a/b' is invalid: must be one folder name"),
+    (["env.x_d_range=[0.5,2.8]"], "'env.x_d_range' = [0.5, 2.8] is invalid: goals must lie inside the position "
+                                  "box env.u_x_clip=[1.0, 3.0]"),
 ]
 
 
@@ -106,7 +127,34 @@ def test_cuda_without_cuda_is_refused(tmp_path):
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA")
     with pytest.raises(ValueError, match="'device' = 'cuda' is invalid: this machine has no CUDA device"):
-        compose(["device=cuda"])
+        run_cell(compose([*TINY, "device=cuda"]), tmp_path / "cell")
+    assert not result_files(tmp_path)
+
+
+@pytest.mark.parametrize("overrides,key", [
+    (["env.x0_range=[0.5,3.0]"], "env.x0_range"), (["env.z0_range=[0.05,2.0]"], "env.z0_range"),
+    (["env.f_d_range=[-5.0,-0.1]"], "env.f_d_range")])
+def test_initial_states_and_goals_outside_the_clip_box_are_warned_about_once(overrides, key):
+    from peglab import config
+
+    config._WARNED.discard(key)
+    with pytest.warns(config.ConfigWarning, match=f"config key '{key}'"):
+        cfg = compose(overrides)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        config.validate(cfg)  # once per process: the second check is silent
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (["--cfg", "job", "logger=tensorbord", "progress=fancy"], "config key 'logger' = 'tensorbord' is invalid: "
+                                                              "allowed values are none, csv, tensorboard, wandb"),
+    (["name=../../x"], "config key 'name' = '../../x' is invalid: must be one folder name"),
+    (["-m", "name=../../x", "seed=0,1"], "config key 'name' = '../../x' is invalid: must be one folder name")])
+def test_bad_choices_and_names_are_refused_at_composition(overrides, message, tmp_path):
+    res = subprocess.run([sys.executable, "-m", "peglab", *overrides], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert res.returncode == 2 and f"peglab: error: {message}" in res.stderr, res.stderr
+    assert not list(tmp_path.iterdir())  # no folder made, here or above
 
 
 def _damage_checkpoint(cell: CellFiles, how: str) -> Path:

@@ -208,7 +208,7 @@ def test_a_plain_sweep_of_a_hyperparameter_gives_one_cell_per_value_and_records_
     sweep = tmp_path / "default" / "tiny"
     assert len(list((sweep / "sweeps").glob("sweep-*.yaml"))) == 1
     assert "3 cells: 2 done, 1 invalid" in res.stderr
-    assert "'algo.lr' = -1.0 is invalid: must be > 0" in res.stderr
+    assert "'algo.lr' = -1.0 is invalid: must lie in (0, 1]" in res.stderr
     assert "Warning" not in res.stderr
     lows, high = cell(*args, "algo.lr=1e-4"), cell(*args, "algo.lr=3e-4")
     assert lows != high and {p.parent.name for p in sweep.glob("*/DONE")} == {lows, high}

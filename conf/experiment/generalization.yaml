@@ -9,7 +9,7 @@ name: paper  # the shared pool of cells (see terminal_constraint.yaml)
 job: generalize
 hydra:
   run:  # a single generalization run (e.g. algo=pi) lands where the sweep's would
-    dir: ${out_dir}/${name}/${scale.name}/generalization/${peglab_cell:}
+    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}/generalization/${peglab_cell:}
   sweep:
     subdir: generalization/${peglab_cell:}
   sweeper:

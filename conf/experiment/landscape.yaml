@@ -16,4 +16,4 @@ landscape:
 
 hydra:
   run:
-    dir: ${out_dir}/${name}/${scale.name}
+    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}

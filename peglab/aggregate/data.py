@@ -17,6 +17,7 @@ import yaml
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
+from peglab.algos import ALGOS, spec
 from peglab.identity import label
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -110,6 +111,11 @@ def common_overrides(cells: list[Cell]) -> dict:
     return {k: v for k, v in first.items() if all(c.identity.get(k, _ABSENT) == v for c in cells[1:])}
 
 
+def _trained(cell: Cell) -> bool:
+    name = cell.config.get("algo", {}).get("name")
+    return name in ALGOS and ALGOS[name].trained
+
+
 def _is_general(cell: Cell) -> bool:
     return cell.config.get("job") == "generalize"
 
@@ -126,8 +132,7 @@ def load_pool(cells: list[Cell]) -> Pool:
         raise ValueError(f"the folder mixes cells of {len(scales)} scale configurations; aggregate one "
                          "outputs/<name>/<scale> folder at a time")
     pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells, common=common_overrides(cells))
-    pool.variants = sorted({pool.variant_of(c) for c in cells if c.config.get("algo", {}).get("name") != "pi"}) \
-        or [""]
+    pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis = [], [], [], []
     for c in done:
         ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
@@ -135,7 +140,7 @@ def load_pool(cells: list[Cell]) -> Pool:
                "cell": str(c.root)}
         ev = _read(c.root / names.EVAL_FILE).assign(**ids)
         ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
-        if ids["algo"] == "pi":
+        if not spec(ids["algo"]).trained:
             pis.append(ev)
         elif _is_general(c):
             general.append(ev)

@@ -19,7 +19,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from peglab import identity, names
-from peglab.config import RunConfig, validate
+from peglab.config import RunConfig, check_name, validate
 from peglab.mirror import check_logger
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -72,8 +72,16 @@ def _cell_folder(*, _root_: DictConfig) -> str:
     return identity.cell_name(config, cell_identity(config, _root_.hydra.runtime.choices))
 
 
+def _checked_name(name: str) -> str:
+    """`${peglab_name:${name}}` in the run and sweep folders: refuse a `name` that is not one folder name before
+    Hydra creates any folder (`name=../../x` would otherwise write outside out_dir)."""
+    check_name(str(name))
+    return str(name)
+
+
 if not OmegaConf.has_resolver("peglab_cell"):
     OmegaConf.register_new_resolver("peglab_cell", _cell_folder)
+    OmegaConf.register_new_resolver("peglab_name", _checked_name)
 
 # Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
 # options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512c32` work as typed.
@@ -112,9 +120,15 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
     """Compose and validate a config as the command line would (for tests and notebooks)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return to_run_config(hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides))))
+        try:
+            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)))
+        except (HydraException, OmegaConfBaseException) as exc:  # a typo'd choice, key or type: as the CLI says it
+            raise ValueError(one_line(exc)) from exc
+        return to_run_config(cfg)
 
 
 def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
@@ -247,6 +261,10 @@ def run_landscape_job(cfg: RunConfig, folder: Path, parallel: int = 1) -> str:
     return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
 
 
+_BAD_CHOICE = re.compile(r"Invalid value '(?P<value>[^']*)', expected one of \[(?P<allowed>[^\]]*)\]\s+"
+                         r"full_key: (?P<key>\S+)")
+
+
 def one_line(exc: BaseException) -> str:
     """A Hydra/OmegaConf composition error as one line: what failed, why, and what is allowed."""
     from hydra.errors import MissingConfigException
@@ -260,11 +278,17 @@ def one_line(exc: BaseException) -> str:
             line += ("; the joblib and submitit launchers are optional: pip install -e '.[launchers]' (or "
                      "hydra-joblib-launcher / hydra-submitit-launcher)")
         return line
+    for e in (exc, exc.__cause__):  # a choice key's typo (an Enum in the schema): say it as validate() does
+        m = _BAD_CHOICE.search(str(e)) if e is not None else None
+        if m:
+            allowed = ", ".join(v.strip() for v in m["allowed"].split(","))
+            return f"config key '{m['key']}' = '{m['value']}' is invalid: allowed values are {allowed}"
     parts = []
     for e in (exc, exc.__cause__):
         if e is None:
             continue
-        lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+        lines = [ln.strip().removeprefix("ValueError raised while resolving interpolation: ")
+                 for ln in str(e).strip().splitlines() if ln.strip()]
         parts += [ln.rstrip(".") for ln in lines if not ln.startswith(("To append", "reference_type", "object_type"))]
     return "; ".join(dict.fromkeys(parts))
 

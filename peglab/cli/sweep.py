@@ -19,7 +19,6 @@ every cell is done. Part of the CLI layer: it composes configs with Hydra.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import sys
@@ -34,6 +33,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf.errors import InterpolationResolutionError
 
 from peglab import names
 
@@ -87,6 +87,7 @@ def _compose(overrides: list[str]) -> DictConfig:
 def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
     """Compose one job of a sweep and read its folder: never launches, never writes."""
     from peglab.cli import to_run_config
+    from peglab.config import to_dict
     from peglab.store import CellFiles, config_diff
 
     try:
@@ -105,7 +106,7 @@ def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
         old = files.read_config()
     except (OSError, ValueError) as exc:
         return CellState(subdir, CHANGED, f"{files.config} cannot be read ({exc})")
-    diff = config_diff(old, dataclasses.asdict(run_cfg))
+    diff = config_diff(old, to_dict(run_cfg))
     if diff:
         return CellState(subdir, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true")
     return folder_state(root, subdir)
@@ -175,7 +176,10 @@ class SweepStatus(Callback):
         from peglab import cli
 
         cli.SWEEP_EXIT = 1
-        self.record = write_record(config)
+        try:
+            self.record = write_record(config)
+        except InterpolationResolutionError:  # e.g. a bad `name`: the launcher refuses it next, in one line
+            pass
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         from peglab import cli

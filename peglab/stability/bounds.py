@@ -14,8 +14,10 @@ position, 8/31 = 0.258 for force over K_sur <= 31). h_hi = theta * limit_c with 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from peglab.config import ConstraintConfig, EnvConfig
+if TYPE_CHECKING:  # types only: peglab.config imports this module to check C-PPO's bounds
+    from peglab.config import ConstraintConfig, EnvConfig
 
 
 @dataclass(frozen=True)
