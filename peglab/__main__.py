@@ -1,3 +1,3 @@
-from peglab.cli import main
+from peglab.cli import entry
 
-main()
+entry()

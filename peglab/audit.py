@@ -51,7 +51,7 @@ def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m peglab.audit", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="peglab audit", description=__doc__.splitlines()[0])
     ap.add_argument("path", type=Path, help="a cell folder or a checkpoint file")
     ap.add_argument("--samples", type=int, default=None, help="(mu, goal) draws (default: the cell's audit.samples)")
     ap.add_argument("--distributions", nargs="+", default=["train", "shifted"], choices=DISTRIBUTIONS)

@@ -67,7 +67,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m peglab.reproduce", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="peglab reproduce", description=__doc__.splitlines()[0])
     ap.add_argument("--scale", default="tiny")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="cells run in parallel (joblib)")
     ap.add_argument("--name", default="paper")

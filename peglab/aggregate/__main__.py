@@ -40,7 +40,7 @@ def group_by_sweep(cells: list[Cell]) -> dict[Path, list[Cell]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m peglab.aggregate", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="peglab aggregate", description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path)
     args = ap.parse_args(argv)
     if not args.folder.is_dir():

@@ -14,13 +14,13 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from peglab import names
+from peglab import conf_dir, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS, spec
 from peglab.identity import label
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = conf_dir()
 EXPERIMENTS = ("terminal_constraint", "stability", "generalization", "overfitting")
 
 

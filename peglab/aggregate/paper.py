@@ -247,7 +247,7 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
 # ------------------------------------------------------------------------------------------------ claims
 def claims(pool: Pool) -> list[Claim]:
     """The claims of SPEC §5, once per variant (each prefixed with its variant where the folder has several)."""
-    return [dataclasses.replace(c, claim=f"[{v}] {c.claim}") if v else c
+    return [dataclasses.replace(c, claim=f"[{v}] {c.claim}") if v and f"[{v}]" not in c.claim else c
             for v in pool.variants for c in _claims(pool.only(v))]
 
 

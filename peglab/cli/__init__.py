@@ -1,4 +1,10 @@
-"""The command line: `python -m peglab [overrides]`. The only module that knows Hydra.
+"""The command line: `peglab [overrides]` (or `python -m peglab`), and its subcommands. The only layer that knows
+Hydra.
+
+One command, two kinds of arguments: `peglab aggregate|status|audit|reproduce ...` runs a subcommand (each with its
+own `--help`), anything else is Hydra's (overrides `key=value`, `-m`, `--cfg job`, `--help`). One entry point to
+learn and to put on a cluster's PATH; no override can be mistaken for a subcommand (overrides hold `=` or start
+with `-`, `+` or `~`); `python -m peglab.aggregate` and the other modules keep working as aliases.
 
 Hydra composes `conf/` onto the typed schema (`peglab.config.RunConfig`), the result is validated, and the cell
 runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`).
@@ -18,11 +24,11 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import identity, names
+from peglab import conf_dir, identity, names
 from peglab.config import RunConfig, check_name, validate
 from peglab.mirror import check_logger
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+CONF_DIR = str(conf_dir())
 
 # `${peglab_sweep:${scale.seeds}}` in a preset's hydra.sweeper.params: a list as Hydra's sweep syntax ("0,1,2").
 if not OmegaConf.has_resolver("peglab_sweep"):
@@ -291,6 +297,31 @@ def one_line(exc: BaseException) -> str:
                  for ln in str(e).strip().splitlines() if ln.strip()]
         parts += [ln.rstrip(".") for ln in lines if not ln.startswith(("To append", "reference_type", "object_type"))]
     return "; ".join(dict.fromkeys(parts))
+
+
+SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit status, one line of help)
+    "aggregate": ("peglab.aggregate.__main__", "main", "reduce a folder of cells to tables, figures and a report"),
+    "status": ("peglab.cli.sweep", "status_main", "where each cell of a sweep folder stands (launches nothing)"),
+    "audit": ("peglab.audit", "main", "the stability audit of a cell or a checkpoint"),
+    "reproduce": ("peglab.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
+}
+
+
+def entry(argv: list[str] | None = None) -> None:
+    """The `peglab` command: a subcommand by name, else one cell or a sweep through Hydra."""
+    import importlib
+
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in SUBCOMMANDS:
+        module, func, _ = SUBCOMMANDS[argv[0]]
+        sys.exit(getattr(importlib.import_module(module), func)(argv[1:]))
+    if argv and argv[0] in ("help", "--commands"):
+        print("peglab [overrides]           one cell (-m: a sweep); peglab --help for the config groups")
+        for name, (_, _, text) in SUBCOMMANDS.items():
+            print(f"peglab {name:<21} {text}")
+        return
+    sys.argv[1:] = argv
+    main()
 
 
 def main() -> None:

@@ -199,7 +199,7 @@ def status_main(argv: list[str] | None = None) -> int:
     """`python -m peglab.status SWEEP_DIR`: the status of every recorded sweep's cells; launches nothing."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m peglab.status", description=status_main.__doc__)
+    ap = argparse.ArgumentParser(prog="peglab status", description=status_main.__doc__)
     ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>)")
     args = ap.parse_args(argv)
     if not (args.folder / SWEEPS_DIR).is_dir():
