@@ -105,3 +105,40 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
     missing = claims_csv[claims_csv["experiment"] == "overfitting"]
     assert set(missing["ours"]) == {"n/a"} and set(missing["verdict"]) == {NOT_RUN}
     assert not any(isinstance(v, float) and math.isnan(v) for v in claims_csv["verdict"])
+
+
+def test_results_table_by_hand(pool_dir):
+    """results.csv: one row per (cell, mark, distribution, metric), numbers worked out from the fixture."""
+    from peglab.aggregate.results import RESULT_COLUMNS, RESULTS_FILE, results_table
+
+    table = results_table(find_cells(pool_dir))
+    assert tuple(table.columns) == RESULT_COLUMNS
+    seed0 = table[table["cell"] == str(pool_dir / "ppo_tc-net32c32-seed0")].set_index(["mark", "metric"])
+    assert seed0.loc[(20, names.FRAC_ERR_GT_04), "value"] == 0.25  # 0.5 of [0.5, 0.1, 0.3, 0.05]
+    assert seed0.loc[(20, names.FRAC_ERR_GT_02), "value"] == 0.5  # 0.5 and 0.3
+    assert seed0.loc[(20, names.FRAC_ERR_GT_02), "n"] == 4
+    assert seed0.loc[(20, "mean_final_error"), "value"] == pytest.approx(0.2375)
+    assert seed0.loc[(20, names.EVAL_RETURN), "value"] == pytest.approx(-10 * (1 + 0.2375))
+    # the last 10% of 20 episodes: episodes 19 and 20, whose resumed copies (-50, -30) win
+    assert seed0.loc[(20, "train_return_last_10pct"), "value"] == -40.0
+    assert seed0.loc[(20, "train_return_last_10pct"), "n"] == 2
+    assert set(table["algo"]) == {"ppo_tc", "cppo"} and set(table["overrides"]) == {""}
+    assert len(table) == 4 * (2 * 7 + 1)  # 4 cells x (2 marks x 7 eval metrics + the training return)
+
+    assert aggregate_main([str(pool_dir)]) == 0
+    loaded = pd.read_csv(pool_dir / RESULTS_FILE, keep_default_na=False, na_values=[""])
+    assert len(loaded) == len(table) and list(loaded.columns) == list(RESULT_COLUMNS)
+    claims_csv = pd.read_csv(pool_dir / "report" / "claims.csv")
+    assert {"value", "lo", "hi", "n"} <= set(claims_csv.columns)
+    cppo_return = claims_csv[claims_csv["claim"] == "cppo 3x32: final training return"].iloc[0]
+    assert (cppo_return["value"], cppo_return["n"]) == (-70.0, 2)
+
+
+def test_empty_tables_keep_their_header(tmp_path):
+    """A folder with no done training cell still writes each figure's CSV with its columns."""
+    make_cell(tmp_path / "paper" / "tiny" / "pi-net32c32-seed0", "pi", 0, returns=[], errors={0: [0.1]})
+    assert aggregate_main([str(tmp_path / "paper" / "tiny")]) == 0
+    report = tmp_path / "paper" / "tiny" / "report"
+    for stem in ("terminal_constraint", "stability", "generalization", "overfitting"):
+        frame = pd.read_csv(report / f"{stem}.csv")
+        assert len(frame) == 0 and len(frame.columns) >= 3, stem

@@ -3,6 +3,8 @@
 - every cell under FOLDER is read and verified (checksums of its metrics tables); `FOLDER/cells.csv` lists each
   with its status (done, running, failed, interrupted, corrupt) and headline numbers; corrupt cells are named
   and left out of every number;
+- `FOLDER/results.csv`: every done cell's results in one tidy table, one row per (cell, mark, distribution,
+  metric) with algo, widths, seed, overrides and scale (peglab.aggregate.results): `pd.read_csv` gives them all;
 - every sweep folder (outputs/<name>/<scale>) holding cells gets `report/`: the paper's four figures (PNG, PDF),
   the CSV behind each, claims.csv and report.md (peglab.aggregate.paper), from its done, verified cells;
   missing, failed and corrupt cells are listed there, never averaged over in silence;
@@ -25,6 +27,7 @@ from peglab.aggregate.cells import CORRUPT, Cell, cells_table, find_cells, statu
 from peglab.aggregate.data import load_pool
 from peglab.aggregate.landscape import landscape_figure
 from peglab.aggregate.paper import write_paper
+from peglab.aggregate.results import RESULTS_FILE, results_table
 from peglab.store import atomic_write
 
 REPORT_DIR = "report"  # under each sweep folder
@@ -51,16 +54,21 @@ def main(argv: list[str] | None = None) -> int:
     if cells:
         table = cells_table(cells)
         atomic_write(args.folder / names.CELLS_FILE, table.to_csv(index=False))
+        try:
+            atomic_write(args.folder / RESULTS_FILE, results_table(cells).to_csv(index=False))
+        except (ValueError, OSError, KeyError, pd.errors.ParserError) as exc:
+            print(f"peglab.aggregate: error: {args.folder / RESULTS_FILE}: {exc}", file=sys.stderr)
+            rc = 2
         counts = status_counts(cells)
         print(f"{len(cells)} cells: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
         for c in cells:
             if c.status != names.DONE:
                 print(f"  {c.status:<11} {c.root}" + (f": {c.problem}" if c.problem else ""))
-        print(f"wrote {args.folder / names.CELLS_FILE}")
+        print(f"wrote {args.folder / names.CELLS_FILE}\nwrote {args.folder / RESULTS_FILE}")
         if counts.get(CORRUPT):
             rc = 2
         elif set(counts) != {names.DONE}:
-            rc = 1
+            rc = max(rc, 1)
         for root, members in sorted(group_by_sweep(cells).items()):
             try:
                 pool = load_pool(members)

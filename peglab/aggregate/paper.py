@@ -32,6 +32,10 @@ FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its la
 FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
 REPRODUCED, NOT_REPRODUCED, NOT_RUN, NO_DATA = "reproduced", "not reproduced", "not run at this scale", "no data"
 FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures.CLASSES (torch-free copy for the aggregator)
+CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "episode", "mean", "lo", "hi", "n"]
+STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
+                     "frac_gt_0.2_lo", "frac_gt_0.2_hi", "eval_return", "eval_return_lo", "eval_return_hi",
+                     "failures_gt_0.4", "trajectories", *FAILURE_CLASSES]
 REPORT_FILE = "report.md"
 CLAIMS_FILE = "claims.csv"
 
@@ -44,6 +48,10 @@ class Claim:
     ours: str
     verdict: str
     criterion: str
+    value: float = math.nan  # ours as numbers (NaN where ours is a text, e.g. a ratio list or failure counts)
+    lo: float = math.nan
+    hi: float = math.nan
+    n: int = 0  # seeds (a bootstrap over seeds), failures or widths: what the verdict rests on
 
 
 def _pct(x: float) -> str:
@@ -153,7 +161,7 @@ def curves_figure(pool: Pool, out: Path, experiment: str, panels: dict[str, list
         _curves_panel(ax, pool, arms, rows, experiment)
         ax.set_title(title, fontsize=9)
     fig.suptitle(f"{experiment}: mean training return (95% bootstrap over seeds)", fontsize=10)
-    pd.DataFrame(rows).to_csv(out / f"{experiment}.csv", index=False)
+    pd.DataFrame(rows, columns=CURVE_COLUMNS).to_csv(out / f"{experiment}.csv", index=False)
     return _save(fig, out, experiment)
 
 
@@ -177,7 +185,7 @@ def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
             for cls in FAILURE_CLASSES:
                 row[cls] = int((failed[names.FAILURE_CLASS] == cls).sum()) if len(failed) else 0
             rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=STABILITY_COLUMNS)
 
 
 def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path], pd.DataFrame]:
@@ -198,7 +206,8 @@ def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path]
     axes[1].set_xlabel("training episode")
     axes[1].set_ylabel("% of test trajectories")
     axes[1].set_title("stability test: final error above threshold", fontsize=9)
-    axes[1].legend(fontsize=7)
+    if axes[1].get_legend_handles_labels()[0]:
+        axes[1].legend(fontsize=7)
     fails = table[table["failures_gt_0.4"] > 0] if not table.empty else table
     if not fails.empty:
         labels = [f"{r.algo}\n{r.mark}" for r in fails.itertuples()]
@@ -240,7 +249,8 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
         ax.set_title(f"shifted distribution: {title}, threshold {tol}", fontsize=9)
         ax.legend(fontsize=7)
     axes[0].set_ylabel("trajectories (pooled over seeds)")
-    pd.DataFrame(rows).to_csv(out / "generalization.csv", index=False)
+    pd.DataFrame(rows, columns=["channel", "arm", "bin_lo", "bin_hi", "count"]).to_csv(out / "generalization.csv",
+                                                                                        index=False)
     return _save(fig, out, "generalization")
 
 
@@ -257,9 +267,14 @@ def _claims(pool: Pool) -> list[Claim]:
     marks = list(pool.scale.get("eval_marks", []))
     out: list[Claim] = []
 
-    def add(exp, claim, paper, est_or_text, ok, needs, n, criterion):
-        ours = est_or_text if isinstance(est_or_text, str) else est_or_text.format()
-        out.append(Claim(exp, claim, paper, ours, _verdict(ok, needs, episodes, n), criterion))
+    def add(exp, claim, paper, ours, ok, needs, n, criterion, percent=False):
+        """`ours`: an Estimate (its numbers go to the value/lo/hi/n columns too) or a text."""
+        verdict = _verdict(ok, needs, episodes, n)
+        if isinstance(ours, Estimate):
+            out.append(Claim(exp, claim, paper, ours.format(percent=percent), verdict, criterion,
+                             float(ours.value), float(ours.lo), float(ours.hi), int(ours.n)))
+        else:
+            out.append(Claim(exp, claim, paper, ours, verdict, criterion, n=int(n)))
 
     # terminal_constraint: -1000 without the integral, -100 with it, similar for all widths
     tc = pool.arms("terminal_constraint")
@@ -300,8 +315,8 @@ def _claims(pool: Pool) -> list[Claim]:
         last = t_ppo.sort_values("mark").iloc[-1]
         add("stability", f"PPO: fraction with error > 0.4 at the last mark (ours: {last['mark']})",
             "< 0.5% (at 9000), > 0", Estimate(last["frac_gt_0.4"], last["frac_gt_0.4_lo"], last["frac_gt_0.4_hi"],
-                                              int(last["n"])).format(percent=True),
-            0 < last["frac_gt_0.4"] < 0.005, 9000, int(last["n"]), "0 < mean < 0.5%")
+                                              int(last["n"])),
+            0 < last["frac_gt_0.4"] < 0.005, 9000, int(last["n"]), "0 < mean < 0.5%", percent=True)
         for mark, paper in ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085)):
             row = t_ppo[t_ppo["mark"] == mark]
             if row.empty:  # this scale does not evaluate at the paper's mark
@@ -311,8 +326,8 @@ def _claims(pool: Pool) -> list[Claim]:
                 continue
             r = row.iloc[0]
             add("stability", f"PPO: fraction with error > 0.2 at episode {mark}", _pct(paper),
-                Estimate(r["frac_gt_0.2"], r["frac_gt_0.2_lo"], r["frac_gt_0.2_hi"], int(r["n"])).format(percent=True),
-                _within_factor(r["frac_gt_0.2"], paper, 3), mark, int(r["n"]), "within a factor 3")
+                Estimate(r["frac_gt_0.2"], r["frac_gt_0.2_lo"], r["frac_gt_0.2_hi"], int(r["n"])),
+                _within_factor(r["frac_gt_0.2"], paper, 3), mark, int(r["n"]), "within a factor 3", percent=True)
         first = t_ppo.sort_values("mark").iloc[0]
         add("stability", "PPO: the fraction > 0.2 grows with training", "grows (4000 -> 9000)",
             f"{_pct(first['frac_gt_0.2'])} at {first['mark']} -> {_pct(last['frac_gt_0.2'])} at {last['mark']}",
@@ -336,8 +351,8 @@ def _claims(pool: Pool) -> list[Claim]:
         miss = _est(seed_fraction(g, lambda d: (d[names.FINAL_E_F] > FORCE_TOL) | (d[names.FINAL_E_X] > POSITION_TOL)))
         if arm.algo == "ppo_tc":
             add("generalization", f"PPO at episode {gen_ep}: misses a threshold on most shifted trajectories",
-                "most (> 50%)", miss.format(percent=True), miss.value > 0.5 if miss.n else None, 5000, miss.n,
-                "mean > 50%")
+                "most (> 50%)", miss, miss.value > 0.5 if miss.n else None, 5000, miss.n, "mean > 50%",
+                percent=True)
             if not g.empty:
                 add("generalization", "PPO: largest errors on the shifted distribution", "~2.5 force, ~0.25 position",
                     f"{g[names.FINAL_E_F].max():.3g} force, {g[names.FINAL_E_X].max():.3g} position",
@@ -346,8 +361,8 @@ def _claims(pool: Pool) -> list[Claim]:
                     5000, g["seed"].nunique(), "both within a factor 2")
         elif arm.algo == "cppo":
             add("generalization", f"C-PPO at episode {gen_ep}: misses a threshold on the shifted distribution",
-                "0.01% (8 of 8000)", miss.format(percent=True), miss.value <= 0.001 if miss.n else None, 5000,
-                miss.n, "mean <= 0.1%")
+                "0.01% (8 of 8000)", miss, miss.value <= 0.001 if miss.n else None, 5000, miss.n,
+                "mean <= 0.1%", percent=True)
 
     # overfitting
     def collapsed(arm: Arm) -> tuple[bool | None, str, int]:
@@ -411,7 +426,8 @@ def write_paper(pool: Pool, out: Path) -> list[Path]:
                              {"PPO (ppo_tc)": [a for a in of if a.algo == "ppo_tc"],
                               "C-PPO": [a for a in of if a.algo == "cppo"]})
     cl = claims(pool)
-    pd.DataFrame([c.__dict__ for c in cl]).to_csv(out / CLAIMS_FILE, index=False)
+    columns = [f.name for f in dataclasses.fields(Claim)]
+    pd.DataFrame([c.__dict__ for c in cl], columns=columns).to_csv(out / CLAIMS_FILE, index=False)
     written.append(out / CLAIMS_FILE)
     written.append(write_report(pool, out, cl))
     return written
