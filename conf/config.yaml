@@ -46,6 +46,16 @@ hydra:
   callbacks:
     sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1
       _target_: peglab.cli.sweep.SweepStatus  # unless every cell is done); python -m peglab.status reads it
+  job_logging:  # every line names its cell (peglab/logs.py); the file handler fills the cell's peglab.log
+    formatters:
+      simple:
+        format: "[%(asctime)s][%(cell)s][%(levelname)s] %(message)s"
+    filters:
+      cell: {"()": peglab.logs.CellFilter}
+      console: {"()": peglab.logs.ConsoleFilter}
+    handlers:
+      console: {filters: [console], stream: "ext://sys.stderr"}
+      file: {filters: [cell]}
   job:
     name: peglab
     chdir: false  # cells write to their folder by explicit path; the working directory never changes

@@ -47,7 +47,7 @@ def spec(name: str) -> AlgoSpec:
     try:
         return ALGOS[str(name)]
     except KeyError:
-        raise ValueError(f"config key 'algo.name' = {name!r} is invalid: allowed values are "
+        raise ValueError(f"config key 'algo.name' = {str(name)!r} is invalid: allowed values are "
                          + ", ".join(ALGOS)) from None
 
 

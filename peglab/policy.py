@@ -53,7 +53,7 @@ def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequenti
     if scheme == "torch_default":
         return net
     if scheme not in INITS:
-        raise ValueError(f"config key 'net.init' = {scheme!r} is invalid: allowed values are {', '.join(INITS)}")
+        raise ValueError(f"config key 'net.init' = {str(scheme)!r} is invalid: allowed values are {', '.join(INITS)}")
     linears = [m for m in net if isinstance(m, nn.Linear)]
     for layer in linears:
         nn.init.orthogonal_(layer.weight, gain=output_gain if layer is linears[-1] else HIDDEN_GAIN)

@@ -1,4 +1,5 @@
-"""Training progress: a tqdm bar on a terminal, plain log lines elsewhere (`progress=auto|bar|log|none`)."""
+"""Training progress: a tqdm bar on a terminal, log lines elsewhere (`progress=auto|bar|log|none`); the log lines
+also fill the cell's peglab.log (with a bar, there only)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import sys
 import time
 
 from tqdm import tqdm
+
+from peglab.logs import LOG
 
 LOG_EVERY_S = 30.0  # seconds between plain log lines
 
@@ -31,10 +34,10 @@ class Progress:
         if self.bar is not None:
             self.bar.n = episodes
             self.bar.set_postfix_str(f"{fps:,.0f} frames/s, return {ret}")
-        elif self.mode == "log" and (time.monotonic() - self.t_last >= LOG_EVERY_S or episodes >= self.total):
-            self.t_last = time.monotonic()
-            print(f"[peglab] episodes {episodes}/{self.total}  frames {frames:,}  {fps:,.0f} frames/s  "
-                  f"return {ret}", file=sys.stderr, flush=True)
+        if self.mode in ("log", "bar") and (time.monotonic() - self.t_last >= LOG_EVERY_S or episodes >= self.total):
+            self.t_last = time.monotonic()  # with a bar on the terminal, the line goes to the cell's log file only
+            LOG.info(f"episodes {episodes}/{self.total}  frames {frames:,}  {fps:,.0f} frames/s  return {ret}",
+                     extra={"file_only": self.bar is not None})
 
     def close(self) -> None:
         if self.bar is not None:

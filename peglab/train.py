@@ -34,6 +34,7 @@ from peglab.evaluate import rollout
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.identity import cell_name
 from peglab.interrupts import CellInterrupted, StopRequests
+from peglab.logs import LOG
 from peglab.mirror import make_mirror
 from peglab.policy import (
     action_std,
@@ -234,6 +235,7 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     files.prepare(to_dict(cfg), restart=cfg.restart)
     with files.lock():  # raises CellBusy if another live process runs this cell
         if files.done.exists():
+            LOG.info(f"cell {files.root} is done already: not rerun")
             return files.read_summary()
         files.start(str(device), threads=cfg.threads, parallel_cells=parallel_cells,
                     torch_threads={"train": threads.train, "evaluate": threads.evaluate})
@@ -335,6 +337,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device, threads: Cell
         optim.load_state_dict(state["optim"])
         env.load_state_dict(state["env"])
         counters = Counters(**state["counters"])
+        LOG.info(f"resuming from {ckpt_path.name} (episode {counters.episodes}, frames {counters.frames})")
         running = state["running_return"].to(device)
         rng_state = state["rng"]
         files.curve.keep(lambda r: int(r["iteration"]) <= counters.iteration)
@@ -353,7 +356,7 @@ def _train(cfg: RunConfig, files: CellFiles, device: torch.device, threads: Cell
         _set_rng_state(rng_state, device)
     loss_module, gae = make_loss(cfg, actor, critic)
     loss_module.to(device)  # its coefficient buffers live with the networks
-    mirror = make_mirror(cfg.logger, files.root)
+    mirror = make_mirror(cfg.logger, files.root, to_dict(cfg), None if ckpt_path is None else counters.frames)
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
     ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > counters.episodes]
     eval_marks = [m for m in cfg.scale.eval_marks if m > counters.episodes]

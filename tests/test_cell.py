@@ -112,7 +112,12 @@ def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     cells = sorted(p.parent.name for p in tmp_path.rglob(names.DONE_FILE))
     assert cells == sorted(cell_dir([*cmd[5:], f"seed={s}"]).name for s in (0, 1))
     assert cells[0].startswith("ppo_tc-net16c16-seed0-cfg")  # TINY's overrides: a hashed identity
-    assert proc.stdout.count("peglab: cell done") == 2
+    assert proc.stderr.count("peglab: cell done") == 2
+    for cell in cells:  # the cell's log: every line names the cell (progress too)
+        log = (tmp_path / "default" / "tiny" / cell / "peglab.log").read_text()
+        starts = [ln for ln in log.splitlines() if ln.startswith("[")]
+        assert starts and all(f"][{cell}][" in ln for ln in starts)
+        assert any("peglab: cell done" in ln for ln in starts)
     for cell in tmp_path.rglob(names.DONE_FILE):
         cfg = yaml.safe_load((cell.parent / names.CONFIG_FILE).read_text())
         assert cfg["net"]["actor"] == 16 and cfg["scale"]["episodes"] == 16

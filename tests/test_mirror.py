@@ -37,3 +37,34 @@ def test_tensorboard_mirror_writes_events(tiny_cfg, tmp_path):
     run_cell(tiny_cfg("logger=tensorboard", "scale.episodes=16", "scale.checkpoint_marks=[16]",
                       "scale.eval_marks=[16]"), tmp_path / "cell")
     assert list((tmp_path / "cell" / "logs").rglob("events.out.tfevents.*"))
+
+
+class _Stop(KeyboardInterrupt):
+    pass
+
+
+def test_csv_mirror_logs_hparams_and_no_step_twice_after_a_resume(tiny_cfg, tmp_path):
+    """Killed one iteration after its first checkpoint, then resumed: the mirror holds each step once, the same
+    steps as curve.csv, and the resolved config as hyperparameters."""
+    cfg = tiny_cfg("logger=csv")
+    seen = {}
+
+    def stop_after_checkpoint(event):
+        if event.checkpoint is not None and "it" not in seen:
+            seen["it"] = event.counters.iteration
+        elif "it" in seen and event.counters.iteration == seen["it"] + 1:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        run_cell(cfg, tmp_path / "cell", callback=stop_after_checkpoint)
+    scalars = tmp_path / "cell" / "logs" / "csv" / "scalars"
+    before = pd.read_csv(scalars / f"{names.LOSS_OBJECTIVE}.csv", header=None, names=["frames", "value"])
+    run_cell(cfg, tmp_path / "cell")
+    curve = pd.read_csv(tmp_path / "cell" / names.CURVE_FILE)
+    mirrored = pd.read_csv(scalars / f"{names.LOSS_OBJECTIVE}.csv", header=None, names=["frames", "value"])
+    assert len(before) == seen["it"] + 1  # the step after the checkpoint was mirrored before the kill
+    assert mirrored.frames.is_unique
+    assert mirrored.frames.tolist() == curve[curve.metric == names.LOSS_OBJECTIVE].frames.tolist()
+    hparams = (tmp_path / "cell" / "logs" / "csv" / "texts").glob("hparams*")
+    text = "".join(p.read_text() for p in hparams)
+    assert "algo.lr: 0.0001" in text and "env.train_horizon: 256" in text

@@ -13,6 +13,7 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import re
 import shutil
@@ -26,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from peglab import conf_dir, identity, names
 from peglab.config import RunConfig, check_name, validate
+from peglab.logs import LOG, set_cell
 from peglab.mirror import check_logger
 
 CONF_DIR = str(conf_dir())
@@ -227,23 +229,26 @@ def _hydra_main(cfg: DictConfig) -> None:
     from peglab.store import CellBusy
 
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
+    set_cell(cell_dir.name if cell_dir.parent.name != names.GENERALIZATION_DIR
+             else f"{names.GENERALIZATION_DIR}/{cell_dir.name}")
     try:
         run_cfg = to_run_config(cfg)
         if run_cfg.job == "landscape":
-            print(run_landscape_job(run_cfg, cell_dir, parallel_cells()))
+            LOG.info(run_landscape_job(run_cfg, cell_dir, parallel_cells()))
         else:
             from peglab.interrupts import CellInterrupted
             from peglab.train import run_cell  # here, so that --help and config errors stay fast
 
             try:
                 over = cell_identity(OmegaConf.to_container(cfg, resolve=True), HydraConfig.get().runtime.choices)
-                print(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over)))
+                LOG.info(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over)))
             except CellInterrupted as exc:
-                print(f"peglab: {exc}", file=sys.stderr)
+                LOG.warning(f"peglab: {exc}")
                 sys.exit(128 + exc.signum)
     except CellBusy as exc:
-        print(f"peglab: {exc}", file=sys.stderr)
+        LOG.warning(f"peglab: {exc}")
     except ValueError as exc:
+        logging.shutdown()  # close peglab.log before the refused cell's folder is removed
         _remove_hydra_leftovers(cell_dir, Path(str(cfg.out_dir)))
         print(f"peglab: error: {exc}", file=sys.stderr)
         if not _in_multirun():
@@ -251,11 +256,8 @@ def _hydra_main(cfg: DictConfig) -> None:
     except Exception as exc:
         if not _in_multirun():
             raise
-        import traceback
-
-        print(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
-              f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", file=sys.stderr)
-        traceback.print_exc(limit=-3)
+        LOG.error(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
+                  f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
 
 
 def run_landscape_job(cfg: RunConfig, folder: Path, parallel: int = 1) -> str:

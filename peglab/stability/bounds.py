@@ -56,7 +56,7 @@ def slope_limit(tau_min: float, kappa_max: float, lam: float, dt: float) -> floa
 def certified_bounds(env: EnvConfig, constraint: ConstraintConfig) -> CertifiedBounds:
     """lam_c, h_lo, h_hi for both channels, certified for the training or the shifted parameter range."""
     if constraint.certify_for not in ("train", "shifted"):
-        raise ValueError(f"config key 'algo.constraint.certify_for' = {constraint.certify_for!r} is invalid: "
+        raise ValueError(f"config key 'algo.constraint.certify_for' = {str(constraint.certify_for)!r} is invalid: "
                          "allowed values are train, shifted")
     shifted = constraint.certify_for == "shifted"
     tau_rel = env.shift.tau_rel if shifted else 0.0
