@@ -169,7 +169,8 @@ def _throughput(stamps: list[float], warmup: int, iters: int, frames_per_batch: 
 
 def window_peglab(cfg, warmup: int, iters: int) -> float:
     """One window of peglab's real training loop (`run_cell`), timestamped by its per-iteration callback."""
-    from peglab.train import CellEvent, run_cell
+    from peglab.jobs import run_cell
+    from peglab.jobs.train import CellEvent
 
     stamps: list[float] = []
 
@@ -287,7 +288,7 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
 def eval_peglab(args) -> dict:
     from peglab.evaluate import rollout
     from peglab.policy import build_actor, mean_module
-    from peglab.train import eval_seed
+    from peglab.protocol import eval_seed
 
     cfg = compose_cfg(32, args.threads)
     torch.manual_seed(0)
@@ -314,7 +315,7 @@ def eval_eager(args) -> dict:
 
 def train_cell_rss(args) -> dict:
     """A real W=32 cell: 16 episodes (32 iterations), then an evaluation mark with the audit, and its checkpoint."""
-    from peglab.train import run_cell
+    from peglab.jobs import run_cell
 
     cfg = compose_cfg(32, args.threads, "scale=tiny", "scale.episodes=16", "scale.checkpoint_marks=[16]",
                       "scale.eval_marks=[16]")
@@ -335,8 +336,8 @@ def train_reference_rss(args) -> dict:
 
 def audit_once(args) -> float:
     from peglab.policy import build_actor, mean_module
+    from peglab.protocol import audit_bounds, audit_seed
     from peglab.stability.audit import audit_policy
-    from peglab.train import audit_bounds, audit_seed
 
     cfg = compose_cfg(32, args.threads, f"audit.samples={args.audit_samples}")
     torch.manual_seed(0)
@@ -406,7 +407,7 @@ def final_return(returns: list[float], num_envs: int) -> float:
 
 def learning_peglab(cfg) -> list[float]:
     from peglab import names
-    from peglab.train import run_cell
+    from peglab.jobs import run_cell
 
     with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
         run_cell(cfg, Path(tmp) / "cell")

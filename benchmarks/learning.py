@@ -206,7 +206,7 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
     from peglab.cli import compose
     from peglab.evaluate import rollout
     from peglab.failures import CLASSES
-    from peglab.train import eval_seed
+    from peglab.protocol import eval_seed
 
     torch.set_num_threads(1)
     cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}"])

@@ -1,8 +1,8 @@
 """A compact pure-torch PPO: the yardstick of `benchmarks/bench.py`. Not used by peglab.
 
 It implements, with nothing but torch (no TorchRL, no tensordict), the algorithm and settings of peglab's PPO cell
-(`peglab/train.py`, `conf/algo/ppo_tc.yaml`), so that the benchmark can say how far peglab's training loop is from
-the eager-torch limit of the same work:
+(`peglab/jobs/train.py`, `peglab/ppo.py`, `conf/algo/ppo_tc.yaml`), so that the benchmark can say how far
+peglab's training loop is from the eager-torch limit of the same work:
 
 - env: `peglab.sim.PegSim` itself, `env.num_envs` (16) trajectories stepped as one batch, truncated after
   `env.train_horizon` steps and restarted as TorchRL's collector does (`PegSim.reset(mask)`); input [e, sigma]

@@ -35,6 +35,12 @@ audit:  # the stability audit at every evaluation mark (design §7); see peglab/
   rho_tol: 1.0e-9  # rho(J*) > 1 + rho_tol counts as unstable
   cert_rtol: 1.0e-4  # relative tolerance of the certified-set checks (float32 Jacobians)
   distributions: [train, shifted]  # audited distributions
+landscape:  # job=landscape (experiment=landscape): the PI force-gain grid of the paper's Fig. 1(a)
+  p_range: [0.0, 0.6]  # proportional force gain du_z/de_f
+  q_range: [5.0, 400.0]  # integral force gain du_z/dsigma_f (> 0: a negative one drifts)
+  n_p: 25  # grid points in p: one batched simulation per q holds all of them
+  n_q: 21  # grid rows (values of q)
+  trajectories: 64  # training-distribution trajectories per grid point (the same draws for every point)
 
 hydra:
   run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>[-<overrides>], no timestamps; the

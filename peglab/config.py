@@ -1,6 +1,8 @@
 """Typed run configuration: the schema every composed config is checked against.
 
-Types live here, values and their one-line comments live in `conf/*.yaml`, once. Hydra composes the YAML onto
+Types live here, values and their one-line comments live in `conf/*.yaml`, once: a field without a YAML value is
+`MISSING` (composition fails naming it), so schema and YAML cannot disagree; the one exception is
+`ConstraintConfig` (its docstring says why). Hydra composes the YAML onto
 `RunConfig` (so a typo'd key or a wrong type fails at composition); `validate()` then checks the cross-field rules
 and raises a `ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
 module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
@@ -15,6 +17,8 @@ import warnings
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from typing import Any
+
+from omegaconf import MISSING
 
 from peglab.algos import ALGOS, spec
 from peglab.stability.bounds import certified_bounds
@@ -54,76 +58,84 @@ _WARNED: set[str] = set()
 
 @dataclass
 class ShiftConfig:
-    tau_rel: float = 0.5
-    K_rel: float = 0.5
-    K_sur_rel: float = 1.0
-    K_sur_min: float = 1.0
+    tau_rel: float = MISSING
+    K_rel: float = MISSING
+    K_sur_rel: float = MISSING
+    K_sur_min: float = MISSING
 
 
 @dataclass
 class EnvConfig:
-    name: EnvName = EnvName.peg
-    dt: float = 0.002
-    tau_x: float = 0.0437
-    tau_z: float = 0.01
-    K1_range: list[float] = field(default_factory=lambda: [-0.01, 0.01])
-    K2_range: list[float] = field(default_factory=lambda: [-0.01, 0.01])
-    K_sur_range: list[float] = field(default_factory=lambda: [1.0, 31.0])
-    x_d_range: list[float] = field(default_factory=lambda: [1.2, 2.8])
-    f_d_range: list[float] = field(default_factory=lambda: [-2.0, -0.1])
-    x0_range: list[float] = field(default_factory=lambda: [1.0, 3.0])
-    z0_range: list[float] = field(default_factory=lambda: [0.05, 1.0])
-    u_x_clip: list[float] = field(default_factory=lambda: [1.0, 3.0])
-    u_z_clip: list[float] = field(default_factory=lambda: [-3.0, 1.0])
-    w_du: float = 0.5
-    du_penalty: DuPenalty = DuPenalty.norm
-    action_mode: ActionMode = ActionMode.absolute
-    train_horizon: int = 4000
-    test_horizon: int = 8000
-    num_envs: int = 16
+    name: EnvName = MISSING
+    dt: float = MISSING
+    tau_x: float = MISSING
+    tau_z: float = MISSING
+    K1_range: list[float] = MISSING
+    K2_range: list[float] = MISSING
+    K_sur_range: list[float] = MISSING
+    x_d_range: list[float] = MISSING
+    f_d_range: list[float] = MISSING
+    x0_range: list[float] = MISSING
+    z0_range: list[float] = MISSING
+    u_x_clip: list[float] = MISSING
+    u_z_clip: list[float] = MISSING
+    w_du: float = MISSING
+    du_penalty: DuPenalty = MISSING
+    action_mode: ActionMode = MISSING
+    train_horizon: int = MISSING
+    test_horizon: int = MISSING
+    num_envs: int = MISSING
     shift: ShiftConfig = field(default_factory=ShiftConfig)
 
 
 @dataclass
 class ConstraintConfig:
-    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi."""
+    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi.
 
-    certify_for: Distribution = Distribution.train
-    theta: list[float] = field(default_factory=lambda: [0.9, 0.9])
-    h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])
-    init_std: float = 0.5
-    alpha0: float = 0.3
-    in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])
-    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])
+    The one section whose values live here rather than in YAML: two consumers read them, `algo=cppo` (its
+    `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every other policy, which
+    checks against C-PPO's certified set (train.audit_bounds) without an algo config to read it from."""
+
+    certify_for: Distribution = Distribution.train  # train: K_sur <= K_sur_range max, nominal tau | shifted: the
+    # generalisation test's range
+    theta: list[float] = field(default_factory=lambda: [0.9, 0.9])  # margin per channel (x, f): h_hi = theta x
+    # the certified limit; paper leaves open; chosen: 0.9
+    h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])  # lower slope bounds (x, f): strict
+    # contraction and a unique goal equilibrium (design §6.2)
+    init_std: float = 0.5  # std of the raw monotone-net weights at init (larger saturates the net, design §6.3)
+    alpha0: float = 0.3  # initial gain knob m_c in (0, 1): initial slope h_lo + alpha0 (h_hi - h_lo)
+    in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])  # fixed input scale of N_x, N_f (leaves the
+    # bound unchanged)
+    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])  # initial b_x, b_z (mid of the x range; surface)
 
 
 @dataclass
 class PIGains:
     """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, channels (x, f)."""
 
-    kp: list[float] = field(default_factory=lambda: [10.0, 0.125])
-    ki: list[float] = field(default_factory=lambda: [240.0, 15.6])
-    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])
+    kp: list[float] = MISSING
+    ki: list[float] = MISSING
+    bias: list[float] = MISSING
 
 
 @dataclass
 class AlgoConfig:
-    name: Algo = Algo.ppo_tc
-    integral_input: bool = True
-    frames_per_batch: int = 2048
-    num_epochs: int = 10
-    num_minibatches: int = 4
-    lr: float = 1e-4
-    adam_eps: float = 1e-5
-    clip_epsilon: float = 0.1
-    clip_value: bool = True
-    vf_coef: float = 1.0
-    entropy_coeff: float = 0.0
-    max_grad_norm: float = 0.5
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    normalize_advantage: bool = True
-    init_log_std: float = 0.0
+    name: Algo = MISSING
+    integral_input: bool = MISSING
+    frames_per_batch: int = MISSING
+    num_epochs: int = MISSING
+    num_minibatches: int = MISSING
+    lr: float = MISSING
+    adam_eps: float = MISSING
+    clip_epsilon: float = MISSING
+    clip_value: bool = MISSING
+    vf_coef: float = MISSING
+    entropy_coeff: float = MISSING
+    max_grad_norm: float = MISSING
+    gamma: float = MISSING
+    lmbda: float = MISSING
+    normalize_advantage: bool = MISSING
+    init_log_std: float = MISSING
     constraint: ConstraintConfig | None = None  # C-PPO only
     pi: PIGains | None = None  # the PI baseline only
 
@@ -139,47 +151,47 @@ class AlgoConfig:
 
 @dataclass
 class NetConfig:
-    actor: int = 32
-    critic: int = 32
-    depth: int = 3
-    activation: Activation = Activation.tanh
-    init: Init = Init.orthogonal  # the unconstrained networks' initialisation (policy.init_mlp)
+    actor: int = MISSING
+    critic: int = MISSING
+    depth: int = MISSING
+    activation: Activation = MISSING
+    init: Init = MISSING  # the unconstrained networks' initialisation (policy.init_mlp)
 
 
 @dataclass
 class ScaleConfig:
-    name: str = "tiny"
-    episodes: int = 64
-    checkpoint_marks: list[int] = field(default_factory=lambda: [32, 64])
-    eval_marks: list[int] = field(default_factory=lambda: [64])
-    eval_trajectories: int = 64
-    eval_distributions: list[Distribution] = field(default_factory=lambda: [Distribution.train])
-    seeds: list[int] = field(default_factory=lambda: [0, 1])  # the seeds a preset sweeps (`seed` is one cell's)
-    generalization_episode: int = 32  # experiment=generalization evaluates the checkpoint of this episode
-    failure_window: int = 1000  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
+    name: str = MISSING
+    episodes: int = MISSING
+    checkpoint_marks: list[int] = MISSING
+    eval_marks: list[int] = MISSING
+    eval_trajectories: int = MISSING
+    eval_distributions: list[Distribution] = MISSING
+    seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
+    generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
+    failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
 
 
 @dataclass
 class AuditConfig:
-    samples: int = 20000
-    contact_fraction: float = 0.5
-    x_spread: float = 0.05
-    force_min: float = -3.0
-    sigma_spread: list[float] = field(default_factory=lambda: [0.001, 0.0005])
-    newton_iters: int = 50
-    newton_tol: float = 1e-4
-    rho_tol: float = 1e-9
-    cert_rtol: float = 1e-4
-    distributions: list[Distribution] = field(default_factory=lambda: [Distribution.train, Distribution.shifted])
+    samples: int = MISSING
+    contact_fraction: float = MISSING
+    x_spread: float = MISSING
+    force_min: float = MISSING
+    sigma_spread: list[float] = MISSING
+    newton_iters: int = MISSING
+    newton_tol: float = MISSING
+    rho_tol: float = MISSING
+    cert_rtol: float = MISSING
+    distributions: list[Distribution] = MISSING
 
 
 @dataclass
 class LandscapeConfig:
-    p_range: list[float] = field(default_factory=lambda: [0.0, 0.6])
-    q_range: list[float] = field(default_factory=lambda: [5.0, 400.0])
-    n_p: int = 25
-    n_q: int = 21
-    trajectories: int = 64
+    p_range: list[float] = MISSING
+    q_range: list[float] = MISSING
+    n_p: int = MISSING
+    n_q: int = MISSING
+    trajectories: int = MISSING
 
 
 @dataclass
@@ -190,17 +202,17 @@ class RunConfig:
     scale: ScaleConfig = field(default_factory=ScaleConfig)
     audit: AuditConfig = field(default_factory=AuditConfig)
     landscape: LandscapeConfig = field(default_factory=LandscapeConfig)
-    job: Job = Job.cell
-    seed: int = 0
-    eval_seed: int = MAX_SEED
-    final_window: int = 5
-    device: str = "cpu"
-    threads: str = "auto"  # auto or a count: peglab.threads
-    name: str = "default"
-    out_dir: str = "outputs"
-    logger: Logger = Logger.none
-    progress: ProgressMode = ProgressMode.auto
-    restart: bool = False  # true: move a cell folder that holds another config aside and start the cell afresh
+    job: Job = MISSING
+    seed: int = MISSING
+    eval_seed: int = MISSING
+    final_window: int = MISSING
+    device: str = MISSING
+    threads: str = MISSING  # auto or a count: peglab.threads
+    name: str = MISSING
+    out_dir: str = MISSING
+    logger: Logger = MISSING
+    progress: ProgressMode = MISSING
+    restart: bool = MISSING  # true: move a cell folder that holds another config aside and start the cell afresh
 
     @property
     def steps_per_env(self) -> int:

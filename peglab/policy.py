@@ -1,4 +1,4 @@
-"""Actors and critics, registered by algorithm name (`conf/algo/<name>.yaml` <-> `MEAN_MODULES[<name>]`).
+"""Actors and critics: each algorithm's mean comes from its entry in the registry (`peglab.algos.ALGOS[<name>].mean`).
 
 Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-independent log-std and an unsquashed mean
 (the env clips). Its deterministic action is the mean, which `mean_module(actor)` exposes as a plain

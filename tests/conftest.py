@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import functools
+
 import pytest
 import torch
 
@@ -27,3 +30,13 @@ def tiny_cfg():
     def make(*overrides: str):
         return compose([*TINY, *overrides])
     return make
+
+
+@functools.cache
+def _defaults():
+    return compose([])
+
+
+def defaults(section: str):
+    """A fresh copy of one section of the composed default config (the schema holds no values: conf/ does)."""
+    return copy.deepcopy(getattr(_defaults(), section))

@@ -9,8 +9,8 @@ import sys
 import pandas as pd
 
 from peglab import names
-from peglab.audit import main as audit_main
-from peglab.train import run_cell
+from peglab.cli.audit import main as audit_main
+from peglab.jobs import run_cell
 
 
 def audit_table(cell_dir):

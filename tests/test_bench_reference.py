@@ -16,9 +16,10 @@ from benchmarks.reference_ppo import ReferencePPO, gae
 from peglab.cli import compose
 from peglab.env import PegEnv
 from peglab.evaluate import rollout
+from peglab.jobs import run_cell
 from peglab.policy import build_actor, build_critic, gaussian_head
+from peglab.ppo import make_loss
 from peglab.sim import PegSim
-from peglab.train import make_loss, run_cell
 
 CPU = torch.device("cpu")
 # 16 envs x 16 steps, episodes of 8 steps: two truncations inside the batch, one on its last step

@@ -14,8 +14,8 @@ import yaml
 
 from peglab import names
 from peglab.cli import cell_dir
+from peglab.jobs import run_cell
 from peglab.store import CellFiles
-from peglab.train import run_cell
 
 
 class Stop(KeyboardInterrupt):

@@ -11,7 +11,7 @@ from torchrl.objectives import ClipPPOLoss
 from peglab.cli import compose
 from peglab.env import PegEnv
 from peglab.policy import build_actor, build_critic, collection_policy
-from peglab.train import loss_keys, make_loss
+from peglab.ppo import loss_keys, make_loss
 
 
 def _batches(cfg, fused: bool, n: int = 2):
@@ -19,7 +19,8 @@ def _batches(cfg, fused: bool, n: int = 2):
     env = PegEnv(cfg.env, seed=0, device=torch.device("cpu"))
     actor = build_actor(cfg, torch.device("cpu"))
     policy = collection_policy(actor, cfg) if fused else actor
-    with torch.random.fork_rng(devices=[]):  # as train.py: the collector's probe of the policy draws off-stream
+    # as peglab/jobs/train.py: the collector's probe of the policy draws off-stream
+    with torch.random.fork_rng(devices=[]):
         collector = Collector(env, policy, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,
                               device=torch.device("cpu"), auto_register_policy_transforms=False)
     it = iter(collector)

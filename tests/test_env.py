@@ -10,11 +10,11 @@ import dataclasses
 
 import pytest
 import torch
+from conftest import defaults
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import check_env_specs
 
-from peglab.config import EnvConfig
 from peglab.env import PegEnv
 from peglab.sim import PegSim, contact_force, sample_trajectories
 
@@ -23,12 +23,12 @@ POSITION_P_BOUND = 2 * 0.0437 / 0.002 - 1  # (dt/tau_x)(1 + p) < 2  <=>  p < 42.
 
 
 def test_check_env_specs_passes():
-    check_env_specs(PegEnv(EnvConfig(), seed=0))
-    check_env_specs(PegEnv(EnvConfig(), num_envs=3, seed=1, distribution="shifted", horizon=10))
+    check_env_specs(PegEnv(defaults("env"), seed=0))
+    check_env_specs(PegEnv(defaults("env"), num_envs=3, seed=1, distribution="shifted", horizon=10))
 
 
 def test_time_limit_truncates_and_never_terminates():
-    env = PegEnv(EnvConfig(), num_envs=4, seed=0, horizon=5)
+    env = PegEnv(defaults("env"), num_envs=4, seed=0, horizon=5)
     td = env.rollout(5, break_when_any_done=False)
     assert not td["next", "terminated"].any()
     assert td["next", "truncated"][:, -1].all() and not td["next", "truncated"][:, :-1].any()
@@ -36,7 +36,7 @@ def test_time_limit_truncates_and_never_terminates():
 
 
 def test_training_draws_follow_the_configured_ranges():
-    cfg = EnvConfig()
+    cfg = defaults("env")
     t = sample_trajectories(cfg, 20000, torch.Generator().manual_seed(0), "train", torch.device("cpu"))
     for key, (lo, hi) in [("K1", cfg.K1_range), ("K2", cfg.K2_range), ("K_sur", cfg.K_sur_range),
                           ("x_d", cfg.x_d_range), ("f_d", cfg.f_d_range), ("x0", cfg.x0_range),
@@ -49,7 +49,7 @@ def test_training_draws_follow_the_configured_ranges():
 
 
 def test_shifted_draws_follow_the_generalisation_protocol():
-    cfg = EnvConfig()
+    cfg = defaults("env")
     t = sample_trajectories(cfg, 20000, torch.Generator().manual_seed(0), "shifted", torch.device("cpu"))
     assert (t["K_sur"] > 1.0).all() and t["K_sur"].max() > 55 and t["K_sur"].max() <= 62
     for key, nominal in (("tau_x", cfg.tau_x), ("tau_z", cfg.tau_z)):
@@ -60,7 +60,7 @@ def test_shifted_draws_follow_the_generalisation_protocol():
 
 def test_same_seed_same_trajectories_and_different_seed_different():
     def run(seed):
-        env = PegEnv(EnvConfig(), num_envs=4, seed=seed)
+        env = PegEnv(defaults("env"), num_envs=4, seed=seed)
         torch.manual_seed(0)
         return env.rollout(50, break_when_any_done=False)
 
@@ -70,7 +70,7 @@ def test_same_seed_same_trajectories_and_different_seed_different():
 
 
 def test_partial_reset_redraws_only_the_masked_trajectories():
-    sim = PegSim(EnvConfig(), 6, seed=0)
+    sim = PegSim(defaults("env"), 6, seed=0)
     before = {k: v.clone() for k, v in sim.traj.items()}
     sim.step(torch.full((6, 2), 1.5))
     mask = torch.tensor([True, False, True, False, False, False])
@@ -82,7 +82,7 @@ def test_partial_reset_redraws_only_the_masked_trajectories():
 
 def test_first_step_by_hand():
     """One Euler step, the error, its integral (which includes the current error) and the reward, by hand."""
-    cfg = dataclasses.replace(EnvConfig(), K1_range=[0.01, 0.01], K2_range=[0.0, 0.0], K_sur_range=[10.0, 10.0],
+    cfg = dataclasses.replace(defaults("env"), K1_range=[0.01, 0.01], K2_range=[0.0, 0.0], K_sur_range=[10.0, 10.0],
                               x_d_range=[2.0, 2.0], f_d_range=[-1.0, -1.0], x0_range=[1.5, 1.5],
                               z0_range=[0.005, 0.005])
     sim = PegSim(cfg, 1, seed=0)
@@ -118,7 +118,7 @@ class Linear(nn.Module):
 
 def oracle_rollout(K_sur: float, kp, ki, b, steps=8000):
     """Design 8.1's setting: x0 = 1.5, z0 = 0.5 (out of contact), x_d = 2.5, f_d = -1."""
-    cfg = dataclasses.replace(EnvConfig(), K_sur_range=[K_sur, K_sur], x_d_range=[2.5, 2.5],
+    cfg = dataclasses.replace(defaults("env"), K_sur_range=[K_sur, K_sur], x_d_range=[2.5, 2.5],
                               f_d_range=[-1.0, -1.0], x0_range=[1.5, 1.5], z0_range=[0.5, 0.5])
     env = PegEnv(cfg, num_envs=len(kp), seed=0, horizon=steps)
     policy = TensorDictModule(Linear(kp, ki, b), in_keys=["error", "error_integral"], out_keys=["action"])

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from peglab.policy import build_actor, build_critic
-from peglab.train import finished_episodes, make_loss
+from peglab.ppo import finished_episodes, make_loss
 
 
 def reference_gae(r, v, v_next, done, terminated, gamma, lmbda):

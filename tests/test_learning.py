@@ -11,7 +11,7 @@ import pytest
 
 from peglab import names
 from peglab.cli import compose
-from peglab.train import run_cell
+from peglab.jobs import run_cell
 
 # scale=quick's evaluation (256 test trajectories of 8000 steps), with 800 training episodes
 BUDGET = ["scale=quick", "scale.episodes=800", "scale.checkpoint_marks=[400,800]", "scale.eval_marks=[800]",

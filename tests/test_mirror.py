@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from peglab import names
-from peglab.train import run_cell
+from peglab.jobs import run_cell
 
 
 def test_csv_mirror_copies_the_training_curve(tiny_cfg, tmp_path):

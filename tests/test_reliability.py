@@ -23,8 +23,9 @@ from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.cli import compose
 from peglab.interrupts import CellInterrupted
+from peglab.jobs import run_cell
+from peglab.jobs.train import TrainingHealthError
 from peglab.store import CellFiles
-from peglab.train import TrainingHealthError, run_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT_FILES = (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE, names.SUMMARY_FILE, names.DONE_FILE)
@@ -261,7 +262,7 @@ def test_cli_prints_one_line_and_exits_2(tmp_path):
 
 # --------------------------------------------------------------------------------- training health
 def test_a_nan_in_the_loss_fails_the_cell_saying_where(tiny_cfg, tmp_path, monkeypatch):
-    import peglab.train as train
+    import peglab.jobs.train as train
 
     real = train.make_loss
     calls = {"n": 0}

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 import torch
+from conftest import defaults
 from test_env import oracle_rollout, peak_to_peak
 from torch.func import jacrev
 
-from peglab.config import ConstraintConfig, EnvConfig
+from peglab.config import ConstraintConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.evaluate import rollout
 from peglab.stability.audit import audit_policy, policy_jacobian
@@ -85,7 +87,7 @@ def test_env_PI_force_gain_converges_inside_and_oscillates_outside(K):
 def test_closed_loop_jacobian_equals_autograd_of_the_true_step():
     """J of design §4.1 against jacrev of one step of the nonlinear plant, in contact and in free space."""
     torch.manual_seed(0)
-    env = EnvConfig()
+    env = defaults("env")
     net = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 2)).double()
     K, K1, K2, x_d, f_d = 20.0, 0.008, -0.006, 2.1, -1.2
     a = torch.tensor([DT / env.tau_x, DT / env.tau_z], dtype=torch.float64)
@@ -117,7 +119,7 @@ def test_closed_loop_jacobian_equals_autograd_of_the_true_step():
 
 # ------------------------------------------------------------------------------------- certified bounds
 def test_certified_bounds_match_the_design_note():
-    env = EnvConfig()
+    env = defaults("env")
     b = certified_bounds(env, ConstraintConfig())  # theta 0.9, training range
     assert b.lam == pytest.approx((23.9808, 125.0), rel=1e-5)
     assert b.x.limit == pytest.approx(41.7) and b.z.limit == pytest.approx(8 / 31)
@@ -135,7 +137,7 @@ def test_certified_bounds_match_the_design_note():
 ])
 def test_bounds_outside_the_certified_region_are_refused(constraint, words):
     with pytest.raises(ValueError, match=words):
-        certified_bounds(EnvConfig(), constraint)
+        certified_bounds(defaults("env"), constraint)
 
 
 # ------------------------------------------------------------------------------------- constrained actor
@@ -158,7 +160,7 @@ def _constrained_jacobian_checks(mean: ConstrainedPegMean, n: int, seed: int) ->
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("certify_for,theta", [("train", [0.9, 0.9]), ("shifted", [0.982, 0.971])])
 def test_constrained_actor_slopes_stay_certified_for_every_input(seed, certify_for, theta):
-    bounds = certified_bounds(EnvConfig(), ConstraintConfig(certify_for=certify_for, theta=theta))
+    bounds = certified_bounds(defaults("env"), ConstraintConfig(certify_for=certify_for, theta=theta))
     torch.manual_seed(seed)
     mean = ConstrainedPegMean(bounds, hidden=(32, 32, 32), init_std=[0.5, 1.0, 3.0][seed])
     _constrained_jacobian_checks(mean, 100_000, seed)
@@ -171,14 +173,13 @@ def test_constrained_actor_slopes_stay_certified_for_every_input(seed, certify_f
 
 # ------------------------------------------------------------------------------------- the audit
 def _audit_cfg(samples=20000):
-    from peglab.config import AuditConfig
 
-    return AuditConfig(samples=samples)
+    return dataclasses.replace(defaults("audit"), samples=samples)
 
 
 def test_audit_of_a_PI_unstable_above_a_known_stiffness_matches_its_probability_mass():
     """K_sur (p + dt q / 2) = 9 at K_c = 21: the goal is unstable (oscillating) exactly for K_sur > 21."""
-    env = EnvConfig()
+    env = defaults("env")
     K_c, p_f = 21.0, 0.2
     q_f = 2 * (9 / K_c - p_f) / DT
     pi = PIController(kp=[10.0, p_f], ki=[239.8, q_f], bias=[2.0, 0.0])
@@ -221,7 +222,7 @@ def test_audit_of_the_default_PI_finds_it_stable_on_training_and_flags_the_shift
 
 
 def test_audit_of_an_unconstrained_policy_without_integral_finds_no_goal_equilibrium():
-    env = EnvConfig()
+    env = defaults("env")
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Linear(2, 8), torch.nn.Tanh(), torch.nn.Linear(8, 2))
     res = audit_policy(net, env, _audit_cfg(2000), integral_input=False,
@@ -254,7 +255,7 @@ def test_lmi_certificate_reproduces_the_design_notes_rates():
     pytest.importorskip("cvxpy")
     from peglab.stability.lmi import certify_bounds
 
-    env = EnvConfig()
+    env = defaults("env")
     nominal = certify_bounds(certified_bounds(env, ConstraintConfig()), env)
     assert len(nominal["z"]) == 12 and all(c.certified for c in nominal["z"])
     assert max(c.rho for c in nominal["z"]) == pytest.approx(0.99756, abs=2e-4)  # design §8.2
@@ -273,4 +274,4 @@ def test_lmi_certificate_without_cvxpy_says_how_to_install(monkeypatch):
 
     monkeypatch.setattr(lmi, "have_cvxpy", lambda: False)
     with pytest.raises(ImportError, match=r"pip install 'peglab\[certify\]'"):
-        lmi.certify_bounds(certified_bounds(EnvConfig(), ConstraintConfig()), EnvConfig())
+        lmi.certify_bounds(certified_bounds(defaults("env"), ConstraintConfig()), defaults("env"))

@@ -140,13 +140,13 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
 
 INJECT = """
 import sys
-import peglab.train as train
-real = train._train
+import peglab.jobs as jobs
+real = jobs.train_cell
 def failing(cfg, *args, **kwargs):
     if cfg.seed == 1:
         raise RuntimeError("injected failure in seed 1")
     return real(cfg, *args, **kwargs)
-train._train = failing
+jobs.train_cell = failing
 from peglab.cli import main
 sys.argv = ["peglab", *sys.argv[1:]]
 main()

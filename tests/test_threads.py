@@ -65,11 +65,13 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
     """Training runs with the training count, each evaluation with the evaluation count; provenance says both."""
     import json
 
-    import peglab.train as train
+    import peglab.jobs as jobs
+    import peglab.jobs.train as train
+    import peglab.protocol as protocol
     from peglab import names
 
     seen = {}
-    real_eval, real_update = train._evaluate_policy, train.ppo_update
+    real_eval, real_update = protocol._evaluate_policy, train.ppo_update
 
     def spy_eval(*args, **kwargs):
         seen.setdefault("evaluate", set()).add(torch.get_num_threads())
@@ -79,11 +81,11 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
         seen.setdefault("train", set()).add(torch.get_num_threads())
         return real_update(*args, **kwargs)
 
-    monkeypatch.setattr(train, "_evaluate_policy", spy_eval)
+    monkeypatch.setattr(protocol, "_evaluate_policy", spy_eval)
     monkeypatch.setattr(train, "ppo_update", spy_update)
-    monkeypatch.setattr(train, "cell_threads", lambda *a, **k: CellThreads(train=1, evaluate=2))
+    monkeypatch.setattr(jobs, "cell_threads", lambda *a, **k: CellThreads(train=1, evaluate=2))
     before = torch.get_num_threads()
-    train.run_cell(tiny_cfg("threads=auto"), tmp_path / "cell", parallel_cells=3)
+    jobs.run_cell(tiny_cfg("threads=auto"), tmp_path / "cell", parallel_cells=3)
     assert seen == {"train": {1}, "evaluate": {2}}
     assert torch.get_num_threads() == before  # the caller's setting comes back
     run = json.loads((tmp_path / "cell" / names.PROVENANCE_FILE).read_text())["runs"][-1]

@@ -8,11 +8,5 @@ defaults:
   - _self_
 
 name: cppo
-constraint:
-  certify_for: train  # train: K_sur <= K_sur_range max, nominal tau | shifted: the generalisation test's range
-  theta: [0.9, 0.9]  # margin per channel (x, f): h_hi = theta x certified limit; paper leaves open; chosen: 0.9
-  h_lo: [0.5, 0.01]  # lower slope bounds (x, f): strict contraction and a unique goal equilibrium (design §6.2)
-  init_std: 0.5  # std of the raw monotone-net weights at init (larger saturates the net, design §6.3)
-  alpha0: 0.3  # initial gain knob m_c in (0, 1): initial slope h_lo + alpha0 (h_hi - h_lo)
-  in_scale: [1.0, 5.0]  # fixed input scale of N_x, N_f (leaves the bound unchanged)
-  bias: [2.0, 0.0]  # initial b_x, b_z (mid of the x range; surface level)
+constraint: {}  # C-PPO's certified design: its values and their comments are peglab/config.py's ConstraintConfig
+  # (the stability audit of every other policy reads the same set); override any as algo.constraint.<key>=...

@@ -6,13 +6,7 @@ defaults:
   - override /algo: pi
 
 job: landscape
-name: landscape
-landscape:
-  p_range: [0.0, 0.6]  # proportional force gain du_z/de_f
-  q_range: [5.0, 400.0]  # integral force gain du_z/dsigma_f (> 0: a negative one drifts)
-  n_p: 25  # grid points in p: one batched simulation per q holds all of them
-  n_q: 21  # grid rows (values of q)
-  trajectories: 64  # training-distribution trajectories per grid point (the same draws for every point)
+name: landscape  # the grid itself: landscape.* in conf/config.yaml
 
 hydra:
   run:

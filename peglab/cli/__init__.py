@@ -150,31 +150,6 @@ def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
         return Path(str(cfg.hydra.run.dir))
 
 
-def _percent(v: float | None) -> str:
-    return "n/a" if v is None else f"{100 * v:.2f}%"
-
-
-def format_summary(summary: dict) -> str:
-    lines = [f"peglab: cell done: {summary['cell_dir']}"]
-    first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
-    if first is not None:
-        lines.append(f"  training return (mean per episode): first 10% {first:.1f}, last 10% {last:.1f} "
-                     f"over {summary['episodes']} episodes")
-    for dist, d in summary["final_error_fractions"].items():
-        fr = ", ".join(f"> {thr}: {100 * d[m]:.2f}%" for m, thr in names.ERROR_THRESHOLDS.items())
-        lines.append(f"  final error on {d['n']} test trajectories ({dist} distribution, episode "
-                     f"{summary['eval_mark']}): {fr}")
-    if summary.get("audit"):
-        shown = ("eq_missing", "eq_unstable", "not_certified")
-        for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
-            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
-            lines.append(f"  stability audit ({dist} distribution): {fr}")
-    files = (names.CONFIG_FILE, names.PROVENANCE_FILE, names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE,
-             names.SUMMARY_FILE, names.CHECKPOINT_DIR + "/", names.DONE_FILE)
-    lines.append(f"  files: {' '.join(files)} (see docs/outputs.md)")
-    return "\n".join(lines)
-
-
 def _remove_hydra_leftovers(cell_dir: Path, out_dir: Path) -> None:
     """Hydra makes the cell folder before the config is checked; a refused config leaves no folder behind."""
     if (cell_dir / names.CONFIG_FILE).exists():
@@ -233,18 +208,15 @@ def _hydra_main(cfg: DictConfig) -> None:
              else f"{names.GENERALIZATION_DIR}/{cell_dir.name}")
     try:
         run_cfg = to_run_config(cfg)
-        if run_cfg.job == "landscape":
-            LOG.info(run_landscape_job(run_cfg, cell_dir, parallel_cells()))
-        else:
-            from peglab.interrupts import CellInterrupted
-            from peglab.train import run_cell  # here, so that --help and config errors stay fast
+        from peglab.interrupts import CellInterrupted
+        from peglab.jobs import run_job  # here, so that --help and config errors stay fast
 
-            try:
-                over = cell_identity(OmegaConf.to_container(cfg, resolve=True), HydraConfig.get().runtime.choices)
-                LOG.info(format_summary(run_cell(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over)))
-            except CellInterrupted as exc:
-                LOG.warning(f"peglab: {exc}")
-                sys.exit(128 + exc.signum)
+        try:
+            over = cell_identity(OmegaConf.to_container(cfg, resolve=True), HydraConfig.get().runtime.choices)
+            LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over))
+        except CellInterrupted as exc:
+            LOG.warning(f"peglab: {exc}")
+            sys.exit(128 + exc.signum)
     except CellBusy as exc:
         LOG.warning(f"peglab: {exc}")
     except ValueError as exc:
@@ -258,15 +230,6 @@ def _hydra_main(cfg: DictConfig) -> None:
             raise
         LOG.error(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
                   f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
-
-
-def run_landscape_job(cfg: RunConfig, folder: Path, parallel: int = 1) -> str:
-    from peglab.aggregate.landscape import landscape_figure
-    from peglab.landscape import run_landscape
-
-    run_landscape(cfg, folder, parallel_cells=parallel)
-    written = landscape_figure(folder, dt=cfg.env.dt)
-    return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
 
 
 _BAD_CHOICE = re.compile(r"Invalid value '(?P<value>[^']*)', expected one of \[(?P<allowed>[^\]]*)\]\s+"
@@ -304,7 +267,7 @@ def one_line(exc: BaseException) -> str:
 SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit status, one line of help)
     "aggregate": ("peglab.aggregate.__main__", "main", "reduce a folder of cells to tables, figures and a report"),
     "status": ("peglab.cli.sweep", "status_main", "where each cell of a sweep folder stands (launches nothing)"),
-    "audit": ("peglab.audit", "main", "the stability audit of a cell or a checkpoint"),
+    "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
     "reproduce": ("peglab.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
 }
 

@@ -1,4 +1,4 @@
-"""Audit a finished cell or a checkpoint: `python -m peglab.audit PATH [--samples N] [--distributions ...]`.
+"""Audit a finished cell or a checkpoint: `peglab audit PATH [--samples N] [--distributions ...]`.
 
 PATH is a cell folder (its latest checkpoint is audited) or a checkpoint file inside one. Prints the audit's
 fractions (design §7) for each distribution; `--json` prints them as JSON instead.
@@ -19,9 +19,9 @@ from peglab import names
 from peglab.algos import spec
 from peglab.config import DISTRIBUTIONS, from_dict
 from peglab.policy import build_actor, mean_module
+from peglab.protocol import audit_bounds, audit_seed
 from peglab.stability.audit import METRICS, audit_policy
 from peglab.store import CellFiles
-from peglab.train import audit_bounds, audit_seed
 
 
 def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dict[str, dict[str, float]]:
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = audit_path(args.path, args.samples, args.distributions)
     except ValueError as exc:
-        print(f"peglab.audit: error: {exc}", file=sys.stderr)
+        print(f"peglab audit: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(result, indent=2))

@@ -1,0 +1,53 @@
+"""Job `generalize` (SPEC §4, [V-E-2]): a trained cell's policy at `scale.generalization_episode`, read from its
+checkpoint (never retrained), evaluated and audited on the shifted distribution. The training cell is found by
+identity (peglab.identity): same overrides, same sweep folder. algo=pi (no checkpoint) is evaluated as built."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from peglab.algos import spec
+from peglab.config import RunConfig, to_dict
+from peglab.identity import cell_name
+from peglab.jobs.train import Counters
+from peglab.policy import build_actor
+from peglab.protocol import evaluate_policy, summarize
+from peglab.store import CellFiles, config_diff, sha256_file
+from peglab.threads import CellThreads
+
+
+def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
+    """The folder of the training cell a generalize job reads: same identity, in the sweep folder."""
+    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / cell_name(to_dict(cfg), over)
+
+
+def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
+                over: dict[str, Any]) -> dict[str, Any]:
+    """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
+    its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
+    files.clear_tables()
+    mark = cfg.scale.generalization_episode
+    actor = build_actor(cfg, device)
+    if spec(cfg.algo.name).trained:
+        source = CellFiles(training_cell_dir(cfg, over))
+        if not source.config.exists():
+            raise ValueError(f"no training cell at {source.root} for this generalization run: run "
+                             f"experiment=stability (same name, scale and seeds) first")
+        diff = [k for k in config_diff(source.read_config(), to_dict(cfg)) if k != "job"]
+        if diff:
+            raise ValueError(f"the training cell {source.root} ran another config (differs in: {', '.join(diff)}); "
+                             "give this run the same overrides as the training run")
+        ckpt = source.checkpoint_at(mark, cfg.env.num_envs)
+        state = source.load_checkpoint(ckpt)
+        actor.load_state_dict(state["actor"])
+        files.write_provenance(source_checkpoint=str(ckpt), source_checkpoint_sha256=sha256_file(ckpt),
+                               source_episodes=state["counters"]["episodes"])
+    shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
+                                  audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
+    files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files,
+                                       threads.evaluate))
+    return summarize(cfg, files)

@@ -1,0 +1,138 @@
+"""The evaluation protocol (SPEC §4): the deterministic policy at a mark, rolled out on the test trajectories of each
+distribution and audited for stability (design §7); the rows each writes; a cell's headline summary.
+
+Every cell evaluates on the same trajectories (`eval_seed`) and audits the same draws (`audit_seed`), so cells
+compare trajectory by trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from peglab import names
+from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig
+from peglab.evaluate import rollout
+from peglab.failures import CLASSES as FAILURE_CLASSES
+from peglab.policy import mean_module
+from peglab.stability.audit import METRICS as AUDIT_METRICS
+from peglab.stability.audit import audit_policy
+from peglab.stability.bounds import CertifiedBounds, certified_bounds
+from peglab.store import CellFiles
+from peglab.threads import torch_threads
+
+if TYPE_CHECKING:
+    from peglab.jobs.train import Counters
+
+
+def eval_seed(cfg: RunConfig, distribution: str) -> int:
+    """Evaluation trajectories: eval_seed (train), eval_seed + 1 (shifted); the same for every cell."""
+    return cfg.eval_seed + DISTRIBUTIONS.index(distribution)
+
+
+def audit_seed(cfg: RunConfig, distribution: str) -> int:
+    """The audit's draws: eval_seed + 2 (train), eval_seed + 3 (shifted)."""
+    return cfg.eval_seed + len(DISTRIBUTIONS) + DISTRIBUTIONS.index(distribution)
+
+
+def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
+    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range)."""
+    return certified_bounds(cfg.env, cfg.algo.constraint or ConstraintConfig())
+
+
+def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
+                    files: CellFiles, threads: int = 0) -> list[tuple]:
+    """Evaluate and audit the deterministic policy with `threads` torch threads (0: as set); write eval and audit
+    rows; return curve rows."""
+    with torch_threads(threads):
+        return _evaluate_policy(cfg, actor, device, mark, counters, files)
+
+
+def _evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
+                     files: CellFiles) -> list[tuple]:
+    policy = mean_module(actor)
+    bounds = audit_bounds(cfg)
+    for dist in cfg.audit.distributions:
+        res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
+                           distribution=dist, seed=audit_seed(cfg, dist), device=device)
+        files.audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
+    curve_rows = []
+    for dist in cfg.scale.eval_distributions:
+        res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
+                      seed=eval_seed(cfg, dist),
+                      distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
+                      device=device, tail_window=cfg.scale.failure_window)
+        cols = {k: v.cpu().tolist() for k, v in res.items()}
+        n = cfg.scale.eval_trajectories
+        classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
+        cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
+        files.eval.append([mark, dist, i, *(cols[c][i] for c in names.EVAL_COLUMNS[3:])] for i in range(n))
+        err = res[names.FINAL_ERROR]
+        summary = {names.EVAL_RETURN: float(res[names.RETURN_TRAIN_HORIZON].mean())}
+        for metric, thr in names.ERROR_THRESHOLDS.items():
+            summary[metric] = float((err > thr).float().mean())
+        for metric, value in summary.items():
+            curve_rows.append((counters.iteration, counters.frames, counters.episodes, f"{metric}/{dist}", value))
+    return curve_rows
+
+
+def _finite_or_none(v: float) -> float | None:
+    """JSON has no NaN: a fraction over no samples (e.g. no unclipped contact state) is null."""
+    return v if math.isfinite(v) else None
+
+
+def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
+    """Headline numbers of a finished cell, read back from its own tables."""
+    curve = files.curve.read()
+    returns = [float(r["value"]) for r in curve if r["metric"] == names.TRAIN_RETURN]
+    k = max(1, len(returns) // 10)
+    evals = files.eval.read()
+    last_mark = max((int(r[names.EVAL_MARK]) for r in evals), default=None)
+    fractions: dict[str, dict[str, float]] = {}
+    for r in evals:
+        if int(r[names.EVAL_MARK]) != last_mark:
+            continue
+        d = fractions.setdefault(r[names.DISTRIBUTION], {"n": 0, **{m: 0 for m in names.ERROR_THRESHOLDS}})
+        d["n"] += 1
+        for metric, thr in names.ERROR_THRESHOLDS.items():
+            d[metric] += float(r[names.FINAL_ERROR]) > thr
+    for d in fractions.values():
+        for metric in names.ERROR_THRESHOLDS:
+            d[metric] = d[metric] / d["n"]
+    return {
+        "episodes": len(returns),
+        "train_return_first_10pct": sum(returns[:k]) / k if returns else None,
+        "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
+        "eval_mark": last_mark,
+        "final_error_fractions": fractions,
+        "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": _finite_or_none(float(r["value"]))
+                  for r in files.audit.read() if int(r[names.EVAL_MARK]) == last_mark},
+        "cell_dir": str(files.root),
+    }
+
+
+def _percent(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f}%"
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"peglab: cell done: {summary['cell_dir']}"]
+    first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
+    if first is not None:
+        lines.append(f"  training return (mean per episode): first 10% {first:.1f}, last 10% {last:.1f} "
+                     f"over {summary['episodes']} episodes")
+    for dist, d in summary["final_error_fractions"].items():
+        fr = ", ".join(f"> {thr}: {100 * d[m]:.2f}%" for m, thr in names.ERROR_THRESHOLDS.items())
+        lines.append(f"  final error on {d['n']} test trajectories ({dist} distribution, episode "
+                     f"{summary['eval_mark']}): {fr}")
+    if summary.get("audit"):
+        shown = ("eq_missing", "eq_unstable", "not_certified")
+        for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
+            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
+            lines.append(f"  stability audit ({dist} distribution): {fr}")
+    files = (names.CONFIG_FILE, names.PROVENANCE_FILE, names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE,
+             names.SUMMARY_FILE, names.CHECKPOINT_DIR + "/", names.DONE_FILE)
+    lines.append(f"  files: {' '.join(files)} (see docs/outputs.md)")
+    return "\n".join(lines)
