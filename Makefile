@@ -8,7 +8,7 @@ SCALE ?= tiny
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow lint clean reproduce-paper status bench bench-learning
+.PHONY: help install run test test-slow lint clean reproduce-paper status bench bench-learning identical
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -42,6 +42,12 @@ bench: $(STAMP) ## benchmarks: peglab vs a pure-torch PPO vs SB3, eval, audit, R
 
 bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (1-2 h)
 	$(PY) -m benchmarks.learning $(ARGS)
+
+identical: $(STAMP) ## results byte-identical to REV's (a git revision) on a tiny sweep: make identical REV=a992997 (~10 min)
+	rm -rf .identical-before /tmp/peglab-identical
+	git worktree add -f --detach .identical-before $(REV)
+	benchmarks/identical.sh .identical-before . /tmp/peglab-identical; rc=$$?; \
+	git worktree remove --force .identical-before; exit $$rc
 
 lint: $(STAMP) ## ruff over the package, the tests and the benchmarks
 	$(PY) -m ruff check peglab tests benchmarks
