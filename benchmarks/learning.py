@@ -37,6 +37,7 @@ from pathlib import Path
 import pandas as pd
 
 from peglab import names
+from peglab.cli import cell_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 COLUMNS = ("impl", "algo", "seed", "mark", "train_return", "det_return", "frac_gt_0.4", "frac_gt_0.2",
@@ -114,7 +115,7 @@ def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
     rows = []
     for algo in args.algos:
         for seed in args.seeds:
-            cell = args.out / args.name / "quick" / names.cell_name(algo, 32, 32, seed)
+            cell = cell_dir([*cell_overrides(args), f"algo={algo}", f"seed={seed}"])  # the cell's identity
             if not (cell / names.DONE_FILE).exists():
                 print(f"missing or unfinished cell {cell}: left out of the table", flush=True)
                 continue

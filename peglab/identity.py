@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from pathlib import Path
 from typing import Any
 
 from peglab import names
@@ -76,3 +77,24 @@ def cell_name(config: dict[str, Any], over: dict[str, Any]) -> str:
 def label(over: dict[str, Any]) -> str:
     """The overrides as one readable string for tables and figures ('' for the defaults)."""
     return " ".join(f"{k}={format_value(v)}" for k, v in sorted(over.items()))
+
+
+def folder_name(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> str:
+    """The cell's folder under `parent` (its sweep folder, or the generalization/ folder in it).
+
+    Folders written before cells had identities are named `<algo>-net<a>c<c>-seed<s>` whatever their overrides:
+    where the identity's folder does not exist yet and that old folder holds this very config, the old folder is
+    the cell (it is read, resumed and reported as it is, never retrained under a new name)."""
+    from peglab.store import CellFiles, config_diff
+
+    name = cell_name(config, over)
+    legacy = cell_name(config, {})
+    if name != legacy and not (parent / name).exists():
+        old = CellFiles(parent / legacy)
+        if old.config.exists():
+            try:
+                if not config_diff(old.read_config(), config):
+                    return legacy
+            except ValueError:
+                pass  # an unreadable old config is not this cell
+    return name

@@ -255,3 +255,20 @@ def test_joblib_cells_share_the_cores(tmp_path):
         run = json.loads((folder / names.PROVENANCE_FILE).read_text())["runs"][0]
         assert run["parallel_cells"] == 2  # hydra.launcher.n_jobs
         assert run["torch_threads"] == {"train": share, "evaluate": share}  # net=128: the share for training too
+
+
+def test_a_folder_from_before_identities_is_read_as_the_cell(tmp_path):
+    """Folders were once named <algo>-net<a>c<c>-seed<s> whatever their overrides: one that holds this very config
+    is the cell (rerun: skipped as done, no second folder); one holding another config is not."""
+    base = ["algo=ppo_tc", "net=16", "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]",
+            *FAST, f"out_dir={tmp_path}"]
+    assert peglab(base).returncode == 0
+    new = cell_dir(base)
+    legacy = new.with_name("ppo_tc-net16c16-seed0")
+    assert new != legacy
+    new.rename(legacy)
+    assert cell_dir(base) == legacy
+    again = peglab(base)
+    assert again.returncode == 0 and "is done already" in again.stderr
+    assert sorted(p.name for p in legacy.parent.iterdir()) == [legacy.name]
+    assert cell_dir([*base, "algo.lr=0.0002"]) != legacy  # another config: its own identity folder

@@ -77,7 +77,10 @@ def cell_identity(config: dict, choices: dict) -> dict:
 def _cell_folder(*, _root_: DictConfig) -> str:
     """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name."""
     config = _plain(_root_)
-    return identity.cell_name(config, cell_identity(config, _root_.hydra.runtime.choices))
+    parent = Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"])
+    if config["job"] == "generalize":
+        parent = parent / names.GENERALIZATION_DIR
+    return identity.folder_name(parent, config, cell_identity(config, _root_.hydra.runtime.choices))
 
 
 def _checked_name(name: str) -> str:

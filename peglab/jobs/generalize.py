@@ -12,7 +12,7 @@ import torch
 
 from peglab.algos import spec
 from peglab.config import RunConfig, to_dict
-from peglab.identity import cell_name
+from peglab.identity import folder_name
 from peglab.jobs.train import Counters
 from peglab.policy import build_actor
 from peglab.protocol import evaluate_policy, summarize
@@ -22,7 +22,8 @@ from peglab.threads import CellThreads
 
 def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
     """The folder of the training cell a generalize job reads: same identity, in the sweep folder."""
-    return Path(cfg.out_dir) / cfg.name / cfg.scale.name / cell_name(to_dict(cfg), over)
+    parent = Path(cfg.out_dir) / cfg.name / cfg.scale.name
+    return parent / folder_name(parent, {**to_dict(cfg), "job": "cell"}, over)
 
 
 def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
