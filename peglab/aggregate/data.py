@@ -13,11 +13,13 @@ from pathlib import Path
 
 import pandas as pd
 import yaml
+from omegaconf import OmegaConf
 
 from peglab import conf_dir, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS, spec
+from peglab.config import NetConfig
 from peglab.identity import label
 
 CONF_DIR = conf_dir()
@@ -42,10 +44,9 @@ class Arm:
 
 
 def _net_option(option: str) -> tuple[int, int]:
-    data = yaml.safe_load((CONF_DIR / "net" / f"{option}.yaml").read_text())
-    actor = int(data["actor"])
-    critic = data.get("critic", actor)
-    return actor, actor if isinstance(critic, str) else int(critic)  # "${.actor}": the actor's width
+    """(actor, critic) of a net option, typed by the schema (`critic: ${.actor}` resolves as Hydra resolves it)."""
+    node = OmegaConf.merge(OmegaConf.structured(NetConfig), OmegaConf.load(CONF_DIR / "net" / f"{option}.yaml"))
+    return int(node.actor), int(node.critic)
 
 
 def _options(value: object) -> list[str]:
