@@ -124,11 +124,13 @@ def train_cell(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
     try:
         if counters.episodes < cfg.scale.episodes:
             for batch in collector:
+                # ALGO LOGIC: a batch of num_envs x steps_per_env transitions, its advantages and value targets
                 counters.iteration += 1
                 counters.frames += batch.numel()
                 with torch.no_grad():
                     gae(batch)
                 where = f"at iteration {counters.iteration} (episodes {counters.episodes}, frames {counters.frames})"
+                # ALGO LOGIC: the PPO update (peglab.ppo), guarded: a non-finite number stops the cell, saying where
                 if not bool(torch.isfinite(batch["action"]).all()):
                     raise TrainingHealthError(f"non-finite actions in the collected batch {where}")
                 try:
@@ -139,6 +141,7 @@ def train_cell(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
                        if not bool(torch.isfinite(prm).all())]
                 if bad:
                     raise TrainingHealthError(f"non-finite parameters {bad} after the PPO update {where}")
+                # PLUMBING: the curve's rows, the evaluation protocol at its marks, checkpoints, progress, stopping
                 stats[names.ACTION_STD] = action_std(actor)
                 returns = finished_episodes(batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1),
                                             running)
