@@ -376,13 +376,19 @@ def test_two_concurrent_launches_of_a_sweep_train_each_cell_once(tmp_path):
            "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", f"out_dir={tmp_path}"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=600) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs
+    # a launch that ends while the other still runs a cell it skipped says so ("running") and exits 1: not done
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0 or (p.returncode == 1 and " running " in err and "failed" not in err), err[-2000:]
+    sweep = next(tmp_path.rglob("sweeps")).parent
+    status = subprocess.run([sys.executable, "-m", "peglab", "status", str(sweep)], capture_output=True, text=True,
+                            timeout=300)
+    assert status.returncode == 0 and "4 cells: 4 done" in status.stdout, status.stdout  # both ended: all done
     cells = sorted(p.parent for p in tmp_path.rglob(names.DONE_FILE))
     assert len(cells) == 4
     for cell in cells:
         runs = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"]
         assert len(runs) == 1, cell
-    assert sum(o[0].count("peglab: cell done") for o in outs) >= 4
+    assert sum(o[1].count("peglab: cell done") for o in outs) >= 4
 
 
 def test_a_stale_lock_left_by_a_killed_process_is_taken_over(tiny_cfg, tmp_path):
