@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import Any
 
 from peglab import names
+from peglab.store import RUNTIME_KEYS, CellFiles, config_diff
 
-NOT_IDENTITY = ("device", "threads", "logger", "progress", "out_dir", "restart", "name", "job", "seed",
-                "algo.name", "net.actor", "net.critic", "scale.name", "scale.seeds", "scale.generalization_episode")
+# the keys a run may change on resumption (store.RUNTIME_KEYS), and those the folder's path or name already holds
+NOT_IDENTITY = (*RUNTIME_KEYS, "name", "job", "seed", "algo.name", "net.actor", "net.critic", "scale.name")
 GROUPS = ("env", "algo", "net", "scale")  # the config groups whose chosen option defines a cell's defaults
 READABLE_MAX = 2  # overrides shown by name; more make a hash
 READABLE_CHARS = 48  # the longest readable suffix
@@ -85,8 +86,6 @@ def folder_name(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> s
     Folders written before cells had identities are named `<algo>-net<a>c<c>-seed<s>` whatever their overrides:
     where the identity's folder does not exist yet and that old folder holds this very config, the old folder is
     the cell (it is read, resumed and reported as it is, never retrained under a new name)."""
-    from peglab.store import CellFiles, config_diff
-
     name = cell_name(config, over)
     legacy = cell_name(config, {})
     if name != legacy and not (parent / name).exists():

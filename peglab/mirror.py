@@ -42,15 +42,11 @@ class Mirror:
                 return
 
 
-def _flat(config: dict, prefix: str = "") -> dict:
+def _flat(config: dict) -> dict:
     """{"algo": {"lr": 1e-4}} -> {"algo.lr": 1e-4}; lists as strings (TensorBoard's hparams take scalars)."""
-    out: dict = {}
-    for k, v in config.items():
-        if isinstance(v, dict):
-            out |= _flat(v, f"{prefix}{k}.")
-        else:
-            out[f"{prefix}{k}"] = v if isinstance(v, (int, float, str, bool)) else str(v)
-    return out
+    from peglab.identity import flatten
+
+    return {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in flatten(config).items()}
 
 
 def _cut_csv_scalars(folder: Path, frames: int) -> None:

@@ -23,16 +23,13 @@ import pandas as pd
 
 from peglab import names
 from peglab.aggregate.cells import Cell
+from peglab.aggregate.data import _read
+from peglab.aggregate.paper import FINAL_SHARE
 from peglab.aggregate.stats import dedupe_rows
 
 RESULTS_FILE = "results.csv"
 ID_COLUMNS = ("cell", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "job")
 RESULT_COLUMNS = (*ID_COLUMNS, "mark", "distribution", "metric", "value", "n")
-FINAL_SHARE = 0.1
-
-
-def _read(path) -> pd.DataFrame:
-    return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
 def _eval_rows(ev: pd.DataFrame) -> list[tuple]:

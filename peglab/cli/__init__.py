@@ -39,18 +39,13 @@ if not OmegaConf.has_resolver("peglab_sweep"):
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 
 
-def group_option(group: str, option: str) -> str:
-    """A group override as Hydra's parser needs it: `net='32'` (a bare 32 would be read as an integer)."""
-    return f"{group}='{option}'" if option.isdigit() else f"{group}={option}"
-
-
 @functools.lru_cache(maxsize=64)
 def group_defaults(choices: tuple[tuple[str, str], ...]) -> dict:
     """The resolved config of these group options alone (no preset, no other override): a cell's defaults."""
     from hydra.core.global_hydra import GlobalHydra
     from hydra.types import RunMode
 
-    overrides = [group_option(g, c) for g, c in choices]
+    overrides = quote_numeric_choices([f"{g}={c}" for g, c in choices])
     gh = GlobalHydra.instance()
     if gh.is_initialized():
         cfg = gh.hydra.compose_config("config", overrides, run_mode=RunMode.RUN, with_log_configuration=False)
