@@ -4,9 +4,11 @@ In one run, side by side and interleaved (round-robin windows: peglab, reference
 W of `--widths` (3xW actor and critic, 16 envs x 128 steps per batch), it measures PPO training throughput in
 env-steps/s of
 
-  (a) peglab: its real training path, `peglab.train.run_cell` on a composed config; a window is a fresh cell whose
+  (a) peglab: its real training path, `peglab.jobs.run_cell` on a composed config; a window is a fresh cell whose
       per-iteration callback timestamps the iterations and stops it after `--warmup` + `--iters-per-window` of
-      them (no evaluation, audit or checkpoint falls inside a window);
+      them (no evaluation, audit or checkpoint falls inside a window); and replicate groups (`--groups`,
+      `--groups-w32`: K seeds in one process, `peglab.jobs.run_group`), their env-steps/s summed over seeds and
+      set against the solo cell, the reference and SB3 of the same round;
   (b) reference: `benchmarks.reference_ppo`, a compact pure-torch PPO of the identical algorithm (the yardstick);
   (c) sb3: Stable-Baselines3 PPO on a gymnasium wrapper of the same env (`benchmarks.sb3_ppo`; skipped, saying so,
       without the `bench` extra),
@@ -16,11 +18,13 @@ It reports the median over `--windows` windows with min-max, and the ratios pegl
 median (min-max) of the per-round ratios (windows of one round run back to back, so drift cancels).
 
 Also: the evaluation protocol (`peglab.evaluate.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32, with
-failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), each in
-its own process, with its peak RSS; the audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`);
-the peak RSS of a W=32 training cell (its real path, with an evaluation mark and the audit) and of the reference;
-and, for the learning-regression check (`--learning`, on by default except with `--quick`), the training return
-after `--learning-episodes` episodes of peglab and the reference with the same seeds.
+failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), and a
+group of 5 policies in one batched rollout against one policy, each in its own process, with its peak RSS; the
+audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`); the peak RSS of a W=32 training cell (its
+real path, with an evaluation mark and the audit), of a group of 5 such cells and of the reference; and, for the
+learning-regression check (`--learning`, on by default except with `--quick`), the training return after
+`--learning-episodes` episodes of peglab and the reference with the same seeds, and of each of those seeds
+trained in one group (against its solo run).
 
 It prints the table (Markdown) with the machine, load average, torch threads and versions, and writes it as
 CSV and Markdown to `--out` (default benchmarks/results/, git-ignored). Timings are noisy: compare only numbers
@@ -51,7 +55,7 @@ IMPLS = ("peglab", "reference", "sb3")
 DEFAULT_OUT = REPO / "benchmarks" / "results"
 FULL = dict(widths="32,256,512", windows=5, iters_per_window=5, warmup=2, eval_n=8000, eval_h=8000,
             eval_repeats=1, audit_samples=20000, audit_repeats=3, learning=True, learning_episodes=64,
-            learning_seeds="0,1,2", rss=True)
+            learning_seeds="0,1,2", rss=True, groups="5", groups_w32="5,10")
 QUICK = dict(FULL, widths="32,256", windows=2, iters_per_window=3, warmup=1, eval_n=1000, eval_h=2000,
              audit_repeats=1, learning=False)
 
@@ -80,6 +84,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="run the evaluation and the memory probes in child processes and report their peak RSS "
                    "(default: on); --no-rss times the evaluation in this process")
     p.add_argument("--impls", default=",".join(IMPLS), help="training columns to run (default: all)")
+    p.add_argument("--groups", help=f"replicate-group sizes timed at every width ({FULL['groups']}; '' for none)")
+    p.add_argument("--groups-w32", help=f"replicate-group sizes timed at W=32 ({FULL['groups_w32']})")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as peglab's cells; 0: torch's "
                    "default)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSV and Markdown (default "
@@ -92,6 +98,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.widths = [int(w) for w in str(args.widths).split(",")]
     args.learning_seeds = [int(s) for s in str(args.learning_seeds).split(",")]
     args.impls = [i for i in IMPLS if i in args.impls.split(",")]
+    args.groups = [int(g) for g in str(args.groups).split(",") if g.strip()]
+    args.groups_w32 = [int(g) for g in str(args.groups_w32).split(",") if g.strip()]
     if args.warmup < 1 or args.windows < 1 or args.iters_per_window < 1:
         p.error("--warmup, --windows and --iters-per-window must be >= 1")
     return args
@@ -189,6 +197,30 @@ def window_peglab(cfg, warmup: int, iters: int) -> float:
     return _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
 
 
+def window_group(cfg, warmup: int, iters: int, size: int) -> float:
+    """One window of a replicate group of `size` seeds (`run_group`, one process): env-steps/s summed over seeds."""
+    from peglab.config import solo
+    from peglab.jobs import run_group
+    from peglab.jobs.train import CellEvent
+
+    stamps: list[float] = []
+
+    def callback(event: CellEvent) -> None:
+        stamps.append(time.perf_counter())
+        if event.counters.iteration >= warmup + iters:
+            raise _WindowDone
+
+    seeds = [cfg.seed + 1000 * k for k in range(size)]
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        try:
+            run_group([solo(cfg, s) for s in seeds], [Path(tmp) / f"seed{s}" for s in seeds], callback=callback)
+        except _WindowDone:
+            pass
+    if len(stamps) < warmup + iters:
+        raise RuntimeError(f"the peglab group ended after {len(stamps)} iterations, before its window")
+    return size * _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
+
+
 def window_reference(cfg, warmup: int, iters: int) -> float:
     from benchmarks.reference_ppo import ReferencePPO
 
@@ -215,22 +247,41 @@ def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int):
 
 
 def bench_training(args, impls: list[str], log) -> list[dict]:
+    """Solo columns (peglab, reference, sb3) and, for each replicate-group size K, a row "training W=.., group of
+    K" whose peglab column is the group's env-steps/s summed over its seeds and whose ratios set it against the
+    solo peglab cell, the single-seed reference and SB3 of the same round (K solo runs one after another have
+    the solo throughput: the group's ratio is what training K seeds in one process gains)."""
     rows = []
     for width in args.widths:
+        sizes = args.groups_w32 if width == 32 else args.groups
         results: dict[str, list[float]] = {i: [] for i in impls}
+        groups: dict[int, list[float]] = {k: [] for k in sizes}
         for r in range(args.windows):
             cfg = window_cfg(width, args.threads, r, args.warmup, args.iters_per_window)
             for impl in impls:  # round-robin: one window of each, then the next round
                 results[impl].append(WINDOWS[impl](cfg, args.warmup, args.iters_per_window))
                 log(f"  W={width} round {r + 1}/{args.windows} {impl}: {results[impl][-1]:,.0f} env-steps/s")
+            for k in sizes:
+                groups[k].append(window_group(cfg, args.warmup, args.iters_per_window, k))
+                log(f"  W={width} round {r + 1}/{args.windows} group of {k}: {groups[k][-1]:,.0f} env-steps/s "
+                    "(summed over seeds)")
+        metric = f"training W={width}"
         for impl, values in results.items():
-            rows.append(dict(section="training", metric=f"training W={width}", unit="env-steps/s", impl=impl,
-                             **summary(values)))
+            rows.append(dict(section="training", metric=metric, unit="env-steps/s", impl=impl, **summary(values)))
         for other in ("reference", "sb3"):
             if other in results and "peglab" in results:
                 ratios = [p / o for p, o in zip(results["peglab"], results[other], strict=True)]
-                rows.append(dict(section="training", metric=f"training W={width}", unit="ratio",
-                                 impl=f"peglab/{other}", **summary(ratios)))
+                rows.append(dict(section="training", metric=metric, unit="ratio", impl=f"peglab/{other}",
+                                 **summary(ratios)))
+        for k, values in groups.items():
+            gmetric = f"training W={width}, group of {k} (summed over seeds)"
+            rows.append(dict(section="training", metric=gmetric, unit="env-steps/s", impl="peglab",
+                             **summary(values)))
+            for other in ("peglab", "reference", "sb3"):
+                if other in results:
+                    ratios = [g / o for g, o in zip(values, results[other], strict=True)]
+                    rows.append(dict(section="training", metric=gmetric, unit="ratio",
+                                     impl=f"group/{other}", **summary(ratios)))
     return rows
 
 
@@ -300,6 +351,23 @@ def eval_peglab(args) -> dict:
     return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
 
 
+def eval_group(args) -> dict:
+    """The evaluation rollout of a replicate group of 5 policies (one batched rollout, peglab.protocol)."""
+    from peglab.config import solo
+    from peglab.evaluate import rollout
+    from peglab.policy import build_group, gaussian_head
+    from peglab.protocol import eval_seed
+
+    cfg = compose_cfg(32, args.threads)
+    group = build_group([solo(cfg, s) for s in range(5)], torch.device("cpu"))
+    policy = gaussian_head(group.actor).mean
+    start = rss_mib()
+    t0 = time.perf_counter()
+    rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"), distribution="train",
+            integral_input=True, final_window=cfg.final_window, tail_window=cfg.scale.failure_window, replicas=5)
+    return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
+
+
 def eval_eager(args) -> dict:
     from benchmarks.reference_ppo import mlp
 
@@ -322,6 +390,19 @@ def train_cell_rss(args) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
         run_cell(cfg, Path(tmp) / "cell")
+    return {"seconds": time.perf_counter() - t0, **rss_mib()}
+
+
+def train_group_rss(args) -> dict:
+    """A real W=32 group of 5 seeds: as train_cell_rss, every seed in one process."""
+    from peglab.config import solo
+    from peglab.jobs import run_group
+
+    cfg = compose_cfg(32, args.threads, "scale=tiny", "scale.episodes=16", "scale.checkpoint_marks=[16]",
+                      "scale.eval_marks=[16]")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        run_group([solo(cfg, s) for s in range(5)], [Path(tmp) / f"seed{s}" for s in range(5)])
     return {"seconds": time.perf_counter() - t0, **rss_mib()}
 
 
@@ -348,8 +429,8 @@ def audit_once(args) -> float:
     return time.perf_counter() - t0
 
 
-CHILDREN = {"eval-peglab": eval_peglab, "eval-eager": eval_eager, "train-cell": train_cell_rss,
-            "train-reference": train_reference_rss}
+CHILDREN = {"eval-peglab": eval_peglab, "eval-eager": eval_eager, "eval-group": eval_group,
+            "train-cell": train_cell_rss, "train-group": train_group_rss, "train-reference": train_reference_rss}
 
 
 def run_child(kind: str, args) -> dict:
@@ -379,6 +460,16 @@ def bench_evaluation(args, log) -> list[dict]:
     for impl, name in (("peglab", "peglab"), ("eager", "reference")):
         rows.append(dict(section="evaluation", metric=size, unit="s", impl=name, **summary(times[impl])))
     rows.append(dict(section="evaluation", metric=size, unit="ratio", impl="peglab/reference", **summary(ratios)))
+    group_times, group_peaks = [], []
+    for r in range(args.eval_repeats):  # a group of 5 policies in one batched rollout, against one policy's time
+        res = run_child("eval-group", args) if args.rss else CHILDREN["eval-group"](args)
+        group_times.append(res["seconds"])
+        group_peaks.append(res["peak_rss_mib"])
+        log(f"  {size}, group of 5 run {r + 1}/{args.eval_repeats}: {res['seconds']:.2f} s")
+    gsize = f"{size}, group of 5 policies"
+    rows.append(dict(section="evaluation", metric=gsize, unit="s", impl="peglab", **summary(group_times)))
+    rows.append(dict(section="evaluation", metric=gsize, unit="ratio", impl="group/peglab", **summary(
+        [g / p for g, p in zip(group_times, times["peglab"], strict=True)])))
     if args.rss:
         for impl, name in (("peglab", "peglab"), ("eager", "reference")):
             rows.append(dict(section="memory", metric=f"peak RSS, {size}", unit="MiB", impl=name,
@@ -389,6 +480,12 @@ def bench_evaluation(args, log) -> list[dict]:
             res = run_child(kind, args)
             log(f"  peak RSS, training W=32, {impl}: {res['peak_rss_mib']:.0f} MiB ({res['seconds']:.1f} s)")
             rows.append(dict(section="memory", metric=metric, unit="MiB", impl=impl, **summary([res["peak_rss_mib"]])))
+        res = run_child("train-group", args)
+        log(f"  peak RSS, training W=32, group of 5: {res['peak_rss_mib']:.0f} MiB ({res['seconds']:.1f} s)")
+        rows.append(dict(section="memory", metric="peak RSS, training W=32, a group of 5 seeds (as the cell above)",
+                         unit="MiB", impl="peglab", **summary([res["peak_rss_mib"]])))
+        rows.append(dict(section="memory", metric=f"peak RSS, {gsize}", unit="MiB", impl="peglab",
+                         **summary(group_peaks)))
     audits = []
     for r in range(args.audit_repeats):
         audits.append(audit_once(args))
@@ -415,6 +512,21 @@ def learning_peglab(cfg) -> list[float]:
             return [float(r["value"]) for r in csv.DictReader(f) if r["metric"] == names.TRAIN_RETURN]
 
 
+def learning_group(cfgs) -> list[list[float]]:
+    """Each seed's training returns when all of `cfgs` train as one replicate group."""
+    from peglab import names
+    from peglab.jobs import run_group
+
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        dirs = [Path(tmp) / f"seed{c.seed}" for c in cfgs]
+        run_group(cfgs, dirs)
+        out = []
+        for d in dirs:
+            with open(d / names.CURVE_FILE, newline="") as f:
+                out.append([float(r["value"]) for r in csv.DictReader(f) if r["metric"] == names.TRAIN_RETURN])
+        return out
+
+
 def learning_reference(cfg) -> list[float]:
     from benchmarks.reference_ppo import ReferencePPO
 
@@ -433,14 +545,25 @@ def bench_learning(args, log) -> list[dict]:
         for impl, fn in (("peglab", learning_peglab), ("reference", learning_reference)):
             finals[impl].append(final_return(fn(cfg), cfg.env.num_envs))
             log(f"  learning seed {seed} {impl}: return {finals[impl][-1]:.1f} after {E} episodes")
+    from peglab.config import solo
+
+    cfgs = [solo(cfg, s) for s in args.learning_seeds]
+    finals["group"] = [final_return(r, cfg.env.num_envs) for r in learning_group(cfgs)]
+    for seed, v in zip(args.learning_seeds, finals["group"], strict=True):
+        log(f"  learning seed {seed} in a group of {len(cfgs)}: return {v:.1f} after {E} episodes")
     metric = (f"training return after {E} episodes, W=32 (mean of the last {cfg.env.num_envs} episodes; "
               f"seeds {','.join(map(str, args.learning_seeds))})")
     diffs = [p - r for p, r in zip(finals["peglab"], finals["reference"], strict=True)]
     # seeds are the unit of replication: their mean with the min-max
     rows = [dict(section="learning", metric=metric, unit="return", impl=impl, **summary(v, "mean"))
-            for impl, v in finals.items()]
+            for impl, v in finals.items() if impl != "group"]
     rows.append(dict(section="learning", metric=metric, unit="difference", impl="peglab-reference",
                      **summary(diffs, "mean")))
+    gdiffs = [g - p for g, p in zip(finals["group"], finals["peglab"], strict=True)]
+    rows.append(dict(section="learning", metric=metric + ", each seed in one group", unit="return", impl="peglab",
+                     **summary(finals["group"], "mean")))
+    rows.append(dict(section="learning", metric=metric + ", each seed in one group", unit="difference",
+                     impl="group-solo", **summary(gdiffs, "mean")))
     return rows
 
 
@@ -467,6 +590,7 @@ def _cell(row: dict | None) -> str:
 
 def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
     columns = ("peglab", "reference", "sb3", "peglab/reference", "peglab/sb3")
+    group_columns = {"group/reference": "peglab/reference", "group/sb3": "peglab/sb3"}
     lines = ["# peglab benchmark", "", *(f"- {k}: {v}" for k, v in info.items()), "",
              "| measurement | unit | " + " | ".join(columns) + " |", "|---" * (len(columns) + 2) + "|"]
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
@@ -476,6 +600,13 @@ def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
         cells = [_cell(group.get(c)) for c in columns]
         if "peglab-reference" in group:
             cells[3] = "diff " + _cell(group["peglab-reference"])
+        if "group-solo" in group:  # each seed in a group against its solo run
+            cells[3] = "group - solo " + _cell(group["group-solo"])
+        for name, col in group_columns.items():
+            if name in group:
+                cells[columns.index(col)] = _cell(group[name])
+        if "group/peglab" in group:  # the gain over a solo cell, in the reference column's place
+            cells[1] = "vs solo " + _cell(group["group/peglab"])
         lines.append(f"| {metric} | {unit} | " + " | ".join(cells) + " |")
     lines += ["", "Training: env-steps/s, median (min–max) over windows; ratios are per round (peglab / other "
               "throughput: higher is better for peglab). reference = benchmarks/reference_ppo.py (pure-torch PPO) for "

@@ -203,7 +203,7 @@ class RunConfig:
     audit: AuditConfig = field(default_factory=AuditConfig)
     landscape: LandscapeConfig = field(default_factory=LandscapeConfig)
     job: Job = MISSING
-    seed: int = MISSING
+    seed: Any = MISSING  # one training seed, or a list of them: a replicate group trained in one process
     eval_seed: int = MISSING
     final_window: int = MISSING
     device: str = MISSING
@@ -423,14 +423,33 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_landscape(cfg.landscape)
     if cfg.job == Job.landscape and cfg.algo.name != Algo.pi:
         _fail("algo", cfg.algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
-    if not 0 <= cfg.seed < MAX_SEED:
-        _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
+    seeds = group_seeds(cfg)
+    for s in seeds:
+        if not 0 <= s < MAX_SEED:
+            _fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
     if cfg.eval_seed < MAX_SEED:
         _fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
     check_name(cfg.name)
     parse_threads(cfg.threads)
     check_device(cfg.device)
     return cfg
+
+
+def group_seeds(cfg: RunConfig) -> list[int]:
+    """The seeds `cfg.seed` names: `seed=3` one cell, `seed=[0,1,2]` a replicate group of three cells trained in
+    one process (peglab.replicas); ValueError naming the key for anything else."""
+    raw = cfg.seed
+    values = list(raw) if isinstance(raw, (list, tuple)) else [raw]
+    if not values or any(isinstance(v, bool) or not isinstance(v, int) for v in values):
+        _fail("seed", raw, "must be an integer seed or a non-empty list of them, e.g. seed=3 or seed=[0,1,2]")
+    if len(set(values)) != len(values):
+        _fail("seed", raw, "a replicate group's seeds must be distinct")
+    return values
+
+
+def solo(cfg: RunConfig, seed: int) -> RunConfig:
+    """The config of one seed's cell of a group: `cfg` with `seed` that seed (what its config.yaml holds)."""
+    return dataclasses.replace(cfg, seed=int(seed))
 
 
 def _plain(value: Any) -> Any:

@@ -22,9 +22,11 @@ class PegEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, cfg: EnvConfig, *, num_envs: int | None = None, seed: int, distribution: str = "train",
+    def __init__(self, cfg: EnvConfig, *, num_envs: int | None = None, seed: int | list[int],
+                 distribution: str = "train",
                  horizon: int | None = None, device: torch.device | str = "cpu"):
-        n = cfg.num_envs if num_envs is None else num_envs
+        # a list of K seeds: a replicate group's env, num_envs trajectories per seed (peglab.sim.PegSim)
+        n = (cfg.num_envs if num_envs is None else num_envs) * (1 if isinstance(seed, int) else len(seed))
         super().__init__(batch_size=torch.Size([n]), device=torch.device(device))
         self.cfg = cfg
         self.horizon = cfg.train_horizon if horizon is None else horizon
@@ -69,13 +71,14 @@ class PegEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
-            self.sim.generator.manual_seed(seed)
+            for k, g in enumerate(self.sim.generators):
+                g.manual_seed(seed + k)
 
-    # The env's whole state (trajectories, generator) travels in checkpoints; after loading it, the collector's
-    # initial reset returns the restored observation instead of drawing new trajectories.
-    def state_dict(self, *args, **kwargs) -> dict:  # noqa: D102
-        return self.sim.state_dict()
+    # Each seed's part of the env (trajectories, generator) travels in its own checkpoint; after loading them, the
+    # collector's initial reset returns the restored observation instead of drawing new trajectories.
+    def block_state(self, k: int) -> dict:
+        return self.sim.block_state(k)
 
-    def load_state_dict(self, state_dict: dict, *args, **kwargs) -> None:  # noqa: D102
-        self.sim.load_state_dict(state_dict)
+    def load_blocks(self, blocks: list[dict]) -> None:
+        self.sim.from_blocks(blocks)
         self._resume_pending = True

@@ -23,21 +23,29 @@ from peglab.names import (
     RETURN,
     RETURN_TRAIN_HORIZON,
 )
-from peglab.sim import PegSim
+from peglab.sim import PegSim, sample_trajectories
 
 
 @torch.inference_mode()
 def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,
             integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu",
-            trajectories: dict[str, torch.Tensor] | None = None, tail_window: int = 0) -> dict[str, torch.Tensor]:
+            trajectories: dict[str, torch.Tensor] | None = None, tail_window: int = 0,
+            replicas: int = 1) -> dict[str, torch.Tensor]:
     """Run `policy` deterministically on n fresh trajectories (or the given ones) for `horizon` steps.
 
     Returns per-trajectory metrics and the trajectories' parameters, goals and initial states; with
     `tail_window` > 0 also FAILURE_CLASS, the index in peglab.failures.CLASSES of each trajectory's final
-    `tail_window` steps.
+    `tail_window` steps. `replicas` K > 1: `policy` is a replicate group's (peglab.replicas) and all K policies
+    run on the same n trajectories in one batch of K n (seed k's block k); every output is [K n].
     """
     if horizon < final_window:
         raise ValueError(f"horizon={horizon} is shorter than the final-error window final_window={final_window}")
+    if replicas > 1:  # the very draws PegSim(seed) makes, repeated once per policy
+        if trajectories is None:
+            gen = torch.Generator(device=device).manual_seed(seed)
+            trajectories = sample_trajectories(cfg, n, gen, distribution, torch.device(device))
+        trajectories = {k: v.repeat(replicas) for k, v in trajectories.items()}
+        n = n * replicas
     sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=device, trajectories=trajectories)
     zeros = torch.zeros(n, device=sim.device)
     ret, ret_train, err_sum, ex_sum, ef_sum = (zeros.clone() for _ in range(5))

@@ -75,6 +75,24 @@ def cell_name(config: dict[str, Any], over: dict[str, Any]) -> str:
     return base + suffix(over)
 
 
+GROUPS_DIR = "groups"  # a replicate group's own folder (its Hydra record and log) under the sweep folder
+
+
+def group_name(config: dict[str, Any], over: dict[str, Any]) -> str:
+    """`groups/<algo>-net<a>c<c>-seeds<s0>_<s1>..[-<overrides>]`: where a group job (`seed` a list) keeps its Hydra
+    record and log; each seed's cell is its usual folder beside the group's."""
+    seeds = config["seed"]
+    tag = "_".join(str(s) for s in seeds) if len(seeds) <= 8 else f"{seeds[0]}-{seeds[-1]}x{len(seeds)}"
+    base = names.cell_name(config["algo"]["name"], config["net"]["actor"], config["net"]["critic"], 0)
+    return f"{GROUPS_DIR}/{base.rsplit('-seed', 1)[0]}-seeds{tag}{suffix(over)}"
+
+
+def group_folders(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> list[str]:
+    """Each seed's cell folder under `parent` for a config whose `seed` is one seed or a list of them."""
+    seeds = config["seed"] if isinstance(config["seed"], list) else [config["seed"]]
+    return [folder_name(parent, {**config, "seed": s}, over) for s in seeds]
+
+
 def label(over: dict[str, Any]) -> str:
     """The overrides as one readable string for tables and figures ('' for the defaults)."""
     return " ".join(f"{k}={format_value(v)}" for k, v in sorted(over.items()))

@@ -8,12 +8,15 @@ Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-indepen
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
+from peglab import replicas
 from peglab.algos import spec
 from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
@@ -103,12 +106,7 @@ def pi_mean(cfg: RunConfig) -> nn.Module:
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
-    keys = policy_in_keys(cfg)
-    head = GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std)
-    module = TensorDictModule(head, in_keys=keys, out_keys=["loc", "scale"])
-    actor = ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
-                               distribution_class=IndependentNormal, return_log_prob=True)
-    return actor.to(device)
+    return _wrap_actor(GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std), cfg, device)
 
 
 def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
@@ -118,30 +116,129 @@ def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
     return ValueOperator(net, in_keys=keys).to(device)
 
 
+class GroupGaussianHead(nn.Module):
+    """K seeds' Gaussian heads as one module (peglab.replicas): the stacked means and a [K, 2] log-std.
+
+    Parameters in the solo head's order (the mean's, then log_std), each stacked over seeds."""
+
+    def __init__(self, heads: list[GaussianHead]):
+        super().__init__()
+        self.k = len(heads)
+        self.mean = replicas.stack([h.mean for h in heads])
+        self.log_std = nn.Parameter(torch.stack([h.log_std.detach() for h in heads]).clone())
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.mean(*inputs)
+        per_seed = replicas.blocks(loc, self.k)
+        scale = self.log_std.exp().unsqueeze(1).expand_as(per_seed).reshape(loc.shape)
+        return loc, scale
+
+    def solo_state(self, i: int) -> dict[str, torch.Tensor]:
+        """Seed i's head in the solo `GaussianHead`'s keys."""
+        state = {f"mean.{k}": v for k, v in self.mean.solo_state(i).items()}
+        state["log_std"] = self.log_std[i].detach().clone()
+        return state
+
+
 class GaussianSample(nn.Module):
     """The actor's exploration step fused into one module: (loc, scale, action, log-prob) from the policy's inputs.
 
-    Draws exactly as `ProbabilisticActor` does under exploration (IndependentNormal's rsample: eps from the global
-    generator's `normal_()`, action = loc + eps * scale) and computes the log-prob with Normal's own formula, so a
-    collector driven by it produces the same batch, bit for bit, with one module call per step instead of the
-    distribution machinery (benchmarks/: ~25% of a 3x32 collection step)."""
+    Draws as `ProbabilisticActor` does under exploration (IndependentNormal's rsample: action = loc + eps * scale),
+    with seed k's eps from seed k's own generator (`generators[k]`, seed k's block of rows), and computes the
+    log-prob with Normal's own formula: one module call per step instead of the distribution machinery
+    (benchmarks/: ~25% of a 3x32 collection step)."""
 
-    def __init__(self, head: GaussianHead):
+    def __init__(self, head: nn.Module, generators: list[torch.Generator]):
         super().__init__()
         self.head = head
+        self.generators = generators
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         loc, scale = self.head(*inputs)
-        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+        per_seed = replicas.blocks(loc, len(self.generators))
+        eps = torch.cat([torch.empty(per_seed.shape[1:], dtype=loc.dtype, device=loc.device).normal_(generator=g)
+                         for g in self.generators]).reshape(loc.shape)
         action = loc + eps * scale
         log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
         return loc, scale, action, log_prob.sum(-1)
 
 
-def collection_policy(actor: ProbabilisticActor, cfg: RunConfig) -> TensorDictModule:
-    """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call."""
+def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator]
+                      ) -> TensorDictModule:
+    """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call; the
+    exploration noise of seed k from `generators[k]`."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
-    return TensorDictModule(GaussianSample(gaussian_head(actor)), in_keys=policy_in_keys(cfg), out_keys=out_keys)
+    return TensorDictModule(GaussianSample(gaussian_head(actor), generators), in_keys=policy_in_keys(cfg),
+                            out_keys=out_keys)
+
+
+def _wrap_actor(head: nn.Module, cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
+    module = TensorDictModule(head, in_keys=policy_in_keys(cfg), out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
+                               distribution_class=IndependentNormal, return_log_prob=True)
+    return actor.to(device)
+
+
+@dataclass
+class Group:
+    """A replicate group's networks: the stacked actor and critic that train, and one solo actor and critic per
+    seed that receive seed k's parameters on demand (`sync_solo`) for checkpoints and the stability audit."""
+
+    actor: ProbabilisticActor
+    critic: ValueOperator
+    solo_actors: list[ProbabilisticActor]
+    solo_critics: list[ValueOperator]
+    generators: list[torch.Generator]  # seed k's exploration noise and minibatch order, after its init's draws
+
+    @property
+    def k(self) -> int:
+        return len(self.solo_actors)
+
+    def params(self) -> list[nn.Parameter]:
+        """The trained parameters, in the solo order (actor's, then critic's), each stacked over seeds."""
+        return list(self.actor.parameters()) + list(self.critic.parameters())
+
+    def sync_solo(self, i: int) -> tuple[ProbabilisticActor, ValueOperator]:
+        """Seed i's solo actor and critic holding its current parameters."""
+        gaussian_head(self.solo_actors[i]).load_state_dict(gaussian_head(self.actor).solo_state(i))
+        self.solo_critics[i].module.load_state_dict(self.critic.module.solo_state(i))
+        return self.solo_actors[i], self.solo_critics[i]
+
+
+def noise_generator(seed: int, device: torch.device) -> torch.Generator:
+    """Seed `seed`'s training generator on `device`, continuing the stream its init drew from (call right after
+    building its networks under `torch.manual_seed(seed)`): the draws a lone cell makes from the global
+    generators, now its own, so that no other seed of a group can move them."""
+    gen = torch.Generator(device=device)
+    if device.type == "cpu":
+        gen.set_state(torch.get_rng_state())
+    else:  # the networks are initialised on the CPU: the device's own stream is untouched
+        gen.manual_seed(seed)
+    return gen
+
+
+def build_group(cfgs: list[RunConfig], device: torch.device,
+                states: list[dict[str, Any] | None] | None = None) -> Group:
+    """The group of these seeds' cells (one config per seed, equal but for `seed`): each seed's networks are
+    initialised under `torch.manual_seed(seed)` exactly as a lone cell's, or loaded from `states[k]` (a checkpoint's
+    "actor" and "critic"), then stacked."""
+    states = states or [None] * len(cfgs)
+    solo_actors, solo_critics, generators = [], [], []
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        for cfg, state in zip(cfgs, states, strict=True):
+            torch.manual_seed(cfg.seed)
+            actor, critic = build_actor(cfg, device), build_critic(cfg, device)
+            generators.append(noise_generator(cfg.seed, device))
+            if state is not None:
+                actor.load_state_dict(state["actor"])
+                critic.load_state_dict(state["critic"])
+            solo_actors.append(actor)
+            solo_critics.append(critic)
+    head = GroupGaussianHead([gaussian_head(a) for a in solo_actors])
+    group_actor = _wrap_actor(head, cfgs[0], device)
+    stacked_critic = replicas.stack([c.module for c in solo_critics])
+    group_critic = ValueOperator(stacked_critic, in_keys=policy_in_keys(cfgs[0])).to(device)
+    return Group(group_actor, group_critic, solo_actors, solo_critics, generators)
 
 
 def gaussian_head(actor: ProbabilisticActor) -> GaussianHead:
@@ -153,6 +250,7 @@ def mean_module(actor: ProbabilisticActor) -> nn.Module:
     return gaussian_head(actor).mean
 
 
-def action_std(actor: ProbabilisticActor) -> float:
-    """exp(log_std), averaged over the two action dims."""
-    return float(gaussian_head(actor).log_std.detach().exp().mean())
+def action_std(actor: ProbabilisticActor) -> list[float]:
+    """exp(log_std), averaged over the two action dims, per seed of the actor (one value for a solo actor)."""
+    log_std = gaussian_head(actor).log_std.detach()
+    return log_std.exp().reshape(-1, 2).mean(-1).tolist()

@@ -1,12 +1,16 @@
 """The PPO update, as baselines PPO2 does it (docs/ppo-vs-baselines.md): TorchRL's ClipPPOLoss over shuffled
-minibatches of a GAE-processed batch, Adam on actor and critic together, one global gradient-norm clip.
+minibatches of a GAE-processed batch, Adam on actor and critic together, one gradient-norm clip over both.
 
-    batch [envs, time] -> GAE (value targets, advantages) -> flat batch -> num_epochs x num_minibatches updates
+For a replicate group of K seeds (peglab.replicas) every step is per seed: the batch is [K, frames], each seed's
+rows are shuffled by its own generator, the loss module (one ClipPPOLoss, `reduction="none"`) normalises the
+advantages per seed (`normalize_advantage_exclude_dims=(0,)`), each seed's loss is its own minibatch mean and the
+group's loss their sum (so seed k's gradient is its solo loss's), the gradient norm is clipped per seed, and Adam,
+being elementwise on the stacked parameters, is K independent optimisers. A lone cell is a group of one.
+
+    batch [K envs, time] -> GAE -> [K, frames] -> num_epochs x num_minibatches updates, each over K minibatches
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from torchrl.modules import IndependentNormal
@@ -37,6 +41,19 @@ class PegPPOLoss(ClipPPOLoss):
         dist = IndependentNormal(loc, scale)
         return dist.log_prob(action), dist, False
 
+    def _log_weight(self, tensordict, adv_shape):
+        """As ClipPPOLoss's, keeping the per-sample log-ratio and KL estimate for statistics per seed (the loss's
+        own clip_fraction and kl_approx are means over the whole group)."""
+        out = super()._log_weight(tensordict, adv_shape=adv_shape)
+        self.last_log_weight, self.last_kl = out[0].detach(), out[2].detach()
+        return out
+
+    def per_seed_diagnostics(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(clip fraction, approximate KL) of the last forward, each [K]: means over each seed's minibatch."""
+        lw, kl = self.last_log_weight, self.last_kl
+        clipped = (lw.clamp(*self._clip_bounds) != lw).to(lw.dtype)
+        return clipped.reshape(lw.shape[0], -1).mean(-1), kl.reshape(kl.shape[0], -1).mean(-1)
+
 
 def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
     a = cfg.algo
@@ -47,6 +64,8 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         clip_value=a.clip_epsilon if a.clip_value else None,
         functional=False,  # the modules' own parameters, not a functional copy: same numbers, ~8% less per minibatch
         log_explained_variance=False,  # nothing reads it: ~3% less per 3x32 minibatch forward+backward
+        reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
+        normalize_advantage_exclude_dims=(0,),  # dim 0 is the seed: advantages normalised per seed
     )
     gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
     return loss, gae
@@ -60,39 +79,53 @@ def loss_keys(loss_module: ClipPPOLoss) -> list:
                                tk.advantage, tk.value_target, tk.value]))
 
 
+def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """`torch.nn.utils.clip_grad_norm_` for each seed of stacked parameters ([K, ...] each): seed k's gradients,
+    over all parameters, scaled by min(1, max_norm / (||g_k|| + 1e-6)). Returns the norms before clipping, [K]."""
+    grads = [p.grad for p in params if p.grad is not None]
+    k = grads[0].shape[0]
+    norms = torch.stack([g.reshape(k, -1).pow(2).sum(-1) for g in grads]).sum(0).sqrt()
+    coef = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
+    return norms
+
+
 def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
-               cfg: RunConfig) -> dict[str, float]:
-    """`num_epochs` passes over the flat batch in `num_minibatches` shuffled minibatches; mean statistics."""
+               cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:
+    """`num_epochs` passes over the [K, frames] batch in `num_minibatches` minibatches of each seed, its rows
+    shuffled by its own generator (`generators[k]`); returns each statistic's mean per seed (a list of K)."""
     a = cfg.algo
+    k, n = data.shape
     sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
-    n = data.shape[0]
     steps = 0
     data = data.select(*loss_keys(loss_module))  # only what the loss reads: fewer tensors to gather per minibatch
+    rows = torch.arange(k, device=data.device).unsqueeze(1)
     for _ in range(a.num_epochs):
-        perm = torch.randperm(n, device=data.device)
-        shuffled = data[perm]  # one gather per epoch; minibatch j is rows [j m, (j + 1) m) of it, as perm.split(m)
+        perm = torch.stack([torch.randperm(n, generator=g, device=data.device) for g in generators])
+        # one gather per epoch; seed s's minibatch j is its rows [j m, (j + 1) m) of it, as perm.split(m)
+        shuffled = data.apply(lambda x, perm=perm: x[rows, perm], batch_size=[k, n])
         for start in range(0, n, a.minibatch_size):
-            out = loss_module(shuffled[start:start + a.minibatch_size])
-            total = out["loss_objective"] + out["loss_critic"]
+            out = loss_module(shuffled[:, start:start + a.minibatch_size])
+            per_seed = {names.LOSS_OBJECTIVE: out["loss_objective"].mean(-1),
+                        names.LOSS_CRITIC: out["loss_critic"].mean(-1)}
             if "loss_entropy" in out.keys():
-                total = total + out["loss_entropy"]
+                per_seed[names.LOSS_ENTROPY] = out["loss_entropy"].mean(-1)
+            total = sum(per_seed.values()).sum()  # seed k's gradient is its own loss's
             optim.zero_grad(set_to_none=True)
             total.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, a.max_grad_norm, foreach=True)
+            grad_norm = clip_grad_norm_per_seed(params, a.max_grad_norm)
             optim.step()
-            stats = {names.LOSS_OBJECTIVE: out["loss_objective"], names.LOSS_CRITIC: out["loss_critic"],
-                     names.KL_APPROX: out["kl_approx"], names.CLIP_FRACTION: out["clip_fraction"],
+            clip_fraction, kl = loss_module.per_seed_diagnostics()
+            stats = {names.LOSS_OBJECTIVE: per_seed[names.LOSS_OBJECTIVE], names.LOSS_CRITIC:
+                     per_seed[names.LOSS_CRITIC], names.KL_APPROX: kl, names.CLIP_FRACTION: clip_fraction,
                      names.GRAD_NORM: grad_norm}
-            if "loss_entropy" in out.keys():
-                stats[names.LOSS_ENTROPY] = out["loss_entropy"]
-            step_stats = torch.stack([v.detach().mean() for v in stats.values()]).double()
+            if names.LOSS_ENTROPY in per_seed:
+                stats[names.LOSS_ENTROPY] = per_seed[names.LOSS_ENTROPY]
+            step_stats = torch.stack([v.detach() for v in stats.values()]).double()  # [statistics, K]
             sums = step_stats if sums is None else sums + step_stats
             steps += 1
-    result = dict(zip(stats, (sums / steps).tolist(), strict=True))
-    for k, v in result.items():
-        if not math.isfinite(v):
-            raise FloatingPointError(f"non-finite {k} = {v} in the PPO update")
-    return result
+    return dict(zip(stats, (sums / steps).tolist(), strict=True))
 
 
 def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:

@@ -11,6 +11,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import torch
+from torch import nn
 
 from peglab import names
 from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig
@@ -44,37 +45,58 @@ def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
 
 def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
                     files: CellFiles, threads: int = 0) -> list[tuple]:
-    """Evaluate and audit the deterministic policy with `threads` torch threads (0: as set); write eval and audit
-    rows; return curve rows."""
-    with torch_threads(threads):
-        return _evaluate_policy(cfg, actor, device, mark, counters, files)
-
-
-def _evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
-                     files: CellFiles) -> list[tuple]:
+    """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set); write eval and audit
+    rows; return curve rows (a group of one: `evaluate_group`)."""
     policy = mean_module(actor)
+    return evaluate_group(cfg, policy, [policy], device, mark, counters, [files], threads)[0]
+
+
+def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None], device: torch.device,
+                   mark: int, counters: Counters, files: list[CellFiles | None], threads: int = 0
+                   ) -> list[list[tuple] | None]:
+    """Evaluate and audit a replicate group's K deterministic policies at one mark: one batched rollout of all K
+    on the same test trajectories (`group_policy`, peglab.replicas), and each policy's audit (`policies[k]`, a
+    solo mean module). Seed k's eval and audit rows go to `files[k]`; its curve rows come back as the k-th list.
+    A seed whose `files[k]` is None (failed) is computed with the others but neither written nor returned."""
+    with torch_threads(threads):
+        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files)
+
+
+def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],
+                    device: torch.device, mark: int, counters: Counters, files: list[CellFiles | None]
+                    ) -> list[list[tuple] | None]:
+    k = len(files)
+    members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
     for dist in cfg.audit.distributions:
-        res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
-                           distribution=dist, seed=audit_seed(cfg, dist), device=device)
-        files.audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
-    curve_rows = []
+        for i in members:
+            res = audit_policy(policies[i], cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
+                               bounds=bounds, distribution=dist, seed=audit_seed(cfg, dist), device=device)
+            files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
+    curve_rows: list[list[tuple] | None] = [[] if f is not None else None for f in files]
+    n = cfg.scale.eval_trajectories
+    if len(members) < k:  # a failed seed's non-finite commands would poison the rollout's checks: zeros instead
+        policy = group_policy
+
+        def group_policy(*inputs: torch.Tensor) -> torch.Tensor:
+            u = policy(*inputs)
+            return torch.where(torch.isfinite(u), u, torch.zeros_like(u))
     for dist in cfg.scale.eval_distributions:
-        res = rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
-                      seed=eval_seed(cfg, dist),
+        res = rollout(group_policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
-                      device=device, tail_window=cfg.scale.failure_window)
-        cols = {k: v.cpu().tolist() for k, v in res.items()}
-        n = cfg.scale.eval_trajectories
-        classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
-        cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
-        files.eval.append([mark, dist, i, *(cols[c][i] for c in names.EVAL_COLUMNS[3:])] for i in range(n))
-        err = res[names.FINAL_ERROR]
-        summary = {names.EVAL_RETURN: float(res[names.RETURN_TRAIN_HORIZON].mean())}
-        for metric, thr in names.ERROR_THRESHOLDS.items():
-            summary[metric] = float((err > thr).float().mean())
-        for metric, value in summary.items():
-            curve_rows.append((counters.iteration, counters.frames, counters.episodes, f"{metric}/{dist}", value))
+                      device=device, tail_window=cfg.scale.failure_window, replicas=k)
+        per_seed = {name: v.reshape(k, n) for name, v in res.items()}
+        for i in members:
+            cols = {name: v[i].cpu().tolist() for name, v in per_seed.items()}
+            classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
+            cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
+            files[i].eval.append([mark, dist, j, *(cols[c][j] for c in names.EVAL_COLUMNS[3:])] for j in range(n))
+            err = per_seed[names.FINAL_ERROR][i]
+            summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}
+            for metric, thr in names.ERROR_THRESHOLDS.items():
+                summary[metric] = float((err > thr).float().mean())
+            curve_rows[i] += [(counters.iteration, counters.frames, counters.episodes, f"{metric}/{dist}", value)
+                              for metric, value in summary.items()]
     return curve_rows
 
 

@@ -12,6 +12,7 @@ w_du ||u_k - u_{k-1}||) with u_{-1} = (x_0, z_0). The penalty uses the raw comma
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -95,16 +96,22 @@ class SimState:
 
 
 class PegSim:
-    """N peg-touching trajectories advanced together (SPEC §1)."""
+    """N peg-touching trajectories advanced together (SPEC §1).
 
-    def __init__(self, cfg: EnvConfig, n: int, *, seed: int, distribution: str = "train",
+    `seed` a list of K seeds: a replicate group's env (peglab.replicas), N / K trajectories per seed in seed-major
+    blocks, block k drawn from seed k's own generator, so each block is the very env a lone cell of that seed
+    steps. `block_state(k)` / `from_blocks` carry one seed's part in and out of its own checkpoint."""
+
+    def __init__(self, cfg: EnvConfig, n: int, *, seed: int | Sequence[int], distribution: str = "train",
                  device: torch.device | str = "cpu", trajectories: dict[str, torch.Tensor] | None = None):
         self.cfg = cfg
         self.n = n
         self.distribution = distribution
         self.device = torch.device(device)
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(seed)
+        seeds = [seed] if isinstance(seed, int) else list(seed)
+        if not seeds or n % len(seeds):
+            raise ValueError(f"{n} trajectories do not split into {len(seeds)} equal blocks, one per seed")
+        self.generators = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         self.dt = float(cfg.dt)
         self.u_lo = torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=self.device)
         self.u_hi = torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device)
@@ -124,7 +131,9 @@ class PegSim:
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Start new trajectories: all of them, or those where the boolean [N] `mask` is set."""
-        fresh = sample_trajectories(self.cfg, self.n, self.generator, self.distribution, self.device)
+        per_seed = self.n // len(self.generators)
+        draws = [sample_trajectories(self.cfg, per_seed, g, self.distribution, self.device) for g in self.generators]
+        fresh = draws[0] if len(draws) == 1 else {k: torch.cat([d[k] for d in draws]) for k in draws[0]}
         if mask is None or self.state is None:
             self.traj = fresh
         else:
@@ -169,15 +178,23 @@ class PegSim:
         return reward
 
     # ------------------------------------------------------------------------------------------ checkpointing
-    def state_dict(self) -> dict:
+    def block_state(self, k: int) -> dict:
+        """Seed k's block: its generator, trajectories and state (what a lone cell of that seed would save)."""
+        per_seed = self.n // len(self.generators)
+        rows = slice(k * per_seed, (k + 1) * per_seed)
         s = self.state
         return {
-            "generator": self.generator.get_state(),
-            "traj": {k: v.clone() for k, v in self.traj.items()},
-            "state": {f: getattr(s, f).clone() for f in SimState.__dataclass_fields__},
+            "generator": self.generators[k].get_state(),
+            "traj": {name: v[rows].clone() for name, v in self.traj.items()},
+            "state": {f: getattr(s, f)[rows].clone() for f in SimState.__dataclass_fields__},
         }
 
-    def load_state_dict(self, sd: dict) -> None:
-        self.generator.set_state(sd["generator"].cpu())  # generator states are CPU byte tensors on every device
-        self.traj = {k: v.to(self.device) for k, v in sd["traj"].items()}
-        self.state = SimState(**{k: v.to(self.device) for k, v in sd["state"].items()})
+    def from_blocks(self, blocks: list[dict]) -> None:
+        """Restore every seed's block (`block_state`'s dicts, in seed order)."""
+        if len(blocks) != len(self.generators):
+            raise ValueError(f"{len(blocks)} saved blocks for a group of {len(self.generators)} seeds")
+        for g, b in zip(self.generators, blocks, strict=True):
+            g.set_state(b["generator"].cpu())  # generator states are CPU byte tensors on every device
+        self.traj = {k: torch.cat([b["traj"][k] for b in blocks]).to(self.device) for k in blocks[0]["traj"]}
+        self.state = SimState(**{k: torch.cat([b["state"][k] for b in blocks]).to(self.device)
+                                 for k in blocks[0]["state"]})

@@ -90,7 +90,8 @@ def test_reference_loss_and_gradients_equal_clip_ppo_loss(collected):
     flat = batch.reshape(-1)
     idx = torch.randperm(flat.shape[0])[: cfg.algo.minibatch_size]
     mb = flat[idx]
-    out = loss_module(mb)
+    out = loss_module(mb.unsqueeze(0))  # a group of one: per-sample losses [1, m]
+    out = out.set("loss_objective", out["loss_objective"].mean()).set("loss_critic", out["loss_critic"].mean())
     assert float(out["clip_fraction"]) > 0 and float(out["value_clip_fraction"]) > 0
     objective, value_loss = ref.loss(_obs(mb), mb["action"], mb["action_log_prob"], mb["advantage"].squeeze(-1),
                                      mb["value_target"].squeeze(-1), mb["state_value"].squeeze(-1))

@@ -10,7 +10,7 @@ from torchrl.objectives import ClipPPOLoss
 
 from peglab.cli import compose
 from peglab.env import PegEnv
-from peglab.policy import build_actor, build_critic, collection_policy
+from peglab.policy import build_actor, build_critic, collection_policy, noise_generator
 from peglab.ppo import loss_keys, make_loss
 
 
@@ -18,11 +18,14 @@ def _batches(cfg, fused: bool, n: int = 2):
     torch.manual_seed(0)
     env = PegEnv(cfg.env, seed=0, device=torch.device("cpu"))
     actor = build_actor(cfg, torch.device("cpu"))
-    policy = collection_policy(actor, cfg) if fused else actor
+    gen = noise_generator(0, torch.device("cpu"))  # the global stream from here on, as the plain actor draws it
+    policy = collection_policy(actor, cfg, [gen]) if fused else actor
     # as peglab/jobs/train.py: the collector's probe of the policy draws off-stream
+    state = gen.get_state()
     with torch.random.fork_rng(devices=[]):
         collector = Collector(env, policy, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1,
                               device=torch.device("cpu"), auto_register_policy_transforms=False)
+    gen.set_state(state)
     it = iter(collector)
     out = [next(it) for _ in range(n)]
     collector.shutdown()
@@ -56,15 +59,15 @@ def test_peg_ppo_loss_equals_clip_ppo_loss_bit_for_bit(algo, extra):
         gae(batch)
     theirs = ClipPPOLoss.__new__(ClipPPOLoss)  # the same instance state, TorchRL's own forward
     theirs.__dict__ = ours.__dict__
-    flat = batch.reshape(-1).select(*loss_keys(ours))
+    flat = batch.reshape(1, -1).select(*loss_keys(ours))  # a group of one: [1, frames]
     optim = torch.optim.SGD([*actor.parameters(), *critic.parameters()], lr=1e-2)
     for step in range(4):
-        mb = flat[step * 256:(step + 1) * 256]
+        mb = flat[:, step * 256:(step + 1) * 256]
         results = []
         for loss in (ours, theirs):
             optim.zero_grad()
             out = loss(mb)
-            sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+            sum(v.mean() for k, v in out.items() if k.startswith("loss_")).backward()
             results.append((out, [p.grad.clone() for p in (*actor.parameters(), *critic.parameters())]))
         (a, ga), (b, gb) = results
         assert sorted(a.keys()) == sorted(b.keys())

@@ -39,5 +39,8 @@ def test_runtime_keys_never_split_a_cell_and_a_default_value_is_no_override():
     assert cell_dir(["algo.lr=1e-4"]) == plain  # the default, typed differently
     assert cell_dir(["algo.lr=3e-4"]).name == "ppo_tc-net32c32-seed0-algo.lr=0.0003"
     assert cell_dir(["algo=cppo", "net=512c32", "seed=4"]).name == "cppo-net512c32-seed4"
-    assert cell_dir(["experiment=generalization", "algo.lr=3e-4"]).parts[-2:] == \
+    assert cell_dir(["experiment=generalization", "algo.lr=3e-4", "seed=0"]).parts[-2:] == \
         ("generalization", "ppo_tc-net32c32-seed0-algo.lr=0.0003")
+    # a preset's job is a replicate group: its own folder holds the Hydra record, the cells sit beside it
+    assert cell_dir(["experiment=generalization", "algo.lr=3e-4"]).parts[-3:] == \
+        ("generalization", "groups", "ppo_tc-net32c32-seeds0_1-algo.lr=0.0003")

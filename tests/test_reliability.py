@@ -174,7 +174,7 @@ def _damage_checkpoint(cell: CellFiles, how: str) -> Path:
 @pytest.mark.parametrize("how,message", [
     ("truncated", "cannot be read"),
     ("corrupted", "cannot be read"),
-    ("incompatible", "has version 999, this peglab writes 1"),
+    ("incompatible", "has version 999, this peglab writes 2"),
 ])
 def test_damaged_checkpoints_are_named_and_nothing_is_written(tiny_cfg, tmp_path, how, message):
     cfg = tiny_cfg()
@@ -338,6 +338,33 @@ def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_metrics(tm
     for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
         pd.testing.assert_frame_equal(pd.read_csv(a / table), pd.read_csv(b / table), obj=table)
     assert len(json.loads((b / names.PROVENANCE_FILE).read_text())["runs"]) >= 2
+
+
+def test_sigkill_a_group_at_random_points_then_resume_gives_each_seed_the_uninterrupted_metrics(tmp_path):
+    """A replicate group of three (one process): killed at five random points, resumed each time."""
+    group = ["seed=[0,1,2]"]
+    straight = tmp_path / "straight"
+    assert subprocess.run([sys.executable, "-m", "peglab", *KILL_CELL, *group, f"out_dir={straight}"],
+                          capture_output=True, timeout=300).returncode == 0
+    killed = tmp_path / "killed"
+    rng = random.Random(4321)
+    for it in sorted(rng.sample(range(1, 12), 5)):
+        proc = _start(killed, group)
+        _wait_for_rows(killed, it, proc)
+        time.sleep(rng.uniform(0, 0.3))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    proc = _start(killed, group)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    cells = lambda root: sorted(p.parent for p in root.rglob(names.CONFIG_FILE) if p.parent.name != ".hydra")  # noqa: E731
+    a, b = cells(straight), cells(killed)
+    assert [p.name for p in a] == [p.name for p in b] and len(a) == 3
+    for x, y in zip(a, b, strict=True):
+        for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
+            pd.testing.assert_frame_equal(pd.read_csv(x / table), pd.read_csv(y / table), obj=f"{y.name} {table}")
+        prov = json.loads((y / names.PROVENANCE_FILE).read_text())
+        assert len(prov["runs"]) >= 2 and prov["group"] == [0, 1, 2]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -17,7 +17,7 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 
 from peglab import names
-from peglab.cli import CONF_DIR, cell_dir, one_line, quote_numeric_choices
+from peglab.cli import CONF_DIR, cell_dir, compose, one_line, quote_numeric_choices
 from peglab.cli.sweep import expand
 from peglab.threads import usable_cores
 
@@ -43,22 +43,27 @@ def jobs(*overrides: str) -> list[list[str]]:
     return expand(args, params)
 
 
-@pytest.mark.parametrize("experiment,scale,cells", [
-    ("terminal_constraint", "paper", 2 * 3 * 5), ("stability", "paper", 2 * 5), ("generalization", "paper", 2 * 5),
-    ("overfitting", "paper", 2 * 6 * 5), ("overfitting", "quick", 2 * 6 * 2), ("terminal_constraint", "tiny", 12),
+@pytest.mark.parametrize("experiment,scale,groups,seeds", [
+    ("terminal_constraint", "paper", 2 * 3, 5), ("stability", "paper", 2, 5), ("generalization", "paper", 2, 5),
+    ("overfitting", "paper", 2 * 6, 5), ("overfitting", "quick", 2 * 6, 2), ("terminal_constraint", "tiny", 6, 2),
 ])
-def test_presets_expand_to_their_grid(experiment, scale, cells):
+def test_presets_launch_one_job_per_algo_and_net_training_every_seed(experiment, scale, groups, seeds):
     batch = jobs(f"experiment={experiment}", f"scale={scale}")
-    assert len(batch) == cells
-    assert len({tuple(j) for j in batch}) == cells  # no cell twice
+    assert len(batch) == groups
+    assert len({tuple(j) for j in batch}) == groups  # no job twice
+    assert not any(o.startswith("seed=") for j in batch for o in j)  # the seeds are the job's group
+    cfg = compose([f"experiment={experiment}", f"scale={scale}", *batch[0]])
+    assert cfg.seed == cfg.scale.seeds and len(cfg.seed) == seeds
 
 
 def test_cli_sweeps_narrow_a_preset():
     batch = jobs("experiment=overfitting", "scale=paper", "net=32,256,512")
-    assert len(batch) == 2 * 3 * 5
+    assert len(batch) == 2 * 3  # 6 jobs, each a group of the scale's 5 seeds
     assert {o for j in batch for o in j if o.startswith("net=")} == {"net='32'", "net='256'", "net='512'"}
     assert len(jobs("experiment=overfitting", "scale=paper", "seed=3", "algo=cppo")) == 6
-    assert len(jobs("experiment=overfitting", "net=512c32")) == 2 * 2  # a non-numeric option passes through
+    assert len(jobs("experiment=overfitting", "net=512c32")) == 2  # a non-numeric option passes through
+    per_seed = jobs("experiment=stability", "scale=paper", "seed=0,1")  # one process per seed: the slower way
+    assert len(per_seed) == 2 * 2 and {o for j in per_seed for o in j if o.startswith("seed=")} == {"seed=0", "seed=1"}
 
 
 def test_cell_folders_follow_names_cell_name():
@@ -111,14 +116,15 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (victim / names.DONE_FILE).exists()
-    assert status(sweep) == {order[0]: "done", order[1]: "done", order[2]: "interrupted", order[3]: "pending"}
+    # cppo's seeds 0 and 1 train as one group (the preset's job): both were interrupted
+    assert status(sweep) == {order[0]: "done", order[1]: "done", order[2]: "interrupted", order[3]: "interrupted"}
     done_mtimes = {c: (sweep / c / names.DONE_FILE).stat().st_mtime_ns for c in order[:2]}
 
     res = peglab(args)
     assert res.returncode == 0, res.stderr
     assert "4 cells: 4 done" in res.stderr
     assert {c: (sweep / c / names.DONE_FILE).stat().st_mtime_ns for c in order[:2]} == done_mtimes
-    assert [runs(sweep / c) for c in order] == [1, 1, 2, 1]  # only the killed cell ran again, resumed
+    assert [runs(sweep / c) for c in order] == [1, 1, 2, 2]  # only the killed group ran again, resumed
     assert status(sweep) == dict.fromkeys(order, "done")
 
     gen = peglab(["experiment=generalization", "-m", *args[2:]])
@@ -141,12 +147,12 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
 INJECT = """
 import sys
 import peglab.jobs as jobs
-real = jobs.train_cell
-def failing(cfg, *args, **kwargs):
-    if cfg.seed == 1:
+real = jobs.train_group
+def failing(cfgs, *args, **kwargs):
+    if cfgs[0].seed == 1:
         raise RuntimeError("injected failure in seed 1")
-    return real(cfg, *args, **kwargs)
-jobs.train_cell = failing
+    return real(cfgs, *args, **kwargs)
+jobs.train_group = failing
 from peglab.cli import main
 sys.argv = ["peglab", *sys.argv[1:]]
 main()

@@ -71,7 +71,7 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
     from peglab import names
 
     seen = {}
-    real_eval, real_update = protocol._evaluate_policy, train.ppo_update
+    real_eval, real_update = protocol._evaluate_group, train.ppo_update
 
     def spy_eval(*args, **kwargs):
         seen.setdefault("evaluate", set()).add(torch.get_num_threads())
@@ -81,7 +81,7 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
         seen.setdefault("train", set()).add(torch.get_num_threads())
         return real_update(*args, **kwargs)
 
-    monkeypatch.setattr(protocol, "_evaluate_policy", spy_eval)
+    monkeypatch.setattr(protocol, "_evaluate_group", spy_eval)
     monkeypatch.setattr(train, "ppo_update", spy_update)
     monkeypatch.setattr(jobs, "cell_threads", lambda *a, **k: CellThreads(train=1, evaluate=2))
     before = torch.get_num_threads()

@@ -12,6 +12,7 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
@@ -31,10 +32,6 @@ from peglab.logs import LOG, set_cell
 from peglab.mirror import check_logger
 
 CONF_DIR = str(conf_dir())
-
-# `${peglab_sweep:${scale.seeds}}` in a preset's hydra.sweeper.params: a list as Hydra's sweep syntax ("0,1,2").
-if not OmegaConf.has_resolver("peglab_sweep"):
-    OmegaConf.register_new_resolver("peglab_sweep", lambda values: ",".join(str(v) for v in values))
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 
@@ -69,13 +66,20 @@ def cell_identity(config: dict, choices: dict) -> dict:
     return identity.overrides(config, group_defaults(key))
 
 
-def _cell_folder(*, _root_: DictConfig) -> str:
-    """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name."""
-    config = _plain(_root_)
+def cells_parent(config: dict) -> Path:
+    """The folder a resolved config's cells live in: <out_dir>/<name>/<scale>[/generalization]."""
     parent = Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"])
-    if config["job"] == "generalize":
-        parent = parent / names.GENERALIZATION_DIR
-    return identity.folder_name(parent, config, cell_identity(config, _root_.hydra.runtime.choices))
+    return parent / names.GENERALIZATION_DIR if config["job"] == "generalize" else parent
+
+
+def _cell_folder(*, _root_: DictConfig) -> str:
+    """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name, or a
+    replicate group's (`seed` a list: `groups/...`, peglab.identity.group_name)."""
+    config = _plain(_root_)
+    over = cell_identity(config, _root_.hydra.runtime.choices)
+    if isinstance(config["seed"], list):
+        return identity.group_name(config, over)
+    return identity.folder_name(cells_parent(config), config, over)
 
 
 def _checked_name(name: str) -> str:
@@ -210,8 +214,15 @@ def _hydra_main(cfg: DictConfig) -> None:
         from peglab.jobs import run_job  # here, so that --help and config errors stay fast
 
         try:
-            over = cell_identity(OmegaConf.to_container(cfg, resolve=True), HydraConfig.get().runtime.choices)
-            LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over))
+            config = OmegaConf.to_container(cfg, resolve=True)
+            over = cell_identity(config, HydraConfig.get().runtime.choices)
+            cell_dirs = None
+            if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell beside the group's folder
+                parent = cells_parent(config)
+                cell_dirs = [parent / f for f in identity.group_folders(parent, config, over)]
+            with _cell_logs(cell_dirs or []):
+                LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
+                                 cell_dirs=cell_dirs))
         except CellInterrupted as exc:
             LOG.warning(f"peglab: {exc}")
             sys.exit(128 + exc.signum)
@@ -228,6 +239,29 @@ def _hydra_main(cfg: DictConfig) -> None:
             raise
         LOG.error(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
                   f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
+
+
+@contextlib.contextmanager
+def _cell_logs(cell_dirs: list[Path]):
+    """A replicate group's log lines also go to each seed's own `peglab.log` (Hydra's file handler writes the
+    group folder's), so that every cell folder holds the same files as a lone cell's."""
+    source = next((h for h in logging.getLogger().handlers if isinstance(h, logging.FileHandler)), None)
+    handlers = []
+    for d in cell_dirs:
+        d.mkdir(parents=True, exist_ok=True)
+        h = logging.FileHandler(d / "peglab.log")
+        if source is not None:
+            h.setFormatter(source.formatter)
+            for f in source.filters:
+                h.addFilter(f)
+        logging.getLogger().addHandler(h)
+        handlers.append(h)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            logging.getLogger().removeHandler(h)
+            h.close()
 
 
 _BAD_CHOICE = re.compile(r"Invalid value '(?P<value>[^']*)', expected one of \[(?P<allowed>[^\]]*)\]\s+"
@@ -253,6 +287,9 @@ def one_line(exc: BaseException) -> str:
             allowed = ", ".join(v.strip() for v in m["allowed"].split(","))
             return f"config key '{m['key']}' = '{m['value']}' is invalid: allowed values are {allowed}"
     parts = []
+    if "Key 'seeds' not in 'RunConfig'" in f"{exc} {exc.__cause__}":  # the spelling `seed` takes instead
+        parts.append("config key 'seeds' does not exist: a replicate group (every seed trained in one process) is "
+                     "seed=[0,1,2]; scale.seeds is the list a preset trains")
     for e in (exc, exc.__cause__):
         if e is None:
             continue

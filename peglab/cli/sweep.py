@@ -84,32 +84,50 @@ def _compose(overrides: list[str]) -> DictConfig:
     return gh.hydra.compose_config("config", overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False)
 
 
-def cell_state(sweep_dir: Path, job_overrides: list[str]) -> CellState:
-    """Compose one job of a sweep and read its folder: never launches, never writes."""
-    from peglab.cli import to_run_config
-    from peglab.config import to_dict
+def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
+    """Compose one job of a sweep and read its cells' folders (one, or each seed's of a replicate group): never
+    launches, never writes."""
+    from peglab import identity
+    from peglab.cli import cell_identity, cells_parent, to_run_config
+    from peglab.config import group_seeds, solo, to_dict
     from peglab.store import CellFiles, config_diff
 
     try:
         cfg = _compose(job_overrides)
         subdir = str(cfg.hydra.sweep.subdir)
+        choices = cfg.hydra.runtime.choices
         with open_dict(cfg):
             del cfg["hydra"]  # what the task function sees
         run_cfg = to_run_config(cfg)
+        if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell, beside the group's folder
+            config = OmegaConf.to_container(cfg, resolve=True)
+            parent = cells_parent(config)
+            rel = parent.relative_to(Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"]))
+            folders = identity.group_folders(parent, config, cell_identity(config, choices))
+            cells = [(str(rel / f) if str(rel) != "." else f, solo(run_cfg, s))
+                     for f, s in zip(folders, group_seeds(run_cfg), strict=True)]
+        else:
+            cells = [(subdir, run_cfg)]
     except Exception as exc:  # a refused config is a state of the sweep, not a crash of this command
-        return CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])
-    root = sweep_dir / subdir
-    files = CellFiles(root)
-    if not files.config.exists():
-        return CellState(subdir, PENDING)
-    try:
-        old = files.read_config()
-    except (OSError, ValueError) as exc:
-        return CellState(subdir, CHANGED, f"{files.config} cannot be read ({exc})")
-    diff = config_diff(old, to_dict(run_cfg))
-    if diff:
-        return CellState(subdir, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true")
-    return folder_state(root, subdir)
+        return [CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])]
+    states = []
+    for sub, c in cells:
+        root = sweep_dir / sub
+        files = CellFiles(root)
+        if not files.config.exists():
+            states.append(CellState(sub, PENDING))
+            continue
+        try:
+            old = files.read_config()
+        except (OSError, ValueError) as exc:
+            states.append(CellState(sub, CHANGED, f"{files.config} cannot be read ({exc})"))
+            continue
+        diff = config_diff(old, to_dict(c))
+        if diff:
+            states.append(CellState(sub, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true"))
+        else:
+            states.append(folder_state(root, sub))
+    return states
 
 
 def folder_state(root: Path, subdir: str) -> CellState:
@@ -139,7 +157,8 @@ def folder_state(root: Path, subdir: str) -> CellState:
 def record_states(sweep_dir: Path, record: Path) -> list[CellState]:
     """The cells of one recorded sweep, in launch order."""
     data = yaml.safe_load(record.read_text()) or {}
-    return [cell_state(sweep_dir, job) for job in expand(data.get("overrides", []), data.get("params", {}))]
+    jobs = expand(data.get("overrides", []), data.get("params", {}))
+    return [state for job in jobs for state in cell_states(sweep_dir, job)]
 
 
 def sweep_states(sweep_dir: Path) -> list[CellState]:

@@ -4,12 +4,14 @@
     job=generalize  evaluate a trained cell's checkpoint on the shifted distribution (peglab.jobs.generalize)
     job=landscape   the PI force-gain grid of Fig. 1(a), no cell folder of its own (peglab.jobs.landscape)
 
-`run_cell` owns the folder: config.yaml (or the refusal of a changed config), the lock, provenance.json, the done
-marker written last, and the status a failure or an interruption leaves. The jobs only compute and write rows.
+`run_group` owns the folders of a replicate group (`seed=[0,1,2]`: every seed's cell trained in one process;
+`run_cell` is a group of one): config.yaml (or the refusal of a changed config), the locks, provenance.json, the
+done marker written last, and the status a failure or an interruption leaves. The jobs only compute and write rows.
 """
 
 from __future__ import annotations
 
+import contextlib
 import traceback
 from collections.abc import Callable
 from pathlib import Path
@@ -17,62 +19,128 @@ from typing import Any
 
 from peglab import names
 from peglab.algos import spec
-from peglab.config import Job, RunConfig, to_dict
+from peglab.config import Job, RunConfig, group_seeds, solo, to_dict
 from peglab.device import resolve_device
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.generalize import generalize
-from peglab.jobs.train import CellEvent, evaluate_only, train_cell
+from peglab.jobs.train import CellEvent, TrainingHealthError, evaluate_only, train_group
 from peglab.logs import LOG
 from peglab.protocol import format_summary
-from peglab.store import CellFiles
+from peglab.store import CellBusy, CellFiles
 from peglab.threads import cell_threads, torch_threads
 
 
 def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None,
              parallel_cells: int = 1, identity: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train, evaluate and write one cell into `cell_dir`; resume from its latest checkpoint if it has one.
+    """Train, evaluate and write one cell (`cfg.seed` one seed) into `cell_dir`: a group of one (`run_group`)."""
+    return run_group([cfg], [cell_dir], callback=callback, parallel_cells=parallel_cells, identity=identity)[0]
 
-    `parallel_cells`: how many cells run at once on this machine (the CLI reads it from the Hydra launcher);
-    with `threads=auto` it sets this cell's share of the cores (peglab.threads). `identity`: the overrides that
-    name the cell (peglab.identity; the CLI computes them), recorded in provenance.json and used to find a
-    generalize job's training cell. Returns the cell's summary (also written to summary.json). A cell already
-    marked done is not rerun.
-    """
+
+def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
+              callback: Callable[[CellEvent], None] | None = None, parallel_cells: int = 1,
+              identity: dict[str, Any] | None = None) -> list[dict[str, Any] | None]:
+    """Train, evaluate and write a replicate group: seed k's cell (`cfgs[k]`, equal but for `seed`) into
+    `cell_dirs[k]`, all in one process (peglab.replicas); each resumes from its latest checkpoint if it has one.
+
+    `parallel_cells`: how many jobs run at once on this machine (the CLI reads it from the Hydra launcher); with
+    `threads=auto` it sets this job's share of the cores (peglab.threads). `identity`: the overrides that name the
+    cells (peglab.identity; the CLI computes them), recorded in provenance.json with the group's seeds, and used
+    to find a generalize job's training cell. Every cell's lock is held while the group runs; a cell already done
+    is not rerun, one that another live process runs is left to it (CellBusy if that is every cell); the others
+    train as one group from the latest checkpoint they all hold (peglab.jobs.train.common_checkpoint). A seed
+    that fails (non-finite numbers) is marked failed and the others go on; the group then raises
+    TrainingHealthError.
+    Returns each cell's summary (also written to its summary.json), None for a failed or busy one."""
     identity = dict(identity or {})
-    files = CellFiles(cell_dir)
-    device = resolve_device(cfg.device)
-    threads = cell_threads(cfg.threads, width=max(cfg.net.actor, cfg.net.critic), parallel_cells=parallel_cells)
-    files.prepare(to_dict(cfg), restart=cfg.restart)
-    with files.lock():  # raises CellBusy if another live process runs this cell
-        if files.done.exists():
-            LOG.info(f"cell {files.root} is done already: not rerun")
-            return files.read_summary()
-        files.start(str(device), threads=cfg.threads, parallel_cells=parallel_cells,
-                    torch_threads={"train": threads.train, "evaluate": threads.evaluate})
-        files.write_provenance(identity=identity)
+    files = [CellFiles(d) for d in cell_dirs]
+    seeds = [c.seed for c in cfgs]
+    device = resolve_device(cfgs[0].device)
+    threads = cell_threads(cfgs[0].threads, width=max(cfgs[0].net.actor, cfgs[0].net.critic),
+                           parallel_cells=parallel_cells)
+    for c, f in zip(cfgs, files, strict=True):
+        f.prepare(to_dict(c), restart=c.restart)
+    results: list[dict[str, Any] | None] = [None] * len(cfgs)
+    failures: list[str] = []
+    with contextlib.ExitStack() as locks:
+        pending = []
+        busy = []
+        for i, f in enumerate(files):
+            try:
+                locks.enter_context(f.lock())  # raises CellBusy if another live process runs this cell
+            except CellBusy as exc:
+                busy.append(exc)
+                LOG.warning(f"peglab: {exc}: left to it")
+                continue
+            if f.done.exists():
+                LOG.info(f"cell {f.root} is done already: not rerun")
+                results[i] = f.read_summary()
+            else:
+                pending.append(i)
+        if busy and len(busy) == len(files):
+            raise busy[0]
+        for i in pending:
+            files[i].start(str(device), threads=cfgs[i].threads, parallel_cells=parallel_cells,
+                           torch_threads={"train": threads.train, "evaluate": threads.evaluate})
+            files[i].write_provenance(identity=identity, group=seeds)
+        unfinished = set(pending)
+
+        def on_failed(i: int, message: str) -> None:
+            LOG.error(f"peglab: cell failed: {files[i].root}: {message}; the group goes on")
+            files[i].finish(names.FAILED, message)
+            unfinished.discard(i)
+            failures.append(f"{files[i].root.name}: {message}")
+
         try:
             with StopRequests() as stop, torch_threads(threads.train):
-                if cfg.job == "generalize":
-                    summary = generalize(cfg, files, device, threads, identity)
-                elif not spec(cfg.algo.name).trained:
-                    summary = evaluate_only(cfg, files, device, threads)
-                else:
-                    summary = train_cell(cfg, files, device, threads, callback, stop)
+                for part in _parts(cfgs, pending):
+                    summaries = _run_part([cfgs[i] for i in part], [files[i] for i in part], device, threads,
+                                          callback, stop, identity,
+                                          lambda j, msg, part=part: on_failed(part[j], msg))
+                    for i, summary in zip(part, summaries, strict=True):
+                        if summary is not None:
+                            files[i].mark_done(summary)
+                            results[i] = summary
+                            unfinished.discard(i)
         except CellInterrupted as exc:
-            files.finish(names.INTERRUPTED, str(exc))
+            for i in unfinished:
+                files[i].finish(names.INTERRUPTED, str(exc))
             raise
         except KeyboardInterrupt:
-            files.finish(names.INTERRUPTED, "interrupted (KeyboardInterrupt) before a checkpoint could be written")
+            for i in unfinished:
+                files[i].finish(names.INTERRUPTED,
+                                "interrupted (KeyboardInterrupt) before a checkpoint could be written")
             raise
         except BaseException as exc:
-            files.finish(names.FAILED, "".join(traceback.format_exception(exc)))
+            for i in unfinished:
+                files[i].finish(names.FAILED, "".join(traceback.format_exception(exc)))
             raise
-        files.mark_done(summary)
-    return summary
+    if failures:
+        raise TrainingHealthError("; ".join(failures))
+    return results
 
 
-def run_job(cfg: RunConfig, folder: Path, *, parallel_cells: int = 1, identity: dict[str, Any] | None = None) -> str:
-    """Run the job `cfg.job` names in `folder`; return the lines to print."""
+def _parts(cfgs: list[RunConfig], pending: list[int]) -> list[list[int]]:
+    """How the pending seeds run: one group for training and for the untrained baseline (one batched evaluation),
+    one at a time for a generalize job (each reads its own checkpoint)."""
+    if not pending:
+        return []
+    if cfgs[0].job == "generalize":
+        return [[i] for i in pending]
+    return [pending]
+
+
+def _run_part(cfgs, files, device, threads, callback, stop, identity, on_failed) -> list[dict[str, Any] | None]:
+    if cfgs[0].job == "generalize":  # evaluation of a checkpoint: one seed at a time
+        return [generalize(c, f, device, threads, identity) for c, f in zip(cfgs, files, strict=True)]
+    if not spec(cfgs[0].algo.name).trained:
+        return evaluate_only(cfgs, files, device, threads)
+    return train_group(cfgs, files, device, threads, callback, stop, on_failed)
+
+
+def run_job(cfg: RunConfig, folder: Path, *, parallel_cells: int = 1, identity: dict[str, Any] | None = None,
+            cell_dirs: list[Path] | None = None) -> str:
+    """Run the job `cfg.job` names in `folder`; return the lines to print. A replicate group (`seed` a list) writes
+    seed k's cell into `cell_dirs[k]` (the CLI names them; `folder` then holds only the group's log)."""
     if cfg.job == Job.landscape:
         from peglab.aggregate.landscape import landscape_figure
         from peglab.jobs.landscape import run_landscape
@@ -80,4 +148,11 @@ def run_job(cfg: RunConfig, folder: Path, *, parallel_cells: int = 1, identity: 
         run_landscape(cfg, folder, parallel_cells=parallel_cells)
         written = landscape_figure(folder, dt=cfg.env.dt)
         return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
-    return format_summary(run_cell(cfg, folder, parallel_cells=parallel_cells, identity=identity))
+    seeds = group_seeds(cfg)
+    if cell_dirs is None:
+        if isinstance(cfg.seed, list):
+            raise ValueError("a replicate group (seed=[...]) needs one cell folder per seed")
+        cell_dirs = [folder]
+    summaries = run_group([solo(cfg, s) for s in seeds], cell_dirs, parallel_cells=parallel_cells,
+                          identity=identity)
+    return "\n".join(format_summary(s) for s in summaries if s is not None)
