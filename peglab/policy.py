@@ -155,9 +155,12 @@ class GaussianSample(nn.Module):
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         loc, scale = self.head(*inputs)
-        per_seed = replicas.blocks(loc, len(self.generators))
-        eps = torch.cat([torch.empty(per_seed.shape[1:], dtype=loc.dtype, device=loc.device).normal_(generator=g)
-                         for g in self.generators]).reshape(loc.shape)
+        if len(self.generators) == 1:
+            eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_(generator=self.generators[0])
+        else:
+            per_seed = replicas.blocks(loc, len(self.generators))
+            eps = torch.cat([torch.empty(per_seed.shape[1:], dtype=loc.dtype, device=loc.device).normal_(
+                generator=g) for g in self.generators]).reshape(loc.shape)
         action = loc + eps * scale
         log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
         return loc, scale, action, log_prob.sum(-1)

@@ -21,7 +21,7 @@ from peglab.cli import compose
 from peglab.config import solo
 from peglab.jobs import run_group, train
 from peglab.jobs.train import TrainingHealthError
-from peglab.replicas import StackedMLP, StackedModule, stack
+from peglab.replicas import StackedConstrainedMean, StackedMLP, StackedModule, stack
 from peglab.store import CellFiles
 
 SMALL = [*TINY, "env.num_envs=4", "algo.frames_per_batch=256", "algo.num_minibatches=2", "algo.num_epochs=2"]
@@ -68,7 +68,8 @@ def max_rel_diff(a, b) -> float:
     return out
 
 
-@pytest.mark.parametrize("extra", [(), ("algo.max_grad_norm=0.05",)], ids=["default", "clipping"])
+@pytest.mark.parametrize("extra", [(), ("algo.max_grad_norm=0.05",), ("algo=cppo",)],
+                         ids=["default", "clipping", "cppo"])
 def test_a_seed_trains_the_same_alone_and_in_any_group(tmp_path, extra):
     alone = two_iterations(tmp_path / "a", [2], *extra)
     assert not alone[1].value.isna().any() and len(alone[1]) == 2 * len(STATS)
@@ -149,8 +150,8 @@ def test_stacked_modules_compute_each_solo_module():
     cppo = compose(["algo=cppo"])
     means = [constrained_mean(cppo) for _ in range(3)]
     x = torch.randn(3 * 5, 4)
-    for solos, kind in ((mlps, StackedMLP), (means, StackedModule)):
-        group = stack(solos)
+    for solos, kind in ((mlps, StackedMLP), (means, StackedConstrainedMean), (means, StackedModule)):
+        group = stack(solos) if kind is not StackedModule else StackedModule(solos)
         assert type(group) is kind and group.k == 3
         args = (x,) if kind is StackedMLP else (x[:, :2], x[:, 2:])
         out = group(*args)
