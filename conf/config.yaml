@@ -12,12 +12,14 @@ defaults:
 
 job: cell  # cell: train (algo=pi: only evaluate) one cell | generalize: evaluate a trained cell's checkpoint on the
   # shifted distribution (experiment=generalization sets it) | landscape: experiment=landscape sets it
-seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories
+seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories | a list
+  # ([0,1,2]): a replicate group, every seed's cell trained side by side in one process (peglab/replicas.py), each
+  # seed from its own generators; the presets set it to scale.seeds (there is no `seeds` key)
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
 device: cpu  # cpu, cuda or cuda:N
-threads: auto  # torch threads of a cell | auto: its share of the cores (all for a lone cell, 1 each with as many
-  # cells as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
+threads: auto  # torch threads of a job (a cell or a replicate group) | auto: its share of the cores (all for a lone
+  # job, 1 each with as many jobs as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
   # at 3x32, 1.36x at 3x256; 1.34x for evaluation at 3x32) | N: N threads throughout | 0: torch's default (peglab.threads)
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders

@@ -31,6 +31,16 @@ ORDER = ("terminal_constraint", "stability", "overfitting", "generalization")
 SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4.2}
 CPPO_FACTOR = 1.5
 EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
+# A preset's job trains every seed of a cell as one replicate group (peglab.replicas): env-steps/s of a group of 5
+# over a lone cell's, by width, measured by `make bench` (2026-12-16, one thread, medians of 3 rounds; README
+# "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
+GROUP_GAIN = {32: 3.4, 256: 1.5, 512: 1.06}
+GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
+
+
+def group_gain(width: int, seeds: int) -> float:
+    """How much faster than `seeds` lone cells a group of them trains (>= 1)."""
+    return max(1.0, min(float(seeds), GROUP_GAIN[GAIN_OF_WIDTH[width]]))
 
 
 def scale_config(scale: str) -> dict:
@@ -42,7 +52,8 @@ def scale_config(scale: str) -> dict:
 
 
 def estimate_cpu_hours(scale: dict) -> dict[str, float]:
-    """CPU-hours per preset, counting each shared cell for the first preset that trains it."""
+    """CPU-hours per preset, counting each shared cell for the first preset that trains it; training is per
+    seed-episode in a replicate group of the scale's seeds (GROUP_GAIN), evaluation per policy."""
     seen: set = set()
     out = {}
     seeds = len(scale["seeds"])
@@ -59,6 +70,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
             seen.add(key)
             train = scale["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
             train *= CPPO_FACTOR if spec(arm.algo).constrained else 1.0
+            train /= group_gain(width, seeds)  # the seeds train as one group
             evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
                 EVAL_SECONDS_PER_MILLION_STEPS[width]
             secs += seeds * (train + evals)
@@ -69,7 +81,8 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="peglab reproduce", description=__doc__.splitlines()[0])
     ap.add_argument("--scale", default="tiny")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="cells run in parallel (joblib)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="jobs run in parallel (joblib); each job "
+                    "trains every seed of one (algo, net) cell as a replicate group")
     ap.add_argument("--name", default="paper")
     ap.add_argument("--out-dir", default="outputs")
     ap.add_argument("overrides", nargs="*", help="extra overrides for every cell (e.g. device=cuda)")
@@ -77,15 +90,17 @@ def main(argv: list[str] | None = None) -> int:
     scale = scale_config(args.scale)
     if args.scale == "paper":
         est = estimate_cpu_hours(scale)
-        print("Estimated CPU-hours (one core per cell, measured per-episode costs; a GPU changes this):")
+        print("Estimated CPU-hours (one core per job, each job a replicate group of the scale's seeds; measured "
+              "per-episode costs and group gains; a GPU changes this):")
         for exp, h in est.items():
             print(f"  {exp:<20} {h:8.1f}")
-        print(f"  {'total':<20} {sum(est.values()):8.1f}  (/ {args.jobs} parallel cells here)")
+        print(f"  {'total':<20} {sum(est.values()):8.1f}  (/ {args.jobs} parallel jobs here)")
         print("To run it on a SLURM cluster instead, send each preset as an array job, e.g.:\n"
               "  python -m peglab experiment=overfitting scale=paper -m hydra/launcher=submitit_slurm \\\n"
               "      hydra.launcher.partition=<partition> hydra.launcher.timeout_min=1440 \\\n"
-              "      hydra.launcher.cpus_per_task=1 hydra.launcher.array_parallelism=64\n"
-              "(README.md, 'Clusters'); rerunning skips the cells that are done.")
+              "      hydra.launcher.cpus_per_task=1 hydra.launcher.mem_gb=4 hydra.launcher.array_parallelism=64\n"
+              "(README.md, 'Clusters'): one array task per (algo, net), each training every seed; rerunning skips "
+              "the cells that are done.")
     launcher = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"] if _has_joblib() and args.jobs > 1 \
         else []
     common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]

@@ -192,3 +192,16 @@ def test_a_group_runs_from_the_command_line_into_one_folder_per_seed(tmp_path):
     status = subprocess.run([sys.executable, "-m", "peglab", "aggregate", str(sweep)], capture_output=True,
                             text=True, timeout=600)
     assert (sweep / "cells.csv").read_text().count("done") == 2, status.stderr
+
+
+def test_the_paper_estimate_counts_each_job_as_a_group():
+    from peglab.reproduce import GROUP_GAIN, estimate_cpu_hours, group_gain, scale_config
+
+    assert group_gain(32, 5) == GROUP_GAIN[32] and group_gain(64, 5) == GROUP_GAIN[32]
+    assert group_gain(128, 5) == GROUP_GAIN[256] and group_gain(512, 5) == GROUP_GAIN[512]
+    assert group_gain(32, 2) == 2.0 and group_gain(512, 1) == 1.0  # a group of K gains at most K
+    paper = scale_config("paper")
+    solo = estimate_cpu_hours({**paper, "seeds": [0]})
+    grouped = estimate_cpu_hours(paper)
+    # stability's two 3x32 jobs: five seeds' training at 1 / GROUP_GAIN[32] of five lone cells' (+ evaluation)
+    assert grouped["stability"] < 5 * solo["stability"] / GROUP_GAIN[32] * 1.5
