@@ -351,21 +351,31 @@ def eval_peglab(args) -> dict:
     return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
 
 
-def eval_group(args) -> dict:
-    """The evaluation rollout of a replicate group of 5 policies (one batched rollout, peglab.protocol)."""
+def eval_group(args, batched: bool | None = None) -> dict:
+    """The evaluation rollouts of a replicate group of 5 policies as peglab.protocol.evaluate_group runs them on
+    this device (`batched` None): one batched rollout (GPU) or one rollout per policy (CPU)."""
     from peglab.config import solo
     from peglab.evaluate import rollout
     from peglab.policy import build_group, gaussian_head
-    from peglab.protocol import eval_seed
+    from peglab.protocol import batched_rollouts, eval_seed
 
+    cpu = torch.device("cpu")
+    batched = batched_rollouts(cpu) if batched is None else batched
     cfg = compose_cfg(32, args.threads)
-    group = build_group([solo(cfg, s) for s in range(5)], torch.device("cpu"))
-    policy = gaussian_head(group.actor).mean
+    group = build_group([solo(cfg, s) for s in range(5)], cpu)
+    policies = [(gaussian_head(group.actor).mean, 5)] if batched else [(gaussian_head(a).mean, 1)
+                                                                         for a in group.solo_actors]
     start = rss_mib()
     t0 = time.perf_counter()
-    rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"), distribution="train",
-            integral_input=True, final_window=cfg.final_window, tail_window=cfg.scale.failure_window, replicas=5)
+    for policy, replicas in policies:
+        rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"),
+                distribution="train", integral_input=True, final_window=cfg.final_window,
+                tail_window=cfg.scale.failure_window, replicas=replicas)
     return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
+
+
+def eval_group_batched(args) -> dict:
+    return eval_group(args, batched=True)
 
 
 def eval_eager(args) -> dict:
@@ -430,6 +440,7 @@ def audit_once(args) -> float:
 
 
 CHILDREN = {"eval-peglab": eval_peglab, "eval-eager": eval_eager, "eval-group": eval_group,
+            "eval-group-batched": eval_group_batched,
             "train-cell": train_cell_rss, "train-group": train_group_rss, "train-reference": train_reference_rss}
 
 
@@ -460,16 +471,20 @@ def bench_evaluation(args, log) -> list[dict]:
     for impl, name in (("peglab", "peglab"), ("eager", "reference")):
         rows.append(dict(section="evaluation", metric=size, unit="s", impl=name, **summary(times[impl])))
     rows.append(dict(section="evaluation", metric=size, unit="ratio", impl="peglab/reference", **summary(ratios)))
-    group_times, group_peaks = [], []
-    for r in range(args.eval_repeats):  # a group of 5 policies in one batched rollout, against one policy's time
-        res = run_child("eval-group", args) if args.rss else CHILDREN["eval-group"](args)
-        group_times.append(res["seconds"])
-        group_peaks.append(res["peak_rss_mib"])
-        log(f"  {size}, group of 5 run {r + 1}/{args.eval_repeats}: {res['seconds']:.2f} s")
+    group_peaks = []
+    for kind, how in (("eval-group", "as peglab runs it here (CPU: one rollout per policy)"),
+                      ("eval-group-batched", "in one batched rollout (the GPU path)")):
+        group_times = []
+        for r in range(args.eval_repeats):  # a group of 5 policies against one policy's time
+            res = run_child(kind, args) if args.rss else CHILDREN[kind](args)
+            group_times.append(res["seconds"])
+            group_peaks.append(res["peak_rss_mib"])
+            log(f"  {size}, group of 5 {how} run {r + 1}/{args.eval_repeats}: {res['seconds']:.2f} s")
+        gsize = f"{size}, group of 5 policies {how}"
+        rows.append(dict(section="evaluation", metric=gsize, unit="s", impl="peglab", **summary(group_times)))
+        rows.append(dict(section="evaluation", metric=gsize, unit="ratio", impl="group/peglab", **summary(
+            [g / p for g, p in zip(group_times, times["peglab"], strict=True)])))
     gsize = f"{size}, group of 5 policies"
-    rows.append(dict(section="evaluation", metric=gsize, unit="s", impl="peglab", **summary(group_times)))
-    rows.append(dict(section="evaluation", metric=gsize, unit="ratio", impl="group/peglab", **summary(
-        [g / p for g, p in zip(group_times, times["peglab"], strict=True)])))
     if args.rss:
         for impl, name in (("peglab", "peglab"), ("eager", "reference")):
             rows.append(dict(section="memory", metric=f"peak RSS, {size}", unit="MiB", impl=name,

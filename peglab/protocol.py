@@ -51,20 +51,32 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, coun
     return evaluate_group(cfg, policy, [policy], device, mark, counters, [files], threads)[0]
 
 
+def batched_rollouts(device: torch.device) -> bool:
+    """Whether a group's policies roll out as one batch (on a GPU) or one after the other (on a CPU).
+
+    On a CPU the rollout is bound by the policy's own arithmetic (3x32: ~75% of a step is the MLP), so K policies
+    cost K times one whatever the batching, and one batch of 5 x 8000 trajectories measured slower than five
+    rollouts of 8000 (`make bench`: 215 s against 5 x 35.5 s, the larger arrays leaving the caches). On a GPU one
+    batch of K is the point: the per-step launch cost is paid once."""
+    return device.type == "cuda"
+
+
 def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None], device: torch.device,
-                   mark: int, counters: Counters, files: list[CellFiles | None], threads: int = 0
-                   ) -> list[list[tuple] | None]:
-    """Evaluate and audit a replicate group's K deterministic policies at one mark: one batched rollout of all K
-    on the same test trajectories (`group_policy`, peglab.replicas), and each policy's audit (`policies[k]`, a
-    solo mean module). Seed k's eval and audit rows go to `files[k]`; its curve rows come back as the k-th list.
-    A seed whose `files[k]` is None (failed) is computed with the others but neither written nor returned."""
+                   mark: int, counters: Counters, files: list[CellFiles | None], threads: int = 0,
+                   batched: bool | None = None) -> list[list[tuple] | None]:
+    """Evaluate and audit a replicate group's K deterministic policies at one mark, all on the same test
+    trajectories: one batched rollout of all K (`group_policy`, peglab.replicas) or one rollout per policy
+    (`policies[k]`, seed k's solo mean module; `batched` None: `batched_rollouts(device)`), and each policy's
+    audit. Seed k's eval and audit rows go to `files[k]`; its curve rows come back as the k-th list. A seed whose
+    `files[k]` is None (failed) is neither written nor returned."""
+    batched = batched_rollouts(device) if batched is None else batched
     with torch_threads(threads):
-        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files)
+        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files, batched)
 
 
 def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],
-                    device: torch.device, mark: int, counters: Counters, files: list[CellFiles | None]
-                    ) -> list[list[tuple] | None]:
+                    device: torch.device, mark: int, counters: Counters, files: list[CellFiles | None],
+                    batched: bool = True) -> list[list[tuple] | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
@@ -76,16 +88,26 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
     curve_rows: list[list[tuple] | None] = [[] if f is not None else None for f in files]
     n = cfg.scale.eval_trajectories
     if len(members) < k:  # a failed seed's non-finite commands would poison the rollout's checks: zeros instead
-        policy = group_policy
+        inner = group_policy
 
         def group_policy(*inputs: torch.Tensor) -> torch.Tensor:
-            u = policy(*inputs)
+            u = inner(*inputs)
             return torch.where(torch.isfinite(u), u, torch.zeros_like(u))
+
+    def run(policy: nn.Module, dist: str, replicas: int) -> dict[str, torch.Tensor]:
+        return rollout(policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
+                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
+                       device=device, tail_window=cfg.scale.failure_window, replicas=replicas)
+
     for dist in cfg.scale.eval_distributions:
-        res = rollout(group_policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
-                      distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
-                      device=device, tail_window=cfg.scale.failure_window, replicas=k)
-        per_seed = {name: v.reshape(k, n) for name, v in res.items()}
+        if batched or k == 1:
+            res = run(group_policy, dist, k)
+            per_seed = {name: v.reshape(k, n) for name, v in res.items()}
+        else:  # one policy after the other: each seed's own rows, stacked as the batch would give them
+            runs = {i: run(policies[i], dist, 1) for i in members}
+            first = runs[members[0]]
+            per_seed = {name: torch.stack([runs[i][name] if i in runs else torch.zeros_like(v) for i in range(k)])
+                        for name, v in first.items()}
         for i in members:
             cols = {name: v[i].cpu().tolist() for name, v in per_seed.items()}
             classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty

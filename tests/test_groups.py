@@ -205,3 +205,29 @@ def test_the_paper_estimate_counts_each_job_as_a_group():
     grouped = estimate_cpu_hours(paper)
     # stability's two 3x32 jobs: five seeds' training at 1 / GROUP_GAIN[32] of five lone cells' (+ evaluation)
     assert grouped["stability"] < 5 * solo["stability"] / GROUP_GAIN[32] * 1.5
+
+
+def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_path):
+    """The batched path (GPUs) and the per-policy path (CPUs, peglab.protocol.batched_rollouts) are one protocol."""
+    from peglab.jobs.train import Counters
+    from peglab.policy import build_group, gaussian_head
+    from peglab.protocol import evaluate_group
+
+    cfg = compose([*SHORT, "scale.eval_distributions=[train,shifted]"])
+    group = build_group([solo(cfg, s) for s in (0, 1)], torch.device("cpu"))
+    means = [gaussian_head(a).mean for a in group.solo_actors]
+    out = {}
+    for batched in (True, False):
+        files = [CellFiles(tmp_path / f"{batched}-{s}") for s in (0, 1)]
+        for f in files:
+            f.root.mkdir()
+        rows = evaluate_group(cfg, gaussian_head(group.actor).mean, means, torch.device("cpu"), 8,
+                              Counters(episodes=8), files, batched=batched)
+        out[batched] = (rows, [pd.read_csv(f.eval.path) for f in files])
+    (rows_b, evals_b), (rows_s, evals_s) = out[True], out[False]
+    for a, b in zip(evals_b, evals_s, strict=True):
+        assert len(a) == 2 * cfg.scale.eval_trajectories
+        pd.testing.assert_frame_equal(a, b, rtol=1e-4)
+    for a, b in zip(rows_b, rows_s, strict=True):
+        assert [r[:4] for r in a] == [r[:4] for r in b]
+        assert all(abs(x[4] - y[4]) <= 1e-4 * (1 + abs(y[4])) for x, y in zip(a, b, strict=True))
