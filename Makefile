@@ -31,13 +31,13 @@ test: $(STAMP) ## run the test suite (without the tests marked slow)
 test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny (~20 min) | quick (~1 h) | paper; JOBS=cells in parallel
+reproduce-paper: $(STAMP) ## every preset of the paper + report: SCALE=tiny | quick | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed)
 	$(PY) -m peglab.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
-bench: $(STAMP) ## benchmarks: peglab vs a pure-torch PPO vs SB3, eval, audit, RSS (~10 min; ARGS=--quick: ~1-2 min)
+bench: $(STAMP) ## benchmarks: peglab (lone cells, replicate groups) vs a pure-torch PPO vs SB3, eval, audit, RSS (~50 min; ARGS="--windows 3": ~32 min)
 	$(PY) -m benchmarks.bench $(ARGS)
 
 bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (1-2 h)

@@ -32,9 +32,9 @@ SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4
 CPPO_FACTOR = 1.5
 EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
 # A preset's job trains every seed of a cell as one replicate group (peglab.replicas): env-steps/s of a group of 5
-# over a lone cell's, by width, measured by `make bench` (2026-12-16, one thread, medians of 3 rounds; README
-# "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
-GROUP_GAIN = {32: 3.4, 256: 1.5, 512: 1.06}
+# over a lone cell's, by width, measured by `make bench` (2026-12-16, one thread, medians of 3 rounds: 3.59,
+# 1.51, 0.99; README "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
+GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
 
 
