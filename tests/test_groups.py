@@ -213,7 +213,8 @@ def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_
     from peglab.policy import build_group, gaussian_head
     from peglab.protocol import evaluate_group
 
-    cfg = compose([*SHORT, "scale.eval_distributions=[train,shifted]"])
+    cfg = compose([*SHORT, "scale.eval_distributions=[train,shifted]", "audit.samples=200",
+                   "audit.distributions=[train]"])
     group = build_group([solo(cfg, s) for s in (0, 1)], torch.device("cpu"))
     means = [gaussian_head(a).mean for a in group.solo_actors]
     out = {}
