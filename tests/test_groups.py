@@ -143,7 +143,6 @@ def test_a_group_trains_only_its_unfinished_seeds_and_records_the_group(tmp_path
 
 def test_stacked_modules_compute_each_solo_module():
     torch.manual_seed(0)
-    cfg = compose([])
     from peglab.policy import ConcatMLP, constrained_mean
 
     mlps = [ConcatMLP(4, 2, 8, 2, "tanh", "orthogonal", 0.01) for _ in range(3)]
@@ -160,7 +159,6 @@ def test_stacked_modules_compute_each_solo_module():
             torch.testing.assert_close(out[rows], m(*(a[rows] for a in args)))
             solo_state = group.solo_state(k)
             assert all(torch.equal(solo_state[n], v) for n, v in m.state_dict().items())
-    del cfg
 
 
 @pytest.mark.parametrize("override,message", [

@@ -104,7 +104,7 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
             parent = cells_parent(config)
             rel = parent.relative_to(Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"]))
             folders = identity.group_folders(parent, config, cell_identity(config, choices))
-            cells = [(str(rel / f) if str(rel) != "." else f, solo(run_cfg, s))
+            cells = [(str(rel / f), solo(run_cfg, s))
                      for f, s in zip(folders, group_seeds(run_cfg), strict=True)]
         else:
             cells = [(subdir, run_cfg)]

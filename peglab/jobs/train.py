@@ -105,9 +105,8 @@ def _stack_adam(states: list[dict[str, Any]]) -> dict[str, Any]:
     return {"state": stacked, "param_groups": first["param_groups"]}
 
 
-def _solo_adam(optim: torch.optim.Optimizer, i: int) -> dict[str, Any]:
-    """Seed i's slice of the group's Adam state: what a lone cell's Adam would hold."""
-    sd = optim.state_dict()
+def _solo_adam(sd: dict[str, Any], i: int) -> dict[str, Any]:
+    """Seed i's slice of the group's Adam state dict `sd`: what a lone cell's Adam would hold."""
     return {"state": {j: {k: (v.clone() if k == "step" else v[i].clone()) for k, v in entry.items()}
                       for j, entry in sd["state"].items()},
             "param_groups": sd["param_groups"]}
@@ -240,13 +239,14 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                 if at_mark or done_training or stop.requested:
                     while ckpt_marks and ckpt_marks[0] <= counters.episodes:
                         ckpt_marks.pop(0)
+                    optim_state = optim.state_dict()  # once per checkpoint, sliced per seed
                     for i in range(k):
                         if not alive[i]:
                             continue
                         actor, critic = group.sync_solo(i)
                         path = files[i].save_checkpoint(counters.episodes, counters.iteration, {
                             "version": CHECKPOINT_VERSION, "actor": actor.state_dict(),
-                            "critic": critic.state_dict(), "optim": _solo_adam(optim, i),
+                            "critic": critic.state_dict(), "optim": _solo_adam(optim_state, i),
                             "env": env.block_state(i), "counters": dataclasses.asdict(counters),
                             "running_return": running[i * n_envs:(i + 1) * n_envs].cpu(),
                             "rng": {"noise": group.generators[i].get_state()},
