@@ -32,6 +32,8 @@ Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
 ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
 Distribution = StrEnum("Distribution", ["train", "shifted"])
 Job = StrEnum("Job", ["cell", "landscape", "generalize"])
+# The paper's presets in the order `make reproduce-paper` runs them (generalization reads stability's checkpoints)
+Preset = StrEnum("Preset", ["terminal_constraint", "stability", "overfitting", "generalization"])
 Algo = StrEnum("Algo", list(ALGOS))  # the registry's names (peglab.algos)
 Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", ["orthogonal", "torch_default"])  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
@@ -43,6 +45,7 @@ LOGGERS = tuple(Logger)
 PROGRESS = tuple(ProgressMode)
 DISTRIBUTIONS = tuple(m.value for m in Distribution)
 JOBS = tuple(Job)
+PRESETS = tuple(m.value for m in Preset)
 INITS = tuple(m.value for m in Init)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
 INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
@@ -169,6 +172,7 @@ class ScaleConfig:
     seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
     failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
+    presets: list[Preset] = MISSING  # the presets `make reproduce-paper` runs at this scale (peglab.reproduce)
 
 
 @dataclass
@@ -386,6 +390,10 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
     if job == Job.generalize and scale.generalization_episode not in scale.checkpoint_marks:
         _fail("scale.generalization_episode", scale.generalization_episode,
               f"must be one of scale.checkpoint_marks={list(scale.checkpoint_marks)} (its checkpoint is evaluated)")
+    if not scale.presets or len(set(scale.presets)) != len(scale.presets):
+        _fail("scale.presets", scale.presets, f"must be a non-empty list of distinct presets of {list(PRESETS)}")
+    if Preset.generalization in scale.presets and Preset.stability not in scale.presets:
+        _fail("scale.presets", scale.presets, "generalization evaluates the stability cells: list stability too")
     if scale.failure_window == 1 or scale.failure_window < 0:
         _fail("scale.failure_window", scale.failure_window,
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")

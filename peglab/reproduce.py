@@ -1,12 +1,13 @@
 """`make reproduce-paper SCALE=tiny|quick|paper`: every preset of the paper, then the aggregator.
 
-Runs, through the command line (`python -m peglab ... -m`), in an order that trains each (algo, net, seed) cell
-once: terminal_constraint, stability, overfitting (their shared cells are skipped as done), generalization (reads
-the stability cells' checkpoints), the PI baseline on both distributions, then `python -m peglab.aggregate`.
+Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in an order that trains each
+(algo, net, seed) cell once: terminal_constraint, stability, overfitting (their shared cells are skipped as done),
+generalization (reads the stability cells' checkpoints), the PI baseline on both distributions, then
+`python -m peglab.aggregate`.
 A failed cell does not stop the rest; rerunning the same command resumes what is unfinished. Each preset's wall
 time is written to `<sweep dir>/reproduce_timings.csv`.
 
-At `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs measured on a 2-core
+At `SCALE=quick` and `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs measured on a 2-core
 machine, one torch thread per cell) and how to send the same sweeps to SLURM instead.
 """
 
@@ -23,8 +24,9 @@ import yaml
 
 from peglab.aggregate.data import CONF_DIR, preset_arms
 from peglab.algos import spec
+from peglab.config import PRESETS
 
-ORDER = ("terminal_constraint", "stability", "overfitting", "generalization")
+ORDER = PRESETS  # a scale's `presets` run in this order (generalization reads stability's checkpoints)
 # Seconds of one core per training episode (4000 frames and their PPO updates), by width: the ppo_tc cells of
 # the SCALE=quick run of 2026-12-13 (two cells in parallel on 2 cores, one torch thread each, torch 2.13 CPU;
 # cell time / 128 episodes). C-PPO's monotone nets measured 1.3x (3x32) to 1.66x (3x256) that.
@@ -51,13 +53,21 @@ def scale_config(scale: str) -> dict:
     return yaml.safe_load(path.read_text())
 
 
+def presets_of(scale: dict) -> list[str]:
+    """The scale's presets (`scale.presets`), in the order they run."""
+    unknown = [p for p in scale.get("presets", ORDER) if p not in ORDER]
+    if unknown:
+        raise SystemExit(f"reproduce: error: scale.presets={unknown} are not presets; allowed: {', '.join(ORDER)}")
+    return [p for p in ORDER if p in scale.get("presets", ORDER)]
+
+
 def estimate_cpu_hours(scale: dict) -> dict[str, float]:
     """CPU-hours per preset, counting each shared cell for the first preset that trains it; training is per
     seed-episode in a replicate group of the scale's seeds (GROUP_GAIN), evaluation per policy."""
     seen: set = set()
     out = {}
     seeds = len(scale["seeds"])
-    for exp in ORDER:
+    for exp in presets_of(scale):
         secs = 0.0
         for arm in preset_arms(exp):
             key = (arm.algo, arm.actor, arm.critic)
@@ -88,15 +98,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("overrides", nargs="*", help="extra overrides for every cell (e.g. device=cuda)")
     args = ap.parse_args(argv)
     scale = scale_config(args.scale)
-    if args.scale == "paper":
+    if args.scale != "tiny":
         est = estimate_cpu_hours(scale)
-        print("Estimated CPU-hours (one core per job, each job a replicate group of the scale's seeds; measured "
-              "per-episode costs and group gains; a GPU changes this):")
+        print(f"Estimated CPU-hours at scale={args.scale} (one core per job, each job a replicate group of the "
+              "scale's seeds; measured per-episode costs and group gains; a GPU changes this):")
         for exp, h in est.items():
             print(f"  {exp:<20} {h:8.1f}")
         print(f"  {'total':<20} {sum(est.values()):8.1f}  (/ {args.jobs} parallel jobs here)")
         print("To run it on a SLURM cluster instead, send each preset as an array job, e.g.:\n"
-              "  python -m peglab experiment=overfitting scale=paper -m hydra/launcher=submitit_slurm \\\n"
+              f"  python -m peglab experiment=overfitting scale={args.scale} -m hydra/launcher=submitit_slurm \\\n"
               "      hydra.launcher.partition=<partition> hydra.launcher.timeout_min=1440 \\\n"
               "      hydra.launcher.cpus_per_task=1 hydra.launcher.mem_gb=4 hydra.launcher.array_parallelism=64\n"
               "(README.md, 'Clusters'): one array task per (algo, net), each training every seed; rerunning skips "
@@ -105,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         else []
     common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]
     sweep = Path(args.out_dir) / args.name / args.scale
-    steps = [(exp, ["-m", f"experiment={exp}", *common, *launcher]) for exp in ORDER]
+    steps = [(exp, ["-m", f"experiment={exp}", *common, *launcher]) for exp in presets_of(scale)]
     steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", *common])]
     rc = 0
     timings = []

@@ -9,3 +9,4 @@ eval_distributions: [train]
 seeds: [0, 1, 2, 3, 4]
 generalization_episode: 5000
 failure_window: 1000
+presets: [terminal_constraint, stability, overfitting, generalization]  # what `make reproduce-paper SCALE=paper` runs

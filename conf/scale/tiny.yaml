@@ -9,3 +9,4 @@ eval_distributions: [train]  # train | shifted
 seeds: [0, 1]  # the seeds an experiment preset sweeps
 generalization_episode: 16  # experiment=generalization evaluates this checkpoint (paper: 5000 of 9000)
 failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
+presets: [terminal_constraint, stability, overfitting, generalization]  # what `make reproduce-paper SCALE=tiny` runs
