@@ -32,8 +32,9 @@ Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
 ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
 Distribution = StrEnum("Distribution", ["train", "shifted"])
 Job = StrEnum("Job", ["cell", "landscape", "generalize"])
-# The paper's presets in the order `make reproduce-paper` runs them (generalization reads stability's checkpoints)
-Preset = StrEnum("Preset", ["terminal_constraint", "stability", "overfitting", "generalization"])
+# The paper's presets in the order `make reproduce-paper` runs them: stability first (its C-PPO job is the longest
+# of a sweep, and generalization reads its checkpoints), then the cells it does not share
+Preset = StrEnum("Preset", ["stability", "terminal_constraint", "overfitting", "generalization"])
 Algo = StrEnum("Algo", list(ALGOS))  # the registry's names (peglab.algos)
 Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", ["orthogonal", "torch_default"])  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default

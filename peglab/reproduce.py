@@ -1,9 +1,9 @@
 """`make reproduce-paper SCALE=tiny|quick|paper`: every preset of the paper, then the aggregator.
 
 Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in an order that trains each
-(algo, net, seed) cell once: terminal_constraint, stability, overfitting (their shared cells are skipped as done),
-generalization (reads the stability cells' checkpoints), the PI baseline on both distributions, then
-`python -m peglab.aggregate`.
+(algo, net, seed) cell once: stability (first: its C-PPO job is the longest), terminal_constraint, overfitting
+(their shared cells are skipped as done), generalization (reads the stability cells' checkpoints), the PI baseline
+on both distributions, then `python -m peglab.aggregate`.
 A failed cell does not stop the rest; rerunning the same command resumes what is unfinished. Each preset's wall
 time is written to `<sweep dir>/reproduce_timings.csv`.
 
