@@ -75,5 +75,5 @@ hydra:
       Trains and evaluates one cell (env + algo + net + scale + seed); -m sweeps. Override any key: key=value.
     footer: |
       Show the composed config: peglab --cfg job.  Sweep: peglab -m seed=0,1 net=16,32.
-      Subcommands: peglab aggregate|status|audit|reproduce --help (peglab help lists them).
+      Subcommands: peglab aggregate|status|audit|knobs|reproduce --help (peglab help lists them).
       README.md lists the groups and the files each cell writes. (python -m peglab is the same command.)

@@ -3,12 +3,12 @@
 Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in an order that trains each
 (algo, net, seed) cell once: stability (first: its C-PPO job is the longest), terminal_constraint, overfitting
 (their shared cells are skipped as done), generalization (reads the stability cells' checkpoints), the PI baseline
-on both distributions, then `python -m peglab.aggregate`.
+on both distributions, then `peglab knobs` (each policy's gains per checkpoint) and `python -m peglab.aggregate`.
 A failed cell does not stop the rest; rerunning the same command resumes what is unfinished. Each preset's wall
 time is written to `<sweep dir>/reproduce_timings.csv`.
 
-At `SCALE=quick` and `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs measured on a 2-core
-machine, one torch thread per cell) and how to send the same sweeps to SLURM instead.
+At `SCALE=quick` and `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs
+measured on a 2-core machine, one torch thread per cell) and how to send the same sweeps to SLURM instead.
 """
 
 from __future__ import annotations
@@ -129,9 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     sweep.mkdir(parents=True, exist_ok=True)
     (sweep / "reproduce_timings.csv").write_text("step,seconds,exit\n" + "".join(
         f"{lab},{sec:.1f},{code}\n" for lab, sec, code in timings))
+    knobs = subprocess.run([sys.executable, "-m", "peglab", "knobs", str(sweep)])  # read by the aggregator
     agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)])
     print(f"reproduce: report: {sweep / 'report' / 'report.md'}")
-    return rc or agg.returncode
+    return rc or knobs.returncode or agg.returncode
 
 
 def _has_joblib() -> bool:

@@ -19,7 +19,7 @@ SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajector
 
 
 def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", actor=32, critic=32, dist="train",
-              duplicate_tail=None):
+              duplicate_tail=None, audit=None):
     """A done cell written through the same CellFiles API the trainer uses (so checksums are real)."""
     files = CellFiles(root)
     files.prepare({"algo": {"name": algo}, "net": {"actor": actor, "critic": critic}, "seed": seed,
@@ -36,6 +36,9 @@ def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", ac
             eval_rows.append([mark, dist, i, err, err / 10, err, -10.0 * (1 + err), -20.0, 0.04, 0.04, 1, 1, 15,
                               2.0, -1.0, 2.0, 0.5, cls])
     files.eval.append(eval_rows)
+    if audit:  # {(mark, distribution): (eq_unstable, eq_missing)} over 1000 draws
+        files.audit.append((m, d, metric, v, 1000) for (m, d), pair in audit.items()
+                           for metric, v in zip(("eq_unstable", "eq_missing"), pair, strict=True))
     files.mark_done({"episodes": len(returns)})
 
 
@@ -66,7 +69,9 @@ def test_hand_checked_statistics(pool_dir):
     row = t.loc[("ppo_tc", 20)]
     assert row["frac_gt_0.4"] == pytest.approx(0.125)  # mean of 1/4 and 0/4 over the two seeds
     assert row["frac_gt_0.2"] == pytest.approx(0.25)  # mean of 2/4 and 0/4
-    assert (row["frac_gt_0.4_lo"], row["frac_gt_0.4_hi"]) == (0.0, 0.25)  # the only bootstrap means: 0, .125, .25
+    # Student-t over the seeds' 0.25 and 0: se = s / sqrt(2) = 0.125, t_{1, .975} = 12.706: 0.125 +- 1.588, clipped
+    assert (row["frac_gt_0.4_lo"], row["frac_gt_0.4_hi"]) == (0.0, 1.0)
+    assert row["frac_gt_0.4_per_seed"] == "0:0.25;1:0"
     assert row["n"] == 2 and row["failures_gt_0.4"] == 1 and row["oscillating"] == 1 and row["stuck"] == 0
     assert row["eval_return"] == pytest.approx((-10 * (1.5 + 1.1 + 1.3 + 1.05) / 4 - 11) / 2)
     assert t.loc[("cppo", 20), "frac_gt_0.2"] == 0
@@ -74,7 +79,12 @@ def test_hand_checked_statistics(pool_dir):
     zero = by_claim["C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark"]
     assert zero.verdict == REPRODUCED and "0%" in zero.ours
     assert by_claim["ppo_tc 3x32: final training return"].verdict == NOT_RUN  # 20 episodes < the paper's 9000
-    assert by_claim["ppo_tc 3x32: final training return"].ours == "-60 [-80, -40] (n=2)"
+    # -40 and -80: se = 20, t_{1, .975} = 12.706: -60 +- 254.1
+    final = by_claim["ppo_tc 3x32: final training return"]
+    assert final.ours == "-60 [-314, 194] (n=2)"
+    assert (final.per_seed, final.episode) == ("0:-40;1:-80", 20)
+    last = by_claim["PPO: fraction with error > 0.4 at the last mark"]
+    assert (last.episode, last.per_seed, last.value) == (20, "0:0.25;1:0", 0.125)
 
 
 def test_partial_and_corrupt_sweeps_are_listed_not_averaged(pool_dir, capsys):
@@ -99,9 +109,11 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
     assert aggregate_main([str(pool_dir)]) == 0  # all found cells are done; the missing ones are listed in the report
     claims_csv = pd.read_csv(pool_dir / "report" / "claims.csv", keep_default_na=False)
     report = (pool_dir / "report" / "report.md").read_text()
-    rows = [ln for ln in report.splitlines() if ln.startswith("| ") and ln.count("|") == 7][1:]  # minus header
+    rows = [ln for ln in report.splitlines() if ln.startswith("| ") and ln.count("|") == 8][1:]  # minus header
     assert len(rows) == len(claims_csv) >= 20
-    assert set(claims_csv["experiment"]) == {"terminal_constraint", "stability", "generalization", "overfitting"}
+    assert set(claims_csv["experiment"]) == {"terminal_constraint", "stability", "generalization", "overfitting",
+                                             "audit"}
+    assert {"value", "lo", "hi", "n", "per_seed", "episode"} <= set(claims_csv.columns)
     missing = claims_csv[claims_csv["experiment"] == "overfitting"]
     assert set(missing["ours"]) == {"n/a"} and set(missing["verdict"]) == {NOT_RUN}
     assert not any(isinstance(v, float) and math.isnan(v) for v in claims_csv["verdict"])
@@ -142,3 +154,40 @@ def test_empty_tables_keep_their_header(tmp_path):
     for stem in ("terminal_constraint", "stability", "generalization", "overfitting"):
         frame = pd.read_csv(report / f"{stem}.csv")
         assert len(frame) == 0 and len(frame.columns) >= 3, stem
+
+
+def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
+    """audit_vs_rollouts.csv pairs each cell's audit with its rollouts at the same mark and distribution; the
+    agreement rule and the claim's share, worked out by hand."""
+    from peglab.aggregate.paper import AUDIT_CSV, NOT_REPRODUCED, audit_claims, audit_table
+
+    sweep = tmp_path / "paper" / "tiny"
+    ten = [-100.0] * 20
+    # seed 0: mark 10 predicted 10% + 0%, measured 0 of 4 (disagree); mark 20 predicted 20% + 5%, measured 1 of 4
+    # = 25% (agree: within a factor 2). seed 1: mark 20 predicted 0.1%, measured 0 (agree: both below 0.5%);
+    # mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts: no point.
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=ten,
+              errors={10: [0.1] * 4, 20: [0.5, 0.1, 0.3, 0.05]},
+              audit={(10, "train"): (0.1, 0.0), (20, "train"): (0.2, 0.05), (20, "shifted"): (0.5, 0.0)})
+    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=ten, errors={10: [0.1] * 4, 20: [0.1] * 4},
+              audit={(20, "train"): (0.001, 0.0)})
+    # the PI baseline on the shifted distribution: predicted 30%, measured 3 of 4 = 75% (disagree: 2.5x)
+    make_cell(sweep / "generalization" / "pi-net32c32-seed0", "pi", 0, returns=[], errors={10: [0.5, 0.5, 0.5, 0]},
+              dist="shifted", job="generalize", audit={(10, "shifted"): (0.3, 0.0)})
+    pool = load_pool(find_cells(sweep))
+    t = audit_table(pool).set_index(["source", "seed", "mark", "distribution"])
+    assert len(t) == 4
+    assert t.loc[("training", 0, 20, "train"), "predicted"] == pytest.approx(0.25)
+    assert t.loc[("training", 0, 20, "train"), "frac_gt_0.4"] == 0.25
+    assert t.loc[("training", 0, 20, "train"), "audit_n"] == 1000 and t.loc[("training", 0, 20, "train"), "agree"]
+    assert not t.loc[("training", 0, 10, "train"), "agree"]
+    assert t.loc[("training", 1, 20, "train"), "agree"]
+    assert t.loc[("pi", 0, 10, "shifted"), "frac_gt_0.4"] == 0.75 and not t.loc[("pi", 0, 10, "shifted"), "agree"]
+    trained, pi = audit_claims(pool)
+    assert (trained.value, trained.n, trained.verdict) == (pytest.approx(2 / 3), 3, NOT_REPRODUCED)  # < 80%
+    assert "67% of 3 points agree" in trained.ours and "seed 0 at 10 (train)" in trained.ours  # the largest gap
+    assert (pi.value, pi.n, pi.verdict) == (0.0, 1, NOT_REPRODUCED)
+    assert aggregate_main([str(sweep)]) == 0
+    written = pd.read_csv(sweep / "report" / AUDIT_CSV)
+    assert len(written) == 4 and (sweep / "report" / "audit.png").stat().st_size > 0
+    assert "## The stability audit against the rollouts" in (sweep / "report" / "report.md").read_text()

@@ -11,7 +11,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from peglab.aggregate.stats import Estimate, bootstrap_mean, dedupe_rows, pooled_wilson, seed_fractions, wilson
+from peglab.aggregate.stats import (
+    Estimate,
+    bootstrap_mean,
+    dedupe_rows,
+    per_seed_text,
+    pooled_wilson,
+    seed_fractions,
+    seed_mean,
+    t_cdf,
+    t_quantile,
+    wilson,
+)
 
 # z for a 95% interval: the 0.975 normal quantile. Closed form, p = k/n:
 #   center = (p + z^2/(2n)) / (1 + z^2/n),  half = z sqrt(p(1-p)/n + z^2/(4n^2)) / (1 + z^2/n)
@@ -157,3 +168,47 @@ def test_dedupe_rows_keeps_last_in_first_order():
 def test_stats_does_not_import_torch():
     code = "import sys, peglab.aggregate.stats; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_t_quantiles_match_the_tables():
+    # Student-t 97.5% quantiles (any statistics table) and the normal limit; the CDF inverts the quantile.
+    for df, q in ((1, 12.7062), (2, 4.3027), (3, 3.1824), (4, 2.7764), (10, 2.2281), (30, 2.0423), (1000, 1.9623)):
+        assert t_quantile(0.975, df) == pytest.approx(q, abs=5e-4)
+    assert t_quantile(0.025, 4) == pytest.approx(-2.7764, abs=5e-4)
+    assert t_cdf(t_quantile(0.9, 3), 3) == pytest.approx(0.9, abs=1e-9)
+    assert t_cdf(0.0, 5) == 0.5
+
+
+def test_seed_mean_hand_checked():
+    # [1..5]: mean 3, s = sqrt(2.5) = 1.5811, se = 0.70711, t_{4, .975} = 2.7764: 3 +- 1.9632.
+    e = seed_mean([1, 2, 3, 4, 5])
+    assert (e.value, e.n) == (3.0, 5)
+    assert e.lo == pytest.approx(1.0368, abs=1e-4) and e.hi == pytest.approx(4.9632, abs=1e-4)
+    # Two seeds: mean 5, s = 7.0711, se = 5, t_{1, .975} = 12.706: [-58.5, 68.5]; as a fraction, clipped.
+    two = seed_mean([0, 10])
+    assert two.lo == pytest.approx(5 - 63.531, abs=1e-2) and two.hi == pytest.approx(5 + 63.531, abs=1e-2)
+    frac = seed_mean([0.0, 0.01], bounds=(0.0, 1.0))
+    assert frac.lo == 0.0 and frac.hi == pytest.approx(0.005 + 12.7062 * 0.005, abs=1e-5)
+    assert seed_mean([0.1] * 3) == Estimate(0.1, 0.1, 0.1, 3)
+    assert seed_mean([-812.0]) == Estimate(-812.0, -812.0, -812.0, 1)
+    assert seed_mean([]).n == 0
+    with pytest.raises(ValueError, match=r"\[42\]"):
+        seed_mean(pd.Series([1.0, float("nan")], index=[7, 42]))
+    assert per_seed_text(pd.Series([-812.0, 0.004], index=[0, 2])) == "0:-812;2:0.004"
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
+def test_seed_interval_coverage_at_small_n(n):
+    """Why seed_mean uses Student-t: on synthetic per-seed values with a known mean, its 95% interval covers the
+    mean ~95% of the time at n = 2..5 (normal values; the module docstring has the measured table), while the
+    percentile bootstrap's covers it far less often (~51% at n = 2). 4000 samples: the coverage's standard error
+    is 0.35 points, so the +-1.5-point band fails only if the interval is wrong."""
+    rng = np.random.default_rng(100 + n)
+    draws = rng.normal(-800.0, 150.0, size=(4000, n))
+    t_cov = np.mean([(e := seed_mean(x)).lo <= -800.0 <= e.hi for x in draws])
+    assert 0.935 <= t_cov <= 0.965, t_cov
+    boot_cov = np.mean([(e := bootstrap_mean(x, n_boot=400, seed=i)).lo <= -800.0 <= e.hi
+                        for i, x in enumerate(draws[:1000])])
+    assert boot_cov < {2: 0.6, 3: 0.8, 4: 0.87, 5: 0.9}[n], boot_cov  # nominal 95%: the bootstrap undercovers
+    skewed = rng.exponential(1.0, size=(4000, n))  # a skewed case: t stays the better of the two, near nominal
+    assert np.mean([(e := seed_mean(x)).lo <= 1.0 <= e.hi for x in skewed]) >= 0.85

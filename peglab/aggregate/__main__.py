@@ -8,6 +8,8 @@
 - every sweep folder (outputs/<name>/<scale>) holding cells gets `report/`: the paper's four figures (PNG, PDF),
   the CSV behind each, claims.csv and report.md (peglab.aggregate.paper), from its done, verified cells;
   missing, failed and corrupt cells are listed there, never averaged over in silence;
+- a sweep folder's `knobs.csv` (`peglab knobs`: each trained policy's gains and biases per checkpoint mark) is
+  drawn into its report when present;
 - every landscape job folder (with landscape_points.csv) gets its figure and the CSV behind it.
 
 Exit status: 0 when everything found is done and verified, 1 when some cells are unfinished or failed, 2 when
@@ -24,13 +26,14 @@ import pandas as pd
 
 from peglab import names
 from peglab.aggregate.cells import CORRUPT, Cell, cells_table, find_cells, status_counts
-from peglab.aggregate.data import load_pool
+from peglab.aggregate.data import load_knobs, load_pool
 from peglab.aggregate.landscape import landscape_figure
 from peglab.aggregate.paper import write_paper
 from peglab.aggregate.results import RESULTS_FILE, results_table
 from peglab.store import atomic_write
 
 REPORT_DIR = "report"  # under each sweep folder
+KNOBS_FILE = "knobs.csv"  # written by `peglab knobs` (peglab.cli.knobs.KNOBS_FILE; this side never imports torch)
 
 
 def group_by_sweep(cells: list[Cell]) -> dict[Path, list[Cell]]:
@@ -72,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         for root, members in sorted(group_by_sweep(cells).items()):
             try:
                 pool = load_pool(members)
+                load_knobs(pool, root / KNOBS_FILE)
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 print(f"peglab.aggregate: error: {root}: {exc}", file=sys.stderr)
                 rc = 2

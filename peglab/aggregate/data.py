@@ -71,6 +71,9 @@ class Pool:
     eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # training cells' eval.csv rows
     general: pd.DataFrame = field(default_factory=pd.DataFrame)  # generalization cells' eval.csv rows
     pi_eval: pd.DataFrame = field(default_factory=pd.DataFrame)  # algo=pi cells (train and shifted)
+    audit: pd.DataFrame = field(default_factory=pd.DataFrame)  # every done cell's audit.csv rows; `source`:
+    # training, generalization or pi (the cell the rows came from)
+    knobs: pd.DataFrame = field(default_factory=pd.DataFrame)  # <sweep>/knobs.csv (`peglab knobs`), done cells'
 
     def arms(self, experiment: str) -> list[Arm]:
         """The preset's (algo, net) grid, once per variant found in the folder."""
@@ -98,10 +101,13 @@ class Pool:
         pick = lambda df: df[df["variant"] == variant] if not df.empty else df  # noqa: E731
         return Pool(scale=self.scale, cells=[c for c in self.cells if self.variant_of(c) == variant],
                     common=self.common, variants=[variant], curve=pick(self.curve), eval=pick(self.eval),
-                    general=pick(self.general), pi_eval=self.pi_eval)
+                    general=pick(self.general), pi_eval=self.pi_eval, knobs=pick(self.knobs),
+                    audit=self.audit[(self.audit["variant"] == variant) | (self.audit["source"] == PI_SOURCE)]
+                    if not self.audit.empty else self.audit)
 
 
 _ABSENT = object()
+PI_SOURCE = "pi"
 
 
 def common_overrides(cells: list[Cell]) -> dict:
@@ -125,6 +131,18 @@ def _read(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
+def load_knobs(pool: Pool, path: Path) -> None:
+    """Attach `peglab knobs`'s table (its rows of the pool's done cells, with their variant) when `path` exists."""
+    if not path.exists():
+        return
+    knobs = _read(path)
+    root = path.parent  # knobs.csv names each cell by its folder relative to the sweep folder
+    variants = {str(c.root.relative_to(root)): pool.variant_of(c) for c in pool.cells
+                if c.status == names.DONE and c.root.is_relative_to(root)}
+    knobs = knobs[knobs["cell"].isin(variants)]
+    pool.knobs = knobs.assign(variant=knobs["cell"].map(variants))
+
+
 def load_pool(cells: list[Cell]) -> Pool:
     """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ)."""
     done = [c for c in cells if c.status == names.DONE]
@@ -134,13 +152,17 @@ def load_pool(cells: list[Cell]) -> Pool:
                          "outputs/<name>/<scale> folder at a time")
     pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells, common=common_overrides(cells))
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
-    curves, evals, general, pis = [], [], [], []
+    curves, evals, general, pis, audits = [], [], [], [], []
     for c in done:
         ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
                "critic": c.config["net"]["critic"], "seed": c.config["seed"], "variant": pool.variant_of(c),
                "cell": str(c.root)}
         ev = _read(c.root / names.EVAL_FILE).assign(**ids)
         ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
+        source = PI_SOURCE if not spec(ids["algo"]).trained else "generalization" if _is_general(c) else "training"
+        if (c.root / names.AUDIT_FILE).exists():
+            au = _read(c.root / names.AUDIT_FILE).assign(**ids, source=source)
+            audits.append(dedupe_rows(au, [names.EVAL_MARK, names.DISTRIBUTION, "metric"]))
         if not spec(ids["algo"]).trained:
             pis.append(ev)
         elif _is_general(c):
@@ -152,4 +174,5 @@ def load_pool(cells: list[Cell]) -> Pool:
             curves.append(dedupe_rows(cu, ["episodes"]))
     cat = lambda frames: pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()  # noqa: E731
     pool.curve, pool.eval, pool.general, pool.pi_eval = cat(curves), cat(evals), cat(general), cat(pis)
+    pool.audit = cat(audits)
     return pool

@@ -1,7 +1,14 @@
 """Estimates with intervals, by the project's statistics rules (numpy and pandas only; never imports torch).
 
 - The training seed is the unit of replication. Across seeds, report the mean of the per-seed values with a 95%
-  percentile bootstrap interval and n, the number of seeds (`bootstrap_mean`).
+  Student-t interval, n (the number of seeds) and the per-seed values themselves (`seed_mean`). Why t and not
+  the percentile bootstrap: with the 2-5 seeds a sweep affords, the bootstrap's interval is the spread of the few
+  values and covers the true mean far less often than it says. Measured on synthetic per-seed values (20 000
+  samples per n for t, 4000 for the bootstrap; tests/test_stats.py checks it at n = 2..5): normal values, t
+  94.9-95.2% at n = 2..5, bootstrap 51% / 72% / 82% / 85% at n = 2 / 3 / 4 / 5; uniform, t 92-94%, bootstrap
+  48-84%; exponential (strongly skewed), t 88-91%, bootstrap 46-78%. The t interval is exact for normal values and
+  the better of the two everywhere tested; its price is width (at n = 2 the half-width is 12.7 standard errors,
+  which is what two seeds know). A fraction's interval is clipped to [0, 1] (`bounds`).
 - Within one run, a fraction over N trajectories gets a Wilson score interval with n = N (`wilson`,
   `pooled_wilson`).
 - Never bootstrap trajectories as if they were runs: a fraction across seeds is the bootstrap of the per-seed
@@ -11,6 +18,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -83,6 +91,94 @@ def bootstrap_mean(values: Iterable[float] | pd.Series | np.ndarray, *, level: f
     # Every resampled mean lies in [min, max] too: equal values give an exact, collapsed interval.
     lo, hi = (float(np.clip(v, x.min(), x.max())) for v in (lo, hi))
     return Estimate(value, lo, hi, n)
+
+
+def _betainc(a: float, b: float, x: float) -> float:
+    """Regularised incomplete beta I_x(a, b) by its continued fraction (modified Lentz; Numerical Recipes 6.4)."""
+    if x <= 0:
+        return 0.0
+    if x >= 1:
+        return 1.0
+    if x > (a + 1) / (a + b + 2):  # the fraction converges fast only below this: use the symmetry
+        return 1.0 - _betainc(b, a, 1.0 - x)
+    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)) / a
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    f = d
+    for m in range(1, 500):
+        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            f *= c * d
+        if abs(c * d - 1.0) < 1e-15:
+            break
+    return front * f
+
+
+def t_cdf(t: float, df: int) -> float:
+    """P(T <= t) for Student's t with `df` degrees of freedom."""
+    tail = 0.5 * _betainc(df / 2, 0.5, df / (df + t * t))
+    return 1.0 - tail if t >= 0 else tail
+
+
+@functools.lru_cache(maxsize=256)
+def t_quantile(q: float, df: int) -> float:
+    """The q-quantile of Student's t (bisection on `t_cdf`; 1e-10 relative): t_quantile(0.975, 1) = 12.706."""
+    if not 0 < q < 1 or df < 1:
+        raise ValueError(f"need 0 < q < 1 and df >= 1, got q={q}, df={df}")
+    if q < 0.5:
+        return -t_quantile(1 - q, df)
+    lo, hi = 0.0, 1.0
+    while t_cdf(hi, df) < q:
+        hi *= 2
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if t_cdf(mid, df) < q else (lo, mid)
+        if hi - lo <= 1e-10 * hi:
+            break
+    return (lo + hi) / 2
+
+
+def _values(values) -> tuple[np.ndarray, list | None]:
+    labels = list(values.index) if isinstance(values, pd.Series) else None
+    x = np.asarray(values if isinstance(values, pd.Series | np.ndarray) else list(values), dtype=float).ravel()
+    nan = np.isnan(x)
+    if nan.any():
+        where = [labels[i] for i in np.flatnonzero(nan)] if labels is not None else np.flatnonzero(nan).tolist()
+        raise ValueError(f"a per-seed value is NaN (at {where}); list missing seeds instead of passing NaN")
+    return x, labels
+
+
+def seed_mean(values: Iterable[float] | pd.Series | np.ndarray, *, level: float = 0.95,
+              bounds: tuple[float, float] | None = None) -> Estimate:
+    """Mean of per-seed values with a Student-t interval (mean +- t_{n-1} s / sqrt(n)); n is the number of seeds.
+
+    `bounds` (e.g. (0, 1) for a fraction) clips the interval. A NaN raises ValueError (list missing seeds
+    instead); no values: n/a; one value: lo = hi = value (one seed gives no interval); equal values: a
+    collapsed interval at that value.
+    """
+    _check_level(level)
+    x, _ = _values(values)
+    n = len(x)
+    if n == 0:
+        return Estimate(NAN, NAN, NAN, 0)
+    value = float(np.clip(np.mean(x), x.min(), x.max()))
+    if n == 1 or x.min() == x.max():
+        return Estimate(value, value, value, n)
+    half = t_quantile(1 - (1 - level) / 2, n - 1) * float(np.std(x, ddof=1)) / math.sqrt(n)
+    lo, hi = value - half, value + half
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return Estimate(value, lo, hi, n)
+
+
+def per_seed_text(values: pd.Series, fmt: str = "{:.4g}") -> str:
+    """`0:-812;1:-790;2:-1020`: the per-seed values behind an estimate, seed:value, for CSVs."""
+    return ";".join(f"{k}:{fmt.format(float(v))}" for k, v in values.items())
 
 
 def wilson(k: int, n: int, *, level: float = 0.95) -> Estimate:

@@ -1,9 +1,9 @@
 """The command line: `peglab [overrides]` (or `python -m peglab`), and its subcommands. The only layer that knows
 Hydra.
 
-One command, two kinds of arguments: `peglab aggregate|status|audit|reproduce ...` runs a subcommand (each with its
-own `--help`), anything else is Hydra's (overrides `key=value`, `-m`, `--cfg job`, `--help`). One entry point to
-learn and to put on a cluster's PATH; no override can be mistaken for a subcommand (overrides hold `=` or start
+One command, two kinds of arguments: `peglab aggregate|status|audit|knobs|reproduce ...` runs a subcommand (each
+with its own `--help`), anything else is Hydra's (overrides `key=value`, `-m`, `--cfg job`, `--help`). One entry
+point to learn and to put on a cluster's PATH; no override can be mistaken for a subcommand (overrides hold `=` or start
 with `-`, `+` or `~`); `python -m peglab.aggregate` and the other modules keep working as aliases.
 
 Hydra composes `conf/` onto the typed schema (`peglab.config.RunConfig`), the result is validated, and the cell
@@ -303,6 +303,7 @@ SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit st
     "aggregate": ("peglab.aggregate.__main__", "main", "reduce a folder of cells to tables, figures and a report"),
     "status": ("peglab.cli.sweep", "status_main", "where each cell of a sweep folder stands (launches nothing)"),
     "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
+    "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
     "reproduce": ("peglab.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
 }
 

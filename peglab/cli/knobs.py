@@ -1,0 +1,111 @@
+"""`peglab knobs FOLDER`: every trained cell's policy at each checkpoint mark, read as a controller (knobs.csv).
+
+For each done training cell under FOLDER and each of its checkpoints at `scale.checkpoint_marks`, the deterministic
+policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory settles to):
+- `u0_x`, `u0_z`: its action there (for C-PPO the biases b);
+- `kp_x`, `kp_f`: du_x/de_x and du_z/de_f, the proportional gains (the diagonal of the policy's Jacobian);
+  `ki_x`, `ki_f`: du/dsigma on the same channels (absent for algo=ppo, which does not read sigma); `cross`: the
+  largest off-diagonal |du_i/de_j| and |du_i/dsigma_j| (exactly 0 for C-PPO, by construction);
+- `std_x`, `std_z`: the exploration noise exp(log_std) the training return is earned with;
+- C-PPO only: `m_x`, `m_f`, its gain knobs sigmoid(mix) in (0, 1) (constrained.py: the slope is
+  h_lo + (h_hi - h_lo) m N'(r)).
+Writes FOLDER/knobs.csv (cell: the folder relative to FOLDER, algo, actor, critic, seed, episode, knob, value);
+`peglab aggregate` draws it (knobs_stability.png, a report section) when present. Reads checkpoints only: the
+cells are not changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+from pathlib import Path
+
+import torch
+import yaml
+
+from peglab import names
+from peglab.algos import spec
+from peglab.config import from_dict
+from peglab.constrained import ConstrainedPegMean
+from peglab.policy import build_actor, gaussian_head
+from peglab.store import CellFiles, atomic_write
+
+KNOBS_FILE = "knobs.csv"
+COLUMNS = ("cell", "algo", "actor", "critic", "seed", "episode", "knob", "value")
+
+
+@torch.no_grad()
+def policy_knobs(actor, integral: bool) -> dict[str, float]:
+    """The knobs above for one (solo) actor; `integral`: the policy reads sigma (algo.integral_input)."""
+    head = gaussian_head(actor)
+    mean = head.mean
+    zero = torch.zeros(1, 2)
+    inputs = (zero, zero) if integral else (zero,)
+    u0 = mean(*inputs)[0]
+    with torch.enable_grad():
+        jac = torch.func.jacrev(lambda *x: mean(*x)[0], argnums=tuple(range(len(inputs))))(*inputs)
+    je = jac[0][:, 0, :]  # [2 actions, 2 error channels]
+    out = {"u0_x": float(u0[0]), "u0_z": float(u0[1]), "kp_x": float(je[0, 0]), "kp_f": float(je[1, 1])}
+    cross = [abs(float(je[0, 1])), abs(float(je[1, 0]))]
+    if integral:
+        js = jac[1][:, 0, :]
+        out |= {"ki_x": float(js[0, 0]), "ki_f": float(js[1, 1])}
+        cross += [abs(float(js[0, 1])), abs(float(js[1, 0]))]
+    out["cross"] = max(cross)
+    std = head.log_std.detach().exp().reshape(-1)
+    out |= {"std_x": float(std[0]), "std_z": float(std[1])}
+    if isinstance(mean, ConstrainedPegMean):
+        m = torch.sigmoid(mean.mix)
+        out |= {"m_x": float(m[0]), "m_f": float(m[1])}
+    return out
+
+
+def cell_knobs(root: Path, name: str) -> list[tuple]:
+    """Rows of one done training cell, named `name` (none for a cell that is not done, not trained, or a
+    generalization cell)."""
+    files = CellFiles(root)
+    if not (root / names.DONE_FILE).exists() or not files.config.exists():
+        return []
+    raw = yaml.safe_load(files.config.read_text())
+    if raw.get("job") != "cell" or not spec(raw["algo"]["name"]).trained:
+        return []
+    cfg = from_dict(raw)
+    rows = []
+    for mark in cfg.scale.checkpoint_marks:
+        path = files.checkpoint_at(mark, cfg.env.num_envs)
+        actor = build_actor(cfg, torch.device("cpu"))
+        actor.load_state_dict(CellFiles.load_checkpoint(path)["actor"])
+        episode = int(path.name[2:8])
+        rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, episode, k, v)
+                 for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="peglab knobs", description=__doc__.splitlines()[0])
+    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>)")
+    args = ap.parse_args(argv)
+    if not args.folder.is_dir():
+        print(f"peglab knobs: error: {args.folder} is not a folder", file=sys.stderr)
+        return 2
+    rows = []
+    for cfg_path in sorted(args.folder.rglob(names.CONFIG_FILE)):
+        if cfg_path.parent.name == ".hydra":
+            continue
+        try:
+            rows += cell_knobs(cfg_path.parent, str(cfg_path.parent.relative_to(args.folder)))
+        except ValueError as exc:  # a missing or unreadable checkpoint: name it, go on with the others
+            print(f"peglab knobs: error: {exc}", file=sys.stderr)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    writer.writerows(rows)
+    atomic_write(args.folder / KNOBS_FILE, buf.getvalue())
+    print(f"wrote {args.folder / KNOBS_FILE}: {len(rows)} rows")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
