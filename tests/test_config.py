@@ -59,6 +59,10 @@ def test_overrides_reach_the_typed_config():
     ("algo.lr=fast", "Value 'fast' of type 'str' could not be converted to Float; full_key: algo.lr"),
     ("algo=foo", "Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
     ("net=33", "Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
+    ("scale.presets=[overfit]", "'scale.presets[0]' = 'overfit' is invalid: allowed values are stability, "
+     "terminal_constraint, overfitting, generalization"),
+    ("scale.presets=[generalization]", "config key 'scale.presets' = ['generalization'] is invalid: generalization "
+     "evaluates the stability cells: list stability too"),
 ])
 def test_composition_errors_name_the_key(override, words):
     """A typo'd key, a wrong type or an unknown option: one ValueError line, as the command line prints it."""

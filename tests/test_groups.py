@@ -205,6 +205,16 @@ def test_the_paper_estimate_counts_each_job_as_a_group():
     assert grouped["stability"] < 5 * solo["stability"] / GROUP_GAIN[32] * 1.5
 
 
+def test_a_scale_runs_its_presets_stability_first():
+    from peglab.reproduce import estimate_cpu_hours, presets_of, scale_config
+
+    assert presets_of(scale_config("paper")) == ["stability", "terminal_constraint", "overfitting", "generalization"]
+    quick = scale_config("quick")  # the overfitting preset's wide cells do not fit a workstation's quick budget
+    assert presets_of(quick) == ["stability", "terminal_constraint", "generalization"]
+    assert set(estimate_cpu_hours(quick)) == {"stability", "terminal_constraint", "generalization"}
+    assert presets_of({k: v for k, v in quick.items() if k != "presets"}) == presets_of(scale_config("paper"))
+
+
 def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_path):
     """The batched path (GPUs) and the per-policy path (CPUs, peglab.protocol.batched_rollouts) are one protocol."""
     from peglab.jobs.train import Counters

@@ -45,7 +45,7 @@ def jobs(*overrides: str) -> list[list[str]]:
 
 @pytest.mark.parametrize("experiment,scale,groups,seeds", [
     ("terminal_constraint", "paper", 2 * 3, 5), ("stability", "paper", 2, 5), ("generalization", "paper", 2, 5),
-    ("overfitting", "paper", 2 * 6, 5), ("overfitting", "quick", 2 * 6, 2), ("terminal_constraint", "tiny", 6, 2),
+    ("overfitting", "paper", 2 * 6, 5), ("overfitting", "quick", 2 * 6, 3), ("terminal_constraint", "tiny", 6, 2),
 ])
 def test_presets_launch_one_job_per_algo_and_net_training_every_seed(experiment, scale, groups, seeds):
     batch = jobs(f"experiment={experiment}", f"scale={scale}")
