@@ -93,11 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", default="tiny")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="jobs run in parallel (joblib); each job "
                     "trains every seed of one (algo, net) cell as a replicate group")
+    ap.add_argument("--presets", nargs="+", choices=ORDER, default=None, metavar="PRESET",
+                    help=f"run these presets instead of the scale's `presets` (of {', '.join(ORDER)}, run in "
+                    "that order)")
     ap.add_argument("--name", default="paper")
     ap.add_argument("--out-dir", default="outputs")
     ap.add_argument("overrides", nargs="*", help="extra overrides for every cell (e.g. device=cuda)")
     args = ap.parse_args(argv)
     scale = scale_config(args.scale)
+    if args.presets:
+        if "generalization" in args.presets and "stability" not in args.presets:
+            print("reproduce: note: generalization evaluates the stability cells' checkpoints; they must be done")
+        scale = {**scale, "presets": args.presets}
     if args.scale != "tiny":
         est = estimate_cpu_hours(scale)
         print(f"Estimated CPU-hours at scale={args.scale} (one core per job, each job a replicate group of the "

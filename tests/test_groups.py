@@ -240,3 +240,20 @@ def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_
     for a, b in zip(rows_b, rows_s, strict=True):
         assert [r[:4] for r in a] == [r[:4] for r in b]
         assert all(abs(x[4] - y[4]) <= 1e-4 * (1 + abs(y[4])) for x, y in zip(a, b, strict=True))
+
+
+def test_reproduce_runs_the_presets_asked_for(tmp_path, monkeypatch):
+    """--presets replaces the scale's list; the steps run in the usual order, then PI, knobs and the aggregator."""
+    import subprocess as sp
+
+    from peglab import reproduce
+
+    calls = []
+    monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: calls.append(cmd[2:]) or
+                        sp.CompletedProcess(cmd, 0))
+    assert reproduce.main(["--scale", "tiny", "--jobs", "1", "--out-dir", str(tmp_path),
+                           "--presets", "generalization", "stability"]) == 0
+    firsts = [c[2] if c[1] == "-m" else c[1] for c in calls]  # c: ["peglab", ...] or ["peglab.aggregate", dir]
+    assert firsts == ["experiment=stability", "experiment=generalization", "algo=pi", "experiment=generalization",
+                      "knobs", str(tmp_path / "paper" / "tiny")]
+    assert (tmp_path / "paper" / "tiny" / "reproduce_timings.csv").read_text().count("\n") == 5
