@@ -163,9 +163,9 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
 
     sweep = tmp_path / "paper" / "tiny"
     ten = [-100.0] * 20
-    # seed 0: mark 10 predicted 10% + 0%, measured 0 of 4 (disagree); mark 20 predicted 20% + 5%, measured 1 of 4
-    # = 25% (agree: within a factor 2). seed 1: mark 20 predicted 0.1%, measured 0 (agree: both below 0.5%);
-    # mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts: no point.
+    # seed 0: mark 10 predicted 10% + 0%, measured 0 of 4 above 0.2 (disagree); mark 20 predicted 20% + 5%,
+    # measured 2 of 4 = 50% (agree: within a factor 2). seed 1: mark 20 predicted 0.1%, measured 0 (agree: both
+    # below 0.5%); mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts: no point.
     make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=ten,
               errors={10: [0.1] * 4, 20: [0.5, 0.1, 0.3, 0.05]},
               audit={(10, "train"): (0.1, 0.0), (20, "train"): (0.2, 0.05), (20, "shifted"): (0.5, 0.0)})
@@ -178,11 +178,12 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     t = audit_table(pool).set_index(["source", "seed", "mark", "distribution"])
     assert len(t) == 4
     assert t.loc[("training", 0, 20, "train"), "predicted"] == pytest.approx(0.25)
+    assert t.loc[("training", 0, 20, "train"), "frac_gt_0.2"] == 0.5
     assert t.loc[("training", 0, 20, "train"), "frac_gt_0.4"] == 0.25
     assert t.loc[("training", 0, 20, "train"), "audit_n"] == 1000 and t.loc[("training", 0, 20, "train"), "agree"]
     assert not t.loc[("training", 0, 10, "train"), "agree"]
     assert t.loc[("training", 1, 20, "train"), "agree"]
-    assert t.loc[("pi", 0, 10, "shifted"), "frac_gt_0.4"] == 0.75 and not t.loc[("pi", 0, 10, "shifted"), "agree"]
+    assert t.loc[("pi", 0, 10, "shifted"), "frac_gt_0.2"] == 0.75 and not t.loc[("pi", 0, 10, "shifted"), "agree"]
     trained, pi = audit_claims(pool)
     assert (trained.value, trained.n, trained.verdict) == (pytest.approx(2 / 3), 3, NOT_REPRODUCED)  # < 80%
     assert "67% of 3 points agree" in trained.ours and "seed 0 at 10 (train)" in trained.ours  # the largest gap

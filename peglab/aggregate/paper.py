@@ -315,18 +315,19 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
 
 # ------------------------------------------------------------------------------------------------ the audit
 AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "eq_unstable",
-                       "eq_missing", "predicted", "audit_n", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi",
-                       "frac_gt_0.2", "trajectories", "agree"]
+                       "eq_missing", "predicted", "audit_n", "frac_gt_0.2", "frac_gt_0.2_lo", "frac_gt_0.2_hi",
+                       "frac_gt_0.4", "trajectories", "agree"]
 AUDIT_FACTOR, AUDIT_FLOOR, AUDIT_SHARE = 2.0, 0.005, 0.8
 AUDIT_CSV = "audit_vs_rollouts.csv"  # in the report folder (a cell's own audit.csv is what it is built from)
 AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the rollouts' fraction "
-                   f"with error > 0.4 within a factor {AUDIT_FACTOR:g} of the audit's eq_unstable + eq_missing, or "
+                   f"with error > 0.2 within a factor {AUDIT_FACTOR:g} of the audit's eq_unstable + eq_missing, or "
                    f"both below {AUDIT_FLOOR:.1%}")
 
 
 def _agrees(predicted: float, measured: float) -> bool:
-    """AUDIT_CRITERION for one point (design §7: eq_unstable is the prediction to set beside the > 0.4 counts, and
-    a missing equilibrium cannot settle either)."""
+    """AUDIT_CRITERION for one point. Design §8.4 sets "predicted unstable or no equilibrium" beside "simulated
+    error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium leaves a steady error whose size
+    the audit does not know (often between 0.2 and 0.4), so the stricter threshold is the one to compare."""
     if predicted < AUDIT_FLOOR and measured < AUDIT_FLOOR:
         return True
     return predicted > 0 and measured > 0 and 1 / AUDIT_FACTOR <= measured / predicted <= AUDIT_FACTOR
@@ -352,16 +353,15 @@ def audit_table(pool: Pool) -> pd.DataFrame:
                 continue
             algo, actor, critic, variant, seed, mark, dist = key
             a = wide.loc[key]
-            k = int((g[names.FINAL_ERROR] > 0.4).sum())
-            w = wilson(k, len(g))
+            w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
             pred = float(a["eq_unstable"]) + float(a["eq_missing"])
             arm = Arm(algo, int(actor), int(critic), variant)
             rows.append({"source": source, "arm": "pi" if source == "pi" else arm.label, "algo": algo,
                          "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
                          "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
                          "eq_missing": float(a["eq_missing"]), "predicted": pred, "audit_n": int(counts.loc[key]),
-                         "frac_gt_0.4": w.value, "frac_gt_0.4_lo": w.lo, "frac_gt_0.4_hi": w.hi,
-                         "frac_gt_0.2": float((g[names.FINAL_ERROR] > 0.2).mean()), "trajectories": len(g),
+                         "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,
+                         "frac_gt_0.4": float((g[names.FINAL_ERROR] > 0.4).mean()), "trajectories": len(g),
                          "agree": _agrees(pred, w.value)})
     return pd.DataFrame(rows, columns=AUDIT_TABLE_COLUMNS)
 
@@ -383,7 +383,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
         for i, (arm, g) in enumerate(t.groupby("arm", sort=False) if not t.empty else []):
             style = {"marker": "*", "color": "k", "s": 80} if arm == "pi" else {
                 "marker": "osD^v<>"[i // 10 % 7], "color": f"C{i % 10}", "s": 18}
-            ax.scatter(g["predicted"], g["frac_gt_0.4"], alpha=0.75, label=f"{arm} ({len(g)} points)", **style)
+            ax.scatter(g["predicted"], g["frac_gt_0.2"], alpha=0.75, label=f"{arm} ({len(g)} points)", **style)
         for scale in (ax.set_xscale, ax.set_yscale):
             scale("symlog", linthresh=1e-3)
         ax.set_xlim(-1e-4, 1.05)
@@ -392,7 +392,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
         ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
         ax.set_xlabel("audit: eq_unstable + eq_missing (fraction of draws)")
         ax.legend(fontsize=6, loc="upper left")
-    axes[0].set_ylabel("rollouts: fraction with final error > 0.4")
+    axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
     fig.suptitle("The stability audit (Jacobians only) against the test rollouts (symlog axes, linear below 0.1%)",
                  fontsize=10)
     table.to_csv(out / AUDIT_CSV, index=False)
@@ -408,7 +408,8 @@ def audit_summary(table: pd.DataFrame) -> list[dict]:
                      "points (seed x mark)": len(g), "agree": f"{g['agree'].mean():.0%}",
                      "predicted: eq_unstable + eq_missing": f"{_pct(g['eq_unstable'].mean())} + "
                                                            f"{_pct(g['eq_missing'].mean())}",
-                     "measured: error > 0.4": _pct(g["frac_gt_0.4"].mean()),
+                     "measured: error > 0.2": _pct(g["frac_gt_0.2"].mean()),
+                     "error > 0.4": _pct(g["frac_gt_0.4"].mean()),
                      "marks": ", ".join(str(m) for m in sorted(g["mark"].unique()))})
     return rows
 
@@ -423,11 +424,13 @@ def audit_claims(pool: Pool) -> list[Claim]:
         t = table[source_pick(table)] if not table.empty else table
         n = len(t)
         share = float(t["agree"].mean()) if n else math.nan
-        worst = t.loc[(t["frac_gt_0.4"] - t["predicted"]).abs().idxmax()] if n else None
+        pick = t[~t["agree"].astype(bool)] if n and not t["agree"].all() else t  # the worst of those that disagree
+        worst = pick.loc[(pick["frac_gt_0.2"] - pick["predicted"]).abs().idxmax()] if n else None
+        which = " of those that do not" if len(pick) < n else ""
         ours = (f"{share:.0%} of {n} points agree (train {int((t['distribution'] == 'train').sum())}, shifted "
-                f"{int((t['distribution'] == 'shifted').sum())}); largest gap: {worst['arm']} seed {worst['seed']} "
-                f"at {worst['mark']} ({worst['distribution']}): predicted {_pct(worst['predicted'])}, measured "
-                f"{_pct(worst['frac_gt_0.4'])}" if n else "no audited evaluation")
+                f"{int((t['distribution'] == 'shifted').sum())}); largest gap{which}: {worst['arm']} seed "
+                f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted {_pct(worst['predicted'])}, measured "
+                f"{_pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
         verdict = NO_DATA if not n else REPRODUCED if share >= AUDIT_SHARE else NOT_REPRODUCED
         out.append(Claim("audit", f"the audit predicts the rollouts' failures ({text})",
                          "design §8.4: 0.150 predicted, 0.135 measured", ours, verdict, AUDIT_CRITERION,
@@ -737,7 +740,8 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
              "Figure `audit.png` / `.pdf`, data `" + AUDIT_CSV + "` (one row per cell, mark and distribution). "
              "The audit (design §7) predicts from the policy's Jacobians alone the fraction of (mu, goal) draws "
              "whose goal equilibrium is unstable (`eq_unstable`) or missing (`eq_missing`); the rollouts measure "
-             "the fraction of test trajectories with final error > 0.4 on other draws of the same distribution. "
+             "the fraction of test trajectories with final error > 0.2 (design §8.4's comparison) on other draws "
+             "of the same distribution. "
              f"Criterion: {AUDIT_CRITERION}.\n",
              _md_table(audit_summary(audit_table(pool))),
              "## The stability arms' policies, read as controllers",
