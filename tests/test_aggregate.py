@@ -165,7 +165,8 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     ten = [-100.0] * 20
     # seed 0: mark 10 predicted 10% + 0%, measured 0 of 4 above 0.2 (disagree); mark 20 predicted 20% + 5%,
     # measured 2 of 4 = 50% (agree: within a factor 2). seed 1: mark 20 predicted 0.1%, measured 0 (agree: both
-    # below 0.5%); mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts: no point.
+    # below 0.5%); mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts:
+    # no point.
     make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=ten,
               errors={10: [0.1] * 4, 20: [0.5, 0.1, 0.3, 0.05]},
               audit={(10, "train"): (0.1, 0.0), (20, "train"): (0.2, 0.05), (20, "shifted"): (0.5, 0.0)})

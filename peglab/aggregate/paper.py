@@ -429,8 +429,8 @@ def audit_claims(pool: Pool) -> list[Claim]:
         which = " of those that do not" if len(pick) < n else ""
         ours = (f"{share:.0%} of {n} points agree (train {int((t['distribution'] == 'train').sum())}, shifted "
                 f"{int((t['distribution'] == 'shifted').sum())}); largest gap{which}: {worst['arm']} seed "
-                f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted {_pct(worst['predicted'])}, measured "
-                f"{_pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
+                f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted "
+                f"{_pct(worst['predicted'])}, measured {_pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
         verdict = NO_DATA if not n else REPRODUCED if share >= AUDIT_SHARE else NOT_REPRODUCED
         out.append(Claim("audit", f"the audit predicts the rollouts' failures ({text})",
                          "design §8.4: 0.150 predicted, 0.135 measured", ours, verdict, AUDIT_CRITERION,
