@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]
     sweep = Path(args.out_dir) / args.name / args.scale
     steps = [(exp, ["-m", f"experiment={exp}", *common, *launcher]) for exp in presets_of(scale)]
-    steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", *common])]
+    # PI has no training and no seed: one cell per distribution (the generalization preset would make one per seed)
+    steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", "seed=0", *common])]
     rc = 0
     timings = []
     for label, cli in steps:

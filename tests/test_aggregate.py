@@ -11,7 +11,7 @@ from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.aggregate.cells import find_cells
 from peglab.aggregate.data import load_pool, preset_arms
-from peglab.aggregate.paper import NOT_RUN, REPRODUCED, claims, final_returns, stability_table
+from peglab.aggregate.paper import NOT_RUN, REPRODUCED, claims, final_returns, pi_rows, stability_table
 from peglab.store import CellFiles
 
 SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajectories": 4, "seeds": [0, 1],
@@ -175,7 +175,11 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     # the PI baseline on the shifted distribution: predicted 30%, measured 3 of 4 = 75% (disagree: 2.5x)
     make_cell(sweep / "generalization" / "pi-net32c32-seed0", "pi", 0, returns=[], errors={10: [0.5, 0.5, 0.5, 0]},
               dist="shifted", job="generalize", audit={(10, "shifted"): (0.3, 0.0)})
+    # a second PI seed (the generalization preset makes one per seed) is a copy: PI ignores its seed; counted once
+    make_cell(sweep / "generalization" / "pi-net32c32-seed1", "pi", 1, returns=[], errors={10: [0.5, 0.5, 0.5, 0]},
+              dist="shifted", job="generalize", audit={(10, "shifted"): (0.3, 0.0)})
     pool = load_pool(find_cells(sweep))
+    assert len(pool.pi_eval) == 4 and [r["trajectories"] for r in pi_rows(pool)] == [4]
     t = audit_table(pool).set_index(["source", "seed", "mark", "distribution"])
     assert len(t) == 4
     assert t.loc[("training", 0, 20, "train"), "predicted"] == pytest.approx(0.25)

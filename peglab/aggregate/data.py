@@ -153,7 +153,12 @@ def load_pool(cells: list[Cell]) -> Pool:
     pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells, common=common_overrides(cells))
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis, audits = [], [], [], [], []
+    pi_jobs: set[bool] = set()
     for c in done:
+        if not spec(c.config["algo"]["name"]).trained:  # PI ignores its seed (no training; eval_seed's trajectories):
+            if _is_general(c) in pi_jobs:  # one cell per distribution, the first (lowest seed), not copies of it
+                continue
+            pi_jobs.add(_is_general(c))
         ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
                "critic": c.config["net"]["critic"], "seed": c.config["seed"], "variant": pool.variant_of(c),
                "cell": str(c.root)}

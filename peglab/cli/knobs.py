@@ -9,7 +9,8 @@ policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory
 - `std_x`, `std_z`: the exploration noise exp(log_std) the training return is earned with;
 - C-PPO only: `m_x`, `m_f`, its gain knobs sigmoid(mix) in (0, 1) (constrained.py: the slope is
   h_lo + (h_hi - h_lo) m N'(r)).
-Writes FOLDER/knobs.csv (cell: the folder relative to FOLDER, algo, actor, critic, seed, episode, knob, value);
+Writes FOLDER/knobs.csv (cell: the folder relative to FOLDER, algo, actor, critic, seed, episode: the checkpoint
+mark, as eval.csv names its marks, knob, value);
 `peglab aggregate` draws it (knobs_stability.png, a report section) when present. Reads checkpoints only: the
 cells are not changed.
 """
@@ -77,8 +78,7 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
         path = files.checkpoint_at(mark, cfg.env.num_envs)
         actor = build_actor(cfg, torch.device("cpu"))
         actor.load_state_dict(CellFiles.load_checkpoint(path)["actor"])
-        episode = int(path.name[2:8])
-        rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, episode, k, v)
+        rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, k, v)
                  for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
     return rows
 
