@@ -4,9 +4,10 @@
 # The overfitting preset is not run at this scale: its 3x128 .. 3x512 cells cost 2.5-25x a 3x32 cell per episode
 # (peglab/reproduce.py SECONDS_PER_EPISODE) and nothing of its budget is left; its collapse claim (from ~episode
 # 2000 on) needs scale=paper on a GPU or a cluster. Its shared 3x32/3x64 cells are in the report all the same.
-# Cost: estimated from the per-episode costs and group gains, ~7.5 CPU-hours (2 parallel jobs: ~4 h) on this
-# machine as it ran on 2026-12-16 (~2.7x slower than on 12-13, where the same run is ~1.5 h); the measured time
-# of each preset is in <sweep>/reproduce_timings.csv and the README table.
+# Cost, measured on this 2-core machine on 2026-12-17 (running ~2.7x slower than on 12-13): the stability preset
+# 2 h (ppo_tc's group 1 h 26 min, cppo's 1 h 55 min, side by side), the generalization preset and PI ~8 min; the
+# terminal_constraint preset's five other jobs ~1.4 h of a core each, ~3 h on 2 cores: ~5 h in all (~1.9 h at the
+# 12-13 speed). Over the 3 hours it was sized for, this week. <sweep>/reproduce_timings.csv records each preset.
 name: quick
 episodes: 2000
 checkpoint_marks: [250, 500, 750, 1000, 1250, 1500, 1750, 2000]  # resume points; the policy at each mark is kept
