@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from peglab import conf_dir, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
-from peglab.algos import ALGOS, spec
+from peglab.algos import ALGOS
 from peglab.config import NetConfig
 from peglab.identity import label
 
@@ -155,7 +155,8 @@ def load_pool(cells: list[Cell]) -> Pool:
     curves, evals, general, pis, audits = [], [], [], [], []
     pi_jobs: set[bool] = set()
     for c in done:
-        if not spec(c.config["algo"]["name"]).trained:  # PI ignores its seed (no training; eval_seed's trajectories):
+        trained = _trained(c)
+        if not trained:  # PI ignores its seed (no training; eval_seed's trajectories):
             if _is_general(c) in pi_jobs:  # one cell per distribution, the first (lowest seed), not copies of it
                 continue
             pi_jobs.add(_is_general(c))
@@ -164,11 +165,11 @@ def load_pool(cells: list[Cell]) -> Pool:
                "cell": str(c.root)}
         ev = _read(c.root / names.EVAL_FILE).assign(**ids)
         ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
-        source = PI_SOURCE if not spec(ids["algo"]).trained else "generalization" if _is_general(c) else "training"
+        source = PI_SOURCE if not trained else "generalization" if _is_general(c) else "training"
         if (c.root / names.AUDIT_FILE).exists():
             au = _read(c.root / names.AUDIT_FILE).assign(**ids, source=source)
             audits.append(dedupe_rows(au, [names.EVAL_MARK, names.DISTRIBUTION, "metric"]))
-        if not spec(ids["algo"]).trained:
+        if not trained:
             pis.append(ev)
         elif _is_general(c):
             general.append(ev)

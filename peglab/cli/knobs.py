@@ -74,9 +74,9 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
         return []
     cfg = from_dict(raw)
     rows = []
+    actor = build_actor(cfg, torch.device("cpu"))  # one module, each checkpoint's state loaded into it
     for mark in cfg.scale.checkpoint_marks:
         path = files.checkpoint_at(mark, cfg.env.num_envs)
-        actor = build_actor(cfg, torch.device("cpu"))
         actor.load_state_dict(CellFiles.load_checkpoint(path)["actor"])
         rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, k, v)
                  for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
