@@ -89,19 +89,13 @@ def final_returns(pool: Pool, arm: Arm) -> pd.Series:
 
 
 def binned_curve(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Training return binned per cell, then mean [Student-t interval] over seeds, per bin."""
-    cu = _arm(pool.curve, arm)
-    episodes = int(pool.scale.get("episodes", 0))
-    if cu.empty or episodes <= 0:
-        return pd.DataFrame(columns=["episode", "mean", "lo", "hi", "n"])
-    edges = np.linspace(0, episodes, CURVE_BINS + 1)
-    cu = cu.assign(bin=np.clip(np.searchsorted(edges, cu["episodes"], side="left") - 1, 0, CURVE_BINS - 1))
-    per_seed = cu.groupby(["bin", "seed"])["value"].mean().reset_index()
+    """Training return binned per cell (`seed_curves`), then mean [Student-t interval] over seeds, per bin."""
+    per_seed = seed_curves(pool, arm)
     rows = []
-    for b, g in per_seed.groupby("bin"):
+    for episode, g in per_seed.groupby("episode"):
         est = seed_mean(g["value"].to_numpy())
-        rows.append({"episode": edges[b + 1], "mean": est.value, "lo": est.lo, "hi": est.hi, "n": est.n})
-    return pd.DataFrame(rows)
+        rows.append({"episode": episode, "mean": est.value, "lo": est.lo, "hi": est.hi, "n": est.n})
+    return pd.DataFrame(rows, columns=["episode", "mean", "lo", "hi", "n"])
 
 
 def _arm(df: pd.DataFrame, arm: Arm) -> pd.DataFrame:
