@@ -21,6 +21,7 @@ from typing import Any
 from omegaconf import MISSING
 
 from peglab.algos import ALGOS, spec
+from peglab.compiling import parse as parse_compile
 from peglab.stability.bounds import certified_bounds
 from peglab.threads import parse as parse_threads
 
@@ -215,6 +216,7 @@ class RunConfig:
     final_window: int = MISSING
     device: str = MISSING
     threads: str = MISSING  # auto or a count: peglab.threads
+    compile: str = "false"  # auto, true or false: peglab.compiling (cells written before the key read as eager)
     name: str = MISSING
     out_dir: str = MISSING
     logger: Logger = MISSING
@@ -442,6 +444,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         _fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
     check_name(cfg.name)
     parse_threads(cfg.threads)
+    parse_compile(cfg.compile)
     check_device(cfg.device)
     return cfg
 

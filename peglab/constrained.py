@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from peglab.activations import tanh
 from peglab.stability.bounds import CertifiedBounds
 
 
@@ -35,7 +36,7 @@ class MonotoneMLP1D(nn.Module):
             P = P @ W  # the path sum w^T W_L ... W_1, shape (1,)
         h = (r / self.s).unsqueeze(-1)
         for W, b in zip(Ws, self.b, strict=True):
-            h = torch.tanh(h @ W.T + b)
+            h = tanh(h @ W.T + b)
         return self.s * (h @ w) / P.squeeze(-1)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from peglab.compiling import maybe_compile
 from peglab.config import EnvConfig
 from peglab.failures import TailRecorder, classify_tails
 from peglab.names import (
@@ -23,20 +24,29 @@ from peglab.names import (
     RETURN,
     RETURN_TRAIN_HORIZON,
 )
-from peglab.sim import PegSim, sample_trajectories
+from peglab.sim import PegSim, Plant, SimState, advance, sample_trajectories
+
+
+def _tick(policy: nn.Module, integral_input: bool, state: SimState, traj: dict[str, torch.Tensor], plant: Plant
+          ) -> tuple[SimState, torch.Tensor]:
+    """One step of the rollout: the policy's command from the state, then the physics (peglab.sim.advance)."""
+    inputs = (state.error, state.error_integral) if integral_input else (state.error,)
+    return advance(state, traj, policy(*inputs), plant)
 
 
 @torch.inference_mode()
 def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,
             integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu",
             trajectories: dict[str, torch.Tensor] | None = None, tail_window: int = 0,
-            replicas: int = 1) -> dict[str, torch.Tensor]:
+            replicas: int = 1, compile: bool = False) -> dict[str, torch.Tensor]:
     """Run `policy` deterministically on n fresh trajectories (or the given ones) for `horizon` steps.
 
     Returns per-trajectory metrics and the trajectories' parameters, goals and initial states; with
     `tail_window` > 0 also FAILURE_CLASS, the index in peglab.failures.CLASSES of each trajectory's final
     `tail_window` steps. `replicas` K > 1: `policy` is a replicate group's (peglab.replicas) and all K policies
-    run on the same n trajectories in one batch of K n (seed k's block k); every output is [K n].
+    run on the same n trajectories in one batch of K n (seed k's block k); every output is [K n]. `compile`: each
+    step's policy and physics run as one compiled function (peglab.compiling), the same numbers in another float
+    order.
     """
     if horizon < final_window:
         raise ValueError(f"horizon={horizon} is shorter than the final-error window final_window={final_window}")
@@ -53,10 +63,10 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
     tail_window = min(tail_window, horizon)
     tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
+    tick = maybe_compile(_tick, "rollout", compile)
+    plant = sim.plant
     for k in range(horizon):
-        s = sim.state
-        inputs = (s.error, s.error_integral) if integral_input else (s.error,)
-        reward = sim.step(policy(*inputs))
+        sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)
         ret += reward
         if k < train_h:
             ret_train += reward

@@ -17,12 +17,14 @@ from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from peglab import replicas
+from peglab.activations import Tanh
 from peglab.algos import spec
+from peglab.compiling import maybe_compile
 from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.stability.bounds import certified_bounds
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh}
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh}  # peglab.activations: the fast tanh
 
 
 def mlp(in_dim: int, out_dim: int, width: int, depth: int, activation: str) -> nn.Sequential:
@@ -166,13 +168,15 @@ class GaussianSample(nn.Module):
         return loc, scale, action, log_prob.sum(-1)
 
 
-def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator]
-                      ) -> TensorDictModule:
+def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator],
+                      compile: bool = False) -> TensorDictModule:
     """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call; the
-    exploration noise of seed k from `generators[k]`."""
+    exploration noise of seed k from `generators[k]`. `compile`: the head (networks, log-std) runs compiled
+    (peglab.compiling; the noise stays eager, drawn from each seed's generator)."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
-    return TensorDictModule(GaussianSample(gaussian_head(actor), generators), in_keys=policy_in_keys(cfg),
-                            out_keys=out_keys)
+    head = gaussian_head(actor)
+    return TensorDictModule(GaussianSample(maybe_compile(head, "collect", compile), generators),
+                            in_keys=policy_in_keys(cfg), out_keys=out_keys)
 
 
 def _wrap_actor(head: nn.Module, cfg: RunConfig, device: torch.device) -> ProbabilisticActor:

@@ -18,6 +18,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
+from peglab.compiling import maybe_compile
 from peglab.config import RunConfig
 from peglab.policy import gaussian_head
 
@@ -30,6 +31,13 @@ class PegPPOLoss(ClipPPOLoss):
     loss, its gradients and every statistic are the same numbers (tests/test_collection.py checks them bit for bit),
     without the TensorDictModule round trips (measured: ~0.1 ms, 5%, off a 2.1 ms minibatch forward+backward at 3x32;
     nothing measurable at 3x256)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.clip_value is not None:  # a Python float, not ClipPPOLoss's 0-d buffer: `if self.clip_value:` in
+            clip = float(self.clip_value)  # loss_critic is then no data-dependent branch, which torch.compile
+            del self._buffers["clip_value"]  # cannot trace (same numbers: clamp casts it to the tensor's dtype)
+            self.clip_value = clip
 
     def _get_cur_log_prob(self, tensordict, params=None):
         if params is not None or self.functional:  # a functional copy or target parameters: TorchRL's own path
@@ -91,41 +99,58 @@ def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -
     return norms
 
 
-def ppo_update(data, loss_module: ClipPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
-               cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:
+class UpdateStep:
+    """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
+    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (foreach).
+
+    The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
+    that a compiled step returns a single output and never syncs with the host."""
+
+    def __init__(self, loss_module: PegPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
+                 max_grad_norm: float, compile: bool = False):
+        self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
+        self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
+        self.forward_backward = maybe_compile(self._forward_backward, "update", compile)
+
+    def _forward_backward(self, minibatch) -> torch.Tensor:
+        out = self.loss_module(minibatch)
+        losses = [out["loss_objective"].mean(-1), out["loss_critic"].mean(-1)]  # each seed's minibatch mean, [K]
+        if self.loss_module.entropy_bonus:
+            losses.append(out["loss_entropy"].mean(-1))
+        sum(losses).sum().backward()  # seed k's gradient is its own loss's
+        grad_norm = clip_grad_norm_per_seed(self.params, self.max_grad_norm)
+        clip_fraction, kl = self.loss_module.per_seed_diagnostics()
+        stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
+        return torch.stack([v.detach() for v in stats])
+
+    def __call__(self, minibatch) -> torch.Tensor:
+        self.optim.zero_grad(set_to_none=True)
+        stats = self.forward_backward(minibatch)
+        self.optim.step()
+        return stats
+
+
+STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
+
+
+def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:
     """`num_epochs` passes over the [K, frames] batch in `num_minibatches` minibatches of each seed, its rows
     shuffled by its own generator (`generators[k]`); returns each statistic's mean per seed (a list of K)."""
     a = cfg.algo
     k, n = data.shape
     sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
     steps = 0
-    data = data.select(*loss_keys(loss_module))  # only what the loss reads: fewer tensors to gather per minibatch
+    data = data.select(*loss_keys(step.loss_module))  # only what the loss reads: fewer tensors to gather
     rows = torch.arange(k, device=data.device).unsqueeze(1)
     for _ in range(a.num_epochs):
         perm = torch.stack([torch.randperm(n, generator=g, device=data.device) for g in generators])
         # one gather per epoch; seed s's minibatch j is its rows [j m, (j + 1) m) of it, as perm.split(m)
         shuffled = data.apply(lambda x, perm=perm: x[rows, perm], batch_size=[k, n])
         for start in range(0, n, a.minibatch_size):
-            out = loss_module(shuffled[:, start:start + a.minibatch_size])
-            per_seed = {names.LOSS_OBJECTIVE: out["loss_objective"].mean(-1),
-                        names.LOSS_CRITIC: out["loss_critic"].mean(-1)}
-            if "loss_entropy" in out.keys():
-                per_seed[names.LOSS_ENTROPY] = out["loss_entropy"].mean(-1)
-            total = sum(per_seed.values()).sum()  # seed k's gradient is its own loss's
-            optim.zero_grad(set_to_none=True)
-            total.backward()
-            grad_norm = clip_grad_norm_per_seed(params, a.max_grad_norm)
-            optim.step()
-            clip_fraction, kl = loss_module.per_seed_diagnostics()
-            stats = {names.LOSS_OBJECTIVE: per_seed[names.LOSS_OBJECTIVE], names.LOSS_CRITIC:
-                     per_seed[names.LOSS_CRITIC], names.KL_APPROX: kl, names.CLIP_FRACTION: clip_fraction,
-                     names.GRAD_NORM: grad_norm}
-            if names.LOSS_ENTROPY in per_seed:
-                stats[names.LOSS_ENTROPY] = per_seed[names.LOSS_ENTROPY]
-            step_stats = torch.stack([v.detach() for v in stats.values()]).double()  # [statistics, K]
+            step_stats = step(shuffled[:, start:start + a.minibatch_size]).double()  # [statistics, K]
             sums = step_stats if sums is None else sums + step_stats
             steps += 1
-    return dict(zip(stats, (sums / steps).tolist(), strict=True))
+    return dict(zip(step.names, (sums / steps).tolist(), strict=True))
 
 
 def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:

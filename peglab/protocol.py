@@ -63,20 +63,21 @@ def batched_rollouts(device: torch.device) -> bool:
 
 def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None], device: torch.device,
                    mark: int, counters: Counters, files: list[CellFiles | None], threads: int = 0,
-                   batched: bool | None = None) -> list[list[tuple] | None]:
+                   batched: bool | None = None, compile: bool = False) -> list[list[tuple] | None]:
     """Evaluate and audit a replicate group's K deterministic policies at one mark, all on the same test
     trajectories: one batched rollout of all K (`group_policy`, peglab.replicas) or one rollout per policy
     (`policies[k]`, seed k's solo mean module; `batched` None: `batched_rollouts(device)`), and each policy's
     audit. Seed k's eval and audit rows go to `files[k]`; its curve rows come back as the k-th list. A seed whose
-    `files[k]` is None (failed) is neither written nor returned."""
+    `files[k]` is None (failed) is neither written nor returned. `compile`: the rollouts run compiled
+    (peglab.compiling)."""
     batched = batched_rollouts(device) if batched is None else batched
     with torch_threads(threads):
-        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files, batched)
+        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files, batched, compile)
 
 
 def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],
                     device: torch.device, mark: int, counters: Counters, files: list[CellFiles | None],
-                    batched: bool = True) -> list[list[tuple] | None]:
+                    batched: bool = True, compile: bool = False) -> list[list[tuple] | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
@@ -97,7 +98,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
     def run(policy: nn.Module, dist: str, replicas: int) -> dict[str, torch.Tensor]:
         return rollout(policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
                        distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
-                       device=device, tail_window=cfg.scale.failure_window, replicas=replicas)
+                       device=device, tail_window=cfg.scale.failure_window, replicas=replicas, compile=compile)
 
     for dist in cfg.scale.eval_distributions:
         if batched or k == 1:

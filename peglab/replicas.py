@@ -23,6 +23,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
+from peglab.activations import tanh
+
 
 def blocks(x: torch.Tensor, k: int) -> torch.Tensor:
     """[N, ..., d] -> [K, N ... / K, d]: seed k's rows as the k-th block (a view where possible)."""
@@ -160,7 +162,7 @@ class StackedConstrainedMean(Stacked):
             P = torch.bmm(P, W)  # the path sum w^T W_L ... W_1 per replica, [K, 1, 1] at the end
         h = (r / s).unsqueeze(-1)
         for W, b in zip(Ws, bs, strict=True):
-            h = torch.tanh(torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2)))
+            h = tanh(torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2)))
         return s * torch.bmm(h, w.unsqueeze(-1)).squeeze(-1) / P.reshape(-1, 1)
 
     def forward(self, error: torch.Tensor, error_integral: torch.Tensor) -> torch.Tensor:

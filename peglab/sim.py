@@ -95,6 +95,37 @@ class SimState:
     step: torch.Tensor  # k, [N] int64
 
 
+@dataclass(frozen=True)
+class Plant:
+    """The constants of one step: dt, the command clip box, the du penalty (weight, form), the action mode."""
+
+    dt: float
+    u_lo: torch.Tensor  # [2]
+    u_hi: torch.Tensor  # [2]
+    w_du: float
+    du_penalty: str
+    action_mode: str
+
+
+def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) -> tuple[SimState, torch.Tensor]:
+    """One dt of every trajectory under commands u [N, 2]: the next state and the rewards r_k [N] (SPEC §1).
+
+    A pure function of tensors (the evaluation rollout compiles it together with the policy: peglab.evaluate)."""
+    y = torch.stack([s.x, s.z], dim=-1)
+    command = u if p.action_mode == "absolute" else y + u
+    command = torch.maximum(torch.minimum(command, p.u_hi), p.u_lo)
+    rate = p.dt / torch.stack([t["tau_x"], t["tau_z"]], dim=-1)
+    y_next = y + rate * (command - y)
+    x, z = y_next.unbind(-1)
+    f = contact_force(x, z, t["K1"], t["K2"], t["K_sur"])
+    error = torch.stack([t["x_d"] - x, t["f_d"] - f], dim=-1)
+    du = u - s.u_prev
+    du_cost = du.pow(2).sum(-1) if p.du_penalty == "squared" else torch.linalg.vector_norm(du, dim=-1)
+    reward = -(torch.linalg.vector_norm(error, dim=-1) + p.w_du * du_cost)
+    return SimState(x=x, z=z, error=error, error_integral=s.error_integral + p.dt * error, u_prev=u,
+                    step=s.step + 1), reward
+
+
 class PegSim:
     """N peg-touching trajectories advanced together (SPEC §1).
 
@@ -143,7 +174,9 @@ class PegSim:
     def _start(self, mask: torch.Tensor | None) -> None:
         """Put the trajectories selected by `mask` (all if None) at their initial state."""
         t = self.traj
-        x, z = t["x0"], t["z0"]
+        # x and z as views of one [N, 2] tensor, strided as `advance` returns them: a compiled rollout
+        # (peglab.evaluate) then builds one graph, not a second for the state's new strides after the first step
+        x, z = torch.stack([t["x0"], t["z0"]], dim=-1).unbind(-1)
         error = self._error(x, z)
         state = SimState(
             x=x, z=z, error=error, error_integral=self.dt * error,
@@ -162,20 +195,12 @@ class PegSim:
     # ------------------------------------------------------------------------------------------------ physics
     def step(self, u: torch.Tensor) -> torch.Tensor:
         """Apply commands u [N, 2]; advance one dt; return the rewards r_k [N]."""
-        s, t, cfg = self.state, self.traj, self.cfg
-        y = torch.stack([s.x, s.z], dim=-1)
-        command = u if cfg.action_mode == "absolute" else y + u
-        command = torch.maximum(torch.minimum(command, self.u_hi), self.u_lo)
-        rate = self.dt / torch.stack([t["tau_x"], t["tau_z"]], dim=-1)
-        y_next = y + rate * (command - y)
-        x, z = y_next.unbind(-1)
-        error = self._error(x, z)
-        du = u - s.u_prev
-        du_cost = du.pow(2).sum(-1) if cfg.du_penalty == "squared" else torch.linalg.vector_norm(du, dim=-1)
-        reward = -(torch.linalg.vector_norm(error, dim=-1) + cfg.w_du * du_cost)
-        self.state = SimState(x=x, z=z, error=error, error_integral=s.error_integral + self.dt * error,
-                              u_prev=u, step=s.step + 1)
+        self.state, reward = advance(self.state, self.traj, u, self.plant)
         return reward
+
+    @property
+    def plant(self) -> Plant:
+        return Plant(self.dt, self.u_lo, self.u_hi, self.cfg.w_du, self.cfg.du_penalty, self.cfg.action_mode)
 
     # ------------------------------------------------------------------------------------------ checkpointing
     def block_state(self, k: int) -> dict:

@@ -26,7 +26,7 @@ from typing import Any
 from peglab import names
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
-RUNTIME_KEYS = ("device", "threads", "logger", "progress", "out_dir", "restart", "scale.seeds",
+RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "scale.seeds",
                 "scale.generalization_episode")
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 

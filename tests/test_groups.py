@@ -5,6 +5,9 @@ deliberate coupling (advantages normalised over the group, one gradient clip ove
 Tolerance: the group's batched matmuls (one `baddbmm` over K seeds) reduce in another order than a group of one,
 so the numbers agree to float32 rounding, amplified a little by Adam's division by sqrt(v) on tiny gradients: we
 allow 1e-4 of each tensor's scale (measured: ~1e-6 after two iterations); a coupling changes them by 1e-2 or more.
+A statistic's scale is that of what it is made of, not its own value: the PPO objective is a mean of ratio x
+normalised advantage, terms of unit size, whose mean is ~0 by construction (measured 6e-5: relative to itself, its
+float32 noise of 5e-8 read as 7.6e-4), so its scale is at least 1 (`STAT_SCALE`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from peglab.store import CellFiles
 SMALL = [*TINY, "env.num_envs=4", "algo.frames_per_batch=256", "algo.num_minibatches=2", "algo.num_epochs=2"]
 STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
 RTOL = 1e-4
+STAT_SCALE = {names.LOSS_OBJECTIVE: 1.0}  # the least scale of a statistic (module docstring)
 
 
 class Stop(Exception):
@@ -63,7 +67,7 @@ def max_rel_diff(a, b) -> float:
     assert list(ca.metric) == list(cb.metric)
     for metric, g in ca.groupby("metric"):
         h = cb[cb.metric == metric]
-        scale = h.value.abs().max() + 1e-8
+        scale = max(h.value.abs().max(), STAT_SCALE.get(metric, 0.0)) + 1e-8
         out = max(out, float((g.value.to_numpy() - h.value.to_numpy()).__abs__().max() / scale))
     return out
 

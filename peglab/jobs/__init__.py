@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from peglab import names
+from peglab import compiling, names
 from peglab.algos import spec
 from peglab.config import Job, RunConfig, group_seeds, solo, to_dict
 from peglab.device import resolve_device
@@ -57,6 +57,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
     device = resolve_device(cfgs[0].device)
     threads = cell_threads(cfgs[0].threads, width=max(cfgs[0].net.actor, cfgs[0].net.critic),
                            parallel_cells=parallel_cells)
+    compiled = compiling.resolve(cfgs[0].compile, episodes=cfgs[0].scale.episodes,
+                                 trained=spec(cfgs[0].algo.name).trained and cfgs[0].job == Job.cell)
     for c, f in zip(cfgs, files, strict=True):
         f.prepare(to_dict(c), restart=c.restart)
     results: list[dict[str, Any] | None] = [None] * len(cfgs)
@@ -80,7 +82,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             raise busy[0]
         for i in pending:
             files[i].start(str(device), threads=cfgs[i].threads, parallel_cells=parallel_cells,
-                           torch_threads={"train": threads.train, "evaluate": threads.evaluate})
+                           torch_threads={"train": threads.train, "evaluate": threads.evaluate},
+                           compile=cfgs[i].compile, compiled=compiled)
             files[i].write_provenance(identity=identity, group=seeds)
         unfinished = set(pending)
 
@@ -95,7 +98,7 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
                 for part in _parts(cfgs, pending):
                     summaries = _run_part([cfgs[i] for i in part], [files[i] for i in part], device, threads,
                                           callback, stop, identity,
-                                          lambda j, msg, part=part: on_failed(part[j], msg))
+                                          lambda j, msg, part=part: on_failed(part[j], msg), compiled)
                     for i, summary in zip(part, summaries, strict=True):
                         if summary is not None:
                             files[i].mark_done(summary)
@@ -129,12 +132,13 @@ def _parts(cfgs: list[RunConfig], pending: list[int]) -> list[list[int]]:
     return [pending]
 
 
-def _run_part(cfgs, files, device, threads, callback, stop, identity, on_failed) -> list[dict[str, Any] | None]:
+def _run_part(cfgs, files, device, threads, callback, stop, identity, on_failed, compiled
+              ) -> list[dict[str, Any] | None]:
     if cfgs[0].job == "generalize":  # evaluation of a checkpoint: one seed at a time
         return [generalize(c, f, device, threads, identity) for c, f in zip(cfgs, files, strict=True)]
     if not spec(cfgs[0].algo.name).trained:
         return evaluate_only(cfgs, files, device, threads)
-    return train_group(cfgs, files, device, threads, callback, stop, on_failed)
+    return train_group(cfgs, files, device, threads, callback, stop, on_failed, compiled=compiled)
 
 
 def run_job(cfg: RunConfig, folder: Path, *, parallel_cells: int = 1, identity: dict[str, Any] | None = None,

@@ -35,7 +35,7 @@ from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.logs import LOG
 from peglab.mirror import make_mirror
 from peglab.policy import action_std, build_group, collection_policy, gaussian_head
-from peglab.ppo import finished_episodes, make_loss, ppo_update
+from peglab.ppo import UpdateStep, finished_episodes, make_loss, ppo_update
 from peglab.progress import Progress
 from peglab.protocol import evaluate_group, summarize
 from peglab.store import CellFiles
@@ -133,10 +133,11 @@ def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.d
 
 def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
                 callback: Callable[[CellEvent], None] | None, stop: StopRequests,
-                on_failed: Callable[[int, str], None]) -> list[dict[str, Any] | None]:
+                on_failed: Callable[[int, str], None], *, compiled: bool = False) -> list[dict[str, Any] | None]:
     """Train the seeds of `cfgs` (one config per seed, equal but for `seed`) as one group, from the latest
     checkpoint they all hold (`common_checkpoint`); `files[k]` is seed k's cell. A seed that goes non-finite is
-    reported through `on_failed(k, message)` and dropped; returns each seed's summary (None for a failed one)."""
+    reported through `on_failed(k, message)` and dropped; `compiled`: the update, the collection policy's networks and
+    the evaluation rollout run compiled (peglab.compiling). Returns each seed's summary (None for a failed one)."""
     k = len(cfgs)
     cfg = cfgs[0]
     n_envs = cfg.env.num_envs
@@ -166,7 +167,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     # not on any seed's stream.
     saved_rng = [g.get_state() for g in group.generators]
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-        collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
+        collector = Collector(env, collection_policy(group.actor, cfg, group.generators, compiled),
                               frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
                               auto_register_policy_transforms=False,
                               track_traj_ids=False)  # nothing reads ("collector", "traj_ids"); ~15% of collection
@@ -174,6 +175,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
         g.set_state(st)
     loss_module, gae = make_loss(cfg, group.actor, group.critic)
     loss_module.to(device)  # its coefficient buffers live with the networks
+    update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled)
     mirrors = [make_mirror(c.logger, f.root, to_dict(c), counters.frames if resumed else None)
                for c, f in zip(cfgs, files, strict=True)]
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
@@ -194,7 +196,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                 with torch.no_grad():
                     gae(batch)
                 # ALGO LOGIC: the PPO update (peglab.ppo), per seed; a non-finite number stops that seed, saying where
-                stats = ppo_update(batch.reshape(k, -1), loss_module, optim, params, cfg, group.generators)
+                stats = ppo_update(batch.reshape(k, -1), update, cfg, group.generators)
                 finite_params = _finite_per_seed(params, k)
                 for i in range(k):
                     bad = [f"{name} = {v[i]}" for name, v in stats.items() if not math.isfinite(v[i])]
@@ -225,7 +227,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                     live = [f if alive[i] else None for i, f in enumerate(files)]
                     means = [gaussian_head(group.sync_solo(i)[0]).mean if alive[i] else None for i in range(k)]
                     evals = evaluate_group(cfg, gaussian_head(group.actor).mean, means, device, mark, counters,
-                                           live, threads.evaluate)
+                                           live, threads.evaluate, compile=compiled)
                     for i in range(k):
                         if alive[i]:
                             rows[i] += evals[i]

@@ -1,0 +1,96 @@
+"""torch.compile for a cell's hot paths: `compile=auto|true|false`.
+
+What is compiled, each once per process (a resumed cell is a new process and compiles once more):
+
+    update      the PPO minibatch step: ClipPPOLoss forward, backward, per-seed gradient clip (peglab.ppo)
+    collect     the collection policy's networks (the exploration noise stays eager: per-seed generators)
+    rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.evaluate)
+
+`auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on the three graphs: from
+`AUTO_MIN_EPISODES` training episodes on (never at scale=tiny, 32 episodes, nor in the unit tests), and for the
+evaluation-only jobs (the PI baseline, generalize) never (their rollouts run once). Compiled code computes the
+same functions as the eager code in another float order; tests/test_compiling.py bounds the difference.
+
+Every compiled graph goes through `counting_backend`, which counts the graphs inductor builds: the first of each
+function is its compile, any later one a recompile, and both are logged with the function's name.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+AUTO = "auto"
+ALLOWED = "auto, true or false"
+AUTO_MIN_EPISODES = 500  # auto compiles training runs of at least this many episodes
+
+
+def parse(value: Any) -> str | bool:
+    """`auto`, True or False; ValueError naming the key otherwise (torch-free: config validation calls it)."""
+    text = str(value).strip().lower()
+    if text == AUTO:
+        return AUTO
+    if text in ("true", "1", "yes", "on"):
+        return True
+    if text in ("false", "0", "no", "off"):
+        return False
+    raise ValueError(f"config key 'compile' = {value!r} is invalid: allowed values are {ALLOWED}")
+
+
+def resolve(value: Any, *, episodes: int, trained: bool) -> bool:
+    """Whether a job compiles: true/false as given; auto for a trained run of >= AUTO_MIN_EPISODES episodes."""
+    choice = parse(value)
+    if choice == AUTO:
+        return trained and episodes >= AUTO_MIN_EPISODES
+    return choice
+
+
+GRAPHS: Counter[str] = Counter()  # graphs built per compiled function, this process
+# the graphs each function builds by design: the update breaks at `backward()` (the loss, then the clip after it);
+# the rollout builds one per trajectory count (the train and shifted tests share one). More is a recompile.
+EXPECTED_GRAPHS = {"update": 2, "collect": 1, "rollout": 1}
+
+
+def _log(message: str) -> None:
+    from peglab.logs import LOG
+
+    LOG.info(message)
+
+
+def counting_backend(name: str) -> Callable:
+    """An inductor backend that counts (and logs) each graph it compiles for the function `name`."""
+
+    def backend(gm, example_inputs):
+        from torch._inductor.compile_fx import compile_fx
+
+        GRAPHS[name] += 1
+        start = time.perf_counter()
+        out = compile_fx(gm, example_inputs)
+        n, expected = GRAPHS[name], EXPECTED_GRAPHS.get(name, 1)
+        what = f"graph {n} of {expected}" if n <= expected else f"recompiled (graph {n}, {expected} expected)"
+        _log(f"torch.compile: {name} {what} in {time.perf_counter() - start:.1f} s")
+        return out
+
+    return backend
+
+
+_COMPILED: dict[tuple[Callable, str], Callable] = {}
+
+
+def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
+    """`fn` compiled (static shapes, inductor through `counting_backend`) if `enabled`, else `fn` itself. A
+    module-level function is compiled once per process (its wrapper is kept: a new wrapper would bring a new
+    backend, and dynamo recompiles for a new backend)."""
+    if not enabled:
+        return fn
+    import torch
+
+    if not inspect.isfunction(fn):  # a module or a bound method: its object's own compile
+        return torch.compile(fn, backend=counting_backend(name), dynamic=False)
+    key = (fn, name)
+    if key not in _COMPILED:
+        _COMPILED[key] = torch.compile(fn, backend=counting_backend(name), dynamic=False)
+    return _COMPILED[key]
