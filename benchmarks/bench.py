@@ -50,6 +50,8 @@ from pathlib import Path
 
 import torch
 
+from benchmarks import phases
+
 REPO = Path(__file__).resolve().parents[1]
 IMPLS = ("peglab", "reference", "sb3")
 DEFAULT_OUT = REPO / "benchmarks" / "results"
@@ -80,12 +82,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "off with --quick)")
     p.add_argument("--learning-episodes", type=int, help=f"its budget in episodes ({FULL['learning_episodes']})")
     p.add_argument("--learning-seeds", help=f"its seeds ({FULL['learning_seeds']})")
+    p.add_argument("--phases", action=argparse.BooleanOptionalAction, default=True,
+                   help="where a 3x32 group of 5's time goes, eager and compiled (benchmarks/phases.py; default on)")
+    phases.add_arguments(p)
     p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=None,
                    help="run the evaluation and the memory probes in child processes and report their peak RSS "
                    "(default: on); --no-rss times the evaluation in this process")
     p.add_argument("--impls", default=",".join(IMPLS), help="training columns to run (default: all)")
     p.add_argument("--groups", help=f"replicate-group sizes timed at every width ({FULL['groups']}; '' for none)")
     p.add_argument("--groups-w32", help=f"replicate-group sizes timed at W=32 ({FULL['groups_w32']})")
+    p.add_argument("--compile", default="false,true", help="peglab's compile modes, each timed beside the other "
+                   "(default false,true: eager and compiled side by side)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as peglab's cells; 0: torch's "
                    "default)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSV and Markdown (default "
@@ -98,6 +105,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.widths = [int(w) for w in str(args.widths).split(",")]
     args.learning_seeds = [int(s) for s in str(args.learning_seeds).split(",")]
     args.impls = [i for i in IMPLS if i in args.impls.split(",")]
+    args.compile = [m.strip().lower() == "true" for m in str(args.compile).split(",") if m.strip()]
     args.groups = [int(g) for g in str(args.groups).split(",") if g.strip()]
     args.groups_w32 = [int(g) for g in str(args.groups_w32).split(",") if g.strip()]
     if args.warmup < 1 or args.windows < 1 or args.iters_per_window < 1:
@@ -238,50 +246,71 @@ def window_sb3(cfg, warmup: int, iters: int) -> float:
 WINDOWS = {"peglab": window_peglab, "reference": window_reference, "sb3": window_sb3}
 
 
-def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int):
+def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int, *extra: str):
     """A cell that never reaches an episode mark within its window: no evaluation, audit or checkpoint in it."""
     frames = (warmup + iters + 1) * 2048
     episodes = 16 * (frames // 4000 + 2)  # beyond the window at the default 16 envs x 4000-step episodes
     return compose_cfg(width, threads, f"seed={seed}", f"scale.episodes={episodes}", "scale.checkpoint_marks=[]",
-                       "scale.eval_marks=[]")
+                       "scale.eval_marks=[]", *extra)
+
+
+def _mode_metric(metric: str, compiled: bool) -> str:
+    return f"{metric}, compiled" if compiled else metric
 
 
 def bench_training(args, impls: list[str], log) -> list[dict]:
     """Solo columns (peglab, reference, sb3) and, for each replicate-group size K, a row "training W=.., group of
     K" whose peglab column is the group's env-steps/s summed over its seeds and whose ratios set it against the
     solo peglab cell, the single-seed reference and SB3 of the same round (K solo runs one after another have
-    the solo throughput: the group's ratio is what training K seeds in one process gains)."""
+    the solo throughput: the group's ratio is what training K seeds in one process gains). peglab's windows run
+    once per `--compile` mode (compile=false, compile=true), each round, so every row has a ", compiled" twin
+    whose "vs eager" column is its ratio to the eager row of the same round; the compile itself falls in a
+    window's warm-up iterations (the first window of a process; later windows reuse the graphs)."""
     rows = []
     for width in args.widths:
         sizes = args.groups_w32 if width == 32 else args.groups
-        results: dict[str, list[float]] = {i: [] for i in impls}
-        groups: dict[int, list[float]] = {k: [] for k in sizes}
+        results: dict[str, list[float]] = {i: [] for i in impls if i != "peglab"}
+        peglab: dict[bool, list[float]] = {m: [] for m in args.compile}
+        groups: dict[tuple[int, bool], list[float]] = {(k, m): [] for k in sizes for m in args.compile}
         for r in range(args.windows):
-            cfg = window_cfg(width, args.threads, r, args.warmup, args.iters_per_window)
+            cfgs = {m: window_cfg(width, args.threads, r, args.warmup, args.iters_per_window,
+                                  f"compile={str(m).lower()}") for m in args.compile}
             for impl in impls:  # round-robin: one window of each, then the next round
-                results[impl].append(WINDOWS[impl](cfg, args.warmup, args.iters_per_window))
+                if impl == "peglab":
+                    for m in args.compile:
+                        peglab[m].append(window_peglab(cfgs[m], args.warmup, args.iters_per_window))
+                        log(f"  W={width} round {r + 1}/{args.windows} peglab{' compiled' if m else ''}: "
+                            f"{peglab[m][-1]:,.0f} env-steps/s")
+                    continue
+                results[impl].append(WINDOWS[impl](cfgs[args.compile[0]], args.warmup, args.iters_per_window))
                 log(f"  W={width} round {r + 1}/{args.windows} {impl}: {results[impl][-1]:,.0f} env-steps/s")
-            for k in sizes:
-                groups[k].append(window_group(cfg, args.warmup, args.iters_per_window, k))
-                log(f"  W={width} round {r + 1}/{args.windows} group of {k}: {groups[k][-1]:,.0f} env-steps/s "
-                    "(summed over seeds)")
+            for k, m in groups:
+                groups[k, m].append(window_group(cfgs[m], args.warmup, args.iters_per_window, k))
+                log(f"  W={width} round {r + 1}/{args.windows} group of {k}{' compiled' if m else ''}: "
+                    f"{groups[k, m][-1]:,.0f} env-steps/s (summed over seeds)")
         metric = f"training W={width}"
         for impl, values in results.items():
             rows.append(dict(section="training", metric=metric, unit="env-steps/s", impl=impl, **summary(values)))
-        for other in ("reference", "sb3"):
-            if other in results and "peglab" in results:
-                ratios = [p / o for p, o in zip(results["peglab"], results[other], strict=True)]
-                rows.append(dict(section="training", metric=metric, unit="ratio", impl=f"peglab/{other}",
-                                 **summary(ratios)))
-        for k, values in groups.items():
-            gmetric = f"training W={width}, group of {k} (summed over seeds)"
-            rows.append(dict(section="training", metric=gmetric, unit="env-steps/s", impl="peglab",
-                             **summary(values)))
-            for other in ("peglab", "reference", "sb3"):
+
+        def ratio_rows(metric: str, values: list[float], prefix: str, eager: list[float] | None,
+                       solo: list[float] | None, results=results) -> None:
+            rows.append(dict(section="training", metric=metric, unit="env-steps/s", impl="peglab", **summary(values)))
+            for other in ("reference", "sb3"):
                 if other in results:
-                    ratios = [g / o for g, o in zip(values, results[other], strict=True)]
-                    rows.append(dict(section="training", metric=gmetric, unit="ratio",
-                                     impl=f"group/{other}", **summary(ratios)))
+                    rows.append(dict(section="training", metric=metric, unit="ratio", impl=f"{prefix}/{other}",
+                                     **summary([v / o for v, o in zip(values, results[other], strict=True)])))
+            if solo is not None:
+                rows.append(dict(section="training", metric=metric, unit="ratio", impl="group/peglab",
+                                 **summary([v / o for v, o in zip(values, solo, strict=True)])))
+            if eager is not None:
+                rows.append(dict(section="training", metric=metric, unit="ratio", impl="compiled/eager",
+                                 **summary([v / o for v, o in zip(values, eager, strict=True)])))
+
+        for m, values in peglab.items():
+            ratio_rows(_mode_metric(metric, m), values, "peglab", peglab.get(False) if m else None, None)
+        for (k, m), values in groups.items():
+            gmetric = _mode_metric(f"training W={width}, group of {k} (summed over seeds)", m)
+            ratio_rows(gmetric, values, "group", groups.get((k, False)) if m else None, peglab[m])
     return rows
 
 
@@ -336,28 +365,40 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
     return out
 
 
-def eval_peglab(args) -> dict:
+def _peglab_rollout(args, policy, cfg, replicas: int = 1, compile: bool = False, horizon: int | None = None) -> None:
     from peglab.evaluate import rollout
-    from peglab.policy import build_actor, mean_module
     from peglab.protocol import eval_seed
+
+    h = args.eval_h if horizon is None else horizon
+    rollout(policy, cfg.env, n=args.eval_n, horizon=h, seed=eval_seed(cfg, "train"), distribution="train",
+            integral_input=True, final_window=cfg.final_window, tail_window=min(cfg.scale.failure_window, h),
+            replicas=replicas, compile=compile)
+
+
+def eval_peglab(args, compile: bool = False) -> dict:
+    from peglab.policy import build_actor, mean_module
 
     cfg = compose_cfg(32, args.threads)
     torch.manual_seed(0)
     policy = mean_module(build_actor(cfg, torch.device("cpu")))
+    if compile:  # the compile, untimed: a rollout of the same size, final_window steps long
+        _peglab_rollout(args, policy, cfg, compile=True, horizon=cfg.final_window)
     start = rss_mib()
     t0 = time.perf_counter()
-    rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"), distribution="train",
-            integral_input=True, final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+    _peglab_rollout(args, policy, cfg, compile=compile)
     return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
 
 
-def eval_group(args, batched: bool | None = None) -> dict:
+def eval_peglab_compiled(args) -> dict:
+    return eval_peglab(args, compile=True)
+
+
+def eval_group(args, batched: bool | None = None, compile: bool = False) -> dict:
     """The evaluation rollouts of a replicate group of 5 policies as peglab.protocol.evaluate_group runs them on
     this device (`batched` None): one batched rollout (GPU) or one rollout per policy (CPU)."""
     from peglab.config import solo
-    from peglab.evaluate import rollout
     from peglab.policy import build_group, gaussian_head
-    from peglab.protocol import batched_rollouts, eval_seed
+    from peglab.protocol import batched_rollouts
 
     cpu = torch.device("cpu")
     batched = batched_rollouts(cpu) if batched is None else batched
@@ -365,13 +406,17 @@ def eval_group(args, batched: bool | None = None) -> dict:
     group = build_group([solo(cfg, s) for s in range(5)], cpu)
     policies = [(gaussian_head(group.actor).mean, 5)] if batched else [(gaussian_head(a).mean, 1)
                                                                          for a in group.solo_actors]
+    if compile:  # the compile, untimed (one graph serves every policy of the same shape)
+        _peglab_rollout(args, policies[0][0], cfg, policies[0][1], compile=True, horizon=cfg.final_window)
     start = rss_mib()
     t0 = time.perf_counter()
     for policy, replicas in policies:
-        rollout(policy, cfg.env, n=args.eval_n, horizon=args.eval_h, seed=eval_seed(cfg, "train"),
-                distribution="train", integral_input=True, final_window=cfg.final_window,
-                tail_window=cfg.scale.failure_window, replicas=replicas)
+        _peglab_rollout(args, policy, cfg, replicas, compile=compile)
     return {"seconds": time.perf_counter() - t0, "start_rss_mib": start.get("rss_mib"), **rss_mib()}
+
+
+def eval_group_compiled(args) -> dict:
+    return eval_group(args, compile=True)
 
 
 def eval_group_batched(args) -> dict:
@@ -440,7 +485,8 @@ def audit_once(args) -> float:
 
 
 CHILDREN = {"eval-peglab": eval_peglab, "eval-eager": eval_eager, "eval-group": eval_group,
-            "eval-group-batched": eval_group_batched,
+            "eval-group-batched": eval_group_batched, "eval-peglab-compiled": eval_peglab_compiled,
+            "eval-group-compiled": eval_group_compiled,
             "train-cell": train_cell_rss, "train-group": train_group_rss, "train-reference": train_reference_rss}
 
 
@@ -458,10 +504,10 @@ def run_child(kind: str, args) -> dict:
 def bench_evaluation(args, log) -> list[dict]:
     rows = []
     size = f"evaluation {args.eval_n}x{args.eval_h}, W=32"
-    times: dict[str, list[float]] = {"peglab": [], "eager": []}
-    peaks: dict[str, list[float]] = {"peglab": [], "eager": []}
+    times: dict[str, list[float]] = {"peglab": [], "eager": [], "compiled": []}
+    peaks: dict[str, list[float]] = {"peglab": [], "eager": [], "compiled": []}
     for r in range(args.eval_repeats):
-        for impl, kind in (("peglab", "eval-peglab"), ("eager", "eval-eager")):
+        for impl, kind in (("peglab", "eval-peglab"), ("eager", "eval-eager"), ("compiled", "eval-peglab-compiled")):
             res = run_child(kind, args) if args.rss else CHILDREN[kind](args)
             times[impl].append(res["seconds"])
             peaks[impl].append(res["peak_rss_mib"])
@@ -471,8 +517,15 @@ def bench_evaluation(args, log) -> list[dict]:
     for impl, name in (("peglab", "peglab"), ("eager", "reference")):
         rows.append(dict(section="evaluation", metric=size, unit="s", impl=name, **summary(times[impl])))
     rows.append(dict(section="evaluation", metric=size, unit="ratio", impl="peglab/reference", **summary(ratios)))
+    csize = f"{size}, compiled"
+    rows.append(dict(section="evaluation", metric=csize, unit="s", impl="peglab", **summary(times["compiled"])))
+    rows.append(dict(section="evaluation", metric=csize, unit="ratio", impl="peglab/reference", **summary(
+        [c / e for c, e in zip(times["compiled"], times["eager"], strict=True)])))
+    rows.append(dict(section="evaluation", metric=csize, unit="ratio", impl="compiled/eager", **summary(
+        [p / c for p, c in zip(times["peglab"], times["compiled"], strict=True)])))  # the speed-up
     group_peaks = []
     for kind, how in (("eval-group", "as peglab runs it here (CPU: one rollout per policy)"),
+                      ("eval-group-compiled", "compiled, one rollout per policy"),
                       ("eval-group-batched", "in one batched rollout (the GPU path)")):
         group_times = []
         for r in range(args.eval_repeats):  # a group of 5 policies against one policy's time
@@ -482,8 +535,9 @@ def bench_evaluation(args, log) -> list[dict]:
             log(f"  {size}, group of 5 {how} run {r + 1}/{args.eval_repeats}: {res['seconds']:.2f} s")
         gsize = f"{size}, group of 5 policies {how}"
         rows.append(dict(section="evaluation", metric=gsize, unit="s", impl="peglab", **summary(group_times)))
+        one = times["compiled"] if kind == "eval-group-compiled" else times["peglab"]  # one policy, same mode
         rows.append(dict(section="evaluation", metric=gsize, unit="ratio", impl="group/peglab", **summary(
-            [g / p for g, p in zip(group_times, times["peglab"], strict=True)])))
+            [g / p for g, p in zip(group_times, one, strict=True)])))
     gsize = f"{size}, group of 5 policies"
     if args.rss:
         for impl, name in (("peglab", "peglab"), ("eager", "reference")):
@@ -604,7 +658,7 @@ def _cell(row: dict | None) -> str:
 
 
 def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
-    columns = ("peglab", "reference", "sb3", "peglab/reference", "peglab/sb3")
+    columns = ("peglab", "reference", "sb3", "peglab/reference", "peglab/sb3", "vs eager")
     group_columns = {"group/reference": "peglab/reference", "group/sb3": "peglab/sb3"}
     lines = ["# peglab benchmark", "", *(f"- {k}: {v}" for k, v in info.items()), "",
              "| measurement | unit | " + " | ".join(columns) + " |", "|---" * (len(columns) + 2) + "|"]
@@ -622,11 +676,15 @@ def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
                 cells[columns.index(col)] = _cell(group[name])
         if "group/peglab" in group:  # the gain over a solo cell, in the reference column's place
             cells[1] = "vs solo " + _cell(group["group/peglab"])
+        if "compiled/eager" in group:
+            cells[5] = _cell(group["compiled/eager"])
         lines.append(f"| {metric} | {unit} | " + " | ".join(cells) + " |")
     lines += ["", "Training: env-steps/s, median (min–max) over windows; ratios are per round (peglab / other "
               "throughput: higher is better for peglab). reference = benchmarks/reference_ppo.py (pure-torch PPO) for "
               "training, benchmarks.bench.eager_rollout (eager torch) for the evaluation, whose ratio is peglab / "
-              "eager time (lower is better). Learning: mean (min–max) over seeds.", *notes]
+              "eager time (lower is better). vs eager: a compiled row against its eager twin of the same round "
+              "(training: throughput ratio, higher is better; evaluation: eager / compiled time). Learning: mean "
+              "(min–max) over seeds.", *notes]
     return "\n".join(lines) + "\n"
 
 
@@ -667,13 +725,18 @@ def main(argv: list[str] | None = None) -> dict:
     rows += bench_training(args, impls, log)
     log("evaluation, memory, audit:")
     rows += bench_evaluation(args, log)
+    if args.phases:
+        log("phases (benchmarks/phases.py):")
+        rows += phases.bench_phases(args, log)
     if args.learning:
         log("learning regression:")
         rows += bench_learning(args, log)
     info = {"date": started.strftime("%Y-%m-%d %H:%M UTC"), **machine(),
             "load average (start, end)": f"{load_start}; {loadavg()}", "wall time": f"{time.perf_counter() - t0:.0f} s",
             "settings": ", ".join(f"{k}={v}" for k, v in settings.items())}
-    table = markdown(rows, info, notes)
+    table = markdown([r for r in rows if r["section"] != "phases"], info, notes)
+    if args.phases:
+        table += "\n## Where a group's time goes (benchmarks/phases.py)\n\n" + phases.markdown(rows)
     print("\n" + table)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"bench-{started.strftime('%Y%m%d-%H%M%S')}"

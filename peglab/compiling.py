@@ -26,6 +26,7 @@ from typing import Any
 AUTO = "auto"
 ALLOWED = "auto, true or false"
 AUTO_MIN_EPISODES = 500  # auto compiles training runs of at least this many episodes
+RECOMPILE_LIMIT = 64  # graphs dynamo keeps per compiled function
 
 
 def parse(value: Any) -> str | bool:
@@ -87,6 +88,10 @@ def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
     if not enabled:
         return fn
     import torch
+
+    # a sweep run by one process (Hydra's basic launcher) or a test session compiles one graph per network shape:
+    # more than dynamo's default 8 per function, after which it would run eager without a word
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT)
 
     if not inspect.isfunction(fn):  # a module or a bound method: its object's own compile
         return torch.compile(fn, backend=counting_backend(name), dynamic=False)

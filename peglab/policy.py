@@ -142,6 +142,10 @@ class GroupGaussianHead(nn.Module):
         return state
 
 
+def _call(module: nn.Module, *inputs: torch.Tensor):
+    return module(*inputs)
+
+
 class GaussianSample(nn.Module):
     """The actor's exploration step fused into one module: (loc, scale, action, log-prob) from the policy's inputs.
 
@@ -150,13 +154,14 @@ class GaussianSample(nn.Module):
     log-prob with Normal's own formula: one module call per step instead of the distribution machinery
     (benchmarks/: ~25% of a 3x32 collection step)."""
 
-    def __init__(self, head: nn.Module, generators: list[torch.Generator]):
+    def __init__(self, head: nn.Module, generators: list[torch.Generator], compile: bool = False):
         super().__init__()
         self.head = head
         self.generators = generators
+        self._call = maybe_compile(_call, "collect", compile)  # the head's networks; the noise stays eager
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        loc, scale = self.head(*inputs)
+        loc, scale = self._call(self.head, *inputs)
         if len(self.generators) == 1:
             eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_(generator=self.generators[0])
         else:
@@ -174,9 +179,8 @@ def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: lis
     exploration noise of seed k from `generators[k]`. `compile`: the head (networks, log-std) runs compiled
     (peglab.compiling; the noise stays eager, drawn from each seed's generator)."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
-    head = gaussian_head(actor)
-    return TensorDictModule(GaussianSample(maybe_compile(head, "collect", compile), generators),
-                            in_keys=policy_in_keys(cfg), out_keys=out_keys)
+    return TensorDictModule(GaussianSample(gaussian_head(actor), generators, compile), in_keys=policy_in_keys(cfg),
+                            out_keys=out_keys)
 
 
 def _wrap_actor(head: nn.Module, cfg: RunConfig, device: torch.device) -> ProbabilisticActor:

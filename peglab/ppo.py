@@ -101,7 +101,8 @@ def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -
 
 class UpdateStep:
     """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
-    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (foreach).
+    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (foreach: compiling it
+    measured no faster).
 
     The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
     that a compiled step returns a single output and never syncs with the host."""
@@ -110,18 +111,10 @@ class UpdateStep:
                  max_grad_norm: float, compile: bool = False):
         self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
-        self.forward_backward = maybe_compile(self._forward_backward, "update", compile)
+        self._forward_backward = maybe_compile(forward_backward, "update", compile)
 
-    def _forward_backward(self, minibatch) -> torch.Tensor:
-        out = self.loss_module(minibatch)
-        losses = [out["loss_objective"].mean(-1), out["loss_critic"].mean(-1)]  # each seed's minibatch mean, [K]
-        if self.loss_module.entropy_bonus:
-            losses.append(out["loss_entropy"].mean(-1))
-        sum(losses).sum().backward()  # seed k's gradient is its own loss's
-        grad_norm = clip_grad_norm_per_seed(self.params, self.max_grad_norm)
-        clip_fraction, kl = self.loss_module.per_seed_diagnostics()
-        stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
-        return torch.stack([v.detach() for v in stats])
+    def forward_backward(self, minibatch) -> torch.Tensor:
+        return self._forward_backward(self.loss_module, self.params, self.max_grad_norm, minibatch)
 
     def __call__(self, minibatch) -> torch.Tensor:
         self.optim.zero_grad(set_to_none=True)
@@ -131,6 +124,22 @@ class UpdateStep:
 
 
 STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
+
+
+def forward_backward(loss_module: PegPPOLoss, params: list[torch.nn.Parameter], max_grad_norm: float, minibatch
+                     ) -> torch.Tensor:
+    """The loss of one minibatch of every seed, its backward and the per-seed gradient clip: the statistics as one
+    [statistics, K] tensor (`UpdateStep.names`). A module-level function, so that one compiled graph serves every
+    group of a process (dynamo guards on the modules' structure, not on which objects they are)."""
+    out = loss_module(minibatch)
+    losses = [out["loss_objective"].mean(-1), out["loss_critic"].mean(-1)]  # each seed's minibatch mean, [K]
+    if loss_module.entropy_bonus:
+        losses.append(out["loss_entropy"].mean(-1))
+    sum(losses).sum().backward()  # seed k's gradient is its own loss's
+    grad_norm = clip_grad_norm_per_seed(params, max_grad_norm)
+    clip_fraction, kl = loss_module.per_seed_diagnostics()
+    stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
+    return torch.stack([v.detach() for v in stats])
 
 
 def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:

@@ -168,13 +168,15 @@ def test_gym_env_steps_as_pegsim():
 def test_bench_smoke_writes_the_table(tmp_path):
     res = bench.main(["--quick", "--widths", "32", "--windows", "1", "--iters-per-window", "1", "--warmup", "1",
                       "--eval-n", "32", "--eval-h", "100", "--audit-samples", "500", "--no-rss", "--no-learning",
-                      "--out", str(tmp_path)])
+                      "--no-phases", "--groups-w32", "", "--out", str(tmp_path)])
     by = {(r["metric"], r["impl"]): r for r in res["rows"]}
     expected = ["peglab", "reference", "peglab/reference"] + (["sb3", "peglab/sb3"] if sb3_ppo.AVAILABLE else [])
     for impl in expected:
         assert by["training W=32", impl]["center"] > 0
     assert by["evaluation 32x100, W=32", "peglab/reference"]["n"] == 1
-    header = "| measurement | unit | peglab | reference | sb3 | peglab/reference | peglab/sb3 |"
+    assert by["training W=32, compiled", "compiled/eager"]["center"] > 0  # eager and compiled side by side
+    assert by["evaluation 32x100, W=32, compiled", "compiled/eager"]["n"] == 1
+    header = "| measurement | unit | peglab | reference | sb3 | peglab/reference | peglab/sb3 | vs eager |"
     assert header in res["table"] and res["markdown"].read_text() == res["table"]
     with open(res["csv"], newline="") as f:
         rows = list(csv.DictReader(f))

@@ -92,6 +92,7 @@ def test_the_compiled_rollout_gives_the_eager_metrics(algo):
         assert (compiled[key].double() - v.double()).abs().max() <= 1e-5 * max(scale, 1.0), key
 
 
+@pytest.mark.slow  # three processes, each compiling: CI runs it beside the fast suite
 def test_a_killed_compiled_cell_resumes_to_the_uninterrupted_tables(tmp_path):
     extra = ["compile=true"]
     straight = tmp_path / "straight"
