@@ -11,6 +11,13 @@ What is compiled, each once per process (a resumed cell is a new process and com
 evaluation-only jobs (the PI baseline, generalize) never (their rollouts run once). Compiled code computes the
 same functions as the eager code in another float order; tests/test_compiling.py bounds the difference.
 
+Guards: before each call of a compiled function dynamo checks its guards (every module, parameter and TensorDict
+entry it read), which cost more than a 3x32 minibatch's matmuls (3-4 ms of a group of 5's ~10 ms update step,
+measured). `Trusted` calls a compiled function with full guards for a warm-up, then with
+`skip_guard_eval_unsafe`, which checks only the guards that tell its cached graphs apart: safe where every later
+call is of the kind the warm-up's calls were (the same modules, config and shapes), which is how each user holds
+one (a rollout's steps, one training run's minibatches and collection steps), never across runs.
+
 Every compiled graph goes through `counting_backend`, which counts the graphs inductor builds: the first of each
 function is its compile, any later one a recompile, and both are logged with the function's name.
 """
@@ -99,3 +106,20 @@ def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
     if key not in _COMPILED:
         _COMPILED[key] = torch.compile(fn, backend=counting_backend(name), dynamic=False)
     return _COMPILED[key]
+
+
+class Trusted:
+    """`fn` (compiled) called with full guards for its first `warmup` calls, then trusting them (module docstring).
+    One instance per run of calls of one kind; `fn` itself when not compiled."""
+
+    def __init__(self, fn: Callable, warmup: int, enabled: bool = True):
+        self.fn, self.warmup, self.enabled, self.calls = fn, warmup, enabled, 0
+
+    def __call__(self, *args):
+        if not self.enabled or self.calls < self.warmup:
+            self.calls += 1
+            return self.fn(*args)
+        import torch
+
+        with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+            return self.fn(*args)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from peglab.compiling import maybe_compile
+from peglab.compiling import Trusted, maybe_compile
 from peglab.config import EnvConfig
 from peglab.failures import TailRecorder, classify_tails
 from peglab.names import (
@@ -63,7 +63,7 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
     tail_window = min(tail_window, horizon)
     tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
-    tick = maybe_compile(_tick, "rollout", compile)
+    tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile)  # dynamo's guards trusted after 2 steps
     plant = sim.plant
     for k in range(horizon):
         sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)

@@ -19,7 +19,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from peglab import replicas
 from peglab.activations import Tanh
 from peglab.algos import spec
-from peglab.compiling import maybe_compile
+from peglab.compiling import Trusted, maybe_compile
 from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.stability.bounds import certified_bounds
@@ -158,7 +158,8 @@ class GaussianSample(nn.Module):
         super().__init__()
         self.head = head
         self.generators = generators
-        self._call = maybe_compile(_call, "collect", compile)  # the head's networks; the noise stays eager
+        # the head's networks compiled (the noise stays eager), trusting dynamo's guards after two calls
+        self._call = Trusted(maybe_compile(_call, "collect", compile), 2, compile)
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         loc, scale = self._call(self.head, *inputs)

@@ -18,7 +18,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
-from peglab.compiling import maybe_compile
+from peglab.compiling import Trusted, maybe_compile
 from peglab.config import RunConfig
 from peglab.policy import gaussian_head
 
@@ -101,17 +101,19 @@ def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -
 
 class UpdateStep:
     """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
-    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (foreach: compiling it
-    measured no faster).
+    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (fused: one kernel,
+    0.4 ms against foreach's 1.3 ms for a 3x32 group of 5; compiling it measured no faster).
 
     The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
     that a compiled step returns a single output and never syncs with the host."""
 
     def __init__(self, loss_module: PegPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
-                 max_grad_norm: float, compile: bool = False):
+                 max_grad_norm: float, compile: bool = False, warmup: int = 1):
+        """`warmup`: the calls made with dynamo's full guards before trusting them (peglab.compiling.Trusted):
+        one whole update (every minibatch shape a batch has)."""
         self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
-        self._forward_backward = maybe_compile(forward_backward, "update", compile)
+        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup, compile)
 
     def forward_backward(self, minibatch) -> torch.Tensor:
         return self._forward_backward(self.loss_module, self.params, self.max_grad_norm, minibatch)

@@ -147,8 +147,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     group = build_group(cfgs, device, states if resumed else None)
     env = PegEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
     params = group.params()
-    # foreach: the same numbers as the per-tensor loop, ~5% less per minibatch on CPU (benchmarks/)
-    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, foreach=True)
+    # fused: Adam's update in one kernel (the same formula; 0.4 ms against foreach's 1.3 ms per 3x32 group-of-5 step)
+    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)
     counters, running = Counters(), torch.zeros(k * n_envs, device=device)
     if resumed:
         optim.load_state_dict(_stack_adam([s["optim"] for s in states]))
@@ -175,7 +175,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
         g.set_state(st)
     loss_module, gae = make_loss(cfg, group.actor, group.critic)
     loss_module.to(device)  # its coefficient buffers live with the networks
-    update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled)
+    update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled,
+                        warmup=cfg.algo.num_epochs * math.ceil(cfg.algo.frames_per_batch / cfg.algo.minibatch_size))
     mirrors = [make_mirror(c.logger, f.root, to_dict(c), counters.frames if resumed else None)
                for c, f in zip(cfgs, files, strict=True)]
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
