@@ -22,8 +22,8 @@ threads: auto  # torch threads of a job (a cell or a replicate group) | auto: it
   # job, 1 each with as many jobs as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
   # at 3x32, 1.36x at 3x256; 1.34x for evaluation at 3x32) | N: N threads throughout | 0: torch's default (peglab.threads)
 compile: auto  # torch.compile the PPO update, the collection policy and the evaluation rollout (peglab/compiling.py):
-  # auto: for training runs of >= 500 episodes (never at scale=tiny) | true | false. Same functions, another float
-  # order; ~20-60 s of compiling once per process
+  # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize) of >= 1000 test trajectories
+  # (never at scale=tiny) | true | false. Same functions, another float order; ~20-60 s of compiling per process
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth

@@ -6,9 +6,10 @@ What is compiled, each once per process (a resumed cell is a new process and com
     collect     the collection policy's networks (the exploration noise stays eager: per-seed generators)
     rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.evaluate)
 
-`auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on the three graphs: from
-`AUTO_MIN_EPISODES` training episodes on (never at scale=tiny, 32 episodes, nor in the unit tests), and for the
-evaluation-only jobs (the PI baseline, generalize) never (their rollouts run once). Compiled code computes the
+`auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on its graphs: a training run
+from `AUTO_MIN_EPISODES` episodes on (scale=quick and paper; never scale=tiny, 32 episodes, nor the unit tests),
+an evaluation-only job (the PI baseline, generalize: the rollout alone) from `AUTO_MIN_TRAJECTORIES` test
+trajectories on (quick's 2000, paper's 8000; tiny's 64 not). Compiled code computes the
 same functions as the eager code in another float order; tests/test_compiling.py bounds the difference.
 
 Guards: before each call of a compiled function dynamo checks its guards (every module, parameter and TensorDict
@@ -33,6 +34,7 @@ from typing import Any
 AUTO = "auto"
 ALLOWED = "auto, true or false"
 AUTO_MIN_EPISODES = 500  # auto compiles training runs of at least this many episodes
+AUTO_MIN_TRAJECTORIES = 1000  # and evaluation-only jobs of at least this many test trajectories
 RECOMPILE_LIMIT = 64  # graphs dynamo keeps per compiled function
 
 
@@ -48,17 +50,19 @@ def parse(value: Any) -> str | bool:
     raise ValueError(f"config key 'compile' = {value!r} is invalid: allowed values are {ALLOWED}")
 
 
-def resolve(value: Any, *, episodes: int, trained: bool) -> bool:
-    """Whether a job compiles: true/false as given; auto for a trained run of >= AUTO_MIN_EPISODES episodes."""
+def resolve(value: Any, *, episodes: int, trained: bool, eval_trajectories: int = 0) -> bool:
+    """Whether a job compiles: true/false as given; auto for a training run of >= AUTO_MIN_EPISODES episodes and
+    for an evaluation-only job (the PI baseline, generalize) of >= AUTO_MIN_TRAJECTORIES test trajectories."""
     choice = parse(value)
     if choice == AUTO:
-        return trained and episodes >= AUTO_MIN_EPISODES
+        return episodes >= AUTO_MIN_EPISODES if trained else eval_trajectories >= AUTO_MIN_TRAJECTORIES
     return choice
 
 
 GRAPHS: Counter[str] = Counter()  # graphs built per compiled function, this process
-# the graphs each function builds by design: the update breaks at `backward()` (the loss, then the clip after it);
-# the rollout builds one per trajectory count (the train and shifted tests share one). More is a recompile.
+# the graphs each function builds by design for one cell: the update breaks at `backward()` (the loss, then the
+# clip after it); the rollout builds one per trajectory count (the train and shifted tests share one). More in one
+# process: another cell of a sweep (another network or batch shape) or a recompile (TORCH_LOGS=recompiles says why).
 EXPECTED_GRAPHS = {"update": 2, "collect": 1, "rollout": 1}
 
 
@@ -78,7 +82,8 @@ def counting_backend(name: str) -> Callable:
         start = time.perf_counter()
         out = compile_fx(gm, example_inputs)
         n, expected = GRAPHS[name], EXPECTED_GRAPHS.get(name, 1)
-        what = f"graph {n} of {expected}" if n <= expected else f"recompiled (graph {n}, {expected} expected)"
+        what = f"graph {n} of {expected}" if n <= expected else \
+            f"graph {n} of this process ({expected} per network and batch shape: another cell or a recompile)"
         _log(f"torch.compile: {name} {what} in {time.perf_counter() - start:.1f} s")
         return out
 

@@ -44,11 +44,11 @@ def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
 
 
 def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
-                    files: CellFiles, threads: int = 0) -> list[tuple]:
+                    files: CellFiles, threads: int = 0, compile: bool = False) -> list[tuple]:
     """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set); write eval and audit
     rows; return curve rows (a group of one: `evaluate_group`)."""
     policy = mean_module(actor)
-    return evaluate_group(cfg, policy, [policy], device, mark, counters, [files], threads)[0]
+    return evaluate_group(cfg, policy, [policy], device, mark, counters, [files], threads, compile=compile)[0]
 
 
 def batched_rollouts(device: torch.device) -> bool:

@@ -24,6 +24,7 @@ import yaml
 
 from peglab.aggregate.data import CONF_DIR, preset_arms
 from peglab.algos import spec
+from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_TRAJECTORIES
 from peglab.config import PRESETS
 
 ORDER = PRESETS  # a scale's `presets` run in this order (generalization reads stability's checkpoints)
@@ -38,6 +39,11 @@ EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0,
 # 1.51, 0.99; README "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
 GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
+# compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group's
+# throughput over the eager group's, by width (`make bench`, "vs eager", medians of 3 rounds; README
+# "Performance"), and a compiled rollout's speed over the eager one's (3x32, 8000 x 8000).
+COMPILE_GAIN = {32: 1.45, 256: 1.2, 512: 1.0}
+EVAL_COMPILE_GAIN = 2.0
 
 
 def group_gain(width: int, seeds: int) -> float:
@@ -63,17 +69,20 @@ def presets_of(scale: dict) -> list[str]:
 
 def estimate_cpu_hours(scale: dict) -> dict[str, float]:
     """CPU-hours per preset, counting each shared cell for the first preset that trains it; training is per
-    seed-episode in a replicate group of the scale's seeds (GROUP_GAIN), evaluation per policy."""
+    seed-episode in a replicate group of the scale's seeds (GROUP_GAIN), compiled where compile=auto compiles
+    (COMPILE_GAIN), evaluation per policy."""
     seen: set = set()
     out = {}
     seeds = len(scale["seeds"])
+    compiled = scale["episodes"] >= AUTO_MIN_EPISODES  # what compile=auto does
     for exp in presets_of(scale):
         secs = 0.0
         for arm in preset_arms(exp):
             key = (arm.algo, arm.actor, arm.critic)
             width = max(arm.actor, arm.critic)
-            if exp == "generalization":
-                secs += seeds * scale["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor]
+            if exp == "generalization":  # a generalize job: compiled from AUTO_MIN_TRAJECTORIES on
+                secs += seeds * scale["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor] \
+                    / (EVAL_COMPILE_GAIN if scale["eval_trajectories"] >= AUTO_MIN_TRAJECTORIES else 1.0)
                 continue
             if key in seen:
                 continue
@@ -83,6 +92,9 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
             train /= group_gain(width, seeds)  # the seeds train as one group
             evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
                 EVAL_SECONDS_PER_MILLION_STEPS[width]
+            if compiled:
+                train /= COMPILE_GAIN[GAIN_OF_WIDTH[width]]
+                evals /= EVAL_COMPILE_GAIN
             secs += seeds * (train + evals)
         out[exp] = secs / 3600
     return out

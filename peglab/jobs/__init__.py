@@ -58,7 +58,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
     threads = cell_threads(cfgs[0].threads, width=max(cfgs[0].net.actor, cfgs[0].net.critic),
                            parallel_cells=parallel_cells)
     compiled = compiling.resolve(cfgs[0].compile, episodes=cfgs[0].scale.episodes,
-                                 trained=spec(cfgs[0].algo.name).trained and cfgs[0].job == Job.cell)
+                                 trained=spec(cfgs[0].algo.name).trained and cfgs[0].job == Job.cell,
+                                 eval_trajectories=cfgs[0].scale.eval_trajectories)
     for c, f in zip(cfgs, files, strict=True):
         f.prepare(to_dict(c), restart=c.restart)
     results: list[dict[str, Any] | None] = [None] * len(cfgs)
@@ -135,9 +136,9 @@ def _parts(cfgs: list[RunConfig], pending: list[int]) -> list[list[int]]:
 def _run_part(cfgs, files, device, threads, callback, stop, identity, on_failed, compiled
               ) -> list[dict[str, Any] | None]:
     if cfgs[0].job == "generalize":  # evaluation of a checkpoint: one seed at a time
-        return [generalize(c, f, device, threads, identity) for c, f in zip(cfgs, files, strict=True)]
+        return [generalize(c, f, device, threads, identity, compiled) for c, f in zip(cfgs, files, strict=True)]
     if not spec(cfgs[0].algo.name).trained:
-        return evaluate_only(cfgs, files, device, threads)
+        return evaluate_only(cfgs, files, device, threads, compiled)
     return train_group(cfgs, files, device, threads, callback, stop, on_failed, compiled=compiled)
 
 

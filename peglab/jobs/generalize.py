@@ -27,7 +27,7 @@ def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
 
 
 def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
-                over: dict[str, Any]) -> dict[str, Any]:
+                over: dict[str, Any], compiled: bool = False) -> dict[str, Any]:
     """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
     its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
     files.clear_tables()
@@ -50,5 +50,5 @@ def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
                                   audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
     files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files,
-                                       threads.evaluate))
+                                       threads.evaluate, compile=compiled))
     return summarize(cfg, files)

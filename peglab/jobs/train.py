@@ -117,15 +117,15 @@ def _finite_per_seed(tensors: list[torch.Tensor], k: int) -> list[bool]:
     return ok.tolist()
 
 
-def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads
-                  ) -> list[dict[str, Any]]:
+def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
+                  compiled: bool = False) -> list[dict[str, Any]]:
     """Policies that are not trained (the PI baseline): evaluated and audited once, at mark 0, as one group."""
     for f in files:
         f.clear_tables()
     group = build_group(cfgs, device)
     means = [gaussian_head(a).mean for a in group.solo_actors]
     rows = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, Counters(), files,
-                          threads.evaluate)
+                          threads.evaluate, compile=compiled)
     for f, r in zip(files, rows, strict=True):
         f.curve.append(r)
     return [summarize(c, f) for c, f in zip(cfgs, files, strict=True)]
