@@ -21,7 +21,7 @@ device: cpu  # cpu, cuda or cuda:N
 threads: auto  # torch threads of a job (a cell or a replicate group) | auto: its share of the cores (all for a lone
   # job, 1 each with as many jobs as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
   # at 3x32, 1.36x at 3x256; 1.34x for evaluation at 3x32) | N: N threads throughout | 0: torch's default (peglab.threads)
-compile: auto  # torch.compile the PPO update, the collection policy and the evaluation rollout (peglab/compiling.py):
+compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab/compiling.py):
   # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize) of >= 1000 test trajectories
   # (never at scale=tiny) | true | false. Same functions, another float order; ~20-60 s of compiling per process
 name: default  # the folder under out_dir that holds this run's cells

@@ -3,8 +3,10 @@
 What is compiled, each once per process (a resumed cell is a new process and compiles once more):
 
     update      the PPO minibatch step: ClipPPOLoss forward, backward, per-seed gradient clip (peglab.ppo)
-    collect     the collection policy's networks (the exploration noise stays eager: per-seed generators)
     rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.evaluate)
+
+The collection policy stays eager: compiled, a 3x32 group's collection measured slower in place
+(peglab.policy.collection_policy).
 
 `auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on its graphs: a training run
 from `AUTO_MIN_EPISODES` episodes on (scale=quick and paper; never scale=tiny, 32 episodes, nor the unit tests),
@@ -17,7 +19,7 @@ entry it read), which cost more than a 3x32 minibatch's matmuls (3-4 ms of a gro
 measured). `Trusted` calls a compiled function with full guards for a warm-up, then with
 `skip_guard_eval_unsafe`, which checks only the guards that tell its cached graphs apart: safe where every later
 call is of the kind the warm-up's calls were (the same modules, config and shapes), which is how each user holds
-one (a rollout's steps, one training run's minibatches and collection steps), never across runs.
+one (a rollout's steps, one training run's minibatches), never across runs.
 
 Every compiled graph goes through `counting_backend`, which counts the graphs inductor builds: the first of each
 function is its compile, any later one a recompile, and both are logged with the function's name.
@@ -63,7 +65,7 @@ GRAPHS: Counter[str] = Counter()  # graphs built per compiled function, this pro
 # the graphs each function builds by design for one cell: the update breaks at `backward()` (the loss, then the
 # clip after it); the rollout builds one per trajectory count (the train and shifted tests share one). More in one
 # process: another cell of a sweep (another network or batch shape) or a recompile (TORCH_LOGS=recompiles says why).
-EXPECTED_GRAPHS = {"update": 2, "collect": 1, "rollout": 1}
+EXPECTED_GRAPHS = {"update": 2, "rollout": 1}
 
 
 def _log(message: str) -> None:

@@ -19,7 +19,6 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from peglab import replicas
 from peglab.activations import Tanh
 from peglab.algos import spec
-from peglab.compiling import Trusted, maybe_compile
 from peglab.config import INITS, RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
 from peglab.stability.bounds import certified_bounds
@@ -142,10 +141,6 @@ class GroupGaussianHead(nn.Module):
         return state
 
 
-def _call(module: nn.Module, *inputs: torch.Tensor):
-    return module(*inputs)
-
-
 class GaussianSample(nn.Module):
     """The actor's exploration step fused into one module: (loc, scale, action, log-prob) from the policy's inputs.
 
@@ -154,15 +149,13 @@ class GaussianSample(nn.Module):
     log-prob with Normal's own formula: one module call per step instead of the distribution machinery
     (benchmarks/: ~25% of a 3x32 collection step)."""
 
-    def __init__(self, head: nn.Module, generators: list[torch.Generator], compile: bool = False):
+    def __init__(self, head: nn.Module, generators: list[torch.Generator]):
         super().__init__()
         self.head = head
         self.generators = generators
-        # the head's networks compiled (the noise stays eager), trusting dynamo's guards after two calls
-        self._call = Trusted(maybe_compile(_call, "collect", compile), 2, compile)
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        loc, scale = self._call(self.head, *inputs)
+        loc, scale = self.head(*inputs)
         if len(self.generators) == 1:
             eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_(generator=self.generators[0])
         else:
@@ -174,13 +167,14 @@ class GaussianSample(nn.Module):
         return loc, scale, action, log_prob.sum(-1)
 
 
-def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator],
-                      compile: bool = False) -> TensorDictModule:
+def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator]
+                      ) -> TensorDictModule:
     """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call; the
-    exploration noise of seed k from `generators[k]`. `compile`: the head (networks, log-std) runs compiled
-    (peglab.compiling; the noise stays eager, drawn from each seed's generator)."""
+    exploration noise of seed k from `generators[k]`. Never compiled: compiling its networks (the noise must stay
+    eager, drawn from each seed's generator) measured 0.84x (0.54-0.95) the eager collection of a 3x32 group of 5
+    in place (`make bench`, phases, 3 rounds): a compiled call's overhead outweighs the 80-row matmuls it fuses."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
-    return TensorDictModule(GaussianSample(gaussian_head(actor), generators, compile), in_keys=policy_in_keys(cfg),
+    return TensorDictModule(GaussianSample(gaussian_head(actor), generators), in_keys=policy_in_keys(cfg),
                             out_keys=out_keys)
 
 

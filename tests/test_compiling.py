@@ -72,7 +72,7 @@ def test_auto_compiles_long_training_runs_only():
 def test_a_compiled_group_agrees_with_the_eager_group(tmp_path, algo):
     eager = two_iterations(tmp_path / "e", [0, 1, 2], f"algo={algo}", "compile=false")
     compiled = two_iterations(tmp_path / "c", [0, 1, 2], f"algo={algo}", "compile=true")
-    assert compiling.GRAPHS["update"] >= 2 and compiling.GRAPHS["collect"] >= 1
+    assert compiling.GRAPHS["update"] >= 2
     assert max_rel_diff(compiled, eager) < RTOL
 
 

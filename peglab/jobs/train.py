@@ -136,8 +136,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                 on_failed: Callable[[int, str], None], *, compiled: bool = False) -> list[dict[str, Any] | None]:
     """Train the seeds of `cfgs` (one config per seed, equal but for `seed`) as one group, from the latest
     checkpoint they all hold (`common_checkpoint`); `files[k]` is seed k's cell. A seed that goes non-finite is
-    reported through `on_failed(k, message)` and dropped; `compiled`: the update, the collection policy's networks and
-    the evaluation rollout run compiled (peglab.compiling). Returns each seed's summary (None for a failed one)."""
+    reported through `on_failed(k, message)` and dropped; `compiled`: the update and the evaluation rollout run compiled
+    (peglab.compiling). Returns each seed's summary (None for a failed one)."""
     k = len(cfgs)
     cfg = cfgs[0]
     n_envs = cfg.env.num_envs
@@ -167,7 +167,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     # not on any seed's stream.
     saved_rng = [g.get_state() for g in group.generators]
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-        collector = Collector(env, collection_policy(group.actor, cfg, group.generators, compiled),
+        collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
                               frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
                               auto_register_policy_transforms=False,
                               track_traj_ids=False)  # nothing reads ("collector", "traj_ids"); ~15% of collection
