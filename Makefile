@@ -37,7 +37,7 @@ reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
-bench: $(STAMP) ## benchmarks: peglab (lone cells, replicate groups) vs a pure-torch PPO vs SB3, eval, audit, RSS (~50 min; ARGS="--windows 3": ~32 min)
+bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases (ARGS="--windows 3 --widths 32": ~35 min)
 	$(PY) -m benchmarks.bench $(ARGS)
 
 bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (1-2 h)
