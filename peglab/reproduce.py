@@ -39,11 +39,12 @@ EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0,
 # 1.51, 0.99; README "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
 GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
-# compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group's
-# throughput over the eager group's, by width (`make bench`, "vs eager", medians of 3 rounds; README
-# "Performance"), and a compiled rollout's speed over the eager one's (3x32, 8000 x 8000).
-COMPILE_GAIN = {32: 1.45, 256: 1.2, 512: 1.0}
-EVAL_COMPILE_GAIN = 2.0
+# compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group of 5's
+# throughput over the eager group's, by width (`make bench`, "vs eager", medians of 3 rounds, 2026-12-17: 1.45,
+# 1.10, 1.12; README "Performance"), and a compiled 3x32 rollout's speed over the eager one's (2000 x 2000, median
+# of 3 runs: 1.69; one 8000 x 8000 run measured 2.40).
+COMPILE_GAIN = {32: 1.45, 256: 1.10, 512: 1.12}
+EVAL_COMPILE_GAIN = 1.69
 
 
 def group_gain(width: int, seeds: int) -> float:

@@ -7,7 +7,9 @@
 # Cost, measured on this 2-core machine on 2026-12-17 (running ~2.7x slower than on 12-13): the stability preset
 # 2 h (ppo_tc's group 1 h 26 min, cppo's 1 h 55 min, side by side), the generalization preset and PI ~8 min; the
 # terminal_constraint preset's five other jobs ~1.4 h of a core each, ~3 h on 2 cores: ~5 h in all (~1.9 h at the
-# 12-13 speed). Over the 3 hours it was sized for, this week. <sweep>/reproduce_timings.csv records each preset.
+# 12-13 speed). Over the 3 hours it was sized for, this week. That was eager; compile=auto now compiles these
+# 2000-episode cells (make bench: a 3x32 group 1.45x, its rollout 1.7-2.4x): ~3.5 h estimated from those gains,
+# not yet measured end to end. <sweep>/reproduce_timings.csv records each preset.
 name: quick
 episodes: 2000
 checkpoint_marks: [250, 500, 750, 1000, 1250, 1500, 1750, 2000]  # resume points; the policy at each mark is kept
