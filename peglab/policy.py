@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
@@ -167,15 +167,30 @@ class GaussianSample(nn.Module):
         return loc, scale, action, log_prob.sum(-1)
 
 
+class CollectionPolicy(TensorDictModuleBase):
+    """A module of tensors read from and written to the collector's TensorDict, without TensorDictModule's
+    dispatch, key checks and output selection: the same entries, ~1.1x the collection steps of a 3x32 group of 5
+    (measured side by side; tests/test_collection.py checks the batches bit for bit)."""
+
+    def __init__(self, module: nn.Module, in_keys: list[str], out_keys: list[str]):
+        super().__init__()
+        self.module, self.in_keys, self.out_keys = module, list(in_keys), list(out_keys)
+
+    def forward(self, tensordict):
+        outputs = self.module(*(tensordict.get(k) for k in self.in_keys))
+        for key, value in zip(self.out_keys, outputs, strict=True):
+            tensordict.set(key, value)
+        return tensordict
+
+
 def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator]
-                      ) -> TensorDictModule:
+                      ) -> CollectionPolicy:
     """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call; the
     exploration noise of seed k from `generators[k]`. Never compiled: compiling its networks (the noise must stay
     eager, drawn from each seed's generator) measured 0.84x (0.54-0.95) the eager collection of a 3x32 group of 5
     in place (`make bench`, phases, 3 rounds): a compiled call's overhead outweighs the 80-row matmuls it fuses."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
-    return TensorDictModule(GaussianSample(gaussian_head(actor), generators), in_keys=policy_in_keys(cfg),
-                            out_keys=out_keys)
+    return CollectionPolicy(GaussianSample(gaussian_head(actor), generators), policy_in_keys(cfg), out_keys)
 
 
 def _wrap_actor(head: nn.Module, cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
