@@ -96,9 +96,10 @@ _COMPILED: dict[tuple[Callable, str], Callable] = {}
 
 
 def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
-    """`fn` compiled (static shapes, inductor through `counting_backend`) if `enabled`, else `fn` itself. A
-    module-level function is compiled once per process (its wrapper is kept: a new wrapper would bring a new
-    backend, and dynamo recompiles for a new backend)."""
+    """The module-level function `fn` compiled (static shapes, inductor through `counting_backend`) if `enabled`,
+    else `fn` itself; compiled once per process (its wrapper is kept: a new wrapper would bring a new backend, and
+    dynamo recompiles for a new backend). Modules are its arguments: dynamo guards on their structure, not on which
+    objects they are, so one graph serves every cell of the same shapes."""
     if not enabled:
         return fn
     import torch
@@ -107,8 +108,8 @@ def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
     # more than dynamo's default 8 per function, after which it would run eager without a word
     torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT)
 
-    if not inspect.isfunction(fn):  # a module or a bound method: its object's own compile
-        return torch.compile(fn, backend=counting_backend(name), dynamic=False)
+    if not inspect.isfunction(fn):
+        raise TypeError(f"maybe_compile compiles module-level functions (modules are their arguments), not {fn!r}")
     key = (fn, name)
     if key not in _COMPILED:
         _COMPILED[key] = torch.compile(fn, backend=counting_backend(name), dynamic=False)

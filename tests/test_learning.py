@@ -1,4 +1,5 @@
-"""ppo_tc learns: after 800 episodes its deterministic policy reaches the goal on the training distribution.
+"""ppo_tc learns: after 800 episodes its deterministic policy reaches the goal on the training distribution (the cell
+trains compiled: compile=auto compiles from 500 episodes on).
 
 Judged on what the deterministic (mean) policy does on 256 test trajectories, not only on the training return:
 a policy that never touches the surface can still improve its training return by shrinking its noise.
@@ -29,7 +30,8 @@ def check_learning(cell_dir, *overrides: str) -> None:
           f"deterministic return {det_return:.1f}; final error > 0.4 on {100 * frac:.1f}% of 256")
     assert summary["episodes"] == 800 and summary["eval_mark"] == 800
     # Measured here (seed 0, baselines init): 0% above 0.4, deterministic return -651.8, training return
-    # -9318.6 -> -2695.2. With net.init=torch_default: 84.0% above 0.4, -4139.9, and every test trajectory ends
+    # -9318.6 -> -2695.2 (eager); compiled (compile=auto compiles 800 episodes), docs/results/learning-compiled:
+    # 0% above 0.4, -635 on 2000 test trajectories. With net.init=torch_default: 84.0% above 0.4, -4139.9, and every test trajectory ends
     # off the surface (final |e_f| = |f_d|): the policy settles without contact.
     assert frac <= 0.05, f"final error > 0.4 on {100 * frac:.1f}% of the test trajectories (allowed: 5%)"
     assert det_return > -1500, f"deterministic return {det_return:.1f} (required: > -1500)"
