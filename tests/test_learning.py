@@ -30,9 +30,9 @@ def check_learning(cell_dir, *overrides: str) -> None:
           f"deterministic return {det_return:.1f}; final error > 0.4 on {100 * frac:.1f}% of 256")
     assert summary["episodes"] == 800 and summary["eval_mark"] == 800
     # Measured here (seed 0, baselines init): 0% above 0.4, deterministic return -651.8, training return
-    # -9318.6 -> -2695.2 (eager); compiled (compile=auto compiles 800 episodes), docs/results/learning-compiled:
-    # 0% above 0.4, -635 on 2000 test trajectories. With net.init=torch_default: 84.0% above 0.4, -4139.9, and every test trajectory ends
-    # off the surface (final |e_f| = |f_d|): the policy settles without contact.
+    # -9318.6 -> -2695.2 (eager); compiled (compile=auto compiles 800 episodes): 0%, -629.6, -9318.5 -> -2605.5.
+    # With net.init=torch_default: 84.0% above 0.4, -4139.9, and every test trajectory ends off the surface
+    # (final |e_f| = |f_d|): the policy settles without contact.
     assert frac <= 0.05, f"final error > 0.4 on {100 * frac:.1f}% of the test trajectories (allowed: 5%)"
     assert det_return > -1500, f"deterministic return {det_return:.1f} (required: > -1500)"
     # Early returns are dominated by the exploration noise (std 1) through the Δu penalty.
