@@ -3,7 +3,7 @@
 torch's CPU `tanh` kernel is an accurate but slow vector routine (on this project's AMD EPYC, AVX2: ~5.6 ns an
 element on a [5, 512, 32] tensor, 27x a multiply, ~25% of a 3x32 PPO update), and inductor compiles `tanh` to the
 same routine. tanh(x) = 2 sigmoid(2x) - 1 is the same function; its float32 value is within 1.8e-7 of the exact tanh
-everywhere (torch.tanh's own: 5.4e-8; tests/test_activations.py checks it on a dense grid), and sigmoid's kernel is
+everywhere (torch.tanh's own: 5.4e-8; tests/test_compiling.py checks it on a dense grid), and sigmoid's kernel is
 ~3x faster, eager and compiled. The backward is tanh's own, g (1 - y^2) from the saved output (what
 `tanh_backward` computes), written as an autograd Function so that autograd records one node, not the four ops of
 the formula (through plain autograd the formula made the update slower).
@@ -52,10 +52,7 @@ class _TanhTransformable(torch.autograd.Function):
     def setup_context(ctx, inputs, output) -> None:
         ctx.save_for_backward(output)
 
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-        (y,) = ctx.saved_tensors
-        return grad * (1 - y * y)
+    backward = staticmethod(_Tanh.backward)  # the same: g (1 - y^2) from the saved output
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:

@@ -21,8 +21,8 @@ measured). `Trusted` calls a compiled function with full guards for a warm-up, t
 call is of the kind the warm-up's calls were (the same modules, config and shapes), which is how each user holds
 one (a rollout's steps, one training run's minibatches), never across runs.
 
-Every compiled graph goes through `counting_backend`, which counts the graphs inductor builds: the first of each
-function is its compile, any later one a recompile, and both are logged with the function's name.
+Every compiled graph goes through `counting_backend`, which counts and logs, by the function's name, each graph
+inductor builds: a cell's own (`EXPECTED_GRAPHS`), then those of other cells of the process or recompiles.
 """
 
 from __future__ import annotations

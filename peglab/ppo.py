@@ -12,6 +12,8 @@ being elementwise on the stacked parameters, is K independent optimisers. A lone
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
@@ -115,12 +117,9 @@ class UpdateStep:
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
         self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup, compile)
 
-    def forward_backward(self, minibatch) -> torch.Tensor:
-        return self._forward_backward(self.loss_module, self.params, self.max_grad_norm, minibatch)
-
     def __call__(self, minibatch) -> torch.Tensor:
         self.optim.zero_grad(set_to_none=True)
-        stats = self.forward_backward(minibatch)
+        stats = self._forward_backward(self.loss_module, self.params, self.max_grad_norm, minibatch)
         self.optim.step()
         return stats
 
@@ -142,6 +141,11 @@ def forward_backward(loss_module: PegPPOLoss, params: list[torch.nn.Parameter], 
     clip_fraction, kl = loss_module.per_seed_diagnostics()
     stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
     return torch.stack([v.detach() for v in stats])
+
+
+def minibatches_per_update(cfg: RunConfig) -> int:
+    """The UpdateStep calls of one `ppo_update` (its epochs times its minibatch slices of a seed's frames)."""
+    return cfg.algo.num_epochs * math.ceil(cfg.algo.frames_per_batch / cfg.algo.minibatch_size)
 
 
 def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:

@@ -95,6 +95,12 @@ class SimState:
     step: torch.Tensor  # k, [N] int64
 
 
+def tracking_error(x: torch.Tensor, z: torch.Tensor, t: dict[str, torch.Tensor]) -> torch.Tensor:
+    """e = [x_d - x, f_d - f] [N, 2] for trajectories `t` at positions x, z."""
+    f = contact_force(x, z, t["K1"], t["K2"], t["K_sur"])
+    return torch.stack([t["x_d"] - x, t["f_d"] - f], dim=-1)
+
+
 @dataclass(frozen=True)
 class Plant:
     """The constants of one step: dt, the command clip box, the du penalty (weight, form), the action mode."""
@@ -117,8 +123,7 @@ def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) 
     rate = p.dt / torch.stack([t["tau_x"], t["tau_z"]], dim=-1)
     y_next = y + rate * (command - y)
     x, z = y_next.unbind(-1)
-    f = contact_force(x, z, t["K1"], t["K2"], t["K_sur"])
-    error = torch.stack([t["x_d"] - x, t["f_d"] - f], dim=-1)
+    error = tracking_error(x, z, t)
     du = u - s.u_prev
     du_cost = du.pow(2).sum(-1) if p.du_penalty == "squared" else torch.linalg.vector_norm(du, dim=-1)
     reward = -(torch.linalg.vector_norm(error, dim=-1) + p.w_du * du_cost)
@@ -144,8 +149,9 @@ class PegSim:
             raise ValueError(f"{n} trajectories do not split into {len(seeds)} equal blocks, one per seed")
         self.generators = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         self.dt = float(cfg.dt)
-        self.u_lo = torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=self.device)
-        self.u_hi = torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device)
+        self.plant = Plant(self.dt, torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=self.device),
+                           torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device), cfg.w_du,
+                           cfg.du_penalty, cfg.action_mode)
         self.traj: dict[str, torch.Tensor] = {}
         self.state: SimState | None = None
         if trajectories is None:
@@ -155,11 +161,6 @@ class PegSim:
             self._start(None)
 
     # ----------------------------------------------------------------------------------------------- plumbing
-    def _error(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        t = self.traj
-        f = contact_force(x, z, t["K1"], t["K2"], t["K_sur"])
-        return torch.stack([t["x_d"] - x, t["f_d"] - f], dim=-1)
-
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Start new trajectories: all of them, or those where the boolean [N] `mask` is set."""
         per_seed = self.n // len(self.generators)
@@ -177,7 +178,7 @@ class PegSim:
         # x and z as views of one [N, 2] tensor, strided as `advance` returns them: a compiled rollout
         # (peglab.evaluate) then builds one graph, not a second for the state's new strides after the first step
         x, z = torch.stack([t["x0"], t["z0"]], dim=-1).unbind(-1)
-        error = self._error(x, z)
+        error = tracking_error(x, z, t)
         state = SimState(
             x=x, z=z, error=error, error_integral=self.dt * error,
             u_prev=torch.stack([x, z], dim=-1), step=torch.zeros(self.n, dtype=torch.long, device=self.device),
@@ -197,10 +198,6 @@ class PegSim:
         """Apply commands u [N, 2]; advance one dt; return the rewards r_k [N]."""
         self.state, reward = advance(self.state, self.traj, u, self.plant)
         return reward
-
-    @property
-    def plant(self) -> Plant:
-        return Plant(self.dt, self.u_lo, self.u_hi, self.cfg.w_du, self.cfg.du_penalty, self.cfg.action_mode)
 
     # ------------------------------------------------------------------------------------------ checkpointing
     def block_state(self, k: int) -> dict:

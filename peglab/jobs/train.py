@@ -35,7 +35,7 @@ from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.logs import LOG
 from peglab.mirror import make_mirror
 from peglab.policy import action_std, build_group, collection_policy, gaussian_head
-from peglab.ppo import UpdateStep, finished_episodes, make_loss, ppo_update
+from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
 from peglab.progress import Progress
 from peglab.protocol import evaluate_group, summarize
 from peglab.store import CellFiles
@@ -176,7 +176,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     loss_module, gae = make_loss(cfg, group.actor, group.critic)
     loss_module.to(device)  # its coefficient buffers live with the networks
     update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled,
-                        warmup=cfg.algo.num_epochs * math.ceil(cfg.algo.frames_per_batch / cfg.algo.minibatch_size))
+                        warmup=minibatches_per_update(cfg))  # full guards for one whole update
     mirrors = [make_mirror(c.logger, f.root, to_dict(c), counters.frames if resumed else None)
                for c, f in zip(cfgs, files, strict=True)]
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
