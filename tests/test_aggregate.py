@@ -10,8 +10,10 @@ import pytest
 from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.aggregate.cells import find_cells
+from peglab.aggregate.criteria import REPRODUCED
 from peglab.aggregate.data import load_pool, preset_arms
-from peglab.aggregate.paper import NOT_RUN, REPRODUCED, claims, final_returns, pi_rows, stability_table
+from peglab.aggregate.paper import NOT_RUN, claims
+from peglab.aggregate.tables import final_returns, pi_rows, stability_table
 from peglab.store import CellFiles
 
 SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajectories": 4, "seeds": [0, 1],
@@ -19,8 +21,9 @@ SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajector
 
 
 def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", actor=32, critic=32, dist="train",
-              duplicate_tail=None, audit=None):
-    """A done cell written through the same CellFiles API the trainer uses (so checksums are real)."""
+              duplicate_tail=None, audit=None, done=True, x_d=2.0):
+    """A done cell written through the same CellFiles API the trainer uses (so checksums are real); done=False
+    leaves it running, as a live sweep's cell is. Each trajectory's final |e_x| is its error / 10."""
     files = CellFiles(root)
     files.prepare({"algo": {"name": algo}, "net": {"actor": actor, "critic": critic}, "seed": seed,
                    "scale": SCALE, "job": job})
@@ -34,12 +37,13 @@ def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", ac
         for i, err in enumerate(errs):
             cls = (classes or {}).get((mark, i), "stuck")
             eval_rows.append([mark, dist, i, err, err / 10, err, -10.0 * (1 + err), -20.0, 0.04, 0.04, 1, 1, 15,
-                              2.0, -1.0, 2.0, 0.5, cls])
+                              x_d, -1.0, 2.0, 0.5, cls])
     files.eval.append(eval_rows)
     if audit:  # {(mark, distribution): (eq_unstable, eq_missing)} over 1000 draws
         files.audit.append((m, d, metric, v, 1000) for (m, d), pair in audit.items()
                            for metric, v in zip(("eq_unstable", "eq_missing"), pair, strict=True))
-    files.mark_done({"episodes": len(returns)})
+    if done:
+        files.mark_done({"episodes": len(returns)})
 
 
 @pytest.fixture
@@ -79,9 +83,9 @@ def test_hand_checked_statistics(pool_dir):
     zero = by_claim["C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark"]
     assert zero.verdict == REPRODUCED and "0%" in zero.ours
     assert by_claim["ppo_tc 3x32: final training return"].verdict == NOT_RUN  # 20 episodes < the paper's 9000
-    # -40 and -80: se = 20, t_{1, .975} = 12.706: -60 +- 254.1
+    # -40 and -80: se = 20, t_{1, .975} = 12.706: -60 +- 254.1, clipped to <= 0 (a return cannot be positive)
     final = by_claim["ppo_tc 3x32: final training return"]
-    assert final.ours == "-60 [-314, 194] (n=2)"
+    assert final.ours == "-60 [-314, 0] (n=2)"
     assert (final.per_seed, final.episode) == ("0:-40;1:-80", 20)
     last = by_claim["PPO: fraction with error > 0.4 at the last mark"]
     assert (last.episode, last.per_seed, last.value) == (20, "0:0.25;1:0", 0.125)
@@ -109,7 +113,8 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
     assert aggregate_main([str(pool_dir)]) == 0  # all found cells are done; the missing ones are listed in the report
     claims_csv = pd.read_csv(pool_dir / "report" / "claims.csv", keep_default_na=False)
     report = (pool_dir / "report" / "report.md").read_text()
-    rows = [ln for ln in report.splitlines() if ln.startswith("| ") and ln.count("|") == 8][1:]  # minus header
+    section = report.split("## Claims")[1].split("\n## ")[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| ") and ln.count("|") == 8][1:]  # minus header
     assert len(rows) == len(claims_csv) >= 20
     assert set(claims_csv["experiment"]) == {"terminal_constraint", "stability", "generalization", "overfitting",
                                              "audit"}
@@ -159,7 +164,9 @@ def test_empty_tables_keep_their_header(tmp_path):
 def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     """audit_vs_rollouts.csv pairs each cell's audit with its rollouts at the same mark and distribution; the
     agreement rule and the claim's share, worked out by hand."""
-    from peglab.aggregate.paper import AUDIT_CSV, NOT_REPRODUCED, audit_claims, audit_table
+    from peglab.aggregate.criteria import NOT_REPRODUCED
+    from peglab.aggregate.paper import audit_claims
+    from peglab.aggregate.tables import AUDIT_CSV, audit_table
 
     sweep = tmp_path / "paper" / "tiny"
     ten = [-100.0] * 20
@@ -197,3 +204,60 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     written = pd.read_csv(sweep / "report" / AUDIT_CSV)
     assert len(written) == 4 and (sweep / "report" / "audit.png").stat().st_size > 0
     assert "## The stability audit against the rollouts" in (sweep / "report" / "report.md").read_text()
+
+
+def test_seed_outcomes_by_hand(tmp_path):
+    """outcomes.CRITERION on three seeds: one that reached the goal, one held at the box's lower edge, one failing
+    away from an edge; the claims come again over the seed that reached the goal, labelled."""
+    from peglab.aggregate.outcomes import EDGE, ELSEWHERE, REACHED
+    from peglab.aggregate.paper import REACHED_ONLY, outcome_rows
+    from peglab.aggregate.tables import outcomes_table
+
+    sweep = tmp_path / "paper" / "tiny"
+    # seed 0: 1 of 4 above 0.4 (25% <= 50%): reached. seed 1: 3 of 4 fail with |e_x| = 1.0 = x_d - 1 (x at the
+    # lower edge of the default box [1, 3]): at an edge. seed 2: 3 of 4 fail with |e_x| = 0.5: x = 1.5, no edge.
+    for seed, errs, ret in ((0, [0.5, 0.1, 0.1, 0.1], -50.0), (1, [10.0, 10.0, 10.0, 0.1], -4000.0),
+                            (2, [5.0, 5.0, 5.0, 0.1], -3000.0)):
+        make_cell(sweep / f"ppo_tc-net32c32-seed{seed}", "ppo_tc", seed, returns=[ret] * 20,
+                  errors={10: [0.1] * 4, 20: errs})
+    pool = load_pool(find_cells(sweep))
+    table = outcomes_table(pool).set_index("seed")
+    assert table["outcome"].to_dict() == {0: REACHED, 1: EDGE, 2: ELSEWHERE}
+    assert table.loc[1, "at_edge"] == 1.0 and table.loc[2, "at_edge"] == 0.0 and table.loc[0, "mark"] == 20
+    assert table["frac_gt_0.4"].to_dict() == {0: 0.25, 1: 0.75, 2: 0.75}
+    (row,) = outcome_rows(pool)
+    assert (row["seeds"], row[REACHED], row[EDGE], row[ELSEWHERE]) == (3, "1 (seed 0)", "1 (seed 1)", "1 (seed 2)")
+    by_claim = {c.claim: c for c in claims(pool)}
+    every = by_claim["ppo_tc 3x32: final training return"]
+    reached = by_claim[f"{REACHED_ONLY} ppo_tc 3x32: final training return"]
+    assert every.per_seed == "0:-50;1:-4000;2:-3000" and every.n == 3
+    assert reached.per_seed == "0:-50" and reached.n == 1 and reached.value == -50.0
+
+
+def test_partial_reads_unfinished_cells_up_to_their_last_row(tmp_path, capsys):
+    """--partial: a running cell's rows up to its last complete line are in the numbers and the report names it;
+    without --partial it is listed and left out."""
+    from peglab.aggregate.paper import NOT_RUN, NOT_YET, _verdict
+
+    sweep = tmp_path / "paper" / "tiny"
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-90.0] * 20, errors={10: [0.1] * 4,
+                                                                                        20: [0.1] * 4})
+    live = sweep / "ppo_tc-net32c32-seed1"
+    make_cell(live, "ppo_tc", 1, returns=[-100.0] * 12, errors={10: [0.5, 0.1, 0.1, 0.1]}, done=False)
+    with open(live / names.CURVE_FILE, "a") as f:
+        f.write("13,1300,13,train_return,-5")  # a row being written when the report was made: left out
+    assert aggregate_main([str(sweep)]) == 1  # an unfinished cell
+    t = pd.read_csv(sweep / "report" / "stability.csv")
+    assert set(t["n"]) == {1}  # seed 1 not in the numbers
+    capsys.readouterr()
+    assert aggregate_main([str(sweep), "--partial"]) == 1
+    pool = load_pool(find_cells(sweep), partial=True)
+    assert pool.partial == {str(live): 12} and pool.reached == 12 and pool.episodes == 12
+    assert len(pool.curve[pool.curve["seed"] == 1]) == 12
+    t = pd.read_csv(sweep / "report" / "stability.csv").set_index("mark")
+    assert t.loc[10, "n"] == 2 and t.loc[10, "frac_gt_0.4_per_seed"] == "0:0;1:0.25" and t.loc[20, "n"] == 1
+    report = (sweep / "report" / "report.md").read_text()
+    assert "**Partial**" in report and "| ppo_tc-net32c32-seed1 | 12 | 10 |" in report
+    assert "read unfinished (--partial): ppo_tc 3x32 seed 1 (running)" in report
+    assert _verdict("reproduced", 9000, 5000, 5, 9000) == NOT_YET  # the scale gets there; the cells have not
+    assert _verdict("reproduced", 9000, 2000, 5, 2000) == NOT_RUN

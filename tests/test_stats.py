@@ -212,3 +212,26 @@ def test_seed_interval_coverage_at_small_n(n):
     assert boot_cov < {2: 0.6, 3: 0.8, 4: 0.87, 5: 0.9}[n], boot_cov  # nominal 95%: the bootstrap undercovers
     skewed = rng.exponential(1.0, size=(4000, n))  # a skewed case: t stays the better of the two, near nominal
     assert np.mean([(e := seed_mean(x)).lo <= 1.0 <= e.hi for x in skewed]) >= 0.85
+
+
+def test_paired_difference_by_hand():
+    from peglab.aggregate.stats import paired_difference
+
+    before = pd.Series({0: 0.1, 1: 0.2, 2: 0.3})
+    after = pd.Series({2: 0.6, 0: 0.2, 1: 0.2})  # differences 0.1, 0, 0.3 (paired by seed, not by position)
+    est, diff = paired_difference(before, after)
+    assert diff.to_dict() == pytest.approx({0: 0.1, 1: 0.0, 2: 0.3})
+    # mean 0.1333, s = 0.15275, se = 0.088192, t_{2, .975} = 4.302653: half 0.379460
+    assert est.value == pytest.approx(0.133333, abs=1e-6)
+    assert (est.lo, est.hi) == pytest.approx((0.133333 - 0.379460, 0.133333 + 0.379460), abs=1e-5)
+    with pytest.raises(ValueError, match="paired seeds differ"):
+        paired_difference(before, after.drop(2))
+
+
+def test_sign_test_exact_binomial():
+    from peglab.aggregate.stats import sign_test
+
+    assert sign_test([1, 2, 3, 4, 5]) == (5, 5, 1 / 32)
+    assert sign_test([1, 2, 3, 4, -5]) == (4, 5, 6 / 32)  # C(5,4) + C(5,5) = 6
+    assert sign_test([1, 0, 0, -1]) == (1, 2, 3 / 4)  # ties drop out
+    assert sign_test([0, 0]) == (0, 0, 1.0)

@@ -7,7 +7,9 @@
   metric) with algo, widths, seed, overrides and scale (peglab.aggregate.results): `pd.read_csv` gives them all;
 - every sweep folder (outputs/<name>/<scale>) holding cells gets `report/`: the paper's four figures (PNG, PDF),
   the CSV behind each, claims.csv and report.md (peglab.aggregate.paper), from its done, verified cells;
-  missing, failed and corrupt cells are listed there, never averaged over in silence;
+  missing, failed and corrupt cells are listed there, never averaged over in silence; with `--partial`, the
+  running and interrupted cells are read too, up to their last written row, and the report says so, cell by cell
+  (a long sweep's report of the marks reached so far);
 - a sweep folder's `knobs.csv` (`peglab knobs`: each trained policy's gains and biases per checkpoint mark) is
   drawn into its report when present;
 - every landscape job folder (with landscape_points.csv) gets its figure and the CSV behind it.
@@ -48,6 +50,9 @@ def group_by_sweep(cells: list[Cell]) -> dict[Path, list[Cell]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="peglab aggregate", description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path)
+    ap.add_argument("--partial", action="store_true",
+                    help="also read running and interrupted cells up to their last written row (unverified: no "
+                         "checksum until a cell is done); the report names them and the episodes each reached")
     args = ap.parse_args(argv)
     if not args.folder.is_dir():
         print(f"peglab.aggregate: error: {args.folder} is not a folder", file=sys.stderr)
@@ -74,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             rc = max(rc, 1)
         for root, members in sorted(group_by_sweep(cells).items()):
             try:
-                pool = load_pool(members)
+                pool = load_pool(members, partial=args.partial)
                 load_knobs(pool, root / KNOBS_FILE)
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 print(f"peglab.aggregate: error: {root}: {exc}", file=sys.stderr)

@@ -8,6 +8,7 @@ cells' configs, so a partial sweep lists what is missing instead of averaging fe
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,6 +75,14 @@ class Pool:
     audit: pd.DataFrame = field(default_factory=pd.DataFrame)  # every done cell's audit.csv rows; `source`:
     # training, generalization or pi (the cell the rows came from)
     knobs: pd.DataFrame = field(default_factory=pd.DataFrame)  # <sweep>/knobs.csv (`peglab knobs`), done cells'
+    partial: dict[str, int] = field(default_factory=dict)  # unfinished cells read (--partial): folder -> episodes
+    reached: int | None = None  # the fewest training episodes among the trained cells read (None: none read)
+
+    @property
+    def episodes(self) -> int:
+        """The training episodes every claim can rely on: the scale's, or fewer where an unfinished cell was read."""
+        episodes = int(self.scale.get("episodes", 0))
+        return min(episodes, self.reached) if self.partial and self.reached is not None else episodes
 
     def arms(self, experiment: str) -> list[Arm]:
         """The preset's (algo, net) grid, once per variant found in the folder."""
@@ -96,12 +105,31 @@ class Pool:
                 return c.status
         return "missing"
 
+    def drop_seeds(self, seeds: pd.DataFrame) -> Pool:
+        """The same pool without the (algo, actor, critic, variant, seed) rows listed in `seeds` (a frame with those
+        columns): their training, generalisation, audit and knobs rows. PI rows stay (PI has no training seed)."""
+        keys = ["algo", "actor", "critic", "variant", "seed"]
+        drop = set(map(tuple, seeds[keys].astype(object).to_numpy().tolist()))
+
+        def keep(df: pd.DataFrame) -> pd.DataFrame:
+            if df.empty or not drop:
+                return df
+            return df[[tuple(k) not in drop for k in df[keys].astype(object).to_numpy().tolist()]]
+
+        audit = self.audit
+        if not audit.empty:
+            audit = pd.concat([keep(audit[audit["source"] != PI_SOURCE]), audit[audit["source"] == PI_SOURCE]])
+        return Pool(scale=self.scale, cells=self.cells, common=self.common, variants=self.variants,
+                    curve=keep(self.curve), eval=keep(self.eval), general=keep(self.general), pi_eval=self.pi_eval,
+                    audit=audit, knobs=keep(self.knobs), partial=self.partial, reached=self.reached)
+
     def only(self, variant: str) -> Pool:
         """The same pool restricted to one variant's cells."""
         pick = lambda df: df[df["variant"] == variant] if not df.empty else df  # noqa: E731
         return Pool(scale=self.scale, cells=[c for c in self.cells if self.variant_of(c) == variant],
                     common=self.common, variants=[variant], curve=pick(self.curve), eval=pick(self.eval),
                     general=pick(self.general), pi_eval=self.pi_eval, knobs=pick(self.knobs),
+                    partial=self.partial, reached=self.reached,
                     audit=self.audit[(self.audit["variant"] == variant) | (self.audit["source"] == PI_SOURCE)]
                     if not self.audit.empty else self.audit)
 
@@ -131,6 +159,20 @@ def _read(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
+def _read_unfinished(path: Path) -> pd.DataFrame:
+    """A table a live or stopped cell is still appending to: its rows up to the last complete line (a row being
+    written is left out, as `store.Table.read` does); no file yet: no rows."""
+    if not path.exists():
+        return pd.DataFrame()
+    text = path.read_text()
+    text = text[: text.rfind("\n") + 1]
+    return pd.read_csv(io.StringIO(text), keep_default_na=False, na_values=[""]) if text.count("\n") > 1 else \
+        pd.DataFrame()
+
+
+PARTIAL_STATUSES = (names.RUNNING, names.INTERRUPTED)  # `peglab aggregate --partial` reads these cells too
+
+
 def load_knobs(pool: Pool, path: Path) -> None:
     """Attach `peglab knobs`'s table (its rows of the pool's done cells, with their variant) when `path` exists."""
     if not path.exists():
@@ -143,9 +185,13 @@ def load_knobs(pool: Pool, path: Path) -> None:
     pool.knobs = knobs.assign(variant=knobs["cell"].map(variants))
 
 
-def load_pool(cells: list[Cell]) -> Pool:
-    """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ)."""
-    done = [c for c in cells if c.status == names.DONE]
+def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
+    """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ).
+
+    partial=True also reads the running and interrupted cells, up to the last row they wrote (their tables carry
+    no checksum yet: they are unverified); `Pool.partial` then maps each such cell folder to the training
+    episodes it reached, and `Pool.reached` is the least episodes any trained cell read has reached."""
+    done = [c for c in cells if c.status == names.DONE or (partial and c.status in PARTIAL_STATUSES)]
     scales = {yaml.safe_dump(c.config.get("scale", {}), sort_keys=True) for c in done}
     if len(scales) > 1:
         raise ValueError(f"the folder mixes cells of {len(scales)} scale configurations; aggregate one "
@@ -163,22 +209,33 @@ def load_pool(cells: list[Cell]) -> Pool:
         ids = {"algo": c.config["algo"]["name"], "actor": c.config["net"]["actor"],
                "critic": c.config["net"]["critic"], "seed": c.config["seed"], "variant": pool.variant_of(c),
                "cell": str(c.root)}
-        ev = _read(c.root / names.EVAL_FILE).assign(**ids)
-        ev = dedupe_rows(ev, [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ])
+        read = _read if c.status == names.DONE else _read_unfinished
+        ev = read(c.root / names.EVAL_FILE)
+        ev = dedupe_rows(ev.assign(**ids), [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ]) if len(ev) else None
         source = PI_SOURCE if not trained else "generalization" if _is_general(c) else "training"
         if (c.root / names.AUDIT_FILE).exists():
-            au = _read(c.root / names.AUDIT_FILE).assign(**ids, source=source)
-            audits.append(dedupe_rows(au, [names.EVAL_MARK, names.DISTRIBUTION, "metric"]))
+            au = read(c.root / names.AUDIT_FILE)
+            if len(au):
+                audits.append(dedupe_rows(au.assign(**ids, source=source),
+                                          [names.EVAL_MARK, names.DISTRIBUTION, "metric"]))
+        if ev is None:  # an unfinished cell before its first evaluation: its curve only
+            ev = pd.DataFrame()
         if not trained:
             pis.append(ev)
         elif _is_general(c):
             general.append(ev)
         else:
             evals.append(ev)
-            cu = _read(c.root / names.CURVE_FILE)
-            cu = cu[cu["metric"] == names.TRAIN_RETURN].assign(**ids)
-            curves.append(dedupe_rows(cu, ["episodes"]))
-    cat = lambda frames: pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()  # noqa: E731
+            cu = read(c.root / names.CURVE_FILE)
+            cu = cu[cu["metric"] == names.TRAIN_RETURN].assign(**ids) if len(cu) else cu
+            if len(cu):
+                curves.append(dedupe_rows(cu, ["episodes"]))
+            reached = int(cu["episodes"].max()) if len(cu) else 0
+            if c.status != names.DONE:
+                pool.partial[str(c.root)] = reached
+            pool.reached = reached if pool.reached is None else min(pool.reached, reached)
+    cat = lambda frames: (pd.concat([f for f in frames if len(f)], ignore_index=True)  # noqa: E731
+                          if any(len(f) for f in frames) else pd.DataFrame())
     pool.curve, pool.eval, pool.general, pool.pi_eval = cat(curves), cat(evals), cat(general), cat(pis)
     pool.audit = cat(audits)
     return pool

@@ -17,28 +17,53 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from peglab import names
-from peglab.aggregate.data import Arm, Pool
-from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed_mean, wilson
+from peglab.aggregate import criteria
+from peglab.aggregate.criteria import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
+from peglab.aggregate.data import PARTIAL_STATUSES, Arm, Pool
+from peglab.aggregate.outcomes import CRITERION as OUTCOME_CRITERION
+from peglab.aggregate.outcomes import OUTCOMES, REACHED
+from peglab.aggregate.plots import (
+    audit_figure,
+    curves_figure,
+    generalization_figure,
+    knobs_figure,
+    stability_figure,
+)
+from peglab.aggregate.stats import Estimate, per_seed_text, wilson
+from peglab.aggregate.tables import (
+    AUDIT_CRITERION,
+    AUDIT_CSV,
+    AUDIT_SHARE,
+    FAILURE_CLASSES,
+    FORCE_TOL,
+    KNOBS_CSV,
+    POSITION_TOL,
+    arm_rows,
+    audit_summary,
+    audit_table,
+    binned_curve,
+    estimate,
+    final_returns,
+    knobs_rows,
+    outcomes_table,
+    pct,
+    pi_rows,
+    seed_fraction,
+    seeds_of,
+    stability_table,
+)
 from peglab.identity import label
 
-CURVE_BINS = 20
-FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
-FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
-REPRODUCED, NOT_REPRODUCED, NOT_RUN, NO_DATA = "reproduced", "not reproduced", "not run at this scale", "no data"
-FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures.CLASSES (torch-free copy for the aggregator)
-CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n"]
-STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
-                     "frac_gt_0.2_lo", "frac_gt_0.2_hi", "eval_return", "eval_return_lo", "eval_return_hi",
-                     "failures_gt_0.4", "trajectories", *FAILURE_CLASSES, "frac_gt_0.4_per_seed",
-                     "frac_gt_0.2_per_seed", "eval_return_per_seed"]
+WITHIN = ("the interval inside [paper / {0}, paper x {0}] (reproduced), outside it (not reproduced), else "
+          "inconclusive")
+NOT_RUN, NOT_YET, NO_DATA = "not run at this scale", "not reached yet", "no data"
+PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
 REPORT_FILE = "report.md"
 CLAIMS_FILE = "claims.csv"
 
@@ -59,359 +84,28 @@ class Claim:
     episode: int = 0  # the training episode ours was measured at (a final return: the last episodes up to this)
 
 
-def _pct(x: float) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.3g}%"
-
-
-def _verdict(ok: bool | None, needs_episodes: int, episodes: int, n: int) -> str:
+def _verdict(ok: bool | str | None, needs_episodes: int, episodes: int, n: int, scale_episodes: int = 0) -> str:
+    """`ok`: a criteria verdict (reproduced / not reproduced / inconclusive), a bool for a criterion without an
+    interval (an exact count), or None for no data. `episodes`: what the cells reached (an unfinished sweep read
+    with --partial: `not reached yet` where the scale would get there)."""
     if episodes < needs_episodes:
-        return NOT_RUN
+        return NOT_YET if scale_episodes >= needs_episodes else NOT_RUN
     if n == 0 or ok is None:
         return NO_DATA
+    if isinstance(ok, str):
+        return ok
     return REPRODUCED if ok else NOT_REPRODUCED
 
 
 def _within_factor(value: float, target: float, factor: float) -> bool:
+    """A point within a factor of a target: for single numbers that have no interval (a maximum over trajectories)."""
     return value * target > 0 and 1 / factor <= value / target <= factor
-
-
-# ------------------------------------------------------------------------------------------------ per-cell numbers
-def final_returns(pool: Pool, arm: Arm) -> pd.Series:
-    """Per seed: the mean training return over the cell's last FINAL_SHARE of episodes."""
-    cu = _arm(pool.curve, arm)
-    if cu.empty:
-        return pd.Series(dtype=float)
-    out = {}
-    for seed, g in cu.groupby("seed"):
-        v = g.sort_values("episodes")["value"].to_numpy(float)
-        out[seed] = v[-max(1, int(len(v) * FINAL_SHARE)):].mean()
-    return pd.Series(out)
-
-
-def binned_curve(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Training return binned per cell (`seed_curves`), then mean [Student-t interval] over seeds, per bin."""
-    per_seed = seed_curves(pool, arm)
-    rows = []
-    for episode, g in per_seed.groupby("episode"):
-        est = seed_mean(g["value"].to_numpy())
-        rows.append({"episode": episode, "mean": est.value, "lo": est.lo, "hi": est.hi, "n": est.n})
-    return pd.DataFrame(rows, columns=["episode", "mean", "lo", "hi", "n"])
-
-
-def _arm(df: pd.DataFrame, arm: Arm) -> pd.DataFrame:
-    if df.empty:
-        return df
-    return df[(df["algo"] == arm.algo) & (df["actor"] == arm.actor) & (df["critic"] == arm.critic)
-              & (df["variant"] == arm.variant)]
-
-
-def seed_fraction(df: pd.DataFrame, flag: Callable[[pd.DataFrame], pd.Series]) -> pd.Series:
-    """Per seed: the fraction of that cell's trajectories where `flag` holds (`stats.seed_fractions`)."""
-    if df.empty:
-        return pd.Series(dtype=float)
-    return seed_fractions(df.assign(_flag=flag(df)), seed_col="seed", flag_col="_flag")
-
-
-def _est(values: pd.Series, fraction: bool = False) -> Estimate:
-    """Mean over seeds with its Student-t interval (a fraction's clipped to [0, 1])."""
-    return seed_mean(values.to_numpy(float), bounds=(0.0, 1.0) if fraction else None)
-
-
-# ------------------------------------------------------------------------------------------------ figures
-def _plot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, out: Path, stem: str) -> list[Path]:
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=130, bbox_inches="tight")
-    _plot().close(fig)
-    return paths
-
-
-def seed_curves(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Each seed's training return, binned as `binned_curve` bins it: columns seed, episode, value."""
-    cu = _arm(pool.curve, arm)
-    episodes = int(pool.scale.get("episodes", 0))
-    if cu.empty or episodes <= 0:
-        return pd.DataFrame(columns=["seed", "episode", "value"])
-    edges = np.linspace(0, episodes, CURVE_BINS + 1)
-    cu = cu.assign(bin=np.clip(np.searchsorted(edges, cu["episodes"], side="left") - 1, 0, CURVE_BINS - 1))
-    per_seed = cu.groupby(["seed", "bin"])["value"].mean().reset_index()
-    return per_seed.assign(episode=edges[per_seed["bin"].to_numpy() + 1])[["seed", "episode", "value"]]
-
-
-def deterministic_returns(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Each seed's deterministic return at each evaluation mark (train distribution, first train_horizon steps:
-    the same horizon as a training episode): columns seed, mark, value."""
-    ev = _arm(pool.eval, arm)
-    if ev.empty:
-        return pd.DataFrame(columns=["seed", "mark", "value"])
-    ev = ev[ev[names.DISTRIBUTION] == "train"]
-    out = ev.groupby(["seed", names.EVAL_MARK])[names.RETURN_TRAIN_HORIZON].mean().reset_index()
-    return out.rename(columns={names.EVAL_MARK: "mark", names.RETURN_TRAIN_HORIZON: "value"})
-
-
-def _curves_panel(ax, pool: Pool, arms: list[Arm], rows: list[dict], experiment: str) -> None:
-    """Per arm: each seed's training return as a thin line and the mean over seeds bold with its interval; the
-    deterministic policy's return at each mark the same way, dashed with markers (each seed's thin)."""
-    for i, arm in enumerate(arms):
-        c = binned_curve(pool, arm)
-        if c.empty:
-            continue
-        color = f"C{i}"
-        n = int(c["n"].max())
-        for _, g in seed_curves(pool, arm).groupby("seed"):
-            ax.plot(g["episode"], g["value"], color=color, lw=0.6, alpha=0.45)
-        ax.plot(c["episode"], c["mean"], color=color, lw=2, label=f"{arm.label} training (n={n})")
-        ax.fill_between(c["episode"], c["lo"], c["hi"], color=color, alpha=0.15)
-        rows += [{"experiment": experiment, "arm": arm.label, "algo": arm.algo, "actor": arm.actor,
-                  "critic": arm.critic, "kind": "training", **r} for r in c.to_dict("records")]
-        det = deterministic_returns(pool, arm)
-        if det.empty:
-            continue
-        for _, g in det.groupby("seed"):
-            ax.plot(g["mark"], g["value"], color=color, ls="--", lw=0.6, marker=".", ms=3, alpha=0.45)
-        for mark, g in det.groupby("mark"):
-            e = _est(g["value"])
-            rows.append({"experiment": experiment, "arm": arm.label, "algo": arm.algo, "actor": arm.actor,
-                         "critic": arm.critic, "kind": "deterministic", "episode": mark, "mean": e.value,
-                         "lo": e.lo, "hi": e.hi, "n": e.n})
-        means = det.groupby("mark")["value"].mean()
-        ax.plot(means.index, means.to_numpy(), color=color, ls="--", lw=2, marker="o", ms=4,
-                label=f"{arm.label} deterministic")
-    ax.set_xlabel("training episode")
-    ax.set_ylabel("return per episode (4000 steps)")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=6)
-    else:
-        ax.text(0.5, 0.5, "no cells done", transform=ax.transAxes, ha="center")
-
-
-def curves_figure(pool: Pool, out: Path, experiment: str, panels: dict[str, list[Arm]]) -> list[Path]:
-    plt = _plot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False, sharey=True)
-    rows: list[dict] = []
-    for ax, (title, arms) in zip(axes[0], panels.items(), strict=True):
-        _curves_panel(ax, pool, arms, rows, experiment)
-        ax.set_title(title, fontsize=9)
-    fig.suptitle(f"{experiment}: return per episode, training (solid) and deterministic policy at the marks "
-                 "(dashed); thin: each seed, bold: mean (95% t interval over seeds)", fontsize=9)
-    pd.DataFrame(rows, columns=CURVE_COLUMNS).to_csv(out / f"{experiment}.csv", index=False)
-    return _save(fig, out, experiment)
-
-
-def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
-    """Per arm and mark: fractions with final error > 0.4 / > 0.2 (mean over seeds, and each seed's), the
-    deterministic return (over the first train_horizon steps, comparable to a training episode's), and the failure
-    classes of the > 0.4 failures (pooled counts: shares of a class among failures)."""
-    rows = []
-    ev = pool.eval[pool.eval[names.DISTRIBUTION] == "train"] if not pool.eval.empty else pool.eval
-    for arm in arms:
-        a = _arm(ev, arm)
-        for mark, g in (a.groupby(names.EVAL_MARK) if not a.empty else []):
-            row = {"algo": arm.algo, "arm": arm.label, "mark": int(mark)}
-            for thr in (0.4, 0.2):
-                v = seed_fraction(g, lambda d, t=thr: d[names.FINAL_ERROR] > t)
-                e = _est(v, fraction=True)
-                row |= {f"frac_gt_{thr}": e.value, f"frac_gt_{thr}_lo": e.lo, f"frac_gt_{thr}_hi": e.hi, "n": e.n,
-                        f"frac_gt_{thr}_per_seed": per_seed_text(v)}
-            v = g.groupby("seed")[names.RETURN_TRAIN_HORIZON].mean()
-            ret = _est(v)
-            row |= {"eval_return": ret.value, "eval_return_lo": ret.lo, "eval_return_hi": ret.hi,
-                    "eval_return_per_seed": per_seed_text(v)}
-            failed = g[g[names.FINAL_ERROR] > 0.4]
-            row["failures_gt_0.4"] = len(failed)
-            row["trajectories"] = len(g)
-            for cls in FAILURE_CLASSES:
-                row[cls] = int((failed[names.FAILURE_CLASS] == cls).sum()) if len(failed) else 0
-            rows.append(row)
-    return pd.DataFrame(rows, columns=STABILITY_COLUMNS)
-
-
-def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path], pd.DataFrame]:
-    plt = _plot()
-    table = stability_table(pool, arms)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
-    _curves_panel(axes[0], pool, arms, [], "stability")
-    axes[0].set_title("return: training (solid), deterministic (dashed)", fontsize=9)
-    for i, arm in enumerate(arms):
-        t = table[table["arm"] == arm.label] if not table.empty else table
-        if t.empty:
-            continue
-        for thr, style, dx in ((0.4, "-o", -0.01), (0.2, "--s", 0.01)):
-            axes[1].errorbar(t["mark"], 100 * t[f"frac_gt_{thr}"],
-                             yerr=[100 * (t[f"frac_gt_{thr}"] - t[f"frac_gt_{thr}_lo"]),
-                                   100 * (t[f"frac_gt_{thr}_hi"] - t[f"frac_gt_{thr}"])],
-                             fmt=style, color=f"C{i}", capsize=3, lw=1.5, label=f"{arm.label}: error > {thr}")
-            for mark, text in zip(t["mark"], t[f"frac_gt_{thr}_per_seed"], strict=True):
-                vals = _seeds_of(text)  # each seed's fraction, nudged sideways off the mean's marker
-                axes[1].scatter(np.full(len(vals), mark * (1 + dx)), 100 * vals.to_numpy(), s=9,
-                                color=f"C{i}", marker=style[-1], alpha=0.5, linewidths=0)
-    axes[1].set_yscale("symlog", linthresh=0.01)  # percent: linear below 0.01%, log above (the paper: 0.06-0.85%)
-    axes[1].set_ylim(-0.002, 100)
-    axes[1].set_xlabel("training episode")
-    axes[1].set_ylabel("% of test trajectories")
-    axes[1].set_title("final error above threshold (dots: seeds)", fontsize=9)
-    if axes[1].get_legend_handles_labels()[0]:
-        axes[1].legend(fontsize=7)
-    fails = table[table["failures_gt_0.4"] > 0] if not table.empty else table
-    if not fails.empty:
-        labels = [f"{r.algo}\n{r.mark}" for r in fails.itertuples()]
-        bottom = np.zeros(len(fails))
-        for cls in FAILURE_CLASSES:
-            share = fails[cls].to_numpy() / fails["failures_gt_0.4"].to_numpy()
-            axes[2].bar(labels, 100 * share, bottom=100 * bottom, label=cls)
-            bottom += share
-        axes[2].legend(fontsize=7)
-    axes[2].set_title("failures (> 0.4) by kind, pooled over seeds", fontsize=9)
-    axes[2].set_ylabel("% of failures")
-    table.to_csv(out / "stability.csv", index=False)
-    return _save(fig, out, "stability"), table
-
-
-def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
-    plt = _plot()
-    frames = [_arm(pool.general, arm).assign(arm=arm.label) for arm in arms if not pool.general.empty]
-    pi = pool.pi_eval[pool.pi_eval[names.DISTRIBUTION] == "shifted"] if not pool.pi_eval.empty else pool.pi_eval
-    if not pi.empty:
-        frames.append(pi.assign(arm="pi"))
-    data = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    rows = []
-    for ax, col, tol, title in ((axes[0], names.FINAL_E_F, FORCE_TOL, "|e_f|"),
-                                (axes[1], names.FINAL_E_X, POSITION_TOL, "|e_x|")):
-        if data.empty:
-            continue
-        top = max(float(data[col].max()), tol * 10)
-        edges = np.linspace(0, top, 41)
-        for arm_label, g in data.groupby("arm", sort=False):
-            counts, _ = np.histogram(g[col].clip(upper=top), bins=edges)
-            ax.hist(g[col].clip(upper=top), bins=edges, alpha=0.5, label=f"{arm_label} (N={len(g)})")
-            rows += [{"channel": title, "arm": arm_label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
-                     for lo, hi, c in zip(edges[:-1], edges[1:], counts, strict=True)]
-        ax.axvline(tol, color="k", ls=":", lw=1)
-        ax.set_yscale("log")
-        ax.set_xlabel(f"final {title} (mean of the last 5 steps)")
-        ax.set_title(f"shifted distribution: {title}, threshold {tol}", fontsize=9)
-        ax.legend(fontsize=7)
-    axes[0].set_ylabel("trajectories (pooled over seeds)")
-    pd.DataFrame(rows, columns=["channel", "arm", "bin_lo", "bin_hi", "count"]).to_csv(out / "generalization.csv",
-                                                                                        index=False)
-    return _save(fig, out, "generalization")
-
-
-# ------------------------------------------------------------------------------------------------ the audit
-AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "eq_unstable",
-                       "eq_missing", "predicted", "audit_n", "frac_gt_0.2", "frac_gt_0.2_lo", "frac_gt_0.2_hi",
-                       "frac_gt_0.4", "trajectories", "agree"]
-AUDIT_FACTOR, AUDIT_FLOOR, AUDIT_SHARE = 2.0, 0.005, 0.8
-AUDIT_CSV = "audit_vs_rollouts.csv"  # in the report folder (a cell's own audit.csv is what it is built from)
-AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the rollouts' fraction "
-                   f"with error > 0.2 within a factor {AUDIT_FACTOR:g} of the audit's eq_unstable + eq_missing, or "
-                   f"both below {AUDIT_FLOOR:.1%}")
-
-
-def _agrees(predicted: float, measured: float) -> bool:
-    """AUDIT_CRITERION for one point. Design §8.4 sets "predicted unstable or no equilibrium" beside "simulated
-    error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium leaves a steady error whose size
-    the audit does not know (often between 0.2 and 0.4), so the stricter threshold is the one to compare."""
-    if predicted < AUDIT_FLOOR and measured < AUDIT_FLOOR:
-        return True
-    return predicted > 0 and measured > 0 and 1 / AUDIT_FACTOR <= measured / predicted <= AUDIT_FACTOR
-
-
-def audit_table(pool: Pool) -> pd.DataFrame:
-    """Per cell, mark and distribution that has both: the audit's predicted unstable fraction (eq_unstable +
-    eq_missing over audit.samples draws) beside the rollouts' failure fractions on the same distribution (other
-    draws of it: fractions compare, trajectories do not), with a Wilson interval over the rollouts."""
-    if pool.audit.empty:
-        return pd.DataFrame(columns=AUDIT_TABLE_COLUMNS)
-    rollouts = {"training": pool.eval, "generalization": pool.general, "pi": pool.pi_eval}
-    keys = ["algo", "actor", "critic", "variant", "seed", names.EVAL_MARK, names.DISTRIBUTION]
-    rows = []
-    for source, ev in rollouts.items():
-        au = pool.audit[pool.audit["source"] == source]
-        if au.empty or ev.empty:
-            continue
-        wide = au.pivot_table(index=keys, columns="metric", values="value", aggfunc="last")
-        counts = au[au["metric"] == "eq_unstable"].set_index(keys)["n"]
-        for key, g in ev.groupby(keys):
-            if key not in wide.index:
-                continue
-            algo, actor, critic, variant, seed, mark, dist = key
-            a = wide.loc[key]
-            w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
-            pred = float(a["eq_unstable"]) + float(a["eq_missing"])
-            arm = Arm(algo, int(actor), int(critic), variant)
-            rows.append({"source": source, "arm": "pi" if source == "pi" else arm.label, "algo": algo,
-                         "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
-                         "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
-                         "eq_missing": float(a["eq_missing"]), "predicted": pred, "audit_n": int(counts.loc[key]),
-                         "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,
-                         "frac_gt_0.4": float((g[names.FINAL_ERROR] > 0.4).mean()), "trajectories": len(g),
-                         "agree": _agrees(pred, w.value)})
-    return pd.DataFrame(rows, columns=AUDIT_TABLE_COLUMNS)
-
-
-def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
-    """Predicted (audit) against measured (rollouts) failure fraction, one point per seed and mark, train and
-    shifted, the diagonal and its factor-2 band; symlog axes so that 0.01-1% is readable beside 100%."""
-    plt = _plot()
-    table = audit_table(pool)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
-    grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
-    for ax, dist in zip(axes, ("train", "shifted"), strict=True):
-        t = table[table["distribution"] == dist] if not table.empty else table
-        ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
-        ax.fill_between(grid, grid / AUDIT_FACTOR, np.minimum(grid * AUDIT_FACTOR, 1), color="k", alpha=0.07,
-                        label=f"agree: within a factor {AUDIT_FACTOR:g}")
-        ax.add_patch(plt.Rectangle((-1e-4, -1e-4), AUDIT_FLOOR + 1e-4, AUDIT_FLOOR + 1e-4, color="g", alpha=0.08,
-                                   label=f"agree: both below {AUDIT_FLOOR:.1%}"))
-        for i, (arm, g) in enumerate(t.groupby("arm", sort=False) if not t.empty else []):
-            style = {"marker": "*", "color": "k", "s": 80} if arm == "pi" else {
-                "marker": "osD^v<>"[i // 10 % 7], "color": f"C{i % 10}", "s": 18}
-            ax.scatter(g["predicted"], g["frac_gt_0.2"], alpha=0.75, label=f"{arm} ({len(g)} points)", **style)
-        for scale in (ax.set_xscale, ax.set_yscale):
-            scale("symlog", linthresh=1e-3)
-        ax.set_xlim(-1e-4, 1.05)
-        ax.set_ylim(-1e-4, 1.05)
-        agree = f"{t['agree'].mean():.0%} of {len(t)} points agree" if len(t) else "no points"
-        ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
-        ax.set_xlabel("audit: eq_unstable + eq_missing (fraction of draws)")
-        ax.legend(fontsize=6, loc="upper left")
-    axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
-    fig.suptitle("The stability audit (Jacobians only) against the test rollouts (symlog axes, linear below 0.1%)",
-                 fontsize=10)
-    table.to_csv(out / AUDIT_CSV, index=False)
-    return _save(fig, out, "audit"), table
-
-
-def audit_summary(table: pd.DataFrame) -> list[dict]:
-    """The audit table per (source, arm, distribution): points, share agreeing, mean predicted and measured."""
-    rows = []
-    for (source, arm, dist), g in (table.groupby(["source", "arm", "distribution"], sort=False)
-                                   if not table.empty else []):
-        rows.append({"rollouts from": source, "arm": arm, "distribution": dist,
-                     "points (seed x mark)": len(g), "agree": f"{g['agree'].mean():.0%}",
-                     "predicted: eq_unstable + eq_missing": f"{_pct(g['eq_unstable'].mean())} + "
-                                                           f"{_pct(g['eq_missing'].mean())}",
-                     "measured: error > 0.2": _pct(g["frac_gt_0.2"].mean()),
-                     "error > 0.4": _pct(g["frac_gt_0.4"].mean()),
-                     "marks": ", ".join(str(m) for m in sorted(g["mark"].unique()))})
-    return rows
 
 
 def audit_claims(pool: Pool) -> list[Claim]:
     """'The audit predicts the rollouts' failures', for the trained policies and for the PI baseline."""
     table = audit_table(pool)
-    episodes = int(pool.scale.get("episodes", 0))
+    episodes = pool.episodes
     out = []
     for source_pick, text in ((lambda t: t["source"] != "pi", "trained policies"), (lambda t: t["source"] == "pi",
                                                                                     "the PI baseline")):
@@ -424,7 +118,7 @@ def audit_claims(pool: Pool) -> list[Claim]:
         ours = (f"{share:.0%} of {n} points agree (train {int((t['distribution'] == 'train').sum())}, shifted "
                 f"{int((t['distribution'] == 'shifted').sum())}); largest gap{which}: {worst['arm']} seed "
                 f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted "
-                f"{_pct(worst['predicted'])}, measured {_pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
+                f"{pct(worst['predicted'])}, measured {pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
         verdict = NO_DATA if not n else REPRODUCED if share >= AUDIT_SHARE else NOT_REPRODUCED
         out.append(Claim("audit", f"the audit predicts the rollouts' failures ({text})",
                          "design §8.4: 0.150 predicted, 0.135 measured", ours, verdict, AUDIT_CRITERION,
@@ -432,97 +126,42 @@ def audit_claims(pool: Pool) -> list[Claim]:
     return out
 
 
-# ------------------------------------------------------------------------------------------------ the policies' knobs
-KNOB_PANELS = (("kp_x", "kp_x = du_x/de_x"), ("ki_x", "ki_x = du_x/dsigma_x"), ("kp_f", "kp_f = du_z/de_f"),
-               ("ki_f", "ki_f = du_z/dsigma_f"), ("u0_x", "u0_x = u_x(0, 0)"), ("u0_z", "u0_z = u_z(0, 0)"),
-               ("std_x", "exploration std (x)"), ("std_z", "exploration std (z)"), ("m_x", "C-PPO knob m_x"),
-               ("m_f", "C-PPO knob m_f"))
-KNOBS_CSV = "knobs_stability.csv"
-
-
-def knobs_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
-    """Per arm, checkpoint episode and knob: the mean over seeds and each seed's value (`peglab knobs`), beside
-    the training return around that episode and the deterministic return where the episode is an eval mark."""
-    if pool.knobs.empty:
-        return pd.DataFrame(columns=["arm", "episode", "knob", "mean", "per_seed"])
-    rows = []
-    for arm in arms:
-        k = _arm(pool.knobs, arm)
-        for (episode, knob), g in k.groupby(["episode", "knob"]):
-            v = g.set_index("seed")["value"].sort_index()
-            rows.append({"arm": arm.label, "episode": int(episode), "knob": knob, "mean": float(v.mean()),
-                         "per_seed": per_seed_text(v)})
-    return pd.DataFrame(rows, columns=["arm", "episode", "knob", "mean", "per_seed"])
-
-
-def knobs_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
-    """The stability arms' policies read as controllers at every checkpoint: each seed thin, the mean bold."""
-    if pool.knobs.empty:
-        return []
-    plt = _plot()
-    table = knobs_table(pool, arms)
-    fig, axes = plt.subplots(2, 5, figsize=(17, 6.2), sharex=True)
-    for ax, (knob, title) in zip(axes.ravel(), KNOB_PANELS, strict=True):
-        for i, arm in enumerate(arms):
-            k = _arm(pool.knobs, arm)
-            k = k[k["knob"] == knob]
-            if k.empty:
-                continue
-            for _, g in k.groupby("seed"):
-                g = g.sort_values("episode")
-                ax.plot(g["episode"], g["value"], color=f"C{i}", lw=0.7, alpha=0.5)
-            m = k.groupby("episode")["value"].mean()
-            ax.plot(m.index, m.to_numpy(), color=f"C{i}", lw=2, marker="o", ms=3, label=arm.label)
-        ax.set_title(title, fontsize=9)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6)
-    for ax in axes[-1]:
-        ax.set_xlabel("training episode (checkpoint)")
-    fig.suptitle("The policies as controllers at the goal (e = 0, sigma = 0), per checkpoint: thin each seed, bold "
-                 "the mean (peglab knobs)", fontsize=10)
-    table.to_csv(out / KNOBS_CSV, index=False)
-    return _save(fig, out, "knobs_stability")
-
-
-def knobs_rows(pool: Pool, arms: list[Arm]) -> list[dict]:
-    """The report's knob table: per arm and checkpoint, the mean over seeds of each knob, with the training
-    return of the episodes just before it and the deterministic return where it is an eval mark."""
-    table = knobs_table(pool, arms)
-    if table.empty:
-        return []
-    rows = []
-    for arm in arms:
-        t = table[table["arm"] == arm.label]
-        det = deterministic_returns(pool, arm).groupby("mark")["value"].mean()
-        cu = _arm(pool.curve, arm)
-        for episode, g in t.groupby("episode"):
-            near = cu[(cu["episodes"] > episode - 100) & (cu["episodes"] <= episode)] if not cu.empty else cu
-            row = {"arm": arm.label, "episode": episode,
-                   "training return (100 ep. before)": f"{near['value'].mean():.4g}" if len(near) else "",
-                   "deterministic return": f"{det[episode]:.4g}" if episode in det.index else ""}
-            row |= {knob: f"{v:.3g}" for knob, v in g.set_index("knob")["mean"].items()}
-            rows.append(row)
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    return [{k: r.get(k, "") for k in keys} for r in rows]
-
-
 # ------------------------------------------------------------------------------------------------ claims
+REACHED_ONLY = "[seeds that reached the goal]"
+
+
 def claims(pool: Pool) -> list[Claim]:
-    """The claims of SPEC §5, once per variant (each prefixed with its variant where the folder has several)."""
-    return [dataclasses.replace(c, claim=f"[{v}] {c.claim}") if v and f"[{v}]" not in c.claim else c
-            for v in pool.variants for c in _claims(pool.only(v))]
+    """The claims of SPEC §5, once per variant (each prefixed with its variant where the folder has several).
+
+    Where some seed did not reach the goal (`outcomes`), each claim whose number changes follows it a second
+    time over the seeds that did, labelled `[seeds that reached the goal]`: the mean over all seeds is then
+    mostly the stopped seed, and the paper's single run is one that learned."""
+    out = []
+    for v in pool.variants:
+        p = pool.only(v)
+        stopped = outcomes_table(p)
+        stopped = stopped[stopped["outcome"] != REACHED]
+        reached = {(c.experiment, c.claim): c for c in _claims(p.drop_seeds(stopped))} if len(stopped) else {}
+        for c in _claims(p):
+            both = [c]
+            r = reached.get((c.experiment, c.claim))
+            if r is not None and r.experiment != "audit" and (r.ours, r.verdict) != (c.ours, c.verdict):
+                both.append(dataclasses.replace(r, claim=f"{REACHED_ONLY} {r.claim}"))
+            out += [dataclasses.replace(x, claim=f"[{v}] {x.claim}") if v and f"[{v}]" not in x.claim else x
+                    for x in both]
+    return out
 
 
 def _claims(pool: Pool) -> list[Claim]:
     (variant,) = pool.variants
-    episodes = int(pool.scale.get("episodes", 0))
+    episodes, scale_episodes = pool.episodes, int(pool.scale.get("episodes", 0))
     marks = list(pool.scale.get("eval_marks", []))
     out: list[Claim] = []
 
     def add(exp, claim, paper, ours, ok, needs, n, criterion, episode, percent=False, seeds=None):
         """`ours`: an Estimate (its numbers go to the value/lo/hi/n columns too) or a text; `seeds`: the per-seed
         values behind it; `episode`: where ours was measured."""
-        verdict = _verdict(ok, needs, episodes, n)
+        verdict = _verdict(ok, needs, episodes, n, scale_episodes)
         per_seed = per_seed_text(seeds) if seeds is not None and len(seeds) else ""
         if isinstance(ours, Estimate):
             out.append(Claim(exp, claim, paper, ours.format(percent=percent), verdict, criterion,
@@ -534,13 +173,12 @@ def _claims(pool: Pool) -> list[Claim]:
     # terminal_constraint: -1000 without the integral, -100 with it, similar for all widths
     tc = pool.arms("terminal_constraint")
     per_seed = {arm: final_returns(pool, arm) for arm in tc}
-    finals = {arm: _est(v) for arm, v in per_seed.items()}
+    finals = {arm: estimate(v) for arm, v in per_seed.items()}
     for arm in tc:
         target = -1000.0 if arm.algo == "ppo" else -100.0
         e = finals[arm]
         add("terminal_constraint", f"{arm.label}: final training return", f"~{target:.0f}", e,
-            _within_factor(e.value, target, 2) if e.n else None, 9000, e.n, "within a factor 2 of the paper's",
-            episodes, seeds=per_seed[arm])
+            criteria.within_factor(e, target, 2), 9000, e.n, WITHIN.format(2), episodes, seeds=per_seed[arm])
     ppo_tc = [finals[a] for a in tc if a.algo == "ppo_tc" and finals[a].n]
     if ppo_tc:
         vals = [e.value for e in ppo_tc]
@@ -548,14 +186,19 @@ def _claims(pool: Pool) -> list[Claim]:
         add("terminal_constraint", "ppo_tc: similar return at 3x16, 3x32, 3x64", "similar",
             f"{min(vals):.3g} .. {max(vals):.3g}", 1 / 2 <= spread <= 2, 9000, len(vals), "widths within a factor 2",
             episodes)
-    ratios = []
+    ratios, judged = [], []
     for w in sorted({a.actor for a in tc}):
         a, b = finals.get(Arm("ppo", w, w, variant)), finals.get(Arm("ppo_tc", w, w, variant))
         if a and b and a.n and b.n:
             ratios.append(a.value / b.value)
+            judged.append(criteria.ratio_at_least(a, b, 5))
+    ratio_verdict = (None if not judged else NOT_REPRODUCED if NOT_REPRODUCED in judged
+                     else REPRODUCED if set(judged) == {REPRODUCED} else INCONCLUSIVE)
     add("terminal_constraint", "the integral input improves the return ~10x (ppo / ppo_tc)", "~10x",
-        ", ".join(f"{r:.2g}x" for r in ratios) or "n/a", all(r >= 5 for r in ratios) if ratios else None, 9000,
-        len(ratios), ">= 5x at every width", episodes)
+        ", ".join(f"{r:.2g}x" for r in ratios) or "n/a", ratio_verdict, 9000, len(ratios),
+        ">= 5x at every width, from the intervals' least favourable ends (ppo's closest to 0 over ppo_tc's "
+        "farthest); not: short of it even from the most favourable ends at some width; else inconclusive",
+        episodes)
 
     # stability
     st_arms = pool.arms("stability")
@@ -565,34 +208,44 @@ def _claims(pool: Pool) -> list[Claim]:
         if arm is None:
             continue
         v = final_returns(pool, arm)
-        e = _est(v)
+        e = estimate(v)
         add("stability", f"{arm.label}: final training return", f"~{target:.0f}", e,
-            _within_factor(e.value, target, 2) if e.n else None, 9000, e.n, "within a factor 2", episodes, seeds=v)
+            criteria.within_factor(e, target, 2), 9000, e.n, WITHIN.format(2), episodes, seeds=v)
     t_ppo = table[table["algo"] == "ppo_tc"] if not table.empty else table
     t_cppo = table[table["algo"] == "cppo"] if not table.empty else table
     if not t_ppo.empty:
         last = t_ppo.sort_values("mark").iloc[-1]
-        add("stability", "PPO: fraction with error > 0.4 at the last mark", "< 0.5% (at 9000), > 0",
-            Estimate(last["frac_gt_0.4"], last["frac_gt_0.4_lo"], last["frac_gt_0.4_hi"], int(last["n"])),
-            0 < last["frac_gt_0.4"] < 0.005, 9000, int(last["n"]), "0 < mean < 0.5%", int(last["mark"]),
-            percent=True, seeds=_seeds_of(last["frac_gt_0.4_per_seed"]))
-        for mark, paper in ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085)):
+        est = Estimate(last["frac_gt_0.4"], last["frac_gt_0.4_lo"], last["frac_gt_0.4_hi"], int(last["n"]))
+        small = criteria.below(est, 0.005)
+        add("stability", "PPO: fraction with error > 0.4 at the last mark", "< 0.5% (at 9000), > 0", est,
+            NOT_REPRODUCED if last["failures_gt_0.4"] == 0 else small, 9000, int(last["n"]),
+            "the interval below 0.5% and at least one failing trajectory (reproduced); the interval at or above "
+            "0.5%, or no failure at all (not); else inconclusive", int(last["mark"]),
+            percent=True, seeds=seeds_of(last["frac_gt_0.4_per_seed"]))
+        for mark, paper in PAPER_GT_02:
             row = t_ppo[t_ppo["mark"] == mark]
             if row.empty:  # this scale does not evaluate at the paper's mark
-                out.append(Claim("stability", f"PPO: fraction with error > 0.2 at episode {mark}", _pct(paper),
-                                 f"no evaluation at {mark} (marks {marks})", NOT_RUN if mark not in marks else NO_DATA,
-                                 "within a factor 3", episode=mark))
+                out.append(Claim("stability", f"PPO: fraction with error > 0.2 at episode {mark}", pct(paper),
+                                 f"no evaluation at {mark} (marks {marks})",
+                                 NOT_RUN if mark not in marks else NOT_YET if episodes < mark else NO_DATA,
+                                 WITHIN.format(3), episode=mark))
                 continue
             r = row.iloc[0]
-            add("stability", f"PPO: fraction with error > 0.2 at episode {mark}", _pct(paper),
-                Estimate(r["frac_gt_0.2"], r["frac_gt_0.2_lo"], r["frac_gt_0.2_hi"], int(r["n"])),
-                _within_factor(r["frac_gt_0.2"], paper, 3), mark, int(r["n"]), "within a factor 3", mark,
-                percent=True, seeds=_seeds_of(r["frac_gt_0.2_per_seed"]))
+            est = Estimate(r["frac_gt_0.2"], r["frac_gt_0.2_lo"], r["frac_gt_0.2_hi"], int(r["n"]))
+            add("stability", f"PPO: fraction with error > 0.2 at episode {mark}", pct(paper), est,
+                criteria.within_factor(est, paper, 3), mark, int(r["n"]), WITHIN.format(3), mark,
+                percent=True, seeds=seeds_of(r["frac_gt_0.2_per_seed"]))
         first = t_ppo.sort_values("mark").iloc[0]
+        before, after = seeds_of(first["frac_gt_0.2_per_seed"]), seeds_of(last["frac_gt_0.2_per_seed"])
+        both = before.index.intersection(after.index)  # a seed evaluated at one mark only cannot be paired
+        verdict, diff, (pos, nonzero, p) = criteria.grows(before[both], after[both])
+        pooled = "; ".join(f"{int(r['mark'])}: "
+                           f"{wilson(int(r['failures_gt_0.2']), int(r['trajectories'])).format(percent=True)}"
+                           for _, r in t_ppo.sort_values("mark").iterrows())
         add("stability", "PPO: the fraction > 0.2 grows with training", "grows (4000 -> 9000)",
-            f"{_pct(first['frac_gt_0.2'])} at {first['mark']} -> {_pct(last['frac_gt_0.2'])} at {last['mark']}",
-            last["frac_gt_0.2"] > first["frac_gt_0.2"], 9000, int(last["n"]), "last mark above the first",
-            int(last["mark"]))
+            f"{pct(first['frac_gt_0.2'])} at {first['mark']} -> {pct(last['frac_gt_0.2'])} at {last['mark']}; "
+            f"paired difference {diff.format(percent=True)}, {pos} of {nonzero} seeds up (sign test p = {p:.2g}); "
+            f"pooled over seeds (Wilson) {pooled}", verdict, 9000, diff.n, criteria.GROWS, int(last["mark"]))
         n_fail = int(t_ppo["failures_gt_0.4"].sum())
         shares = {c: int(t_ppo[c].sum()) for c in FAILURE_CLASSES}
         add("stability", "PPO failures (> 0.4): mostly oscillating, a fair amount drifting, few stuck",
@@ -602,20 +255,21 @@ def _claims(pool: Pool) -> list[Claim]:
     if not t_cppo.empty:
         worst = t_cppo["frac_gt_0.2"].max()
         add("stability", "C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark", "0 (all marks)",
-            f"max over marks {_pct(worst)} (n={int(t_cppo['n'].min())} seeds, {int(t_cppo['trajectories'].sum())} "
+            f"max over marks {pct(worst)} (n={int(t_cppo['n'].min())} seeds, {int(t_cppo['trajectories'].sum())} "
             "trajectories)", worst == 0, 0, int(t_cppo["n"].min()), "every seed, every mark exactly 0",
             int(t_cppo["mark"].max()))
 
     # generalization
     gen_ep = int(pool.scale.get("generalization_episode", 0))
     for arm in pool.arms("generalization"):
-        g = _arm(pool.general, arm) if not pool.general.empty else pool.general
+        g = arm_rows(pool.general, arm) if not pool.general.empty else pool.general
         v = seed_fraction(g, lambda d: (d[names.FINAL_E_F] > FORCE_TOL) | (d[names.FINAL_E_X] > POSITION_TOL))
-        miss = _est(v, fraction=True)
+        miss = estimate(v, fraction=True)
         if arm.algo == "ppo_tc":
             add("generalization", "PPO: misses a threshold on most shifted trajectories",
-                "most (> 50%, at 5000)", miss, miss.value > 0.5 if miss.n else None, 5000, miss.n, "mean > 50%",
-                gen_ep, percent=True, seeds=v)
+                "most (> 50%, at 5000)", miss, criteria.above(miss, 0.5), 5000, miss.n,
+                "the interval above 50% (reproduced), at or below it (not), else inconclusive", gen_ep,
+                percent=True, seeds=v)
             if not g.empty:
                 add("generalization", "PPO: largest errors on the shifted distribution", "~2.5 force, ~0.25 position",
                     f"{g[names.FINAL_E_F].max():.3g} force, {g[names.FINAL_E_X].max():.3g} position",
@@ -624,8 +278,10 @@ def _claims(pool: Pool) -> list[Claim]:
                     5000, g["seed"].nunique(), "both within a factor 2", gen_ep)
         elif arm.algo == "cppo":
             add("generalization", "C-PPO: misses a threshold on the shifted distribution",
-                "0.01% (8 of 8000, at 5000)", miss, miss.value <= 0.001 if miss.n else None, 5000, miss.n,
-                "mean <= 0.1%", gen_ep, percent=True, seeds=v)
+                "8 of 8000, at 5000 (0.1%; the paper prints 0.01%)", miss, criteria.below(miss, 0.003), 5000,
+                miss.n, "the interval below 0.3%, 3x the paper's 8 of 8000 (reproduced), at or above it (not), else "
+                "inconclusive", gen_ep,
+                percent=True, seeds=v)
 
     # overfitting
     def collapsed(arm: Arm) -> tuple[bool | None, str, int]:
@@ -649,29 +305,6 @@ def _claims(pool: Pool) -> list[Claim]:
             "collapse: last curve bin below peak - 0.5 abs(peak) (binned mean over seeds)", episodes)
     out += audit_claims(pool)
     return out
-
-
-def _seeds_of(text: str) -> pd.Series:
-    """The inverse of `stats.per_seed_text`."""
-    pairs = [p.split(":") for p in str(text).split(";") if p]
-    return pd.Series({int(k): float(v) for k, v in pairs}, dtype=float)
-
-
-def pi_rows(pool: Pool) -> list[dict]:
-    """The PI baseline: one deterministic run per distribution (Wilson intervals over its trajectories)."""
-    rows = []
-    if pool.pi_eval.empty:
-        return rows
-    for dist, g in pool.pi_eval.groupby(names.DISTRIBUTION):
-        n = len(g)
-        row = {"distribution": dist, "trajectories": n,
-               "return (first 4000 steps)": f"{g[names.RETURN_TRAIN_HORIZON].mean():.4g}"}
-        for thr in (0.4, 0.2):
-            row[f"error > {thr}"] = wilson(int((g[names.FINAL_ERROR] > thr).sum()), n).format(percent=True)
-        miss = (g[names.FINAL_E_F] > FORCE_TOL) | (g[names.FINAL_E_X] > POSITION_TOL)
-        row["misses force 0.1 / position 0.01"] = wilson(int(miss.sum()), n).format(percent=True)
-        rows.append(row)
-    return rows
 
 
 def _md_table(rows: list[dict]) -> str:
@@ -708,6 +341,57 @@ def write_paper(pool: Pool, out: Path) -> list[Path]:
     return written
 
 
+def outcome_rows(pool: Pool) -> list[dict]:
+    """The report's seed outcomes: per trained arm of the stability and terminal_constraint presets, which seeds
+    reached the goal and which stopped (outcomes.CRITERION), at which mark."""
+    table = outcomes_table(pool)
+    rows = []
+    for (algo, actor, critic, variant), g in table.groupby(["algo", "actor", "critic", "variant"], sort=False):
+        row = {"arm": Arm(algo, int(actor), int(critic), variant).label, "seeds": len(g),
+               "at mark": ", ".join(str(m) for m in sorted(g["mark"].unique()))}
+        for outcome in OUTCOMES:
+            seeds = g[g["outcome"] == outcome]
+            row[outcome] = f"{len(seeds)}" + (f" (seed {', '.join(str(x) for x in seeds['seed'])})" if len(seeds)
+                                              else "")
+        row["final error > 0.4, per seed"] = ", ".join(f"{s}: {pct(v)}" for s, v in zip(g["seed"], g["frac_gt_0.4"],
+                                                                                          strict=True))
+        rows.append(row)
+    return rows
+
+
+def paper_in_spread_rows(pool: Pool) -> list[dict]:
+    """Where the paper's one run (0.06 / 0.14 / 0.85% above 0.2 at 5000 / 6000 / 9000) falls among our seeds."""
+    st = stability_table(pool, [a for a in pool.arms("stability") if a.algo == "ppo_tc"])
+    rows = []
+    for mark, paper in PAPER_GT_02:
+        r = st[st["mark"] == mark]
+        if r.empty:
+            continue
+        seeds = seeds_of(r.iloc[0]["frac_gt_0.2_per_seed"]).sort_values()
+        below, above = int((seeds < paper).sum()), int((seeds > paper).sum())
+        where = ("below every seed" if above == len(seeds) else "above every seed" if below == len(seeds) else
+                 f"inside the seeds' range: {below} of {len(seeds)} seeds below it, {above} above")
+        rows.append({"mark": mark, "paper (one run)": pct(paper),
+                     "ours, each seed (sorted)": ", ".join(f"{s}: {pct(v)}" for s, v in seeds.items()),
+                     "median": pct(float(seeds.median())), "range": f"{pct(seeds.min())} .. {pct(seeds.max())}",
+                     "the paper's run": where})
+    return rows
+
+
+def partial_rows(pool: Pool) -> list[dict]:
+    """The unfinished cells an --partial report read: how far each got and the marks its evaluation holds."""
+    rows = []
+    marks = {}
+    for df in (pool.eval, pool.general):
+        if not df.empty:
+            for cell, g in df.groupby("cell"):
+                marks[cell] = sorted(int(m) for m in g[names.EVAL_MARK].unique())
+    for cell, episodes in sorted(pool.partial.items()):
+        rows.append({"cell": Path(cell).name, "training episodes reached": episodes,
+                     "evaluation marks held": ", ".join(map(str, marks.get(cell, []))) or "none yet"})
+    return rows
+
+
 def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
     from peglab.store import atomic_write
 
@@ -727,9 +411,19 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
              "last 10% of episodes up to it). A claim the paper makes at an episode this scale does not reach reads "
              "`not run at this scale`, ours shown all the same. "
              f"Verdicts: {', '.join(f'{v} {k}' for k, v in sorted(counts.items()))}.\n",
+             *([f"**Partial**: read with `--partial` while {len(pool.partial)} cells were unfinished; their rows "
+                "up to the last one written are in the numbers (unverified: a cell's tables get their checksum when "
+                f"it is done). Claims the paper makes past episode {pool.episodes} (the fewest any trained cell "
+                "reached) read `not reached yet`.\n", _md_table(partial_rows(pool))] if pool.partial else []),
              "## Claims (SPEC §5, and the audit)",
              _md_table([{"experiment": c.experiment, "claim": c.claim, "paper": c.paper, "ours": c.ours,
                          "at episode": c.episode, "verdict": c.verdict, "criterion": c.criterion} for c in cl]),
+             "## Seed outcomes",
+             f"Criterion: {OUTCOME_CRITERION}. Where a seed did not reach the goal, each claim whose number changes "
+             f"is given again over the seeds that did, labelled `{REACHED_ONLY}`.\n",
+             _md_table(outcome_rows(pool)),
+             *(["## The paper's single run among our seeds (fraction with final error > 0.2, ppo_tc)",
+                _md_table(paper_in_spread_rows(pool))] if paper_in_spread_rows(pool) else []),
              "## The stability audit against the rollouts",
              "Figure `audit.png` / `.pdf`, data `" + AUDIT_CSV + "` (one row per cell, mark and distribution). "
              "The audit (design §7) predicts from the policy's Jacobians alone the fraction of (mu, goal) draws "
@@ -756,7 +450,11 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
         expected = pool.expected(exp)
         missing = [(arm, s, st) for arm, s in expected
                    if (st := pool.status_of(arm, s, generalization=exp == "generalization")) != names.DONE]
-        parts.append(f"- `{exp}`: {len(expected) - len(missing)} of {len(expected)} cells done"
+        read = [(a, s, st) for a, s, st in missing if pool.partial and st in PARTIAL_STATUSES]
+        missing = [m for m in missing if m not in read]
+        parts.append(f"- `{exp}`: {len(expected) - len(missing) - len(read)} of {len(expected)} cells done"
+                     + ("; read unfinished (--partial): " + ", ".join(f"{a.label} seed {s} ({st})" for a, s, st in read)
+                        if read else "")
                      + ("; not in the numbers: " + ", ".join(f"{a.label} seed {s} ({st})" for a, s, st in missing)
                         if missing else "") + f"; figure `{exp}.png` / `.pdf`, data `{exp}.csv`\n")
     path = out / REPORT_FILE

@@ -24,8 +24,8 @@ import pandas as pd
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _read
-from peglab.aggregate.paper import FINAL_SHARE
 from peglab.aggregate.stats import dedupe_rows
+from peglab.aggregate.tables import FINAL_SHARE
 
 RESULTS_FILE = "results.csv"
 ID_COLUMNS = ("cell", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "job")

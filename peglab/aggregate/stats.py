@@ -236,3 +236,24 @@ def dedupe_rows(df: pd.DataFrame, keys: str | Sequence[str]) -> pd.DataFrame:
     last = ~df.duplicated(subset=keys, keep="last").to_numpy()
     kept = df[last]
     return kept.iloc[np.argsort(first_order[last], kind="stable")]
+
+
+def paired_difference(before: pd.Series, after: pd.Series, *, level: float = 0.95) -> tuple[Estimate, pd.Series]:
+    """The mean over seeds of after - before (each seed paired with itself) with its Student-t interval, and the
+    per-seed differences. Both series are indexed by seed; a seed present in one only raises ValueError (list it
+    instead: a difference needs both ends)."""
+    if set(before.index) != set(after.index):
+        raise ValueError(f"paired seeds differ: {sorted(before.index)} before, {sorted(after.index)} after")
+    diff = (after - before.reindex(after.index)).sort_index()
+    return seed_mean(diff.to_numpy(float), level=level), diff
+
+
+def sign_test(differences: Iterable[float]) -> tuple[int, int, float]:
+    """(positive, nonzero, p): the one-sided sign test that differences are more often positive than negative.
+
+    Zeros are ties and drop out; p = P(X >= positive) for X ~ Binomial(nonzero, 1/2) (exact). With 5 seeds the
+    smallest p is 1/32 = 0.031 (all five up); 4 of 5 gives 6/32 = 0.19. No nonzero difference: p = 1."""
+    d = np.asarray(list(differences), dtype=float)
+    pos, n = int((d > 0).sum()), int((d != 0).sum())
+    p = sum(math.comb(n, k) for k in range(pos, n + 1)) / 2 ** n
+    return pos, n, float(p)

@@ -1,0 +1,270 @@
+"""The tables behind a sweep's figures and claims: per-seed numbers, per-arm estimates, the audit beside the
+rollouts, the policies' knobs, the PI baseline (pandas only; never plots, never imports torch).
+
+Statistics (SPEC §4): a cell's number is computed from its own trajectories/episodes; across seeds the mean gets
+a 95% Student-t interval and n (`stats.seed_mean`; why t: its docstring), clipped to what the quantity can take
+(a fraction to [0, 1], a return to <= 0), the per-seed values beside it; a fraction within one run (the PI
+baseline) gets a Wilson interval. Trajectories are never treated as if they were runs. Learning curves are binned
+into `CURVE_BINS` bins of training episodes per cell before they are compared across seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from peglab import names
+from peglab.aggregate.data import Arm, Pool
+from peglab.aggregate.outcomes import seed_outcomes
+from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed_mean, wilson
+
+CURVE_BINS = 20
+FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
+FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
+FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures.CLASSES (torch-free copy for the aggregator)
+CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n"]
+STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
+                     "frac_gt_0.2_lo", "frac_gt_0.2_hi", "eval_return", "eval_return_lo", "eval_return_hi",
+                     "failures_gt_0.4", "failures_gt_0.2", "trajectories", *FAILURE_CLASSES, "frac_gt_0.4_per_seed",
+                     "frac_gt_0.2_per_seed", "eval_return_per_seed"]
+
+
+def pct(x: float) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.3g}%"
+
+
+# ------------------------------------------------------------------------------------------------ per-cell numbers
+def final_returns(pool: Pool, arm: Arm) -> pd.Series:
+    """Per seed: the mean training return over the cell's last FINAL_SHARE of episodes."""
+    cu = arm_rows(pool.curve, arm)
+    if cu.empty:
+        return pd.Series(dtype=float)
+    out = {}
+    for seed, g in cu.groupby("seed"):
+        v = g.sort_values("episodes")["value"].to_numpy(float)
+        out[seed] = v[-max(1, int(len(v) * FINAL_SHARE)):].mean()
+    return pd.Series(out)
+
+
+def binned_curve(pool: Pool, arm: Arm) -> pd.DataFrame:
+    """Training return binned per cell (`seed_curves`), then mean [Student-t interval] over seeds, per bin."""
+    per_seed = seed_curves(pool, arm)
+    rows = []
+    for episode, g in per_seed.groupby("episode"):
+        est = seed_mean(g["value"].to_numpy())
+        rows.append({"episode": episode, "mean": est.value, "lo": est.lo, "hi": est.hi, "n": est.n})
+    return pd.DataFrame(rows, columns=["episode", "mean", "lo", "hi", "n"])
+
+
+def arm_rows(df: pd.DataFrame, arm: Arm) -> pd.DataFrame:
+    if df.empty:
+        return df
+    return df[(df["algo"] == arm.algo) & (df["actor"] == arm.actor) & (df["critic"] == arm.critic)
+              & (df["variant"] == arm.variant)]
+
+
+def seed_fraction(df: pd.DataFrame, flag: Callable[[pd.DataFrame], pd.Series]) -> pd.Series:
+    """Per seed: the fraction of that cell's trajectories where `flag` holds (`stats.seed_fractions`)."""
+    if df.empty:
+        return pd.Series(dtype=float)
+    return seed_fractions(df.assign(_flag=flag(df)), seed_col="seed", flag_col="_flag")
+
+
+FRACTION_BOUNDS, RETURN_BOUNDS = (0.0, 1.0), (-math.inf, 0.0)  # what the quantities can take: every reward is <= 0
+
+
+def estimate(values: pd.Series, fraction: bool = False) -> Estimate:
+    """Mean over seeds with its Student-t interval, clipped to what the quantity can take: a fraction's to [0, 1],
+    a return's to <= 0 (every reward is negative; an interval reaching above 0 is the t interval's symmetry)."""
+    return seed_mean(values.to_numpy(float), bounds=FRACTION_BOUNDS if fraction else RETURN_BOUNDS)
+
+
+def seed_curves(pool: Pool, arm: Arm) -> pd.DataFrame:
+    """Each seed's training return, binned as `binned_curve` bins it: columns seed, episode, value."""
+    cu = arm_rows(pool.curve, arm)
+    episodes = int(pool.scale.get("episodes", 0))
+    if cu.empty or episodes <= 0:
+        return pd.DataFrame(columns=["seed", "episode", "value"])
+    edges = np.linspace(0, episodes, CURVE_BINS + 1)
+    cu = cu.assign(bin=np.clip(np.searchsorted(edges, cu["episodes"], side="left") - 1, 0, CURVE_BINS - 1))
+    per_seed = cu.groupby(["seed", "bin"])["value"].mean().reset_index()
+    return per_seed.assign(episode=edges[per_seed["bin"].to_numpy() + 1])[["seed", "episode", "value"]]
+
+
+def deterministic_returns(pool: Pool, arm: Arm) -> pd.DataFrame:
+    """Each seed's deterministic return at each evaluation mark (train distribution, first train_horizon steps:
+    the same horizon as a training episode): columns seed, mark, value."""
+    ev = arm_rows(pool.eval, arm)
+    if ev.empty:
+        return pd.DataFrame(columns=["seed", "mark", "value"])
+    ev = ev[ev[names.DISTRIBUTION] == "train"]
+    out = ev.groupby(["seed", names.EVAL_MARK])[names.RETURN_TRAIN_HORIZON].mean().reset_index()
+    return out.rename(columns={names.EVAL_MARK: "mark", names.RETURN_TRAIN_HORIZON: "value"})
+
+
+def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
+    """Per arm and mark: fractions with final error > 0.4 / > 0.2 (mean over seeds, and each seed's), the
+    deterministic return (over the first train_horizon steps, comparable to a training episode's), and the failure
+    classes of the > 0.4 failures (pooled counts: shares of a class among failures)."""
+    rows = []
+    ev = pool.eval[pool.eval[names.DISTRIBUTION] == "train"] if not pool.eval.empty else pool.eval
+    for arm in arms:
+        a = arm_rows(ev, arm)
+        for mark, g in (a.groupby(names.EVAL_MARK) if not a.empty else []):
+            row = {"algo": arm.algo, "arm": arm.label, "mark": int(mark)}
+            for thr in (0.4, 0.2):
+                v = seed_fraction(g, lambda d, t=thr: d[names.FINAL_ERROR] > t)
+                e = estimate(v, fraction=True)
+                row |= {f"frac_gt_{thr}": e.value, f"frac_gt_{thr}_lo": e.lo, f"frac_gt_{thr}_hi": e.hi, "n": e.n,
+                        f"frac_gt_{thr}_per_seed": per_seed_text(v)}
+            v = g.groupby("seed")[names.RETURN_TRAIN_HORIZON].mean()
+            ret = estimate(v)
+            row |= {"eval_return": ret.value, "eval_return_lo": ret.lo, "eval_return_hi": ret.hi,
+                    "eval_return_per_seed": per_seed_text(v)}
+            failed = g[g[names.FINAL_ERROR] > 0.4]
+            row["failures_gt_0.4"] = len(failed)
+            row["failures_gt_0.2"] = int((g[names.FINAL_ERROR] > 0.2).sum())
+            row["trajectories"] = len(g)
+            for cls in FAILURE_CLASSES:
+                row[cls] = int((failed[names.FAILURE_CLASS] == cls).sum()) if len(failed) else 0
+            rows.append(row)
+    return pd.DataFrame(rows, columns=STABILITY_COLUMNS)
+
+
+# ------------------------------------------------------------------------------------------------ the audit
+AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "eq_unstable",
+                       "eq_missing", "predicted", "audit_n", "frac_gt_0.2", "frac_gt_0.2_lo", "frac_gt_0.2_hi",
+                       "frac_gt_0.4", "trajectories", "agree"]
+AUDIT_FACTOR, AUDIT_FLOOR, AUDIT_SHARE = 2.0, 0.005, 0.8
+AUDIT_CSV = "audit_vs_rollouts.csv"  # in the report folder (a cell's own audit.csv is what it is built from)
+AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the rollouts' fraction "
+                   f"with error > 0.2 within a factor {AUDIT_FACTOR:g} of the audit's eq_unstable + eq_missing, or "
+                   f"both below {AUDIT_FLOOR:.1%}")
+
+
+def _agrees(predicted: float, measured: float) -> bool:
+    """AUDIT_CRITERION for one point. Design §8.4 sets "predicted unstable or no equilibrium" beside "simulated
+    error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium leaves a steady error whose size
+    the audit does not know (often between 0.2 and 0.4), so the stricter threshold is the one to compare."""
+    if predicted < AUDIT_FLOOR and measured < AUDIT_FLOOR:
+        return True
+    return predicted > 0 and measured > 0 and 1 / AUDIT_FACTOR <= measured / predicted <= AUDIT_FACTOR
+
+
+def audit_table(pool: Pool) -> pd.DataFrame:
+    """Per cell, mark and distribution that has both: the audit's predicted unstable fraction (eq_unstable +
+    eq_missing over audit.samples draws) beside the rollouts' failure fractions on the same distribution (other
+    draws of it: fractions compare, trajectories do not), with a Wilson interval over the rollouts."""
+    if pool.audit.empty:
+        return pd.DataFrame(columns=AUDIT_TABLE_COLUMNS)
+    rollouts = {"training": pool.eval, "generalization": pool.general, "pi": pool.pi_eval}
+    keys = ["algo", "actor", "critic", "variant", "seed", names.EVAL_MARK, names.DISTRIBUTION]
+    rows = []
+    for source, ev in rollouts.items():
+        au = pool.audit[pool.audit["source"] == source]
+        if au.empty or ev.empty:
+            continue
+        wide = au.pivot_table(index=keys, columns="metric", values="value", aggfunc="last")
+        counts = au[au["metric"] == "eq_unstable"].set_index(keys)["n"]
+        for key, g in ev.groupby(keys):
+            if key not in wide.index:
+                continue
+            algo, actor, critic, variant, seed, mark, dist = key
+            a = wide.loc[key]
+            w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
+            pred = float(a["eq_unstable"]) + float(a["eq_missing"])
+            arm = Arm(algo, int(actor), int(critic), variant)
+            rows.append({"source": source, "arm": "pi" if source == "pi" else arm.label, "algo": algo,
+                         "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
+                         "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
+                         "eq_missing": float(a["eq_missing"]), "predicted": pred, "audit_n": int(counts.loc[key]),
+                         "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,
+                         "frac_gt_0.4": float((g[names.FINAL_ERROR] > 0.4).mean()), "trajectories": len(g),
+                         "agree": _agrees(pred, w.value)})
+    return pd.DataFrame(rows, columns=AUDIT_TABLE_COLUMNS)
+
+
+def audit_summary(table: pd.DataFrame) -> list[dict]:
+    """The audit table per (source, arm, distribution): points, share agreeing, mean predicted and measured."""
+    rows = []
+    for (source, arm, dist), g in (table.groupby(["source", "arm", "distribution"], sort=False)
+                                   if not table.empty else []):
+        rows.append({"rollouts from": source, "arm": arm, "distribution": dist,
+                     "points (seed x mark)": len(g), "agree": f"{g['agree'].mean():.0%}",
+                     "predicted: eq_unstable + eq_missing": f"{pct(g['eq_unstable'].mean())} + "
+                                                           f"{pct(g['eq_missing'].mean())}",
+                     "measured: error > 0.2": pct(g["frac_gt_0.2"].mean()),
+                     "error > 0.4": pct(g["frac_gt_0.4"].mean()),
+                     "marks": ", ".join(str(m) for m in sorted(g["mark"].unique()))})
+    return rows
+
+
+KNOBS_CSV = "knobs_stability.csv"
+
+
+def knobs_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
+    """Per arm, checkpoint episode and knob: the mean over seeds and each seed's value (`peglab knobs`), beside
+    the training return around that episode and the deterministic return where the episode is an eval mark."""
+    if pool.knobs.empty:
+        return pd.DataFrame(columns=["arm", "episode", "knob", "mean", "per_seed"])
+    rows = []
+    for arm in arms:
+        k = arm_rows(pool.knobs, arm)
+        for (episode, knob), g in k.groupby(["episode", "knob"]):
+            v = g.set_index("seed")["value"].sort_index()
+            rows.append({"arm": arm.label, "episode": int(episode), "knob": knob, "mean": float(v.mean()),
+                         "per_seed": per_seed_text(v)})
+    return pd.DataFrame(rows, columns=["arm", "episode", "knob", "mean", "per_seed"])
+
+
+def knobs_rows(pool: Pool, arms: list[Arm]) -> list[dict]:
+    """The report's knob table: per arm and checkpoint, the mean over seeds of each knob, with the training
+    return of the episodes just before it and the deterministic return where it is an eval mark."""
+    table = knobs_table(pool, arms)
+    if table.empty:
+        return []
+    rows = []
+    for arm in arms:
+        t = table[table["arm"] == arm.label]
+        det = deterministic_returns(pool, arm).groupby("mark")["value"].mean()
+        cu = arm_rows(pool.curve, arm)
+        for episode, g in t.groupby("episode"):
+            near = cu[(cu["episodes"] > episode - 100) & (cu["episodes"] <= episode)] if not cu.empty else cu
+            row = {"arm": arm.label, "episode": episode,
+                   "training return (100 ep. before)": f"{near['value'].mean():.4g}" if len(near) else "",
+                   "deterministic return": f"{det[episode]:.4g}" if episode in det.index else ""}
+            row |= {knob: f"{v:.3g}" for knob, v in g.set_index("knob")["mean"].items()}
+            rows.append(row)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    return [{k: r.get(k, "") for k in keys} for r in rows]
+
+
+def outcomes_table(pool: Pool) -> pd.DataFrame:
+    """Each training seed's outcome at its last mark (`outcomes.seed_outcomes`)."""
+    return seed_outcomes(pool.eval, {str(c.root): c.config for c in pool.cells})
+
+
+def seeds_of(text: str) -> pd.Series:
+    """The inverse of `stats.per_seed_text`."""
+    pairs = [p.split(":") for p in str(text).split(";") if p]
+    return pd.Series({int(k): float(v) for k, v in pairs}, dtype=float)
+
+
+def pi_rows(pool: Pool) -> list[dict]:
+    """The PI baseline: one deterministic run per distribution (Wilson intervals over its trajectories)."""
+    rows = []
+    if pool.pi_eval.empty:
+        return rows
+    for dist, g in pool.pi_eval.groupby(names.DISTRIBUTION):
+        n = len(g)
+        row = {"distribution": dist, "trajectories": n,
+               "return (first 4000 steps)": f"{g[names.RETURN_TRAIN_HORIZON].mean():.4g}"}
+        for thr in (0.4, 0.2):
+            row[f"error > {thr}"] = wilson(int((g[names.FINAL_ERROR] > thr).sum()), n).format(percent=True)
+        miss = (g[names.FINAL_E_F] > FORCE_TOL) | (g[names.FINAL_E_X] > POSITION_TOL)
+        row["misses force 0.1 / position 0.01"] = wilson(int(miss.sum()), n).format(percent=True)
+        rows.append(row)
+    return rows
