@@ -140,7 +140,8 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
             assert (report / f"{stem}.{ext}").stat().st_size > 0
     text = (report / "report.md").read_text()
     n_claims = len((report / "claims.csv").read_text().strip().splitlines()) - 1
-    assert sum(1 for ln in text.splitlines() if ln.startswith("| ") and ln.count("|") == 8) - 1 == n_claims >= 20
+    section = text.split("## Claims")[1].split("\n## ")[0]
+    assert sum(1 for ln in section.splitlines() if ln.startswith("| ") and ln.count("|") == 8) - 1 == n_claims >= 20
     assert "`stability`: 4 of 4 cells done" in text and "`generalization`: 4 of 4 cells done" in text
 
 

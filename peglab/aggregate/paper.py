@@ -1,16 +1,12 @@
-"""The paper's four experiments from a sweep folder: figures (PNG, PDF), the CSV behind each, and report.md.
-
-Statistics (SPEC §4): a cell's number is computed from its own trajectories/episodes; across seeds the mean gets
-a 95% Student-t interval and n (`stats.seed_mean`; why t: its docstring), the per-seed values beside it in the
-CSVs; a fraction within one run (the PI baseline) gets a Wilson interval. Trajectories are never treated as if
-they were runs. Learning curves are binned into `CURVE_BINS` bins of training episodes per cell before averaging
-over seeds.
+"""The paper's claims and the report of a sweep folder: claims.csv and report.md, beside the figures (plots.py)
+drawn from the tables (tables.py; its docstring gives the statistics).
 
 Each claim of SPEC §5 has the paper's number, ours (mean [95% interval] (n seeds)), the episode ours was measured
-at, and a verdict:
-`reproduced` / `not reproduced` by the criterion written next to it, or `not run at this scale` when the scale's
-training budget is below the episode the paper reports the claim at (ours is still shown, at our last mark), or
-`no data` when its cells are missing.
+at, the criterion and a verdict: `reproduced` / `not reproduced` / `inconclusive` by the criterion, which judges
+the interval, never the point (criteria.py); `not run at this scale` when the scale's training budget is below
+the episode the paper reports the claim at (ours is still shown, at our last mark); `not reached yet` when an
+unfinished sweep read with --partial has not got there; `no data` when its cells are missing. Where a seed did
+not reach the goal (outcomes.py), a claim whose number changes is given again over the seeds that did.
 """
 
 from __future__ import annotations
@@ -43,6 +39,7 @@ from peglab.aggregate.tables import (
     FAILURE_CLASSES,
     FORCE_TOL,
     KNOBS_CSV,
+    PAPER_GT_02,
     POSITION_TOL,
     arm_rows,
     audit_summary,
@@ -63,7 +60,6 @@ from peglab.identity import label
 WITHIN = ("the interval inside [paper / {0}, paper x {0}] (reproduced), outside it (not reproduced), else "
           "inconclusive")
 NOT_RUN, NOT_YET, NO_DATA = "not run at this scale", "not reached yet", "no data"
-PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
 REPORT_FILE = "report.md"
 CLAIMS_FILE = "claims.csv"
 
@@ -180,7 +176,7 @@ def _claims(pool: Pool) -> list[Claim]:
         add("terminal_constraint", f"{arm.label}: final training return", f"~{target:.0f}", e,
             criteria.within_factor(e, target, 2), 9000, e.n, WITHIN.format(2), episodes, seeds=per_seed[arm])
     ppo_tc = [finals[a] for a in tc if a.algo == "ppo_tc" and finals[a].n]
-    if ppo_tc:
+    if len(ppo_tc) >= 2:  # a comparison of widths needs two of them
         vals = [e.value for e in ppo_tc]
         spread = max(vals) / min(vals) if min(vals) < 0 and max(vals) < 0 else math.inf
         add("terminal_constraint", "ppo_tc: similar return at 3x16, 3x32, 3x64", "similar",
@@ -244,7 +240,8 @@ def _claims(pool: Pool) -> list[Claim]:
                            for _, r in t_ppo.sort_values("mark").iterrows())
         add("stability", "PPO: the fraction > 0.2 grows with training", "grows (4000 -> 9000)",
             f"{pct(first['frac_gt_0.2'])} at {first['mark']} -> {pct(last['frac_gt_0.2'])} at {last['mark']}; "
-            f"paired difference {diff.format(percent=True)}, {pos} of {nonzero} seeds up (sign test p = {p:.2g}); "
+            f"paired difference {diff.format(percent=True)}, {pos} seeds up, {nonzero - pos} down, "
+            f"{diff.n - nonzero} unchanged (sign test p = {p:.2g}); "
             f"pooled over seeds (Wilson) {pooled}", verdict, 9000, diff.n, criteria.GROWS, int(last["mark"]))
         n_fail = int(t_ppo["failures_gt_0.4"].sum())
         shares = {c: int(t_ppo[c].sum()) for c in FAILURE_CLASSES}
@@ -409,7 +406,10 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
              "Ours: mean over seeds [95% Student-t interval] (n = seeds; each seed's value in claims.csv); within "
              "one run (PI) a Wilson interval. `at episode`: where ours was measured (a final training return: the "
              "last 10% of episodes up to it). A claim the paper makes at an episode this scale does not reach reads "
-             "`not run at this scale`, ours shown all the same. "
+             "`not run at this scale`, ours shown all the same. Intervals are clipped to what the quantity can "
+             "take (a return's to <= 0, a fraction's to [0, 1]). A verdict judges the interval, not the point "
+             "(peglab.aggregate.criteria): `reproduced` when all of it satisfies the claim, `not reproduced` when "
+             "none of it does, `inconclusive` in between (more seeds would decide). "
              f"Verdicts: {', '.join(f'{v} {k}' for k, v in sorted(counts.items()))}.\n",
              *([f"**Partial**: read with `--partial` while {len(pool.partial)} cells were unfinished; their rows "
                 "up to the last one written are in the numbers (unverified: a cell's tables get their checksum when "

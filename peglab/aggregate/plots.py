@@ -9,6 +9,7 @@ without data are not drawn; thresholds that span decades get log axes; legends c
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from peglab.aggregate.tables import (
     FAILURE_CLASSES,
     FORCE_TOL,
     KNOBS_CSV,
+    PAPER_GT_02,
     POSITION_TOL,
     arm_rows,
     audit_table,
@@ -55,21 +57,50 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
     return paths
 
 
-def _curves_panel(ax, pool: Pool, arms: list[Arm], rows: list[dict], experiment: str) -> None:
-    """Per arm: each seed's training return as a thin line and the mean over seeds bold with its interval; the
-    deterministic policy's return at each mark the same way, dashed with markers (each seed's thin)."""
+SEED_LINES_MAX = 5  # up to this many seeds: each seed drawn and their median; more: the mean and its interval
+TITLE_WIDTH = 110  # characters per title line at the figures' widths (fontsize 9)
+
+
+def _title(fig, text: str, width: int = TITLE_WIDTH) -> None:
+    """The figure's caption above its panels' own titles, wrapped to the figure's width (the saved PNG's tight
+    box grows to hold it)."""
+    fig.tight_layout()
+    fig.suptitle(textwrap.fill(text, width), fontsize=9, y=1.0, va="bottom")
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
+def _centre(values: pd.Series) -> float:
+    """The bold line through one arm's per-seed values at one x: their median for few seeds, else their mean."""
+    return float(values.median() if len(values) <= SEED_LINES_MAX else values.mean())
+
+
+def _curves_panel(ax, pool: Pool, arms: list[Arm], rows: list[dict], experiment: str) -> bool:
+    """Per arm: each seed's training return as a thin line and their median bold (more than SEED_LINES_MAX
+    seeds: the mean with its t interval, clipped to <= 0); the deterministic policy's return at each mark the same
+    way, dashed with markers. Returns whether anything was drawn."""
+    drawn = False
     for i, arm in enumerate(arms):
-        c = binned_curve(pool, arm)
-        if c.empty:
+        per_seed = seed_curves(pool, arm)
+        if per_seed.empty:
             continue
-        color = f"C{i}"
+        drawn, color = True, f"C{i}"
+        c = binned_curve(pool, arm)
         n = int(c["n"].max())
-        for _, g in seed_curves(pool, arm).groupby("seed"):
+        for _, g in per_seed.groupby("seed"):
             ax.plot(g["episode"], g["value"], color=color, lw=0.6, alpha=0.45)
-        ax.plot(c["episode"], c["mean"], color=color, lw=2, label=f"{arm.label} training (n={n})")
-        ax.fill_between(c["episode"], c["lo"], c["hi"], color=color, alpha=0.15)
+        centre = per_seed.groupby("episode")["value"].agg(_centre)
+        what = "median" if n <= SEED_LINES_MAX else "mean"
+        ax.plot(centre.index, centre.to_numpy(), color=color, lw=2,
+                label=f"{arm.label} training ({what} of {_count(n, 'seed')})")
+        if n > SEED_LINES_MAX:
+            ax.fill_between(c["episode"], c["lo"], c["hi"], color=color, alpha=0.15)
+        med = per_seed.groupby("episode")["value"].median()
         rows += [{"experiment": experiment, "arm": arm.label, "algo": arm.algo, "actor": arm.actor,
-                  "critic": arm.critic, "kind": "training", **r} for r in c.to_dict("records")]
+                  "critic": arm.critic, "kind": "training", **r, "median": med.get(r["episode"], np.nan)}
+                 for r in c.to_dict("records")]
         det = deterministic_returns(pool, arm)
         if det.empty:
             continue
@@ -79,110 +110,168 @@ def _curves_panel(ax, pool: Pool, arms: list[Arm], rows: list[dict], experiment:
             e = estimate(g["value"])
             rows.append({"experiment": experiment, "arm": arm.label, "algo": arm.algo, "actor": arm.actor,
                          "critic": arm.critic, "kind": "deterministic", "episode": mark, "mean": e.value,
-                         "lo": e.lo, "hi": e.hi, "n": e.n})
-        means = det.groupby("mark")["value"].mean()
-        ax.plot(means.index, means.to_numpy(), color=color, ls="--", lw=2, marker="o", ms=4,
-                label=f"{arm.label} deterministic")
+                         "lo": e.lo, "hi": e.hi, "n": e.n, "median": float(g["value"].median())})
+        centre = det.groupby("mark")["value"].agg(_centre)
+        ax.plot(centre.index, centre.to_numpy(), color=color, ls="--", lw=2, marker="o", ms=4,
+                label=f"{arm.label} deterministic policy")
     ax.set_xlabel("training episode")
     ax.set_ylabel("return per episode (4000 steps)")
-    if ax.get_legend_handles_labels()[0]:
+    if drawn:
         ax.legend(fontsize=6)
     else:
         ax.text(0.5, 0.5, "no cells done", transform=ax.transAxes, ha="center")
+    return drawn
+
+
+def _has_curves(pool: Pool, arms: list[Arm]) -> bool:
+    return any(not seed_curves(pool, a).empty for a in arms)
 
 
 def curves_figure(pool: Pool, out: Path, experiment: str, panels: dict[str, list[Arm]]) -> list[Path]:
+    """One panel per group of arms that has data (one "no cells done" panel when none has)."""
     plt = _plot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False, sharey=True)
+    shown = {t: a for t, a in panels.items() if _has_curves(pool, a)} or {next(iter(panels)): []}
+    fig, axes = plt.subplots(1, len(shown), figsize=(5.2 * len(shown), 3.8), squeeze=False, sharey=True)
     rows: list[dict] = []
-    for ax, (title, arms) in zip(axes[0], panels.items(), strict=True):
+    for ax, (title, arms) in zip(axes[0], shown.items(), strict=True):
         _curves_panel(ax, pool, arms, rows, experiment)
         ax.set_title(title, fontsize=9)
-    fig.suptitle(f"{experiment}: return per episode, training (solid) and deterministic policy at the marks "
-                 "(dashed); thin: each seed, bold: mean (95% t interval over seeds)", fontsize=9)
+    left_out = [t for t in panels if t not in shown]
+    _title(fig, f"{experiment}: return per episode, training (solid) and the deterministic policy at the marks "
+                f"(dashed); thin: each seed; bold: their median (the mean and its 95% t interval, clipped to <= 0, "
+                f"above {SEED_LINES_MAX} seeds)" + (f". No cells yet: {', '.join(left_out)}" if left_out else ""),
+           width=int(TITLE_WIDTH * len(shown) / 3) + 40)
     pd.DataFrame(rows, columns=CURVE_COLUMNS).to_csv(out / f"{experiment}.csv", index=False)
     return _save(fig, out, experiment)
+
+
+def _fraction_panel(ax, table: pd.DataFrame, arms: list[Arm]) -> None:
+    """Per arm and threshold: each seed's fraction at each mark (points, nudged sideways) and their median (line);
+    above SEED_LINES_MAX seeds, the mean with its t interval clipped to [0, 1]. The paper's one run beside them."""
+    marks = sorted(table["mark"].unique()) if not table.empty else []
+    step = (marks[1] - marks[0]) if len(marks) > 1 else max(marks[0], 1) if marks else 1
+    for i, arm in enumerate(arms):
+        t = table[table["arm"] == arm.label].sort_values("mark") if not table.empty else table
+        if t.empty:
+            continue
+        for thr, style, dx in ((0.4, "-o", -0.06), (0.2, "--s", 0.06)):
+            per_seed = [seeds_of(x) for x in t[f"frac_gt_{thr}_per_seed"]]
+            n = max(len(v) for v in per_seed)
+            for mark, vals in zip(t["mark"], per_seed, strict=True):
+                ax.scatter(np.full(len(vals), mark + dx * step), 100 * vals.to_numpy(), s=14, marker=style[-1],
+                           facecolors="none", edgecolors=f"C{i}", linewidths=0.8, alpha=0.8)
+            if n > SEED_LINES_MAX:
+                ax.errorbar(t["mark"], 100 * t[f"frac_gt_{thr}"],
+                            yerr=[100 * (t[f"frac_gt_{thr}"] - t[f"frac_gt_{thr}_lo"]),
+                                  100 * (t[f"frac_gt_{thr}_hi"] - t[f"frac_gt_{thr}"])],
+                            fmt=style, color=f"C{i}", capsize=3, lw=1.5,
+                            label=f"{arm.label}: error > {thr} (mean of {n} seeds)")
+            else:
+                ax.plot(t["mark"], [100 * float(v.median()) for v in per_seed], style, color=f"C{i}", lw=1.5,
+                        ms=4, label=f"{arm.label}: error > {thr} (median of {_count(n, 'seed')})")
+    if marks:
+        pts = [(m, v) for m, v in PAPER_GT_02 if min(marks) <= m <= max(marks)]
+        if pts:
+            ax.scatter([m for m, _ in pts], [100 * v for _, v in pts], marker="x", color="k", s=30, zorder=5,
+                       label="the paper's one run: error > 0.2")
+    ax.set_yscale("symlog", linthresh=0.01)  # percent: linear below 0.01%, log above (the paper: 0.06-0.85%)
+    ax.set_ylim(-0.002, 100)
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("% of test trajectories (symlog)")
+    ax.set_title("final error above a threshold (hollow: each seed)", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6)
 
 
 def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path], pd.DataFrame]:
     plt = _plot()
     table = stability_table(pool, arms)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
-    _curves_panel(axes[0], pool, arms, [], "stability")
-    axes[0].set_title("return: training (solid), deterministic (dashed)", fontsize=9)
-    for i, arm in enumerate(arms):
-        t = table[table["arm"] == arm.label] if not table.empty else table
-        if t.empty:
-            continue
-        for thr, style, dx in ((0.4, "-o", -0.01), (0.2, "--s", 0.01)):
-            axes[1].errorbar(t["mark"], 100 * t[f"frac_gt_{thr}"],
-                             yerr=[100 * (t[f"frac_gt_{thr}"] - t[f"frac_gt_{thr}_lo"]),
-                                   100 * (t[f"frac_gt_{thr}_hi"] - t[f"frac_gt_{thr}"])],
-                             fmt=style, color=f"C{i}", capsize=3, lw=1.5, label=f"{arm.label}: error > {thr}")
-            for mark, text in zip(t["mark"], t[f"frac_gt_{thr}_per_seed"], strict=True):
-                vals = seeds_of(text)  # each seed's fraction, nudged sideways off the mean's marker
-                axes[1].scatter(np.full(len(vals), mark * (1 + dx)), 100 * vals.to_numpy(), s=9,
-                                color=f"C{i}", marker=style[-1], alpha=0.5, linewidths=0)
-    axes[1].set_yscale("symlog", linthresh=0.01)  # percent: linear below 0.01%, log above (the paper: 0.06-0.85%)
-    axes[1].set_ylim(-0.002, 100)
-    axes[1].set_xlabel("training episode")
-    axes[1].set_ylabel("% of test trajectories")
-    axes[1].set_title("final error above threshold (dots: seeds)", fontsize=9)
-    if axes[1].get_legend_handles_labels()[0]:
-        axes[1].legend(fontsize=7)
     fails = table[table["failures_gt_0.4"] > 0] if not table.empty else table
-    if not fails.empty:
+    fig, axes = plt.subplots(1, 3 if len(fails) else 2, figsize=(16 if len(fails) else 11, 4.2))
+    _curves_panel(axes[0], pool, arms, [], "stability")
+    axes[0].set_title("return: training (solid), deterministic policy (dashed)", fontsize=9)
+    _fraction_panel(axes[1], table, arms)
+    if len(fails):
         labels = [f"{r.algo}\n{r.mark}" for r in fails.itertuples()]
         bottom = np.zeros(len(fails))
         for cls in FAILURE_CLASSES:
             share = fails[cls].to_numpy() / fails["failures_gt_0.4"].to_numpy()
             axes[2].bar(labels, 100 * share, bottom=100 * bottom, label=cls)
             bottom += share
+        axes[2].tick_params(axis="x", labelsize=6)
         axes[2].legend(fontsize=7)
-    axes[2].set_title("failures (> 0.4) by kind, pooled over seeds", fontsize=9)
-    axes[2].set_ylabel("% of failures")
+        axes[2].set_title("failures (> 0.4) by kind, pooled over seeds", fontsize=9)
+        axes[2].set_ylabel("% of failures")
+    _title(fig, f"stability: thin lines and hollow points are the seeds, bold their median (the mean and its 95% "
+                f"t interval, clipped to returns <= 0 and fractions in [0, 1], above {SEED_LINES_MAX} seeds)"
+                + ("" if len(fails) else "; no failure above 0.4 at any mark, so no panel of failure kinds"))
     table.to_csv(out / "stability.csv", index=False)
     return _save(fig, out, "stability"), table
 
 
+GENERAL_FLOOR = 1e-4  # the log axes' left edge: smaller final errors are drawn in the first bin
+
+
 def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
+    """Histograms of the final |e_f| and |e_x| on the shifted distribution, log-spaced bins on a log axis (the
+    thresholds 0.1 and 0.01 sit decades below the largest errors), one outline per arm, pooled over its seeds."""
     plt = _plot()
     frames = [arm_rows(pool.general, arm).assign(arm=arm.label) for arm in arms if not pool.general.empty]
     pi = pool.pi_eval[pool.pi_eval[names.DISTRIBUTION] == "shifted"] if not pool.pi_eval.empty else pool.pi_eval
     if not pi.empty:
         frames.append(pi.assign(arm="pi"))
+    frames = [f for f in frames if len(f)]
     data = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     rows = []
     for ax, col, tol, title in ((axes[0], names.FINAL_E_F, FORCE_TOL, "|e_f|"),
                                 (axes[1], names.FINAL_E_X, POSITION_TOL, "|e_x|")):
         if data.empty:
+            ax.text(0.5, 0.5, "no generalisation cells done", transform=ax.transAxes, ha="center")
             continue
         top = max(float(data[col].max()), tol * 10)
-        edges = np.linspace(0, top, 41)
-        for arm_label, g in data.groupby("arm", sort=False):
-            counts, _ = np.histogram(g[col].clip(upper=top), bins=edges)
-            ax.hist(g[col].clip(upper=top), bins=edges, alpha=0.5, label=f"{arm_label} (N={len(g)})")
+        edges = np.logspace(np.log10(GENERAL_FLOOR), np.log10(top * 1.05), 41)
+        for i, (arm_label, g) in enumerate(data.groupby("arm", sort=False)):
+            values = g[col].clip(lower=edges[0], upper=edges[-1])
+            counts, _ = np.histogram(values, bins=edges)
+            seeds = g["seed"].nunique() if arm_label != "pi" else 0
+            above = float((g[col] > tol).mean())
+            who = f"{_count(seeds, 'seed')}, " if seeds else "no training, "
+            ax.hist(values, bins=edges, histtype="step", lw=1.6, color="k" if arm_label == "pi" else f"C{i}",
+                    ls=":" if arm_label == "pi" else "-",
+                    label=f"{arm_label} ({who}{len(g)} trajectories; {100 * above:.2g}% above {tol})")
             rows += [{"channel": title, "arm": arm_label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
                      for lo, hi, c in zip(edges[:-1], edges[1:], counts, strict=True)]
-        ax.axvline(tol, color="k", ls=":", lw=1)
+        ax.axvline(tol, color="k", ls="--", lw=1)
+        ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(f"final {title} (mean of the last 5 steps)")
-        ax.set_title(f"shifted distribution: {title}, threshold {tol}", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.set_title(f"shifted distribution: {title}, threshold {tol} (dashed)", fontsize=9)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)  # under, not on
     axes[0].set_ylabel("trajectories (pooled over seeds)")
+    _title(fig, "generalization: final errors of the episode-"
+                f"{pool.scale.get('generalization_episode', '?')} policies on the shifted distribution, each arm "
+                f"pooled over its seeds; log-spaced bins on log axes, errors below {GENERAL_FLOOR:g} counted in the "
+                "first bin", width=120)
     pd.DataFrame(rows, columns=["channel", "arm", "bin_lo", "bin_hi", "count"]).to_csv(out / "generalization.csv",
                                                                                         index=False)
     return _save(fig, out, "generalization")
 
 
+ARM_MARKERS = "osD^v<>p"
+
+
 def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
     """Predicted (audit) against measured (rollouts) failure fraction, one point per seed and mark, train and
-    shifted, the diagonal and its factor-2 band; symlog axes so that 0.01-1% is readable beside 100%."""
+    shifted, the diagonal and its factor-2 band; symlog axes so that 0.01-1% is readable beside 100%. Points are
+    hollow, each arm its own marker and size (the first arm largest), the PI baseline a hollow star drawn first,
+    so that points at the same place (often (0, 0)) stay visible; the legend counts them."""
     plt = _plot()
     table = audit_table(pool)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
     grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
+    arms = [a for a in dict.fromkeys(table["arm"])] if not table.empty else []
+    arms = sorted(arms, key=lambda a: a != "pi")  # PI first: underneath
     for ax, dist in zip(axes, ("train", "shifted"), strict=True):
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
@@ -190,21 +279,28 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
                         label=f"agree: within a factor {AUDIT_FACTOR:g}")
         ax.add_patch(plt.Rectangle((-1e-4, -1e-4), AUDIT_FLOOR + 1e-4, AUDIT_FLOOR + 1e-4, color="g", alpha=0.08,
                                    label=f"agree: both below {AUDIT_FLOOR:.1%}"))
-        for i, (arm, g) in enumerate(t.groupby("arm", sort=False) if not t.empty else []):
-            style = {"marker": "*", "color": "k", "s": 80} if arm == "pi" else {
-                "marker": "osD^v<>"[i // 10 % 7], "color": f"C{i % 10}", "s": 18}
-            ax.scatter(g["predicted"], g["frac_gt_0.2"], alpha=0.75, label=f"{arm} ({len(g)} points)", **style)
+        for i, arm in enumerate(arms):
+            g = t[t["arm"] == arm] if not t.empty else t
+            if g.empty:
+                continue
+            at_zero = int(((g["predicted"] == 0) & (g["frac_gt_0.2"] == 0)).sum())
+            style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == "pi" else
+                     {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": f"C{i % 10}",
+                      "s": max(30, 110 - 35 * i)})
+            ax.scatter(g["predicted"], g["frac_gt_0.2"], facecolors="none", linewidths=1.1, zorder=2 + i,
+                       label=f"{arm} ({_count(len(g), 'point')}" + (f", {at_zero} at (0, 0))" if at_zero else ")"),
+                       **style)
         for scale in (ax.set_xscale, ax.set_yscale):
             scale("symlog", linthresh=1e-3)
         ax.set_xlim(-1e-4, 1.05)
         ax.set_ylim(-1e-4, 1.05)
-        agree = f"{t['agree'].mean():.0%} of {len(t)} points agree" if len(t) else "no points"
+        agree = f"{t['agree'].mean():.0%} of {_count(len(t), 'point')} agree" if len(t) else "no points"
         ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
         ax.set_xlabel("audit: eq_unstable + eq_missing (fraction of draws)")
         ax.legend(fontsize=6, loc="upper left")
     axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
-    fig.suptitle("The stability audit (Jacobians only) against the test rollouts (symlog axes, linear below 0.1%)",
-                 fontsize=10)
+    _title(fig, "The stability audit (Jacobians only) against the test rollouts, one point per seed and mark "
+                "(symlog axes, linear below 0.1%)")
     table.to_csv(out / AUDIT_CSV, index=False)
     return _save(fig, out, "audit"), table
 
@@ -232,14 +328,16 @@ def knobs_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
             for _, g in k.groupby("seed"):
                 g = g.sort_values("episode")
                 ax.plot(g["episode"], g["value"], color=f"C{i}", lw=0.7, alpha=0.5)
-            m = k.groupby("episode")["value"].mean()
-            ax.plot(m.index, m.to_numpy(), color=f"C{i}", lw=2, marker="o", ms=3, label=arm.label)
+            m = k.groupby("episode")["value"].agg(_centre)
+            n = k["seed"].nunique()
+            ax.plot(m.index, m.to_numpy(), color=f"C{i}", lw=2, marker="o", ms=3,
+                    label=f"{arm.label} ({'median' if n <= SEED_LINES_MAX else 'mean'} of {_count(n, 'seed')})")
         ax.set_title(title, fontsize=9)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6)
     for ax in axes[-1]:
         ax.set_xlabel("training episode (checkpoint)")
-    fig.suptitle("The policies as controllers at the goal (e = 0, sigma = 0), per checkpoint: thin each seed, bold "
-                 "the mean (peglab knobs)", fontsize=10)
+    _title(fig, "The policies as controllers at the goal (e = 0, sigma = 0), per checkpoint: thin each seed, bold "
+                f"their median (the mean above {SEED_LINES_MAX} seeds); peglab knobs", width=170)
     table.to_csv(out / KNOBS_CSV, index=False)
     return _save(fig, out, "knobs_stability")

@@ -22,10 +22,11 @@ from peglab.aggregate.outcomes import seed_outcomes
 from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed_mean, wilson
 
 CURVE_BINS = 20
+PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
 FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
 FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
 FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures.CLASSES (torch-free copy for the aggregator)
-CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n"]
+CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n", "median"]
 STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
                      "frac_gt_0.2_lo", "frac_gt_0.2_hi", "eval_return", "eval_return_lo", "eval_return_hi",
                      "failures_gt_0.4", "failures_gt_0.2", "trajectories", *FAILURE_CLASSES, "frac_gt_0.4_per_seed",
@@ -54,7 +55,7 @@ def binned_curve(pool: Pool, arm: Arm) -> pd.DataFrame:
     per_seed = seed_curves(pool, arm)
     rows = []
     for episode, g in per_seed.groupby("episode"):
-        est = seed_mean(g["value"].to_numpy())
+        est = estimate(g["value"])
         rows.append({"episode": episode, "mean": est.value, "lo": est.lo, "hi": est.hi, "n": est.n})
     return pd.DataFrame(rows, columns=["episode", "mean", "lo", "hi", "n"])
 
