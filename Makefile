@@ -8,7 +8,7 @@ SCALE ?= tiny
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow lint clean reproduce-paper status bench bench-learning identical
+.PHONY: help install run test test-slow lint clean reproduce-paper status pack unpack bench bench-learning identical
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -36,6 +36,15 @@ reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
+
+pack: ## a sweep folder's resumable state as one archive, to carry a long run to another machine: make pack DIR=outputs/paper/paper TO=run.tar.xz
+	@test -d "$(DIR)" -a -n "$(TO)" || { echo "make pack: give DIR=<sweep folder> TO=<archive.tar.xz>"; exit 2; }
+	tar --exclude=.lock --exclude=report -cJf $(TO) -C $(dir $(abspath $(DIR))) $(notdir $(abspath $(DIR)))
+	@ls -l $(TO)
+
+unpack: ## restore it under the folder it came from, then rerun the same command to resume: make unpack FROM=run.tar.xz DIR=outputs/paper
+	@test -f "$(FROM)" -a -n "$(DIR)" || { echo "make unpack: give FROM=<archive.tar.xz> DIR=<parent folder>"; exit 2; }
+	mkdir -p $(DIR) && tar -xJf $(FROM) -C $(DIR)
 
 bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases (ARGS="--windows 3 --widths 32": ~35 min)
 	$(PY) -m benchmarks.bench $(ARGS)

@@ -279,3 +279,36 @@ def test_a_folder_from_before_identities_is_read_as_the_cell(tmp_path):
     assert again.returncode == 0 and "is done already" in again.stderr
     assert sorted(p.name for p in legacy.parent.iterdir()) == [legacy.name]
     assert cell_dir([*base, "algo.lr=0.0002"]) != legacy  # another config: its own identity folder
+
+
+def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_tables(tmp_path):
+    """`make pack` / `make unpack` carry a cell's resumable state to another folder (another machine): resumed
+    there it writes exactly the tables of the same cell run without a stop."""
+    args = ["algo=ppo_tc", "seed=0", *FAST, "scale.episodes=64", "scale.checkpoint_marks=[16,32,48,64]",
+            "scale.eval_marks=[32,64]"]
+    whole, first, second = tmp_path / "whole", tmp_path / "first", tmp_path / "second"
+    assert peglab([*args, f"out_dir={whole}"]).returncode == 0
+    name = cell(*args)
+    victim = first / "default" / "tiny" / name
+    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args, f"out_dir={first}"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not list((victim / names.CHECKPOINT_DIR).glob("ep000032-*.pt")):
+        assert proc.poll() is None and time.monotonic() < deadline, "the cell ended before its second checkpoint"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    archive = tmp_path / "run.tar.xz"
+    make = lambda *a: subprocess.run(["make", "--no-print-directory", *a], cwd=ROOT, capture_output=True,  # noqa: E731
+                                     text=True, timeout=300)
+    packed = make("pack", f"DIR={first / 'default' / 'tiny'}", f"TO={archive}")
+    assert packed.returncode == 0, packed.stderr
+    unpacked = make("unpack", f"FROM={archive}", f"DIR={second / 'default'}")
+    assert unpacked.returncode == 0, unpacked.stderr
+    moved = second / "default" / "tiny" / name
+    assert not (moved / names.LOCK_FILE).exists() and not (moved / names.DONE_FILE).exists()
+    assert peglab([*args, f"out_dir={second}"]).returncode == 0
+    assert runs(moved) == 2  # resumed, not retrained
+    for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
+        assert (moved / table).read_bytes() == (whole / "default" / "tiny" / name / table).read_bytes(), table
+    assert make("pack", "DIR=", "TO=").returncode == 2  # a missing argument says what to give
