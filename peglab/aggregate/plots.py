@@ -187,10 +187,13 @@ def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path]
     plt = _plot()
     table = stability_table(pool, arms)
     fails = table[table["failures_gt_0.4"] > 0] if not table.empty else table
-    fig, axes = plt.subplots(1, 3 if len(fails) else 2, figsize=(16 if len(fails) else 11, 4.2))
+    panels = 1 + (not table.empty) + (not fails.empty)  # no empty panel: fractions once evaluated, kinds once failed
+    fig, axes = plt.subplots(1, panels, figsize=(5.4 * panels, 4.2), squeeze=False)
+    axes = axes[0]
     _curves_panel(axes[0], pool, arms, [], "stability")
     axes[0].set_title("return: training (solid), deterministic policy (dashed)", fontsize=9)
-    _fraction_panel(axes[1], table, arms)
+    if not table.empty:
+        _fraction_panel(axes[1], table, arms)
     if len(fails):
         labels = [f"{r.algo}\n{r.mark}" for r in fails.itertuples()]
         bottom = np.zeros(len(fails))
@@ -204,7 +207,9 @@ def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path]
         axes[2].set_ylabel("% of failures")
     _title(fig, f"stability: thin lines and hollow points are the seeds, bold their median (the mean and its 95% "
                 f"t interval, clipped to returns <= 0 and fractions in [0, 1], above {SEED_LINES_MAX} seeds)"
-                + ("" if len(fails) else "; no failure above 0.4 at any mark, so no panel of failure kinds"))
+                + ("; no evaluation yet, so no panel of failure fractions" if table.empty else
+                   "" if len(fails) else "; no failure above 0.4 at any mark, so no panel of failure kinds"),
+           width=int(TITLE_WIDTH * panels / 3) + 40)
     table.to_csv(out / "stability.csv", index=False)
     return _save(fig, out, "stability"), table
 

@@ -84,7 +84,9 @@ def estimate(values: pd.Series, fraction: bool = False) -> Estimate:
 
 
 def seed_curves(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Each seed's training return, binned as `binned_curve` bins it: columns seed, episode, value."""
+    """Each seed's training return, binned as `binned_curve` bins it: columns seed, episode, value. A bin is drawn
+    at its right edge, or at the last episode any seed reached in it where that is earlier (a sweep still
+    running, read with --partial)."""
     cu = arm_rows(pool.curve, arm)
     episodes = int(pool.scale.get("episodes", 0))
     if cu.empty or episodes <= 0:
@@ -92,7 +94,9 @@ def seed_curves(pool: Pool, arm: Arm) -> pd.DataFrame:
     edges = np.linspace(0, episodes, CURVE_BINS + 1)
     cu = cu.assign(bin=np.clip(np.searchsorted(edges, cu["episodes"], side="left") - 1, 0, CURVE_BINS - 1))
     per_seed = cu.groupby(["seed", "bin"])["value"].mean().reset_index()
-    return per_seed.assign(episode=edges[per_seed["bin"].to_numpy() + 1])[["seed", "episode", "value"]]
+    reached = cu.groupby("bin")["episodes"].max()
+    x = np.minimum(edges[per_seed["bin"].to_numpy() + 1], reached.loc[per_seed["bin"]].to_numpy())
+    return per_seed.assign(episode=x)[["seed", "episode", "value"]]
 
 
 def deterministic_returns(pool: Pool, arm: Arm) -> pd.DataFrame:
