@@ -12,7 +12,7 @@ import time
 
 import torch
 
-from peglab.policy import ConcatMLP
+from peglab.nets import ConcatMLP
 from peglab.replicas import StackedMLP, StackedModule
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from peglab import names
 from peglab.algos import ALGOS, spec
 from peglab.compiling import parse as parse_compile
 from peglab.stability.bounds import certified_bounds
@@ -38,7 +39,7 @@ Job = StrEnum("Job", ["cell", "landscape", "generalize"])
 Preset = StrEnum("Preset", ["stability", "terminal_constraint", "overfitting", "generalization"])
 Algo = StrEnum("Algo", list(ALGOS))  # the registry's names (peglab.algos)
 Activation = StrEnum("Activation", ["tanh"])
-Init = StrEnum("Init", ["orthogonal", "torch_default"])  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
+Init = StrEnum("Init", list(names.NET_INITS))  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 EnvName = StrEnum("EnvName", ["peg"])
 
 ACTION_MODES = tuple(ActionMode)
@@ -160,7 +161,7 @@ class NetConfig:
     critic: int = MISSING
     depth: int = MISSING
     activation: Activation = MISSING
-    init: Init = MISSING  # the unconstrained networks' initialisation (policy.init_mlp)
+    init: Init = MISSING  # the unconstrained networks' initialisation (nets.init_mlp)
 
 
 @dataclass

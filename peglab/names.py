@@ -70,3 +70,6 @@ LANDSCAPE_FIG_PDF = "landscape.pdf"
 
 # ---- the aggregator
 CELLS_FILE = "cells.csv"  # one row per cell found under the aggregated folder, with its status
+
+# ---- the unconstrained networks' initialisation schemes (net.init; peglab.nets.init_mlp)
+NET_INITS = ("orthogonal", "torch_default")  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default

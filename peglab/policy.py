@@ -17,64 +17,16 @@ from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
 from peglab import replicas
-from peglab.activations import Tanh
 from peglab.algos import spec
-from peglab.config import INITS, RunConfig
+from peglab.config import RunConfig
 from peglab.constrained import ConstrainedPegMean, PIController
+from peglab.nets import MEAN_OUTPUT_GAIN, VALUE_OUTPUT_GAIN, ConcatMLP
 from peglab.stability.bounds import certified_bounds
-
-ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh}  # peglab.activations: the fast tanh
-
-
-def mlp(in_dim: int, out_dim: int, width: int, depth: int, activation: str) -> nn.Sequential:
-    """`depth` hidden layers of `width` units (the paper's "3x32" is depth 3, width 32)."""
-    layers: list[nn.Module] = []
-    d = in_dim
-    for _ in range(depth):
-        layers += [nn.Linear(d, width), ACTIVATIONS[activation]()]
-        d = width
-    layers.append(nn.Linear(d, out_dim))
-    return nn.Sequential(*layers)
 
 
 def policy_in_keys(cfg: RunConfig) -> list[str]:
     """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (SPEC §3)."""
     return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
-
-
-HIDDEN_GAIN = math.sqrt(2)  # baselines' mlp: ortho_init(np.sqrt(2)) on every hidden layer
-MEAN_OUTPUT_GAIN = 0.01  # baselines' DiagGaussianPdType.pdfromlatent: the mean layer's init_scale
-VALUE_OUTPUT_GAIN = 1.0  # baselines' policies.py: fc(vf_latent, 'vf', 1), init_scale 1.0
-
-
-def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequential:
-    """Initialise `net`'s linear layers in place (SPEC §3); returns `net`.
-
-    orthogonal: baselines PPO2's `ortho_init`, every hidden layer's weight orthogonal with gain sqrt(2), the output
-    layer's with `output_gain`, all biases 0 (the weight's distribution is the same as baselines' SVD of a Gaussian
-    matrix: a uniformly random semi-orthogonal matrix times the gain). torch_default: nn.Linear's own init, left
-    as built (kaiming-uniform weights and uniform biases; with it PPO settles in a no-contact local optimum)."""
-    if scheme == "torch_default":
-        return net
-    if scheme not in INITS:
-        raise ValueError(f"config key 'net.init' = {str(scheme)!r} is invalid: allowed values are {', '.join(INITS)}")
-    linears = [m for m in net if isinstance(m, nn.Linear)]
-    for layer in linears:
-        nn.init.orthogonal_(layer.weight, gain=output_gain if layer is linears[-1] else HIDDEN_GAIN)
-        nn.init.zeros_(layer.bias)
-    return net
-
-
-class ConcatMLP(nn.Module):
-    """y = MLP(concat(inputs)): the unconstrained networks of PPO's actor mean and of every critic."""
-
-    def __init__(self, n_in: int, n_out: int, width: int, depth: int, activation: str, init: str,
-                 output_gain: float):
-        super().__init__()
-        self.net = init_mlp(mlp(n_in, n_out, width, depth, activation), init, output_gain)
-
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat(inputs, dim=-1))
 
 
 def mlp_mean(cfg: RunConfig) -> nn.Module:

@@ -8,7 +8,7 @@ compare trajectory by trajectory.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from torch import nn
@@ -23,9 +23,6 @@ from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds, certified_bounds
 from peglab.store import CellFiles
 from peglab.threads import torch_threads
-
-if TYPE_CHECKING:
-    from peglab.jobs.train import Counters
 
 
 def eval_seed(cfg: RunConfig, distribution: str) -> int:
@@ -43,12 +40,20 @@ def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
     return certified_bounds(cfg.env, cfg.algo.constraint or ConstraintConfig())
 
 
-def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, counters: Counters,
-                    files: CellFiles, threads: int = 0, compile: bool = False) -> list[tuple]:
+Metrics = dict[str, float]  # a policy's headline numbers at one mark, "<metric>/<distribution>" -> value
+
+
+def curve_rows(metrics: Metrics, iteration: int, frames: int, episodes: int) -> list[tuple]:
+    """A mark's metrics as curve.csv rows, stamped with the training counters the caller knows."""
+    return [(iteration, frames, episodes, name, value) for name, value in metrics.items()]
+
+
+def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, files: CellFiles, threads: int = 0,
+                    compile: bool = False) -> Metrics:
     """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set); write eval and audit
-    rows; return curve rows (a group of one: `evaluate_group`)."""
+    rows; return its metrics (a group of one: `evaluate_group`)."""
     policy = mean_module(actor)
-    return evaluate_group(cfg, policy, [policy], device, mark, counters, [files], threads, compile=compile)[0]
+    return evaluate_group(cfg, policy, [policy], device, mark, [files], threads, compile=compile)[0]
 
 
 def batched_rollouts(device: torch.device) -> bool:
@@ -62,22 +67,22 @@ def batched_rollouts(device: torch.device) -> bool:
 
 
 def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None], device: torch.device,
-                   mark: int, counters: Counters, files: list[CellFiles | None], threads: int = 0,
-                   batched: bool | None = None, compile: bool = False) -> list[list[tuple] | None]:
+                   mark: int, files: list[CellFiles | None], threads: int = 0, batched: bool | None = None,
+                   compile: bool = False) -> list[Metrics | None]:
     """Evaluate and audit a replicate group's K deterministic policies at one mark, all on the same test
     trajectories: one batched rollout of all K (`group_policy`, peglab.replicas) or one rollout per policy
     (`policies[k]`, seed k's solo mean module; `batched` None: `batched_rollouts(device)`), and each policy's
-    audit. Seed k's eval and audit rows go to `files[k]`; its curve rows come back as the k-th list. A seed whose
+    audit. Seed k's eval and audit rows go to `files[k]`; its metrics come back as the k-th entry. A seed whose
     `files[k]` is None (failed) is neither written nor returned. `compile`: the rollouts run compiled
     (peglab.compiling)."""
     batched = batched_rollouts(device) if batched is None else batched
     with torch_threads(threads):
-        return _evaluate_group(cfg, group_policy, policies, device, mark, counters, files, batched, compile)
+        return _evaluate_group(cfg, group_policy, policies, device, mark, files, batched, compile)
 
 
 def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],
-                    device: torch.device, mark: int, counters: Counters, files: list[CellFiles | None],
-                    batched: bool = True, compile: bool = False) -> list[list[tuple] | None]:
+                    device: torch.device, mark: int, files: list[CellFiles | None], batched: bool = True,
+                    compile: bool = False) -> list[Metrics | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
@@ -86,7 +91,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             res = audit_policy(policies[i], cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                bounds=bounds, distribution=dist, seed=audit_seed(cfg, dist), device=device)
             files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
-    curve_rows: list[list[tuple] | None] = [[] if f is not None else None for f in files]
+    metrics: list[Metrics | None] = [{} if f is not None else None for f in files]
     n = cfg.scale.eval_trajectories
     if len(members) < k:  # a failed seed's non-finite commands would poison the rollout's checks: zeros instead
         inner = group_policy
@@ -118,9 +123,8 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}
             for metric, thr in names.ERROR_THRESHOLDS.items():
                 summary[metric] = float((err > thr).float().mean())
-            curve_rows[i] += [(counters.iteration, counters.frames, counters.episodes, f"{metric}/{dist}", value)
-                              for metric, value in summary.items()]
-    return curve_rows
+            metrics[i] |= {f"{metric}/{dist}": value for metric, value in summary.items()}
+    return metrics
 
 
 def _finite_or_none(v: float) -> float | None:

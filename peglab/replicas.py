@@ -24,6 +24,8 @@ from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
 from peglab.activations import tanh
+from peglab.constrained import ConstrainedPegMean
+from peglab.nets import ConcatMLP
 
 
 def blocks(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -178,9 +180,6 @@ class StackedConstrainedMean(Stacked):
 def stack(solos: list[nn.Module]) -> Stacked:
     """The group module of these solo modules: batched matmuls where peglab has them (its MLPs, C-PPO's mean),
     vmap of the solo module otherwise (the PI controller, any new mean)."""
-    from peglab.constrained import ConstrainedPegMean
-    from peglab.policy import ConcatMLP
-
     if all(type(s) is ConcatMLP for s in solos):
         return StackedMLP(solos)
     if all(type(s) is ConstrainedPegMean for s in solos):

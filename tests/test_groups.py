@@ -147,7 +147,8 @@ def test_a_group_trains_only_its_unfinished_seeds_and_records_the_group(tmp_path
 
 def test_stacked_modules_compute_each_solo_module():
     torch.manual_seed(0)
-    from peglab.policy import ConcatMLP, constrained_mean
+    from peglab.nets import ConcatMLP
+    from peglab.policy import constrained_mean
 
     mlps = [ConcatMLP(4, 2, 8, 2, "tanh", "orthogonal", 0.01) for _ in range(3)]
     cppo = compose(["algo=cppo"])
@@ -221,7 +222,6 @@ def test_a_scale_runs_its_presets_stability_first():
 
 def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_path):
     """The batched path (GPUs) and the per-policy path (CPUs, peglab.protocol.batched_rollouts) are one protocol."""
-    from peglab.jobs.train import Counters
     from peglab.policy import build_group, gaussian_head
     from peglab.protocol import evaluate_group
 
@@ -234,16 +234,17 @@ def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_
         files = [CellFiles(tmp_path / f"{batched}-{s}") for s in (0, 1)]
         for f in files:
             f.root.mkdir()
-        rows = evaluate_group(cfg, gaussian_head(group.actor).mean, means, torch.device("cpu"), 8,
-                              Counters(episodes=8), files, batched=batched)
+        metrics = evaluate_group(cfg, gaussian_head(group.actor).mean, means, torch.device("cpu"), 8, files,
+                                 batched=batched)
+        rows = [list(m.items()) for m in metrics]
         out[batched] = (rows, [pd.read_csv(f.eval.path) for f in files])
     (rows_b, evals_b), (rows_s, evals_s) = out[True], out[False]
     for a, b in zip(evals_b, evals_s, strict=True):
         assert len(a) == 2 * cfg.scale.eval_trajectories
         pd.testing.assert_frame_equal(a, b, rtol=1e-4)
     for a, b in zip(rows_b, rows_s, strict=True):
-        assert [r[:4] for r in a] == [r[:4] for r in b]
-        assert all(abs(x[4] - y[4]) <= 1e-4 * (1 + abs(y[4])) for x, y in zip(a, b, strict=True))
+        assert [r[0] for r in a] == [r[0] for r in b]
+        assert all(abs(x[1] - y[1]) <= 1e-4 * (1 + abs(y[1])) for x, y in zip(a, b, strict=True))
 
 
 def test_reproduce_runs_the_presets_asked_for(tmp_path, monkeypatch):

@@ -13,9 +13,8 @@ import torch
 from peglab.algos import spec
 from peglab.config import RunConfig, to_dict
 from peglab.identity import folder_name
-from peglab.jobs.train import Counters
 from peglab.policy import build_actor
-from peglab.protocol import evaluate_policy, summarize
+from peglab.protocol import curve_rows, evaluate_policy, summarize
 from peglab.store import CellFiles, config_diff, sha256_file
 from peglab.threads import CellThreads
 
@@ -49,6 +48,6 @@ def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
                                source_episodes=state["counters"]["episodes"])
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
                                   audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
-    files.curve.append(evaluate_policy(shifted, actor, device, mark, Counters(episodes=mark), files,
-                                       threads.evaluate, compile=compiled))
+    metrics = evaluate_policy(shifted, actor, device, mark, files, threads.evaluate, compile=compiled)
+    files.curve.append(curve_rows(metrics, 0, 0, mark))  # not trained here: the checkpoint's episodes only
     return summarize(cfg, files)

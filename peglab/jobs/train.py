@@ -37,7 +37,7 @@ from peglab.mirror import make_mirror
 from peglab.policy import action_std, build_group, collection_policy, gaussian_head
 from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
 from peglab.progress import Progress
-from peglab.protocol import evaluate_group, summarize
+from peglab.protocol import curve_rows, evaluate_group, summarize
 from peglab.store import CellFiles
 from peglab.threads import CellThreads
 
@@ -124,10 +124,10 @@ def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.d
         f.clear_tables()
     group = build_group(cfgs, device)
     means = [gaussian_head(a).mean for a in group.solo_actors]
-    rows = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, Counters(), files,
-                          threads.evaluate, compile=compiled)
-    for f, r in zip(files, rows, strict=True):
-        f.curve.append(r)
+    metrics = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, files, threads.evaluate,
+                             compile=compiled)
+    for f, m in zip(files, metrics, strict=True):
+        f.curve.append(curve_rows(m, 0, 0, 0))
     return [summarize(c, f) for c, f in zip(cfgs, files, strict=True)]
 
 
@@ -227,11 +227,11 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                     mark = eval_marks.pop(0)
                     live = [f if alive[i] else None for i, f in enumerate(files)]
                     means = [gaussian_head(group.sync_solo(i)[0]).mean if alive[i] else None for i in range(k)]
-                    evals = evaluate_group(cfg, gaussian_head(group.actor).mean, means, device, mark, counters,
-                                           live, threads.evaluate, compile=compiled)
+                    evals = evaluate_group(cfg, gaussian_head(group.actor).mean, means, device, mark, live,
+                                           threads.evaluate, compile=compiled)
                     for i in range(k):
                         if alive[i]:
-                            rows[i] += evals[i]
+                            rows[i] += curve_rows(evals[i], counters.iteration, counters.frames, counters.episodes)
                 for i in range(k):
                     if alive[i]:
                         files[i].curve.append(rows[i])

@@ -13,11 +13,32 @@ position, 8/31 = 0.258 for force over K_sur <= 31). h_hi = theta * limit_c with 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
-if TYPE_CHECKING:  # types only: peglab.config imports this module to check C-PPO's bounds
-    from peglab.config import ConstraintConfig, EnvConfig
+
+class _Shift(Protocol):
+    tau_rel: float
+    K_sur_rel: float
+
+
+class EnvLike(Protocol):
+    """What the bounds read of an env config (`config.EnvConfig` has it; this module imports no config)."""
+
+    dt: float
+    tau_x: float
+    tau_z: float
+    K_sur_range: Sequence[float]
+    shift: _Shift
+
+
+class ConstraintLike(Protocol):
+    """What the bounds read of C-PPO's constraint section (`config.ConstraintConfig`)."""
+
+    certify_for: str
+    theta: Sequence[float]
+    h_lo: Sequence[float]
 
 
 @dataclass(frozen=True)
@@ -53,7 +74,7 @@ def slope_limit(tau_min: float, kappa_max: float, lam: float, dt: float) -> floa
     return (2 * tau_min / dt - 1) / (kappa_max * (1 + dt * lam / 2))
 
 
-def certified_bounds(env: EnvConfig, constraint: ConstraintConfig) -> CertifiedBounds:
+def certified_bounds(env: EnvLike, constraint: ConstraintLike) -> CertifiedBounds:
     """lam_c, h_lo, h_hi for both channels, certified for the training or the shifted parameter range."""
     if constraint.certify_for not in ("train", "shifted"):
         raise ValueError(f"config key 'algo.constraint.certify_for' = {str(constraint.certify_for)!r} is invalid: "
