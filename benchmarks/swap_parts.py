@@ -17,11 +17,11 @@ from pathlib import Path
 import torch
 import yaml
 
-from peglab.config import from_dict
 from peglab.evaluate import rollout
 from peglab.policy import build_actor, gaussian_head
 from peglab.protocol import eval_seed
 from peglab.store import CellFiles
+from peglab.validation import from_dict
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,7 +1,7 @@
 """The algorithms peglab knows, in one torch-free registry: `conf/algo/<name>.yaml` <-> `ALGOS[<name>]`.
 
 Everything else derives from this table: the `algo.name` choices the schema accepts (`config.Algo`), the
-cross-field rules `config.validate` applies, which cells train (`trained`), which actor mean the policy builds
+cross-field rules `validation.validate` applies, which cells train (`trained`), which actor mean the policy builds
 (`mean`, a `module:function` imported only when a policy is built, so this module and the config stay torch-free),
 and what the aggregator and `make reproduce-paper` treat as C-PPO (`constrained`) or the untrained baseline.
 Adding an algorithm is one entry here and one YAML file.

@@ -10,9 +10,10 @@ import pytest
 from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.aggregate.cells import find_cells
+from peglab.aggregate.claims import NOT_RUN
 from peglab.aggregate.criteria import REPRODUCED
 from peglab.aggregate.data import load_pool, preset_arms
-from peglab.aggregate.paper import NOT_RUN, claims
+from peglab.aggregate.paper import claims
 from peglab.aggregate.tables import final_returns, pi_rows, stability_table
 from peglab.store import CellFiles
 
@@ -237,7 +238,8 @@ def test_seed_outcomes_by_hand(tmp_path):
 def test_partial_reads_unfinished_cells_up_to_their_last_row(tmp_path, capsys):
     """--partial: a running cell's rows up to its last complete line are in the numbers and the report names it;
     without --partial it is listed and left out."""
-    from peglab.aggregate.paper import NOT_RUN, NOT_YET, _verdict
+    from peglab.aggregate.claims import NOT_RUN, NOT_YET
+    from peglab.aggregate.claims import verdict as _verdict
 
     sweep = tmp_path / "paper" / "tiny"
     make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-90.0] * 20, errors={10: [0.1] * 4,
@@ -261,3 +263,16 @@ def test_partial_reads_unfinished_cells_up_to_their_last_row(tmp_path, capsys):
     assert "read unfinished (--partial): ppo_tc 3x32 seed 1 (running)" in report
     assert _verdict("reproduced", 9000, 5000, 5, 9000) == NOT_YET  # the scale gets there; the cells have not
     assert _verdict("reproduced", 9000, 2000, 5, 2000) == NOT_RUN
+
+
+def test_every_preset_has_its_experiment_module():
+    """config.PRESETS (what `make reproduce-paper` runs) and the aggregator's registry name the same experiments,
+    and each has its YAML: a preset without its figure and claims would be reported as nothing."""
+    from peglab import conf_dir
+    from peglab.aggregate.experiments import EXPERIMENTS
+    from peglab.config import PRESETS
+
+    assert set(EXPERIMENTS) == set(PRESETS)
+    for name, module in EXPERIMENTS.items():
+        assert (conf_dir() / "experiment" / f"{name}.yaml").exists()
+        assert callable(module.figures) and callable(module.claims)

@@ -136,14 +136,14 @@ def test_cuda_without_cuda_is_refused(tmp_path):
     (["env.x0_range=[0.5,3.0]"], "env.x0_range"), (["env.z0_range=[0.05,2.0]"], "env.z0_range"),
     (["env.f_d_range=[-5.0,-0.1]"], "env.f_d_range")])
 def test_initial_states_and_goals_outside_the_clip_box_are_warned_about_once(overrides, key):
-    from peglab import config
+    from peglab import checks, validation
 
-    config._WARNED.discard(key)
-    with pytest.warns(config.ConfigWarning, match=f"config key '{key}'"):
+    checks.WARNED.discard(key)
+    with pytest.warns(checks.ConfigWarning, match=f"config key '{key}'"):
         cfg = compose(overrides)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        config.validate(cfg)  # once per process: the second check is silent
+        validation.validate(cfg)  # once per process: the second check is silent
 
 
 @pytest.mark.parametrize("overrides,message", [

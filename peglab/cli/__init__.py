@@ -27,9 +27,10 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from peglab import conf_dir, identity, names
-from peglab.config import RunConfig, check_name, validate
+from peglab.config import RunConfig
 from peglab.logs import LOG, set_cell
 from peglab.mirror import check_logger
+from peglab.validation import check_name, validate
 
 CONF_DIR = str(conf_dir())
 

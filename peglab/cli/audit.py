@@ -17,11 +17,12 @@ import yaml
 
 from peglab import names
 from peglab.algos import spec
-from peglab.config import DISTRIBUTIONS, from_dict
+from peglab.config import DISTRIBUTIONS
 from peglab.policy import build_actor, mean_module
 from peglab.protocol import audit_bounds, audit_seed
 from peglab.stability.audit import METRICS, audit_policy
 from peglab.store import CellFiles
+from peglab.validation import from_dict
 
 
 def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dict[str, dict[str, float]]:

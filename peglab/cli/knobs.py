@@ -28,10 +28,10 @@ import yaml
 
 from peglab import names
 from peglab.algos import spec
-from peglab.config import from_dict
 from peglab.constrained import ConstrainedPegMean
 from peglab.policy import build_actor, gaussian_head
 from peglab.store import CellFiles, atomic_write
+from peglab.validation import from_dict
 
 KNOBS_FILE = "knobs.csv"
 COLUMNS = ("cell", "algo", "actor", "critic", "seed", "episode", "knob", "value")

@@ -1,0 +1,213 @@
+"""The cross-field rules of a composed config: `validate(cfg)` checks it section by section, then across sections,
+and raises a ValueError naming the key, the value and what is allowed, before any work starts (torch-free).
+`from_dict` reads a cell's config.yaml back into a validated RunConfig."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+from peglab.algos import spec
+from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail, warn
+from peglab.compiling import parse as parse_compile
+from peglab.config import (
+    INIT_LOG_STD_RANGE,
+    MAX_SEED,
+    NAME_PATTERN,
+    PRESETS,
+    ActionMode,
+    Algo,
+    AlgoConfig,
+    AuditConfig,
+    ConstraintConfig,
+    EnvConfig,
+    Job,
+    LandscapeConfig,
+    NetConfig,
+    Preset,
+    RunConfig,
+    ScaleConfig,
+    group_seeds,
+)
+from peglab.stability.bounds import certified_bounds
+from peglab.threads import parse as parse_threads
+
+
+def check_name(name: str) -> None:
+    if not NAME_PATTERN.match(name) or name in (".", ".."):
+        fail("name", name, "must be one folder name (letters, digits, _ . + -; no '/', not '.' or '..'): "
+              "it is the folder under out_dir that holds this run's cells")
+
+
+def check_device(device: str) -> None:
+    """`device` names a torch device peglab runs on: cpu, cuda or cuda:N (whether this machine has it is checked
+    when a cell starts: peglab.device.resolve_device)."""
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        fail("device", device, "allowed values are cpu, cuda or cuda:N")
+
+
+def validate_env(env: EnvConfig, final_window: int) -> None:
+    for key in ("dt", "tau_x", "tau_z"):
+        check_positive(f"env.{key}", getattr(env, key))
+    if env.w_du < 0:
+        fail("env.w_du", env.w_du, "must be >= 0")
+    for key in ("tau_x", "tau_z"):
+        if getattr(env, key) <= env.dt:
+            fail(f"env.{key}", getattr(env, key), f"must exceed env.dt={env.dt} (Euler step of a first-order lag)")
+    for key in ("K1_range", "K2_range", "K_sur_range", "x_d_range", "f_d_range", "x0_range", "z0_range",
+                "u_x_clip", "u_z_clip"):
+        check_range(f"env.{key}", getattr(env, key))
+    if env.K_sur_range[0] <= 0:
+        fail("env.K_sur_range", env.K_sur_range, "surface stiffness must be > 0")
+    if env.f_d_range[1] >= 0:
+        fail("env.f_d_range", env.f_d_range, "desired forces must be < 0 (compressive force is negative)")
+    lo, hi = env.u_x_clip
+    if env.x_d_range[0] < lo or env.x_d_range[1] > hi:
+        fail("env.x_d_range", env.x_d_range, f"goals must lie inside the position box env.u_x_clip={env.u_x_clip} "
+              "(the peg cannot settle outside it)")
+    if env.x0_range[0] < lo or env.x0_range[1] > hi:
+        warn("env.x0_range", f"{env.x0_range} starts pegs outside the position box env.u_x_clip={env.u_x_clip}")
+    if env.z0_range[0] < env.u_z_clip[0] or env.z0_range[1] > env.u_z_clip[1]:
+        warn("env.z0_range", f"{env.z0_range} starts pegs outside the height box env.u_z_clip={env.u_z_clip}")
+    g_max = max(map(abs, env.K1_range)) + max(map(abs, env.K2_range))  # |g(x)| <= |K1| + |K2|
+    deepest = env.K_sur_range[0] * (env.u_z_clip[0] - g_max)  # the softest surface, pressed as far as the box allows
+    if env.f_d_range[0] < deepest:
+        warn("env.f_d_range", f"{env.f_d_range} asks for forces below {deepest:.4g}, which the softest surface "
+              f"(K_sur={env.K_sur_range[0]}) cannot give within env.u_z_clip={env.u_z_clip}")
+    for key in ("train_horizon", "test_horizon", "num_envs"):
+        check_positive(f"env.{key}", getattr(env, key))
+    if env.test_horizon < final_window:
+        fail("env.test_horizon", env.test_horizon, f"must be >= final_window={final_window}")
+    for key in ("tau_rel", "K_rel"):
+        value = getattr(env.shift, key)
+        if not 0 <= value < 1:
+            fail(f"env.shift.{key}", value, "must lie in [0, 1) so the shifted parameter keeps its sign")
+    if env.shift.K_sur_rel < 0:
+        fail("env.shift.K_sur_rel", env.shift.K_sur_rel, "must be >= 0")
+    if env.shift.K_sur_min >= env.K_sur_range[1] * (1 + env.shift.K_sur_rel):
+        fail("env.shift.K_sur_min", env.shift.K_sur_min, "no shifted K_sur can exceed it")
+
+
+def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
+    entry = spec(algo.name)
+    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "adam_eps", "max_grad_norm"):
+        check_positive(f"algo.{key}", getattr(algo, key))
+    check_within("algo.lr", algo.lr, 0, 1, open_lo=True)
+    check_within("algo.clip_epsilon", algo.clip_epsilon, 0, 1, open_lo=True, open_hi=True)
+    check_within("algo.init_log_std", algo.init_log_std, *INIT_LOG_STD_RANGE)
+    for key in ("vf_coef", "entropy_coeff"):
+        if getattr(algo, key) < 0:
+            fail(f"algo.{key}", getattr(algo, key), "must be >= 0")
+    for key in ("gamma", "lmbda"):
+        check_within(f"algo.{key}", getattr(algo, key), 0, 1)
+    if algo.frames_per_batch % env.num_envs:
+        fail("algo.frames_per_batch", algo.frames_per_batch,
+              f"must be a multiple of env.num_envs={env.num_envs} (each env runs the same number of steps)")
+    if algo.frames_per_batch % algo.num_minibatches:
+        fail("algo.num_minibatches", algo.num_minibatches,
+              f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
+    if entry.needs_integral and not algo.integral_input:
+        fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
+    if entry.constrained:
+        if algo.constraint is None:
+            fail("algo.constraint", None, f"algo={algo.name} needs its constraint section (see conf/algo/cppo.yaml)")
+        if env.action_mode != ActionMode.absolute:
+            fail("env.action_mode", env.action_mode, f"algo={algo.name} is certified for absolute commands only")
+        validate_constraint(algo.constraint, env)
+    if algo.name == Algo.pi:
+        if algo.pi is None:
+            fail("algo.pi", None, "algo=pi needs its gains (see conf/algo/pi.yaml)")
+        for key in ("kp", "ki", "bias"):
+            if len(getattr(algo.pi, key)) != 2:
+                fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
+
+
+def validate_constraint(c: ConstraintConfig, env: EnvConfig) -> None:
+    for key in ("theta", "h_lo", "in_scale", "bias"):
+        if len(getattr(c, key)) != 2:
+            fail(f"algo.constraint.{key}", getattr(c, key), "must give one value per channel (x, f)")
+    for key in ("init_std", "alpha0"):
+        check_positive(f"algo.constraint.{key}", getattr(c, key))
+    if not c.alpha0 < 1:
+        fail("algo.constraint.alpha0", c.alpha0, "must lie in (0, 1)")
+    certified_bounds(env, c)  # raises if the bounds leave the certified region
+
+
+def validate_net(net: NetConfig) -> None:
+    for key in ("actor", "critic", "depth"):
+        check_positive(f"net.{key}", getattr(net, key))
+
+
+def validate_scale(scale: ScaleConfig, job: str) -> None:
+    check_positive("scale.episodes", scale.episodes)
+    check_positive("scale.eval_trajectories", scale.eval_trajectories)
+    check_marks("scale.checkpoint_marks", scale.checkpoint_marks, scale.episodes)
+    check_marks("scale.eval_marks", scale.eval_marks, scale.episodes)
+    if not scale.seeds or len(set(scale.seeds)) != len(scale.seeds):
+        fail("scale.seeds", scale.seeds, "must be a non-empty list of distinct seeds")
+    for s in scale.seeds:
+        if not 0 <= s < MAX_SEED:
+            fail("scale.seeds", scale.seeds, f"every seed must lie in [0, {MAX_SEED})")
+    if job == Job.generalize and scale.generalization_episode not in scale.checkpoint_marks:
+        fail("scale.generalization_episode", scale.generalization_episode,
+              f"must be one of scale.checkpoint_marks={list(scale.checkpoint_marks)} (its checkpoint is evaluated)")
+    if not scale.presets or len(set(scale.presets)) != len(scale.presets):
+        fail("scale.presets", scale.presets, f"must be a non-empty list of distinct presets of {list(PRESETS)}")
+    if Preset.generalization in scale.presets and Preset.stability not in scale.presets:
+        fail("scale.presets", scale.presets, "generalization evaluates the stability cells: list stability too")
+    if scale.failure_window == 1 or scale.failure_window < 0:
+        fail("scale.failure_window", scale.failure_window,
+              "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
+
+
+def validate_audit(au: AuditConfig) -> None:
+    for key in ("samples", "newton_iters", "newton_tol", "cert_rtol"):
+        check_positive(f"audit.{key}", getattr(au, key))
+    check_within("audit.contact_fraction", au.contact_fraction, 0, 1)
+    if au.x_spread < 0:
+        fail("audit.x_spread", au.x_spread, "must be >= 0")
+    if au.force_min >= 0:
+        fail("audit.force_min", au.force_min, "must be < 0 (contact forces are negative)")
+    if len(au.sigma_spread) != 2 or min(au.sigma_spread) < 0:
+        fail("audit.sigma_spread", au.sigma_spread, "must be two non-negative spreads (x, f)")
+
+
+def validate_landscape(la: LandscapeConfig) -> None:
+    for key in ("p_range", "q_range"):
+        check_range(f"landscape.{key}", getattr(la, key))
+    for key in ("n_p", "n_q", "trajectories"):
+        check_positive(f"landscape.{key}", getattr(la, key))
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Check a composed config section by section, then the rules across sections; return it unchanged or raise
+    ValueError naming the key, the value and what is allowed. Torch-free: nothing here touches a device."""
+    check_finite(cfg)
+    check_positive("final_window", cfg.final_window)
+    validate_env(cfg.env, cfg.final_window)
+    validate_algo(cfg.algo, cfg.env)
+    validate_net(cfg.net)
+    validate_scale(cfg.scale, cfg.job)
+    validate_audit(cfg.audit)
+    validate_landscape(cfg.landscape)
+    if cfg.job == Job.landscape and cfg.algo.name != Algo.pi:
+        fail("algo", cfg.algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
+    seeds = group_seeds(cfg)
+    for s in seeds:
+        if not 0 <= s < MAX_SEED:
+            fail("seed", cfg.seed, f"must lie in [0, {MAX_SEED}) (seeds from {MAX_SEED} on are evaluation seeds)")
+    if cfg.eval_seed < MAX_SEED:
+        fail("eval_seed", cfg.eval_seed, f"must be >= {MAX_SEED}, disjoint from every training seed")
+    check_name(cfg.name)
+    parse_threads(cfg.threads)
+    parse_compile(cfg.compile)
+    check_device(cfg.device)
+    return cfg
+
+
+
+def from_dict(data: dict[str, Any]) -> RunConfig:
+    """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated."""
+    from omegaconf import OmegaConf
+
+    return validate(OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), data)))
