@@ -50,7 +50,3 @@ def spec(name: str) -> AlgoSpec:
         raise ValueError(f"config key 'algo.name' = {str(name)!r} is invalid: allowed values are "
                          + ", ".join(ALGOS)) from None
 
-
-def names_where(**flags: bool) -> tuple[str, ...]:
-    """The algorithms whose flags have these values, e.g. names_where(constrained=True)."""
-    return tuple(n for n, s in ALGOS.items() if all(getattr(s, k) == v for k, v in flags.items()))

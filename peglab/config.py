@@ -38,14 +38,8 @@ Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", list(names.NET_INITS))  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 EnvName = StrEnum("EnvName", ["peg"])
 
-ACTION_MODES = tuple(ActionMode)
-DU_PENALTIES = tuple(DuPenalty)
-LOGGERS = tuple(Logger)
-PROGRESS = tuple(ProgressMode)
 DISTRIBUTIONS = tuple(m.value for m in Distribution)
-JOBS = tuple(Job)
 PRESETS = tuple(m.value for m in Preset)
-INITS = tuple(m.value for m in Init)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
 INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")  # `name`: one folder under out_dir

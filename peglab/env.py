@@ -14,8 +14,6 @@ from torchrl.envs import EnvBase
 from peglab.config import EnvConfig
 from peglab.sim import PegSim
 
-OBS_KEYS = ("error", "error_integral")
-
 
 class PegEnv(EnvBase):
     """`num_envs` independent peg-touching trajectories stepped as one batch."""

@@ -29,8 +29,10 @@ from typing import NamedTuple
 
 import torch
 
-OSCILLATING, DRIFTING, STUCK = "oscillating", "drifting", "stuck"
-CLASSES = (OSCILLATING, DRIFTING, STUCK)
+from peglab import names
+
+CLASSES = names.FAILURE_CLASSES
+OSCILLATING, DRIFTING, STUCK = CLASSES
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ FINAL_E_F = "final_e_f"  # mean over the final window of |e_f|
 RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
 RETURN = "return"  # sum of rewards over the whole test horizon
 EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
+FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures classifies a failing trajectory's tail
 FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
 # that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
 EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS)
@@ -73,3 +74,5 @@ CELLS_FILE = "cells.csv"  # one row per cell found under the aggregated folder, 
 
 # ---- the unconstrained networks' initialisation schemes (net.init; peglab.nets.init_mlp)
 NET_INITS = ("orthogonal", "torch_default")  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
+KNOBS_FILE = "knobs.csv"  # in a sweep folder: `peglab knobs` writes it, the aggregator draws it
+PI_SOURCE = "pi"  # the PI baseline's label as an arm and as the source of audit rows

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 import torch
 
+from peglab import names
 from peglab.cli import knobs
 from peglab.jobs import run_cell
 from peglab.policy import build_actor, gaussian_head
@@ -66,7 +67,7 @@ def test_knobs_of_a_sweep_folder_reach_the_report(tiny_cfg, tmp_path):
     sweep = tmp_path / "paper" / "tiny"
     run_cell(tiny_cfg("algo=cppo"), sweep / "cppo-net32c32-seed0")
     assert knobs.main([str(sweep)]) == 0
-    table = pd.read_csv(sweep / knobs.KNOBS_FILE)
+    table = pd.read_csv(sweep / names.KNOBS_FILE)
     assert set(table["episode"]) == {16, 32} and set(table["cell"]) == {"cppo-net32c32-seed0"}
     assert len(table) == 2 * 11  # two marks x (u0 2, kp 2, ki 2, cross, std 2, m 2)
     assert (table[table["knob"] == "cross"]["value"] == 0).all()

@@ -35,7 +35,6 @@ from peglab.aggregate.results import RESULTS_FILE, results_table
 from peglab.store import atomic_write
 
 REPORT_DIR = "report"  # under each sweep folder
-KNOBS_FILE = "knobs.csv"  # written by `peglab knobs` (peglab.cli.knobs.KNOBS_FILE; this side never imports torch)
 
 
 def group_by_sweep(cells: list[Cell]) -> dict[Path, list[Cell]]:
@@ -80,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         for root, members in sorted(group_by_sweep(cells).items()):
             try:
                 pool = load_pool(members, partial=args.partial)
-                load_knobs(pool, root / KNOBS_FILE)
+                load_knobs(pool, root / names.KNOBS_FILE)
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 print(f"peglab.aggregate: error: {root}: {exc}", file=sys.stderr)
                 rc = 2

@@ -24,7 +24,6 @@ from peglab.config import NetConfig
 from peglab.identity import label
 
 CONF_DIR = conf_dir()
-EXPERIMENTS = ("terminal_constraint", "stability", "generalization", "overfitting")
 
 
 @dataclass(frozen=True)
@@ -135,7 +134,7 @@ class Pool:
 
 
 _ABSENT = object()
-PI_SOURCE = "pi"
+PI_SOURCE = names.PI_SOURCE
 
 
 def common_overrides(cells: list[Cell]) -> dict:

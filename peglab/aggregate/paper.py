@@ -47,7 +47,8 @@ def audit_claims(pool: Pool) -> list[Claim]:
     table = audit_table(pool)
     episodes = pool.episodes
     out = []
-    for source_pick, text in ((lambda t: t["source"] != "pi", "trained policies"), (lambda t: t["source"] == "pi",
+    for source_pick, text in ((lambda t: t["source"] != names.PI_SOURCE, "trained policies"),
+                              (lambda t: t["source"] == names.PI_SOURCE,
                                                                                     "the PI baseline")):
         t = table[source_pick(table)] if not table.empty else table
         n = len(t)

@@ -224,7 +224,7 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
     frames = [arm_rows(pool.general, arm).assign(arm=arm.label) for arm in arms if not pool.general.empty]
     pi = pool.pi_eval[pool.pi_eval[names.DISTRIBUTION] == "shifted"] if not pool.pi_eval.empty else pool.pi_eval
     if not pi.empty:
-        frames.append(pi.assign(arm="pi"))
+        frames.append(pi.assign(arm=names.PI_SOURCE))
     frames = [f for f in frames if len(f)]
     data = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -239,11 +239,11 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
         for i, (arm_label, g) in enumerate(data.groupby("arm", sort=False)):
             values = g[col].clip(lower=edges[0], upper=edges[-1])
             counts, _ = np.histogram(values, bins=edges)
-            seeds = g["seed"].nunique() if arm_label != "pi" else 0
+            seeds = g["seed"].nunique() if arm_label != names.PI_SOURCE else 0
             above = float((g[col] > tol).mean())
             who = f"{_count(seeds, 'seed')}, " if seeds else "no training, "
-            ax.hist(values, bins=edges, histtype="step", lw=1.6, color="k" if arm_label == "pi" else f"C{i}",
-                    ls=":" if arm_label == "pi" else "-",
+            ax.hist(values, bins=edges, histtype="step", lw=1.6, color="k" if arm_label == names.PI_SOURCE else f"C{i}",
+                    ls=":" if arm_label == names.PI_SOURCE else "-",
                     label=f"{arm_label} ({who}{len(g)} trajectories; {100 * above:.2g}% above {tol})")
             rows += [{"channel": title, "arm": arm_label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
                      for lo, hi, c in zip(edges[:-1], edges[1:], counts, strict=True)]
@@ -276,7 +276,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
     grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
     arms = [a for a in dict.fromkeys(table["arm"])] if not table.empty else []
-    arms = sorted(arms, key=lambda a: a != "pi")  # PI first: underneath
+    arms = sorted(arms, key=lambda a: a != names.PI_SOURCE)  # PI first: underneath
     for ax, dist in zip(axes, ("train", "shifted"), strict=True):
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
@@ -289,7 +289,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
             if g.empty:
                 continue
             at_zero = int(((g["predicted"] == 0) & (g["frac_gt_0.2"] == 0)).sum())
-            style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == "pi" else
+            style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == names.PI_SOURCE else
                      {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": f"C{i % 10}",
                       "s": max(30, 110 - 35 * i)})
             ax.scatter(g["predicted"], g["frac_gt_0.2"], facecolors="none", linewidths=1.1, zorder=2 + i,

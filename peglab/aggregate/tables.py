@@ -25,7 +25,7 @@ CURVE_BINS = 20
 PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
 FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
 FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
-FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures.CLASSES (torch-free copy for the aggregator)
+FAILURE_CLASSES = names.FAILURE_CLASSES
 CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n", "median"]
 STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
                      "frac_gt_0.2_lo", "frac_gt_0.2_hi", "eval_return", "eval_return_lo", "eval_return_hi",
@@ -165,7 +165,7 @@ def audit_table(pool: Pool) -> pd.DataFrame:
     draws of it: fractions compare, trajectories do not), with a Wilson interval over the rollouts."""
     if pool.audit.empty:
         return pd.DataFrame(columns=AUDIT_TABLE_COLUMNS)
-    rollouts = {"training": pool.eval, "generalization": pool.general, "pi": pool.pi_eval}
+    rollouts = {"training": pool.eval, "generalization": pool.general, names.PI_SOURCE: pool.pi_eval}
     keys = ["algo", "actor", "critic", "variant", "seed", names.EVAL_MARK, names.DISTRIBUTION]
     rows = []
     for source, ev in rollouts.items():
@@ -182,8 +182,8 @@ def audit_table(pool: Pool) -> pd.DataFrame:
             w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
             pred = float(a["eq_unstable"]) + float(a["eq_missing"])
             arm = Arm(algo, int(actor), int(critic), variant)
-            rows.append({"source": source, "arm": "pi" if source == "pi" else arm.label, "algo": algo,
-                         "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
+            rows.append({"source": source, "arm": names.PI_SOURCE if source == names.PI_SOURCE else arm.label,
+                         "algo": algo, "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
                          "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
                          "eq_missing": float(a["eq_missing"]), "predicted": pred, "audit_n": int(counts.loc[key]),
                          "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,

@@ -33,7 +33,6 @@ from peglab.policy import build_actor, gaussian_head
 from peglab.store import CellFiles, atomic_write
 from peglab.validation import from_dict
 
-KNOBS_FILE = "knobs.csv"
 COLUMNS = ("cell", "algo", "actor", "critic", "seed", "episode", "knob", "value")
 
 
@@ -102,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(COLUMNS)
     writer.writerows(rows)
-    atomic_write(args.folder / KNOBS_FILE, buf.getvalue())
-    print(f"wrote {args.folder / KNOBS_FILE}: {len(rows)} rows")
+    atomic_write(args.folder / names.KNOBS_FILE, buf.getvalue())
+    print(f"wrote {args.folder / names.KNOBS_FILE}: {len(rows)} rows")
     return 0
 
 
