@@ -32,7 +32,7 @@ test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes,
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny | quick (~5 h here) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed)
-	$(PY) -m peglab.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
+	$(PY) -m peglab.cli.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)

@@ -158,7 +158,7 @@ class ScaleConfig:
     seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
     failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
-    # the presets `make reproduce-paper` runs at this scale (peglab.reproduce); default all (cells written before
+    # the presets `make reproduce-paper` runs at this scale (peglab.cli.reproduce); default all (cells written before
     # the key existed read as such)
     presets: list[Preset] = field(default_factory=lambda: list(Preset))
 

@@ -198,7 +198,7 @@ def test_a_group_runs_from_the_command_line_into_one_folder_per_seed(tmp_path):
 
 
 def test_the_paper_estimate_counts_each_job_as_a_group():
-    from peglab.reproduce import GROUP_GAIN, estimate_cpu_hours, group_gain, scale_config
+    from peglab.cli.reproduce import GROUP_GAIN, estimate_cpu_hours, group_gain, scale_config
 
     assert group_gain(32, 5) == GROUP_GAIN[32] and group_gain(64, 5) == GROUP_GAIN[32]
     assert group_gain(128, 5) == GROUP_GAIN[256] and group_gain(512, 5) == GROUP_GAIN[512]
@@ -211,7 +211,7 @@ def test_the_paper_estimate_counts_each_job_as_a_group():
 
 
 def test_a_scale_runs_its_presets_stability_first():
-    from peglab.reproduce import estimate_cpu_hours, presets_of, scale_config
+    from peglab.cli.reproduce import estimate_cpu_hours, presets_of, scale_config
 
     assert presets_of(scale_config("paper")) == ["stability", "terminal_constraint", "overfitting", "generalization"]
     quick = scale_config("quick")  # the overfitting preset's wide cells do not fit a workstation's quick budget
@@ -251,7 +251,7 @@ def test_reproduce_runs_the_presets_asked_for(tmp_path, monkeypatch):
     """--presets replaces the scale's list; the steps run in the usual order, then PI, knobs and the aggregator."""
     import subprocess as sp
 
-    from peglab import reproduce
+    from peglab.cli import reproduce
 
     calls = []
     monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: calls.append(cmd[2:]) or

@@ -74,7 +74,7 @@ def write_record(config: DictConfig) -> Path:
 
 
 def _compose(overrides: list[str]) -> DictConfig:
-    from peglab.cli import CONF_DIR
+    from peglab.cli.compose import CONF_DIR
 
     gh = GlobalHydra.instance()
     if not gh.is_initialized():
@@ -88,7 +88,8 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
     """Compose one job of a sweep and read its cells' folders (one, or each seed's of a replicate group): never
     launches, never writes."""
     from peglab import identity
-    from peglab.cli import cell_identity, cells_parent, to_run_config
+    from peglab.cli.compose import cell_identity, to_run_config
+    from peglab.cli.folders import cells_parent
     from peglab.config import group_seeds, solo, to_dict
     from peglab.store import CellFiles, config_diff
 
@@ -183,6 +184,9 @@ def exit_status(states: list[CellState]) -> int:
     return 0 if states and all(s.status == names.DONE for s in states) else 1
 
 
+EXIT_STATUS: int | None = None  # set when a multirun ends (SweepStatus): 0 iff every cell is done; the CLI's exit
+
+
 class SweepStatus(Callback):
     """Hydra callback (conf/config.yaml): records the sweep, then prints its status table and sets the exit code.
 
@@ -192,26 +196,24 @@ class SweepStatus(Callback):
     record: Path | None = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from peglab import cli
-
-        cli.SWEEP_EXIT = 1
+        global EXIT_STATUS
+        EXIT_STATUS = 1
         try:
             self.record = write_record(config)
         except InterpolationResolutionError:  # e.g. a bad `name`: the launcher refuses it next, in one line
             pass
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        from peglab import cli
-
+        global EXIT_STATUS
         if self.record is None:
             print("peglab: error: this sweep was not recorded (see the warning above); its cells' states are "
                   "unknown", file=sys.stderr)
-            cli.SWEEP_EXIT = 1
+            EXIT_STATUS = 1
             return
         sweep_dir = Path(config.hydra.sweep.dir)
         states = record_states(sweep_dir, self.record)
         print(f"peglab: sweep {sweep_dir} ({self.record.name}):\n{format_states(states)}", file=sys.stderr)
-        cli.SWEEP_EXIT = exit_status(states)
+        EXIT_STATUS = exit_status(states)
 
 
 def status_main(argv: list[str] | None = None) -> int:

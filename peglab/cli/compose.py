@@ -1,0 +1,98 @@
+"""Composition: the typed schema in Hydra's ConfigStore, group options named by numbers quoted before Hydra sees
+them, and a config composed and validated as the command line would (`compose`, for tests and notebooks)."""
+
+from __future__ import annotations
+
+import functools
+import re
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from peglab import conf_dir, identity
+from peglab.cli.errors import one_line
+from peglab.config import RunConfig
+from peglab.mirror import check_logger
+from peglab.validation import validate
+
+CONF_DIR = str(conf_dir())
+
+ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
+
+
+@functools.lru_cache(maxsize=64)
+def group_defaults(choices: tuple[tuple[str, str], ...]) -> dict:
+    """The resolved config of these group options alone (no preset, no other override): a cell's defaults."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    overrides = quote_numeric_choices([f"{g}={c}" for g, c in choices])
+    gh = GlobalHydra.instance()
+    if gh.is_initialized():
+        cfg = gh.hydra.compose_config("config", overrides, run_mode=RunMode.RUN, with_log_configuration=False)
+    else:
+        from hydra import compose as hydra_compose
+        from hydra import initialize_config_dir
+
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = hydra_compose(config_name="config", overrides=overrides)
+    return plain(cfg)
+
+
+def plain(cfg: DictConfig) -> dict:
+    """The resolved config without Hydra's own node."""
+    return OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+
+
+def cell_identity(config: dict, choices: dict) -> dict:
+    """The identity overrides (peglab.identity) of a resolved config composed with these group choices."""
+    key = tuple((g, str(choices[g])) for g in identity.GROUPS if choices.get(g) is not None)
+    return identity.overrides(config, group_defaults(key))
+
+
+# Hydra's override parser reads `net=64` as the integer 64, which it refuses as a config group option. Group
+# options named by numbers are quoted before Hydra sees them, so `net=64` and `-m net=32,256,512c32` work as typed.
+NUMERIC_GROUPS = ("net",)
+_GROUP_KEYS = "|".join(NUMERIC_GROUPS)
+_NUMERIC_CHOICE = re.compile(rf"^(?P<key>[+~]?(?:{_GROUP_KEYS}))=(?P<values>\w+(?:,\w+)*)$")
+
+
+def quote_numeric_choices(args: list[str]) -> list[str]:
+    """`net=32,256,512c32` -> `net='32','256',512c32`; every other argument unchanged."""
+    out = []
+    for arg in args:
+        m = _NUMERIC_CHOICE.match(arg)
+        if m:
+            arg = f"{m['key']}=" + ",".join(f"'{v}'" if v.isdigit() else v for v in m["values"].split(","))
+        out.append(arg)
+    return out
+
+
+def flags_first(args: list[str]) -> list[str]:
+    """`experiment=x -m net=32` -> `-m experiment=x net=32`: Hydra's argparse refuses flags between overrides."""
+    flags = [a for a in args if a in ("-m", "--multirun")]
+    return flags + [a for a in args if a not in flags]
+
+
+def to_run_config(cfg: DictConfig) -> RunConfig:
+    """The typed, validated config of a composed Hydra config (raises ValueError on a cross-field rule)."""
+    run_cfg = OmegaConf.to_object(cfg)
+    assert isinstance(run_cfg, RunConfig)
+    validate(run_cfg)
+    check_logger(run_cfg.logger)
+    return run_cfg
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Compose and validate a config as the command line would (for tests and notebooks)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        try:
+            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)))
+        except (HydraException, OmegaConfBaseException) as exc:  # a typo'd choice, key or type: as the CLI says it
+            raise ValueError(one_line(exc)) from exc
+        return to_run_config(cfg)

@@ -1,0 +1,39 @@
+"""Hydra's and OmegaConf's composition errors as one line: what failed, why, and what is allowed."""
+
+from __future__ import annotations
+
+import re
+
+_BAD_CHOICE = re.compile(r"Invalid value '(?P<value>[^']*)', expected one of \[(?P<allowed>[^\]]*)\]\s+"
+                         r"full_key: (?P<key>\S+)")
+
+
+def one_line(exc: BaseException) -> str:
+    """A Hydra/OmegaConf composition error as one line: what failed, why, and what is allowed."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(exc, MissingConfigException):  # an unknown group option: name the group and its options
+        first = str(exc).strip().splitlines()[0].removeprefix("In 'config': ")
+        opts = getattr(exc, "options", None) or []
+        options = ", ".join(sorted(opts, key=lambda o: (not o.isdigit(), int(o) if o.isdigit() else 0, o)))
+        line = f"{first}; available options: {options}" if options else first
+        if "hydra/launcher" in str(exc):
+            line += ("; the joblib and submitit launchers are optional: pip install -e '.[launchers]' (or "
+                     "hydra-joblib-launcher / hydra-submitit-launcher)")
+        return line
+    for e in (exc, exc.__cause__):  # a choice key's typo (an Enum in the schema): say it as validate() does
+        m = _BAD_CHOICE.search(str(e)) if e is not None else None
+        if m:
+            allowed = ", ".join(v.strip() for v in m["allowed"].split(","))
+            return f"config key '{m['key']}' = '{m['value']}' is invalid: allowed values are {allowed}"
+    parts = []
+    if "Key 'seeds' not in 'RunConfig'" in f"{exc} {exc.__cause__}":  # the spelling `seed` takes instead
+        parts.append("config key 'seeds' does not exist: a replicate group (every seed trained in one process) is "
+                     "seed=[0,1,2]; scale.seeds is the list a preset trains")
+    for e in (exc, exc.__cause__):
+        if e is None:
+            continue
+        lines = [ln.strip().removeprefix("ValueError raised while resolving interpolation: ")
+                 for ln in str(e).strip().splitlines() if ln.strip()]
+        parts += [ln.rstrip(".") for ln in lines if not ln.startswith(("To append", "reference_type", "object_type"))]
+    return "; ".join(dict.fromkeys(parts))

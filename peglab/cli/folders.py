@@ -1,0 +1,67 @@
+"""Where cells live: the cell folder Hydra makes (its `${peglab_cell:}` and `${peglab_name:}` resolvers), a
+config's cells' parent folder, and the cleanup of a folder whose config was refused."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from peglab import identity, names
+from peglab.cli.compose import CONF_DIR, cell_identity, plain, quote_numeric_choices
+from peglab.validation import check_name
+
+
+def cells_parent(config: dict) -> Path:
+    """The folder a resolved config's cells live in: <out_dir>/<name>/<scale>[/generalization]."""
+    parent = Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"])
+    return parent / names.GENERALIZATION_DIR if config["job"] == "generalize" else parent
+
+
+def _cell_folder(*, _root_: DictConfig) -> str:
+    """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name, or a
+    replicate group's (`seed` a list: `groups/...`, peglab.identity.group_name)."""
+    config = plain(_root_)
+    over = cell_identity(config, _root_.hydra.runtime.choices)
+    if isinstance(config["seed"], list):
+        return identity.group_name(config, over)
+    return identity.folder_name(cells_parent(config), config, over)
+
+
+def _checked_name(name: str) -> str:
+    """`${peglab_name:${name}}` in the run and sweep folders: refuse a `name` that is not one folder name before
+    Hydra creates any folder (`name=../../x` would otherwise write outside out_dir)."""
+    check_name(str(name))
+    return str(name)
+
+
+if not OmegaConf.has_resolver("peglab_cell"):
+    OmegaConf.register_new_resolver("peglab_cell", _cell_folder)
+    OmegaConf.register_new_resolver("peglab_name", _checked_name)
+
+def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
+    """The folder a single run with these overrides writes (`hydra.run.dir`): for tests, notebooks, benchmarks."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)),
+                            return_hydra_config=True)
+        return Path(str(cfg.hydra.run.dir))
+
+
+def _remove_hydra_leftovers(cell_dir: Path, out_dir: Path) -> None:
+    """Hydra makes the cell folder before the config is checked; a refused config leaves no folder behind."""
+    if (cell_dir / names.CONFIG_FILE).exists():
+        return  # a real cell lives here
+    shutil.rmtree(cell_dir / ".hydra", ignore_errors=True)
+    (cell_dir / "peglab.log").unlink(missing_ok=True)
+    out_dir = out_dir.resolve()
+    for folder in (cell_dir.resolve(), *cell_dir.resolve().parents):
+        if folder == out_dir or out_dir not in folder.parents:
+            break  # never above or at out_dir
+        try:
+            folder.rmdir()  # only empty folders, up to the first one that is not empty
+        except OSError:
+            break

@@ -1,0 +1,126 @@
+"""The `peglab` command: a subcommand by name, else one cell or a sweep through Hydra (`_hydra_main`)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from peglab import identity, names
+from peglab.cli import sweep
+from peglab.cli.compose import CONF_DIR, cell_identity, flags_first, quote_numeric_choices, to_run_config
+from peglab.cli.errors import one_line
+from peglab.cli.folders import _remove_hydra_leftovers, cells_parent
+from peglab.cli.launcher import _in_multirun, parallel_cells
+from peglab.logs import LOG, set_cell
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def _hydra_main(cfg: DictConfig) -> None:
+    """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed)."""
+    from peglab.store import CellBusy
+
+    cell_dir = Path(HydraConfig.get().runtime.output_dir)
+    set_cell(cell_dir.name if cell_dir.parent.name != names.GENERALIZATION_DIR
+             else f"{names.GENERALIZATION_DIR}/{cell_dir.name}")
+    try:
+        run_cfg = to_run_config(cfg)
+        from peglab.interrupts import CellInterrupted
+        from peglab.jobs import run_job  # here, so that --help and config errors stay fast
+
+        try:
+            config = OmegaConf.to_container(cfg, resolve=True)
+            over = cell_identity(config, HydraConfig.get().runtime.choices)
+            cell_dirs = None
+            if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell beside the group's folder
+                parent = cells_parent(config)
+                cell_dirs = [parent / f for f in identity.group_folders(parent, config, over)]
+            with _cell_logs(cell_dirs or []):
+                LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
+                                 cell_dirs=cell_dirs))
+        except CellInterrupted as exc:
+            LOG.warning(f"peglab: {exc}")
+            sys.exit(128 + exc.signum)
+    except CellBusy as exc:
+        LOG.warning(f"peglab: {exc}")
+    except ValueError as exc:
+        logging.shutdown()  # close peglab.log before the refused cell's folder is removed
+        _remove_hydra_leftovers(cell_dir, Path(str(cfg.out_dir)))
+        print(f"peglab: error: {exc}", file=sys.stderr)
+        if not _in_multirun():
+            sys.exit(2)
+    except Exception as exc:
+        if not _in_multirun():
+            raise
+        LOG.error(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
+                  f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
+
+
+@contextlib.contextmanager
+def _cell_logs(cell_dirs: list[Path]):
+    """A replicate group's log lines also go to each seed's own `peglab.log` (Hydra's file handler writes the
+    group folder's), so that every cell folder holds the same files as a lone cell's."""
+    source = next((h for h in logging.getLogger().handlers if isinstance(h, logging.FileHandler)), None)
+    handlers = []
+    for d in cell_dirs:
+        d.mkdir(parents=True, exist_ok=True)
+        h = logging.FileHandler(d / "peglab.log")
+        if source is not None:
+            h.setFormatter(source.formatter)
+            for f in source.filters:
+                h.addFilter(f)
+        logging.getLogger().addHandler(h)
+        handlers.append(h)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            logging.getLogger().removeHandler(h)
+            h.close()
+
+
+SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit status, one line of help)
+    "aggregate": ("peglab.aggregate.__main__", "main", "reduce a folder of cells to tables, figures and a report"),
+    "status": ("peglab.cli.sweep", "status_main", "where each cell of a sweep folder stands (launches nothing)"),
+    "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
+    "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
+    "reproduce": ("peglab.cli.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
+}
+
+
+def entry(argv: list[str] | None = None) -> None:
+    """The `peglab` command: a subcommand by name, else one cell or a sweep through Hydra."""
+    import importlib
+
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in SUBCOMMANDS:
+        module, func, _ = SUBCOMMANDS[argv[0]]
+        sys.exit(getattr(importlib.import_module(module), func)(argv[1:]))
+    if argv and argv[0] in ("help", "--commands"):
+        print("peglab [overrides]           one cell (-m: a sweep); peglab --help for the config groups")
+        for name, (_, _, text) in SUBCOMMANDS.items():
+            print(f"peglab {name:<21} {text}")
+        return
+    sys.argv[1:] = argv
+    main()
+
+
+def main() -> None:
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
+    os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
+    try:
+        _hydra_main()
+    except (HydraException, OmegaConfBaseException) as exc:
+        print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
+        sys.exit(2)
+    if sweep.EXIT_STATUS:
+        sys.exit(sweep.EXIT_STATUS)
