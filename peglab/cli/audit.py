@@ -13,16 +13,14 @@ import sys
 from pathlib import Path
 
 import torch
-import yaml
 
-from peglab import names
 from peglab.algos import spec
+from peglab.checkpoints import cell_config, policy_at
 from peglab.config import DISTRIBUTIONS
-from peglab.policy import build_actor, mean_module
+from peglab.policy import mean_module
 from peglab.protocol import audit_bounds, audit_seed
 from peglab.stability.audit import METRICS, audit_policy
 from peglab.store import CellFiles
-from peglab.validation import from_dict
 
 
 def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dict[str, dict[str, float]]:
@@ -31,17 +29,14 @@ def audit_path(path: Path, samples: int | None, distributions: list[str]) -> dic
     else:
         cell = CellFiles(path)
         ckpt = cell.latest_checkpoint()
-    if not cell.config.exists():
-        raise ValueError(f"{cell.root} is not a cell folder (it has no {names.CONFIG_FILE})")
-    cfg = from_dict(yaml.safe_load(cell.config.read_text()))
+    cfg = cell_config(cell)
     if samples is not None:
         cfg = dataclasses.replace(cfg, audit=dataclasses.replace(cfg.audit, samples=samples))
     device = torch.device("cpu")
-    actor = build_actor(cfg, device)
-    if spec(cfg.algo.name).trained:
-        if ckpt is None:
-            raise ValueError(f"{cell.root} has no checkpoint to audit yet")
-        actor.load_state_dict(CellFiles.load_checkpoint(ckpt)["actor"])
+    trained = spec(cfg.algo.name).trained
+    if trained and ckpt is None:
+        raise ValueError(f"{cell.root} has no checkpoint to audit yet")
+    actor = policy_at(cfg, ckpt if trained else None, device)
     policy, bounds = mean_module(actor), audit_bounds(cfg)
     out = {}
     for dist in distributions:

@@ -28,6 +28,7 @@ import yaml
 
 from peglab import names
 from peglab.algos import spec
+from peglab.checkpoints import load_weights
 from peglab.constrained import ConstrainedPegMean
 from peglab.policy import build_actor, gaussian_head
 from peglab.store import CellFiles, atomic_write
@@ -76,7 +77,7 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
     actor = build_actor(cfg, torch.device("cpu"))  # one module, each checkpoint's state loaded into it
     for mark in cfg.scale.checkpoint_marks:
         path = files.checkpoint_at(mark, cfg.env.num_envs)
-        actor.load_state_dict(CellFiles.load_checkpoint(path)["actor"])
+        load_weights(actor, path)
         rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, k, v)
                  for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
     return rows

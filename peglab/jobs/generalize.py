@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from peglab.algos import spec
+from peglab.checkpoints import load_weights
 from peglab.config import RunConfig, to_dict
 from peglab.identity import folder_name
 from peglab.policy import build_actor
@@ -42,8 +43,7 @@ def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
             raise ValueError(f"the training cell {source.root} ran another config (differs in: {', '.join(diff)}); "
                              "give this run the same overrides as the training run")
         ckpt = source.checkpoint_at(mark, cfg.env.num_envs)
-        state = source.load_checkpoint(ckpt)
-        actor.load_state_dict(state["actor"])
+        state = load_weights(actor, ckpt)
         files.write_provenance(source_checkpoint=str(ckpt), source_checkpoint_sha256=sha256_file(ckpt),
                                source_episodes=state["counters"]["episodes"])
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
