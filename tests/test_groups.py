@@ -23,7 +23,7 @@ from peglab import names, ppo
 from peglab.cli import compose
 from peglab.config import solo
 from peglab.jobs import run_group, train
-from peglab.jobs.train import TrainingHealthError
+from peglab.jobs.health import TrainingHealthError
 from peglab.replicas import StackedConstrainedMean, StackedMLP, StackedModule, stack
 from peglab.store import CellFiles
 

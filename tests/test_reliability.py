@@ -24,7 +24,7 @@ from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.cli import compose
 from peglab.interrupts import CellInterrupted
 from peglab.jobs import run_cell
-from peglab.jobs.train import TrainingHealthError
+from peglab.jobs.health import TrainingHealthError
 from peglab.store import CellFiles
 
 ROOT = Path(__file__).resolve().parents[1]

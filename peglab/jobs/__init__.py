@@ -23,7 +23,8 @@ from peglab.config import Job, RunConfig, group_seeds, solo, to_dict
 from peglab.device import resolve_device
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.generalize import generalize
-from peglab.jobs.train import CellEvent, TrainingHealthError, evaluate_only, train_group
+from peglab.jobs.health import TrainingHealthError
+from peglab.jobs.train import CellEvent, evaluate_only, train_group
 from peglab.logs import LOG
 from peglab.protocol import format_summary
 from peglab.store import CellBusy, CellFiles
@@ -47,7 +48,7 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
     cells (peglab.identity; the CLI computes them), recorded in provenance.json with the group's seeds, and used
     to find a generalize job's training cell. Every cell's lock is held while the group runs; a cell already done
     is not rerun, one that another live process runs is left to it (CellBusy if that is every cell); the others
-    train as one group from the latest checkpoint they all hold (peglab.jobs.train.common_checkpoint). A seed
+    train as one group from the latest checkpoint they all hold (peglab.checkpoints.common_checkpoint). A seed
     that fails (non-finite numbers) is marked failed and the others go on; the group then raises
     TrainingHealthError.
     Returns each cell's summary (also written to its summary.json), None for a failed or busy one."""

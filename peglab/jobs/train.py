@@ -18,7 +18,6 @@ writes the same rows as one run straight through. An untrained algorithm (the PI
 from __future__ import annotations
 
 import dataclasses
-import math
 import signal
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,30 +28,18 @@ import torch
 from torchrl.collectors import Collector
 
 from peglab import names
+from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
 from peglab.env import PegEnv
 from peglab.interrupts import CellInterrupted, StopRequests
-from peglab.logs import LOG
+from peglab.jobs.health import Health
 from peglab.mirror import make_mirror
-from peglab.policy import action_std, build_group, collection_policy, gaussian_head
+from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
 from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
 from peglab.progress import Progress
 from peglab.protocol import curve_rows, evaluate_group, summarize
 from peglab.store import CellFiles
 from peglab.threads import CellThreads
-
-CHECKPOINT_VERSION = 2  # 2: per-seed generators (replicate groups)
-
-
-class TrainingHealthError(FloatingPointError):
-    """Non-finite losses, parameters or actions: the cell stops as failed, saying where."""
-
-
-@dataclass
-class Counters:
-    iteration: int = 0  # collected batches
-    frames: int = 0  # environment steps, all envs together
-    episodes: int = 0  # finished training trajectories
 
 
 @dataclass
@@ -62,59 +49,6 @@ class CellEvent:
     counters: Counters
     checkpoint: Path | None  # the first live seed's checkpoint written at this iteration, if any
     group: Any = None  # the group's networks (peglab.policy.Group), for tests that poison one seed
-
-
-def common_checkpoint(files: list[CellFiles]) -> str | None:
-    """The latest checkpoint every one of these cells holds (its file name), None if they share none.
-
-    A group resumes together from it: a kill between two seeds' checkpoint writes leaves one seed a checkpoint
-    ahead, and that seed is cut back to the common one, so every seed's run continues exactly as one group."""
-    shared = None
-    for f in files:
-        have = {p.name for p in f.checkpoints.glob("ep*-it*.pt")} if f.checkpoints.is_dir() else set()
-        shared = have if shared is None else shared & have
-    return max(shared) if shared else None
-
-
-def _fresh_or_resumed(files: CellFiles, checkpoint: str | None) -> dict[str, Any] | None:
-    """The named checkpoint's state (the cell's tables cut back to it), or None for a fresh start (tables
-    cleared)."""
-    if checkpoint is None:  # a fresh start: drop rows a run that died before its first checkpoint may have left
-        files.clear_tables()
-        return None
-    ckpt_path = files.checkpoints / checkpoint
-    state = files.load_checkpoint(ckpt_path)
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"checkpoint {ckpt_path} has version {state.get('version')!r}, this peglab writes "
-                         f"{CHECKPOINT_VERSION}; delete the cell folder to start over")
-    c = Counters(**state["counters"])
-    files.curve.keep(lambda r: int(r["iteration"]) <= c.iteration)
-    files.eval.keep(lambda r: int(r[names.EVAL_MARK]) <= c.episodes)
-    files.audit.keep(lambda r: int(r[names.EVAL_MARK]) <= c.episodes)
-    LOG.info(f"{files.root.name}: resuming from {ckpt_path.name} (episode {c.episodes}, frames {c.frames})")
-    return state
-
-
-def _stack_adam(states: list[dict[str, Any]]) -> dict[str, Any]:
-    """One Adam state for the group from each seed's solo Adam state (elementwise: the stack is exact)."""
-    first = states[0]
-    stacked = {}
-    for j, entry in first["state"].items():
-        stacked[j] = {"step": entry["step"].clone(),
-                      **{k: torch.stack([s["state"][j][k] for s in states]) for k in entry if k != "step"}}
-    return {"state": stacked, "param_groups": first["param_groups"]}
-
-
-def _solo_adam(sd: dict[str, Any], i: int) -> dict[str, Any]:
-    """Seed i's slice of the group's Adam state dict `sd`: what a lone cell's Adam would hold."""
-    return {"state": {j: {k: (v.clone() if k == "step" else v[i].clone()) for k, v in entry.items()}
-                      for j, entry in sd["state"].items()},
-            "param_groups": sd["param_groups"]}
-
-
-def _finite_per_seed(tensors: list[torch.Tensor], k: int) -> list[bool]:
-    ok = torch.stack([torch.isfinite(t.detach().reshape(k, -1)).all(-1) for t in tensors]).all(0)
-    return ok.tolist()
 
 
 def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
@@ -131,38 +65,42 @@ def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.d
     return [summarize(c, f) for c, f in zip(cfgs, files, strict=True)]
 
 
-def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
-                callback: Callable[[CellEvent], None] | None, stop: StopRequests,
-                on_failed: Callable[[int, str], None], *, compiled: bool = False) -> list[dict[str, Any] | None]:
-    """Train the seeds of `cfgs` (one config per seed, equal but for `seed`) as one group, from the latest
-    checkpoint they all hold (`common_checkpoint`); `files[k]` is seed k's cell. A seed that goes non-finite is
-    reported through `on_failed(k, message)` and dropped; `compiled`: the update and the evaluation rollout run compiled
-    (peglab.compiling). Returns each seed's summary (None for a failed one)."""
-    k = len(cfgs)
-    cfg = cfgs[0]
-    n_envs = cfg.env.num_envs
+@dataclass
+class GroupRun:
+    """What a replicate group trains with, fresh or resumed from the latest checkpoint all its seeds hold."""
+
+    group: Group
+    env: PegEnv
+    params: list[torch.Tensor]
+    optim: torch.optim.Adam
+    collector: Collector
+    gae: Any
+    update: UpdateStep
+    counters: Counters
+    running: torch.Tensor  # each env's return so far in its current episode, [K x num_envs]
+    resumed: bool
+
+
+def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, compiled: bool) -> GroupRun:
+    """Build the group's networks, env, optimiser, collector and loss; resumed, every one of them is restored from
+    the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
+    k, cfg = len(cfgs), cfgs[0]
     checkpoint = common_checkpoint(files)
-    states = [_fresh_or_resumed(f, checkpoint) for f in files]
+    states = [fresh_or_resumed(f, checkpoint) for f in files]
     resumed = checkpoint is not None
     group = build_group(cfgs, device, states if resumed else None)
     env = PegEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
     params = group.params()
-    # fused: Adam's update in one kernel (the same formula; 0.4 ms against foreach's 1.3 ms per 3x32 group-of-5 step)
+    # fused: Adam's update in one kernel, the same formula as foreach's and faster (README, "Performance")
     optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)
-    counters, running = Counters(), torch.zeros(k * n_envs, device=device)
+    counters, running = Counters(), torch.zeros(k * cfg.env.num_envs, device=device)
     if resumed:
-        optim.load_state_dict(_stack_adam([s["optim"] for s in states]))
+        optim.load_state_dict(stack_adam([s["optim"] for s in states]))
         env.load_blocks([s["env"] for s in states])
         counters = Counters(**states[0]["counters"])
         running = torch.cat([s["running_return"] for s in states]).to(device)
         for g, s in zip(group.generators, states, strict=True):
             g.set_state(s["rng"]["noise"])
-    alive = [True] * k
-
-    def fail(i: int, message: str) -> None:
-        alive[i] = False
-        on_failed(i, message)
-
     # The collector probes its policy once when built: the generators are restored after, so the probe's draw is
     # not on any seed's stream.
     saved_rng = [g.get_state() for g in group.generators]
@@ -177,98 +115,116 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     loss_module.to(device)  # its coefficient buffers live with the networks
     update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled,
                         warmup=minibatches_per_update(cfg))  # full guards for one whole update
-    mirrors = [make_mirror(c.logger, f.root, to_dict(c), counters.frames if resumed else None)
-               for c, f in zip(cfgs, files, strict=True)]
-    progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=counters.episodes)
-    ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > counters.episodes]
-    eval_marks = [m for m in cfg.scale.eval_marks if m > counters.episodes]
+    return GroupRun(group, env, params, optim, collector, gae, update, counters, running, resumed)
+
+
+def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
+                  ) -> tuple[list[list[tuple]], list[float]]:
+    """This iteration's curve rows per seed (each finished episode's return, then the update's diagnostics at the
+    episodes now reached) and the live seeds' finished returns; advances the episode counter."""
+    k, c = len(alive), run.counters
+    rows: list[list[tuple]] = [[] for _ in range(k)]
+    all_returns: list[float] = []
+    reward, done = batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1)
+    finished = 0
+    for i in range(k):
+        block = slice(i * n_envs, (i + 1) * n_envs)
+        returns = finished_episodes(reward[block], done[block], run.running[block])
+        finished = len(returns)  # every seed's envs finish together (the same horizon)
+        if alive[i]:
+            all_returns += returns
+            rows[i] += [(c.iteration, c.frames, c.episodes + j + 1, names.TRAIN_RETURN, r)
+                        for j, r in enumerate(returns)]
+    c.episodes += finished
+    for i in range(k):
+        rows[i] += [(c.iteration, c.frames, c.episodes, name, v[i]) for name, v in stats.items()]
+    return rows, all_returns
+
+
+def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles], alive: list[bool]
+                     ) -> Path | None:
+    """Each live seed's checkpoint: its networks, its slice of the optimiser, its envs and generator, the counters;
+    returns the first one written."""
+    c, n_envs, saved = run.counters, cfgs[0].env.num_envs, None
+    optim_state = run.optim.state_dict()  # once per checkpoint, sliced per seed
+    for i in range(len(cfgs)):
+        if not alive[i]:
+            continue
+        actor, critic = run.group.sync_solo(i)
+        path = files[i].save_checkpoint(c.episodes, c.iteration, {
+            "version": CHECKPOINT_VERSION, "actor": actor.state_dict(), "critic": critic.state_dict(),
+            "optim": solo_adam(optim_state, i), "env": run.env.block_state(i), "counters": dataclasses.asdict(c),
+            "running_return": run.running[i * n_envs:(i + 1) * n_envs].cpu(),
+            "rng": {"noise": run.group.generators[i].get_state()}, "group": [cf.seed for cf in cfgs]})
+        saved = saved or path
+    return saved
+
+
+def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
+                callback: Callable[[CellEvent], None] | None, stop: StopRequests,
+                on_failed: Callable[[int, str], None], *, compiled: bool = False) -> list[dict[str, Any] | None]:
+    """Train the seeds of `cfgs` (one config per seed, equal but for `seed`) as one group, from the latest
+    checkpoint they all hold; `files[k]` is seed k's cell. A seed that goes non-finite is reported through
+    `on_failed(k, message)` and dropped; `compiled`: the update and the evaluation rollout run compiled
+    (peglab.compiling). Returns each seed's summary (None for a failed one)."""
+    k, cfg, n_envs = len(cfgs), cfgs[0], cfgs[0].env.num_envs
+    run = start_group(cfgs, files, device, compiled)
+    c, health = run.counters, Health(k, on_failed)
+    mirrors = [make_mirror(cf.logger, f.root, to_dict(cf), c.frames if run.resumed else None)
+               for cf, f in zip(cfgs, files, strict=True)]
+    progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes)
+    ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > c.episodes]
+    eval_marks = [m for m in cfg.scale.eval_marks if m > c.episodes]
     try:
-        if counters.episodes < cfg.scale.episodes:
-            for batch in collector:
-                # ALGO LOGIC: a batch of K seeds x num_envs x steps_per_env transitions, advantages, value targets
-                counters.iteration += 1
-                counters.frames += batch.numel() // k
-                where = f"at iteration {counters.iteration} (episodes {counters.episodes}, frames {counters.frames})"
-                for i, ok in enumerate(_finite_per_seed([batch["action"]], k)):
-                    if alive[i] and not ok:
-                        fail(i, f"non-finite actions in the collected batch {where}")
-                if not all(alive):  # a failed seed's rows hold NaN: zeros instead, so that GAE keeps its output keys
-                    batch = batch.apply(lambda x: x.nan_to_num() if x.is_floating_point() else x)
-                with torch.no_grad():
-                    gae(batch)
-                # ALGO LOGIC: the PPO update (peglab.ppo), per seed; a non-finite number stops that seed, saying where
-                stats = ppo_update(batch.reshape(k, -1), update, cfg, group.generators)
-                finite_params = _finite_per_seed(params, k)
+        for batch in run.collector if c.episodes < cfg.scale.episodes else ():
+            # collect: K seeds x num_envs x steps_per_env transitions
+            c.iteration += 1
+            c.frames += batch.numel() // k
+            where = f"at iteration {c.iteration} (episodes {c.episodes}, frames {c.frames})"
+            batch = health.check_actions(batch, where)
+            # GAE: advantages and value targets along each env's time axis
+            with torch.no_grad():
+                run.gae(batch)
+            # update: PPO on each seed's own minibatches (peglab.ppo); a non-finite number stops that seed
+            stats = ppo_update(batch.reshape(k, -1), run.update, cfg, run.group.generators)
+            health.check_update(stats, run.params, where)
+            stats[names.ACTION_STD] = action_std(run.group.actor)
+            # marks: the curve's rows, the evaluation protocol, checkpoints
+            rows, returns = training_rows(run, batch, stats, health.alive, n_envs)
+            while eval_marks and eval_marks[0] <= c.episodes:
+                mark = eval_marks.pop(0)
+                live = [f if health.alive[i] else None for i, f in enumerate(files)]
+                means = [gaussian_head(run.group.sync_solo(i)[0]).mean if health.alive[i] else None
+                         for i in range(k)]
+                metrics = evaluate_group(cfg, gaussian_head(run.group.actor).mean, means, device, mark, live,
+                                         threads.evaluate, compile=compiled)
                 for i in range(k):
-                    bad = [f"{name} = {v[i]}" for name, v in stats.items() if not math.isfinite(v[i])]
-                    if alive[i] and bad:
-                        fail(i, f"non-finite {bad[0]} in the PPO update {where}")  # the first, as computed
-                    elif alive[i] and not finite_params[i]:
-                        fail(i, f"non-finite parameters after the PPO update {where}")
-                # PLUMBING: the curve's rows, the evaluation protocol at its marks, checkpoints, progress, stopping
-                stats[names.ACTION_STD] = action_std(group.actor)
-                rows: list[list[tuple]] = [[] for _ in range(k)]
-                all_returns = []
-                reward, done = batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1)
-                finished = 0
-                for i in range(k):
-                    block = slice(i * n_envs, (i + 1) * n_envs)
-                    returns = finished_episodes(reward[block], done[block], running[block])
-                    finished = len(returns)
-                    if alive[i]:
-                        all_returns += returns
-                        rows[i] += [(counters.iteration, counters.frames, counters.episodes + j + 1,
-                                     names.TRAIN_RETURN, r) for j, r in enumerate(returns)]
-                counters.episodes += finished
-                for i in range(k):
-                    rows[i] += [(counters.iteration, counters.frames, counters.episodes, name, v[i])
-                                for name, v in stats.items()]
-                while eval_marks and eval_marks[0] <= counters.episodes:
-                    mark = eval_marks.pop(0)
-                    live = [f if alive[i] else None for i, f in enumerate(files)]
-                    means = [gaussian_head(group.sync_solo(i)[0]).mean if alive[i] else None for i in range(k)]
-                    evals = evaluate_group(cfg, gaussian_head(group.actor).mean, means, device, mark, live,
-                                           threads.evaluate, compile=compiled)
-                    for i in range(k):
-                        if alive[i]:
-                            rows[i] += curve_rows(evals[i], counters.iteration, counters.frames, counters.episodes)
-                for i in range(k):
-                    if alive[i]:
-                        files[i].curve.append(rows[i])
-                        mirrors[i].log(rows[i])
-                saved = None
-                done_training = counters.episodes >= cfg.scale.episodes
-                at_mark = bool(ckpt_marks) and ckpt_marks[0] <= counters.episodes
-                if at_mark or done_training or stop.requested:
-                    while ckpt_marks and ckpt_marks[0] <= counters.episodes:
-                        ckpt_marks.pop(0)
-                    optim_state = optim.state_dict()  # once per checkpoint, sliced per seed
-                    for i in range(k):
-                        if not alive[i]:
-                            continue
-                        actor, critic = group.sync_solo(i)
-                        path = files[i].save_checkpoint(counters.episodes, counters.iteration, {
-                            "version": CHECKPOINT_VERSION, "actor": actor.state_dict(),
-                            "critic": critic.state_dict(), "optim": _solo_adam(optim_state, i),
-                            "env": env.block_state(i), "counters": dataclasses.asdict(counters),
-                            "running_return": running[i * n_envs:(i + 1) * n_envs].cpu(),
-                            "rng": {"noise": group.generators[i].get_state()},
-                            "group": [c.seed for c in cfgs]})
-                        saved = saved or path
-                progress.update(counters.episodes, counters.frames, all_returns)
-                if not any(alive):
-                    break
-                if stop.requested and not done_training:
-                    written = saved.name if saved is not None else "none"
-                    raise CellInterrupted(stop.signum, f"interrupted by {signal.Signals(stop.signum).name} {where}; "
-                                                       f"checkpoint {written} written: rerun to resume")
-                if callback is not None:
-                    callback(CellEvent(counters=counters, checkpoint=saved, group=group))
-                if done_training:
-                    break
+                    if health.alive[i]:
+                        rows[i] += curve_rows(metrics[i], c.iteration, c.frames, c.episodes)
+            for i in range(k):
+                if health.alive[i]:
+                    files[i].curve.append(rows[i])
+                    mirrors[i].log(rows[i])
+            done_training = c.episodes >= cfg.scale.episodes
+            saved = None
+            if (ckpt_marks and ckpt_marks[0] <= c.episodes) or done_training or stop.requested:
+                while ckpt_marks and ckpt_marks[0] <= c.episodes:
+                    ckpt_marks.pop(0)
+                saved = save_checkpoints(run, cfgs, files, health.alive)
+            progress.update(c.episodes, c.frames, returns)
+            if not any(health.alive):
+                break
+            if stop.requested and not done_training:
+                written = saved.name if saved is not None else "none"
+                raise CellInterrupted(stop.signum, f"interrupted by {signal.Signals(stop.signum).name} {where}; "
+                                                   f"checkpoint {written} written: rerun to resume")
+            if callback is not None:
+                callback(CellEvent(counters=c, checkpoint=saved, group=run.group))
+            if done_training:
+                break
     finally:
         progress.close()
         for m in mirrors:
             m.close()
-        collector.shutdown()
-    return [summarize(c, f) if alive[i] else None for i, (c, f) in enumerate(zip(cfgs, files, strict=True))]
+        run.collector.shutdown()
+    return [summarize(cf, f) if health.alive[i] else None for i, (cf, f) in enumerate(zip(cfgs, files, strict=True))]
