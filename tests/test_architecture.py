@@ -102,3 +102,12 @@ def test_no_import_cycles_among_peglab_modules():
 def test_no_module_over_the_line_limit():
     long = {name: n for name, path in modules().items() if (n := len(path.read_text().splitlines())) > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+def test_the_wheel_lists_every_package():
+    """pyproject.toml names its packages one by one: a new subpackage missing there installs without its code."""
+    import tomllib
+
+    listed = set(tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {_module_name(p) for p in PACKAGE.rglob("__init__.py")}
+    assert found <= listed, f"packages missing from pyproject.toml: {sorted(found - listed)}"
