@@ -100,6 +100,18 @@ def runs(cell: Path) -> int:
     return len(json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"])
 
 
+def kill_at_checkpoint(args: list[str], cell_dir: Path, pattern: str) -> None:
+    """Run `peglab args` and SIGKILL it (its whole process group) once `cell_dir` holds a checkpoint `pattern`."""
+    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not list((cell_dir / names.CHECKPOINT_DIR).glob(pattern)):
+        assert proc.poll() is None and time.monotonic() < deadline, f"the run ended before {cell_dir} held {pattern}"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
 def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path):
     args = ["experiment=stability", "-m", *FAST, f"out_dir={tmp_path}", "scale.episodes=64",
             "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
@@ -107,14 +119,7 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
     order = [cell(*args, f"algo={a}", f"seed={s}") for a in ("ppo_tc", "cppo") for s in (0, 1)]
     assert order[0].startswith("ppo_tc-net32c32-seed0-cfg") and len(set(order)) == 4  # FAST etc.: a hashed identity
     victim = sweep / order[2]
-    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 300
-    while not list((victim / names.CHECKPOINT_DIR).glob("ep000016-*.pt")):
-        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before the third cell ran"
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    kill_at_checkpoint(args, victim, "ep000016-*.pt")
     assert not (victim / names.DONE_FILE).exists()
     # cppo's seeds 0 and 1 train as one group (the preset's job): both were interrupted
     assert status(sweep) == {order[0]: "done", order[1]: "done", order[2]: "interrupted", order[3]: "interrupted"}
@@ -290,14 +295,7 @@ def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_ta
     assert peglab([*args, f"out_dir={whole}"]).returncode == 0
     name = cell(*args)
     victim = first / "default" / "tiny" / name
-    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args, f"out_dir={first}"], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 300
-    while not list((victim / names.CHECKPOINT_DIR).glob("ep000032-*.pt")):
-        assert proc.poll() is None and time.monotonic() < deadline, "the cell ended before its second checkpoint"
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    kill_at_checkpoint([*args, f"out_dir={first}"], victim, "ep000032-*.pt")
     archive = tmp_path / "run.tar.xz"
     make = lambda *a: subprocess.run(["make", "--no-print-directory", *a], cwd=ROOT, capture_output=True,  # noqa: E731
                                      text=True, timeout=300)

@@ -273,11 +273,13 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
     so that points at the same place (often (0, 0)) stay visible; the legend counts them."""
     plt = _plot()
     table = audit_table(pool)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
+    dists = [d for d in ("train", "shifted") if not table.empty and (table["distribution"] == d).any()] or ["train"]
+    fig, axes = plt.subplots(1, len(dists), figsize=(5.5 * len(dists), 4.6), sharey=True, squeeze=False)
+    axes = axes[0]  # one panel per distribution with points: no empty panel
     grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
     arms = [a for a in dict.fromkeys(table["arm"])] if not table.empty else []
     arms = sorted(arms, key=lambda a: a != names.PI_SOURCE)  # PI first: underneath
-    for ax, dist in zip(axes, ("train", "shifted"), strict=True):
+    for ax, dist in zip(axes, dists, strict=True):
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
         ax.fill_between(grid, grid / AUDIT_FACTOR, np.minimum(grid * AUDIT_FACTOR, 1), color="k", alpha=0.07,
@@ -305,7 +307,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
         ax.legend(fontsize=6, loc="upper left")
     axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
     _title(fig, "The stability audit (Jacobians only) against the test rollouts, one point per seed and mark "
-                "(symlog axes, linear below 0.1%)")
+                "(symlog axes, linear below 0.1%)", width=60 * len(dists))
     table.to_csv(out / AUDIT_CSV, index=False)
     return _save(fig, out, "audit"), table
 
