@@ -72,12 +72,12 @@ class Pool:
         """The same pool without the (algo, actor, critic, variant, seed) rows listed in `seeds` (a frame with those
         columns): their training, generalisation, audit and knobs rows. PI rows stay (PI has no training seed)."""
         keys = ["algo", "actor", "critic", "variant", "seed"]
-        drop = set(map(tuple, seeds[keys].astype(object).to_numpy().tolist()))
+        drop = pd.MultiIndex.from_frame(seeds[keys])
 
-        def keep(df: pd.DataFrame) -> pd.DataFrame:
-            if df.empty or not drop:
+        def keep(df: pd.DataFrame) -> pd.DataFrame:  # vectorised: a paper-scale pool holds ~500k eval rows
+            if df.empty or drop.empty:
                 return df
-            return df[[tuple(k) not in drop for k in df[keys].astype(object).to_numpy().tolist()]]
+            return df[~pd.MultiIndex.from_frame(df[keys]).isin(drop)]
 
         audit = self.audit
         if not audit.empty:
