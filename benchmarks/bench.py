@@ -17,7 +17,7 @@ each window's number being (frames of the timed iterations) / (their wall time),
 It reports the median over `--windows` windows with min-max, and the ratios peglab/reference and peglab/sb3 as the
 median (min-max) of the per-round ratios (windows of one round run back to back, so drift cancels).
 
-Also: the evaluation protocol (`peglab.evaluate.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32, with
+Also: the evaluation protocol (`peglab.rollout.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32, with
 failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), and a
 group of 5 policies in one batched rollout against one policy, each in its own process, with its peak RSS; the
 audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`); the peak RSS of a W=32 training cell (its
@@ -319,7 +319,7 @@ def bench_training(args, impls: list[str], log) -> list[dict]:
 def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int, final_window: int = 5,
                   tail_window: int = 0) -> dict[str, torch.Tensor]:
     """The evaluation protocol in plain eager torch: the same trajectories, physics, metrics and failure tails as
-    `peglab.evaluate.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
+    `peglab.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
     from peglab.failures import classify_tails
     from peglab.sim import sample_trajectories
 
@@ -366,8 +366,8 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
 
 
 def _peglab_rollout(args, policy, cfg, replicas: int = 1, compile: bool = False, horizon: int | None = None) -> None:
-    from peglab.evaluate import rollout
     from peglab.protocol import eval_seed
+    from peglab.rollout import rollout
 
     h = args.eval_h if horizon is None else horizon
     rollout(policy, cfg.env, n=args.eval_n, horizon=h, seed=eval_seed(cfg, "train"), distribution="train",

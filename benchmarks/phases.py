@@ -76,9 +76,9 @@ def _evaluation(width: int, group: int, n: int, h: int, compile: bool) -> tuple[
     """(one policy's rollout, the group's rollouts one after the other), seconds, compile excluded."""
     from benchmarks.bench import compose_cfg
     from peglab.config import solo
-    from peglab.evaluate import rollout
     from peglab.policy import build_group, gaussian_head
     from peglab.protocol import eval_seed
+    from peglab.rollout import rollout
 
     cfg = compose_cfg(width, 1)
     g = build_group([solo(cfg, s) for s in range(group)], torch.device("cpu"))

@@ -17,9 +17,9 @@ from pathlib import Path
 import torch
 import yaml
 
-from peglab.evaluate import rollout
 from peglab.policy import build_actor, gaussian_head
 from peglab.protocol import eval_seed
+from peglab.rollout import rollout
 from peglab.store import CellFiles
 from peglab.validation import from_dict
 

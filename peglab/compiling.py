@@ -3,7 +3,7 @@
 What is compiled, each once per process (a resumed cell is a new process and compiles once more):
 
     update      the PPO minibatch step: ClipPPOLoss forward, backward, per-seed gradient clip (peglab.ppo)
-    rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.evaluate)
+    rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.rollout)
 
 The collection policy stays eager: compiled, a 3x32 group's collection measured slower in place
 (peglab.policy.collection_policy).

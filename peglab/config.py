@@ -1,8 +1,9 @@
 """Typed run configuration: the schema every composed config is checked against.
 
 Types live here, values and their one-line comments live in `conf/*.yaml`, once: a field without a YAML value is
-`MISSING` (composition fails naming it), so schema and YAML cannot disagree; the one exception is
-`ConstraintConfig` (its docstring says why). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
+`MISSING` (composition fails naming it), so schema and YAML cannot disagree; the one exception is C-PPO's
+`algos.cppo.ConstraintConfig` (its docstring says why). Each algorithm's own section comes from its registry
+module (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
 type fails at composition); `peglab.validation.validate()` then checks the cross-field rules and raises a
 `ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
 module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
@@ -14,13 +15,15 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Optional
 
 from omegaconf import MISSING
 
 from peglab import names
-from peglab.algos import ALGOS
+from peglab.algos import SECTIONS
+from peglab.algos.ppo import PPOSettings
 from peglab.checks import fail, plain
+from peglab.presets import PRESETS
 
 # Choice keys are StrEnums: Hydra refuses a typo when it composes the config (`--cfg job` included), naming the
 # allowed values, and each member compares and formats as its string.
@@ -30,18 +33,12 @@ Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
 ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
 Distribution = StrEnum("Distribution", ["train", "shifted"])
 Job = StrEnum("Job", ["cell", "landscape", "generalize"])
-# The paper's presets in the order `make reproduce-paper` runs them: stability first (its C-PPO job is the longest
-# of a sweep, and generalization reads its checkpoints), then the cells it does not share
-Preset = StrEnum("Preset", ["stability", "terminal_constraint", "overfitting", "generalization"])
-Algo = StrEnum("Algo", list(ALGOS))  # the registry's names (peglab.algos)
 Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", list(names.NET_INITS))  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 EnvName = StrEnum("EnvName", ["peg"])
 
 DISTRIBUTIONS = tuple(m.value for m in Distribution)
-PRESETS = tuple(m.value for m in Preset)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
-INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")  # `name`: one folder under out_dir
 
 
@@ -77,65 +74,17 @@ class EnvConfig:
     shift: ShiftConfig = field(default_factory=ShiftConfig)
 
 
-@dataclass
-class ConstraintConfig:
-    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi.
-
-    The one section whose values live here rather than in YAML: two consumers read them, `algo=cppo` (its
-    `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every other policy, which
-    checks against C-PPO's certified set (train.audit_bounds) without an algo config to read it from."""
-
-    certify_for: Distribution = Distribution.train  # train: K_sur <= K_sur_range max, nominal tau | shifted: the
-    # generalisation test's range
-    theta: list[float] = field(default_factory=lambda: [0.9, 0.9])  # margin per channel (x, f): h_hi = theta x
-    # the certified limit; paper leaves open; chosen: 0.9
-    h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])  # lower slope bounds (x, f): strict
-    # contraction and a unique goal equilibrium (design §6.2)
-    init_std: float = 0.5  # std of the raw monotone-net weights at init (larger saturates the net, design §6.3)
-    alpha0: float = 0.3  # initial gain knob m_c in (0, 1): initial slope h_lo + alpha0 (h_hi - h_lo)
-    in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])  # fixed input scale of N_x, N_f (leaves the
-    # bound unchanged)
-    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])  # initial b_x, b_z (mid of the x range; surface)
+def _algo_config() -> type:
+    """`AlgoConfig`: PPO's settings (`peglab.algos.ppo.PPOSettings`, every algorithm holds them) and one optional
+    section per registered algorithm family that brings one (`peglab.algos.SECTIONS`: `constraint` for C-PPO,
+    `pi` for the PI baseline), None unless the algo's YAML gives it."""
+    sections = [(name, Optional[kind], field(default=None)) for name, kind in SECTIONS.items()]  # noqa: UP045
+    cls = dataclasses.make_dataclass("AlgoConfig", sections, bases=(PPOSettings,))
+    cls.__module__ = __name__  # pickles (and reads) as peglab.config.AlgoConfig
+    return cls
 
 
-@dataclass
-class PIGains:
-    """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, channels (x, f)."""
-
-    kp: list[float] = MISSING
-    ki: list[float] = MISSING
-    bias: list[float] = MISSING
-
-
-@dataclass
-class AlgoConfig:
-    name: Algo = MISSING
-    integral_input: bool = MISSING
-    frames_per_batch: int = MISSING
-    num_epochs: int = MISSING
-    num_minibatches: int = MISSING
-    lr: float = MISSING
-    adam_eps: float = MISSING
-    clip_epsilon: float = MISSING
-    clip_value: bool = MISSING
-    vf_coef: float = MISSING
-    entropy_coeff: float = MISSING
-    max_grad_norm: float = MISSING
-    gamma: float = MISSING
-    lmbda: float = MISSING
-    normalize_advantage: bool = MISSING
-    init_log_std: float = MISSING
-    constraint: ConstraintConfig | None = None  # C-PPO only
-    pi: PIGains | None = None  # the PI baseline only
-
-    @property
-    def minibatch_size(self) -> int:
-        return self.frames_per_batch // self.num_minibatches
-
-    @property
-    def critic_coeff(self) -> float:
-        """TorchRL's weight on its l2 value loss `(V - R)^2`: baselines' `vf_coef` weighs `0.5 (V - R)^2`."""
-        return 0.5 * self.vf_coef
+AlgoConfig = _algo_config()
 
 
 @dataclass
@@ -158,9 +107,9 @@ class ScaleConfig:
     seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
     failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
-    # the presets `make reproduce-paper` runs at this scale (peglab.cli.reproduce); default all (cells written before
-    # the key existed read as such)
-    presets: list[Preset] = field(default_factory=lambda: list(Preset))
+    # the presets `make reproduce-paper` runs at this scale (peglab.presets.PRESETS, run in that order); default all
+    # (cells written before the key existed read as such)
+    presets: list[str] = field(default_factory=lambda: list(PRESETS))
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Actors and critics: each algorithm's mean comes from its entry in the registry (`peglab.algos.ALGOS[<name>].mean`).
+"""Actors and critics: each algorithm's mean comes from its entry in the registry (`peglab.algos.REGISTRY[<name>]`).
 
 Every actor is a TorchRL `ProbabilisticActor` over a Gaussian with state-independent log-std and an unsquashed mean
 (the env clips). Its deterministic action is the mean, which `mean_module(actor)` exposes as a plain
@@ -19,19 +19,12 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from peglab import replicas
 from peglab.algos import spec
 from peglab.config import RunConfig
-from peglab.constrained import ConstrainedPegMean, PIController
-from peglab.nets import MEAN_OUTPUT_GAIN, VALUE_OUTPUT_GAIN, ConcatMLP
-from peglab.stability.bounds import certified_bounds
+from peglab.nets import VALUE_OUTPUT_GAIN, ConcatMLP
 
 
 def policy_in_keys(cfg: RunConfig) -> list[str]:
     """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (SPEC §3)."""
     return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
-
-
-def mlp_mean(cfg: RunConfig) -> nn.Module:
-    return ConcatMLP(2 * len(policy_in_keys(cfg)), 2, cfg.net.actor, cfg.net.depth, cfg.net.activation,
-                     cfg.net.init, MEAN_OUTPUT_GAIN)
 
 
 class GaussianHead(nn.Module):
@@ -45,17 +38,6 @@ class GaussianHead(nn.Module):
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         loc = self.mean(*inputs)
         return loc, self.log_std.exp().expand_as(loc)
-
-
-def constrained_mean(cfg: RunConfig) -> nn.Module:
-    c = cfg.algo.constraint
-    return ConstrainedPegMean(certified_bounds(cfg.env, c), hidden=(cfg.net.actor,) * cfg.net.depth,
-                              in_scale=tuple(c.in_scale), init_std=c.init_std, bias=tuple(c.bias), alpha0=c.alpha0)
-
-
-def pi_mean(cfg: RunConfig) -> nn.Module:
-    g = cfg.algo.pi
-    return PIController(g.kp, g.ki, g.bias)
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:

@@ -1,6 +1,9 @@
-"""The paper's presets as grids of arms (torch-free): each preset's (algo, net) grid read from
-`conf/experiment/<name>.yaml` (`hydra.sweeper.params`), as `Arm`s, the unit the report compares. The runner
-(`peglab reproduce`) and the aggregator both read it here."""
+"""The paper's presets (torch-free, a leaf): every `conf/experiment/<name>.yaml` with an (algo, net) grid
+(`hydra.sweeper.params`) is one, its grid read as `Arm`s, the unit the report compares. `PRESETS` is their run
+order: the training presets, smallest grid first (whole presets, and their parts of the report, finish early; the
+paper's central stability test first), then those that evaluate other presets' checkpoints (`job: generalize`).
+The schema (`scale.presets`), the runner (`peglab reproduce`) and the aggregator all read them here; each has its
+part of the report in `peglab/aggregate/experiments/<name>.py`."""
 
 from __future__ import annotations
 
@@ -10,7 +13,6 @@ import yaml
 from omegaconf import OmegaConf
 
 from peglab import conf_dir
-from peglab.config import NetConfig
 
 CONF_DIR = conf_dir()
 
@@ -33,16 +35,47 @@ class Arm:
 
 
 def _net_option(option: str) -> tuple[int, int]:
-    """(actor, critic) of a net option, typed by the schema (`critic: ${.actor}` resolves as Hydra resolves it)."""
-    node = OmegaConf.merge(OmegaConf.structured(NetConfig), OmegaConf.load(CONF_DIR / "net" / f"{option}.yaml"))
-    return int(node.actor), int(node.critic)
+    """(actor, critic) of a net option (`critic: ${.actor}` resolves as Hydra resolves it)."""
+    node = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "net" / f"{option}.yaml"), resolve=True)
+    return int(node["actor"]), int(node["critic"])
 
 
 def _options(value: object) -> list[str]:
     return [v.strip().strip("'\"") for v in str(value).split(",") if v.strip()]
 
 
+def _experiment(name: str) -> dict:
+    return yaml.safe_load((CONF_DIR / "experiment" / f"{name}.yaml").read_text()) or {}
+
+
+def _grid(node: dict) -> dict | None:
+    params = ((node.get("hydra") or {}).get("sweeper") or {}).get("params") or {}
+    return params if "algo" in params and "net" in params else None
+
+
 def preset_arms(experiment: str) -> list[Arm]:
     """The (algo, net) grid of a preset, in its order."""
-    params = yaml.safe_load((CONF_DIR / "experiment" / f"{experiment}.yaml").read_text())["hydra"]["sweeper"]["params"]
+    params = _grid(_experiment(experiment))
+    if params is None:
+        raise ValueError(f"conf/experiment/{experiment}.yaml has no (algo, net) grid: it is not a preset")
     return [Arm(a, *_net_option(n)) for a in _options(params["algo"]) for n in _options(params["net"])]
+
+
+def evaluates_checkpoints(experiment: str) -> bool:
+    """The preset trains nothing: it evaluates other presets' cells' checkpoints (`job: generalize`)."""
+    return _experiment(experiment).get("job") == "generalize"
+
+
+def _presets() -> tuple[str, ...]:
+    names = [p.stem for p in (CONF_DIR / "experiment").glob("*.yaml") if _grid(_experiment(p.stem))]
+    return tuple(sorted(names, key=lambda n: (evaluates_checkpoints(n), len(preset_arms(n)), n)))
+
+
+PRESETS = _presets()
+
+
+def trained_by(experiment: str, presets: list[str]) -> list[str]:
+    """Those of `presets` that train every (algo, net) cell the checkpoint-evaluating `experiment` reads."""
+    needed = {(a.algo, a.actor, a.critic) for a in preset_arms(experiment)}
+    return [p for p in presets if not evaluates_checkpoints(p)
+            and needed <= {(a.algo, a.actor, a.critic) for a in preset_arms(p)}]

@@ -14,13 +14,14 @@ import torch
 from torch import nn
 
 from peglab import names
-from peglab.config import DISTRIBUTIONS, ConstraintConfig, RunConfig
-from peglab.evaluate import rollout
+from peglab.algos.cppo import certified_set
+from peglab.config import DISTRIBUTIONS, RunConfig
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.policy import mean_module
+from peglab.rollout import rollout
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
-from peglab.stability.bounds import CertifiedBounds, certified_bounds
+from peglab.stability.bounds import CertifiedBounds
 from peglab.store import CellFiles
 from peglab.threads import torch_threads
 
@@ -37,7 +38,7 @@ def audit_seed(cfg: RunConfig, distribution: str) -> int:
 
 def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
     """The certified set the audit checks against: the policy's own, or C-PPO's default (training range)."""
-    return certified_bounds(cfg.env, cfg.algo.constraint or ConstraintConfig())
+    return certified_set(cfg.env, getattr(cfg.algo, "constraint", None))
 
 
 Metrics = dict[str, float]  # a policy's headline numbers at one mark, "<metric>/<distribution>" -> value

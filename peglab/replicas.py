@@ -9,8 +9,8 @@ an elementwise optimiser (Adam) on them is K independent optimisers, and replica
 optimiser state is the solo one: checkpoints stay per seed, in the solo format (`solo_state`).
 
     StackedMLP     the MLPs (PPO's actor mean, every critic): batched matmuls, `torch.baddbmm` per layer
-    StackedConstrainedMean  C-PPO's constrained mean: the same, batched matmuls per replica
     StackedModule  any other module (the PI controller): `torch.func.vmap` over `functional_call`
+    a mean's own   a mean class names its group form as `stacked` (C-PPO's: algos.cppo_mean.StackedConstrainedMean)
                    (benchmarks/stacking.py measured both on the MLP: baddbmm 1.68x faster at 3x32, 1.12x at 3x256)
 """
 
@@ -19,12 +19,9 @@ from __future__ import annotations
 import copy
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
-from peglab.activations import tanh
-from peglab.constrained import ConstrainedPegMean
 from peglab.nets import ConcatMLP
 
 
@@ -124,64 +121,14 @@ class StackedModule(Stacked):
         return out.reshape(*lead, out.shape[-1])
 
 
-class StackedConstrainedMean(Stacked):
-    """K C-PPO means (`peglab.constrained.ConstrainedPegMean`) as batched matmuls: the same formula, per replica
-    (vmap of the solo module measured 0.6x a lone C-PPO cell's training throughput at 3x32; this, ~1.0x)."""
-
-    def __init__(self, solos: list[nn.Module]):
-        super().__init__(solos)
-        names = [n for n, _ in solos[0].named_parameters()]
-        per_seed = [dict(s.named_parameters()) for s in solos]
-        self.params = nn.ParameterList([nn.Parameter(torch.stack([p[n].detach() for p in per_seed]).clone())
-                                        for n in names])
-        self._index = {n: i for i, n in enumerate(names)}
-        first = solos[0]
-        for name in ("lam", "h_lo", "h_span"):  # the certified set: the same for every seed of a cell
-            self.register_buffer(name, getattr(first, name).clone())
-        self._depth = len(first.N[0].V)
-        self._scales = [float(n.s) for n in first.N]
-        self._cache()
-
-    def _cache(self) -> None:
-        p = lambda name: self.params[self._index[name]]  # noqa: E731
-        self._channels = [([p(f"N.{c}.V.{j}") for j in range(self._depth)],
-                           [p(f"N.{c}.b.{j}") for j in range(self._depth)], p(f"N.{c}.v_out"), self._scales[c])
-                          for c in range(2)]
-        self._b, self._mix = p("b"), p("mix")
-
-    def _apply(self, fn, recurse=True):
-        out = super()._apply(fn, recurse)
-        self._cache()
-        return out
-
-    @staticmethod
-    def _monotone(r: torch.Tensor, Vs, bs, v_out, s: float) -> torch.Tensor:
-        """MonotoneMLP1D.forward per replica: r [K, M] -> [K, M]."""
-        Ws = [F.softplus(V) for V in Vs]  # [K, out, in]
-        w = F.softplus(v_out)  # [K, d]
-        P = w.unsqueeze(1)
-        for W in reversed(Ws):
-            P = torch.bmm(P, W)  # the path sum w^T W_L ... W_1 per replica, [K, 1, 1] at the end
-        h = (r / s).unsqueeze(-1)
-        for W, b in zip(Ws, bs, strict=True):
-            h = tanh(torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2)))
-        return s * torch.bmm(h, w.unsqueeze(-1)).squeeze(-1) / P.reshape(-1, 1)
-
-    def forward(self, error: torch.Tensor, error_integral: torch.Tensor) -> torch.Tensor:
-        lead = error.shape[:-1]
-        e, sig = blocks(error, self.k), blocks(error_integral, self.k)
-        r = e + self.lam * sig
-        m = torch.sigmoid(self._mix).unsqueeze(1)
-        n = torch.stack([self._monotone(r[..., c], *self._channels[c]) for c in range(2)], -1)
-        out = self._b.unsqueeze(1) + self.h_lo * r + self.h_span * m * n
-        return out.reshape(*lead, 2)
-
-
 def stack(solos: list[nn.Module]) -> Stacked:
-    """The group module of these solo modules: batched matmuls where peglab has them (its MLPs, C-PPO's mean),
-    vmap of the solo module otherwise (the PI controller, any new mean)."""
-    if all(type(s) is ConcatMLP for s in solos):
+    """The group module of these solo modules: batched matmuls where peglab has them (its MLPs; a mean class's
+    `stacked`: C-PPO's), vmap of the solo module otherwise (the PI controller, any new mean)."""
+    kind = type(solos[0])
+    if any(type(s) is not kind for s in solos):
+        kinds = sorted({type(s).__name__ for s in solos})
+        raise ValueError(f"a replicate group stacks modules of one kind, not {kinds}")
+    if kind is ConcatMLP:
         return StackedMLP(solos)
-    if all(type(s) is ConstrainedPegMean for s in solos):
-        return StackedConstrainedMean(solos)
-    return StackedModule(solos)
+    group_form = getattr(kind, "stacked", None)  # a mean's own batched form (C-PPO's)
+    return group_form(solos) if group_form is not None else StackedModule(solos)

@@ -116,7 +116,7 @@ class Plant:
 def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) -> tuple[SimState, torch.Tensor]:
     """One dt of every trajectory under commands u [N, 2]: the next state and the rewards r_k [N] (SPEC §1).
 
-    A pure function of tensors (the evaluation rollout compiles it together with the policy: peglab.evaluate)."""
+    A pure function of tensors (the evaluation rollout compiles it together with the policy: peglab.rollout)."""
     y = torch.stack([s.x, s.z], dim=-1)
     command = u if p.action_mode == "absolute" else y + u
     command = torch.maximum(torch.minimum(command, p.u_hi), p.u_lo)
@@ -176,7 +176,7 @@ class PegSim:
         """Put the trajectories selected by `mask` (all if None) at their initial state."""
         t = self.traj
         # x and z as views of one [N, 2] tensor, strided as `advance` returns them: a compiled rollout
-        # (peglab.evaluate) then builds one graph, not a second for the state's new strides after the first step
+        # (peglab.rollout) then builds one graph, not a second for the state's new strides after the first step
         x, z = torch.stack([t["x0"], t["z0"]], dim=-1).unbind(-1)
         error = tracking_error(x, z, t)
         state = SimState(

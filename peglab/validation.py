@@ -7,29 +7,25 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from peglab.algos import spec
+from peglab import presets
+from peglab.algos import pi, spec
+from peglab.algos.ppo import validate_settings
 from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail, warn
 from peglab.compiling import parse as parse_compile
 from peglab.config import (
-    INIT_LOG_STD_RANGE,
     MAX_SEED,
     NAME_PATTERN,
-    PRESETS,
-    ActionMode,
-    Algo,
     AlgoConfig,
     AuditConfig,
-    ConstraintConfig,
     EnvConfig,
     Job,
     LandscapeConfig,
     NetConfig,
-    Preset,
     RunConfig,
     ScaleConfig,
     group_seeds,
 )
-from peglab.stability.bounds import certified_bounds
+from peglab.presets import PRESETS
 from peglab.threads import parse as parse_threads
 
 
@@ -89,48 +85,16 @@ def validate_env(env: EnvConfig, final_window: int) -> None:
 
 
 def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
+    """PPO's settings (every algorithm holds them), then what the registry entry of `algo.name` asks for."""
     entry = spec(algo.name)
-    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "adam_eps", "max_grad_norm"):
-        check_positive(f"algo.{key}", getattr(algo, key))
-    check_within("algo.lr", algo.lr, 0, 1, open_lo=True)
-    check_within("algo.clip_epsilon", algo.clip_epsilon, 0, 1, open_lo=True, open_hi=True)
-    check_within("algo.init_log_std", algo.init_log_std, *INIT_LOG_STD_RANGE)
-    for key in ("vf_coef", "entropy_coeff"):
-        if getattr(algo, key) < 0:
-            fail(f"algo.{key}", getattr(algo, key), "must be >= 0")
-    for key in ("gamma", "lmbda"):
-        check_within(f"algo.{key}", getattr(algo, key), 0, 1)
-    if algo.frames_per_batch % env.num_envs:
-        fail("algo.frames_per_batch", algo.frames_per_batch,
-              f"must be a multiple of env.num_envs={env.num_envs} (each env runs the same number of steps)")
-    if algo.frames_per_batch % algo.num_minibatches:
-        fail("algo.num_minibatches", algo.num_minibatches,
-              f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
+    validate_settings(algo, env)
     if entry.needs_integral and not algo.integral_input:
         fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
-    if entry.constrained:
-        if algo.constraint is None:
-            fail("algo.constraint", None, f"algo={algo.name} needs its constraint section (see conf/algo/cppo.yaml)")
-        if env.action_mode != ActionMode.absolute:
-            fail("env.action_mode", env.action_mode, f"algo={algo.name} is certified for absolute commands only")
-        validate_constraint(algo.constraint, env)
-    if algo.name == Algo.pi:
-        if algo.pi is None:
-            fail("algo.pi", None, "algo=pi needs its gains (see conf/algo/pi.yaml)")
-        for key in ("kp", "ki", "bias"):
-            if len(getattr(algo.pi, key)) != 2:
-                fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
-
-
-def validate_constraint(c: ConstraintConfig, env: EnvConfig) -> None:
-    for key in ("theta", "h_lo", "in_scale", "bias"):
-        if len(getattr(c, key)) != 2:
-            fail(f"algo.constraint.{key}", getattr(c, key), "must give one value per channel (x, f)")
-    for key in ("init_std", "alpha0"):
-        check_positive(f"algo.constraint.{key}", getattr(c, key))
-    if not c.alpha0 < 1:
-        fail("algo.constraint.alpha0", c.alpha0, "must lie in (0, 1)")
-    certified_bounds(env, c)  # raises if the bounds leave the certified region
+    if entry.section is not None and getattr(algo, entry.section, None) is None:
+        fail(f"algo.{entry.section}", None, f"algo={algo.name} needs its {entry.section} section "
+             f"(see conf/algo/{algo.name}.yaml)")
+    if entry.validate is not None:
+        entry.validate(algo, env)
 
 
 def validate_net(net: NetConfig) -> None:
@@ -151,10 +115,15 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
     if job == Job.generalize and scale.generalization_episode not in scale.checkpoint_marks:
         fail("scale.generalization_episode", scale.generalization_episode,
               f"must be one of scale.checkpoint_marks={list(scale.checkpoint_marks)} (its checkpoint is evaluated)")
+    for i, p in enumerate(scale.presets):
+        if p not in PRESETS:
+            fail(f"scale.presets[{i}]", p, f"allowed values are {', '.join(PRESETS)}")
     if not scale.presets or len(set(scale.presets)) != len(scale.presets):
         fail("scale.presets", scale.presets, f"must be a non-empty list of distinct presets of {list(PRESETS)}")
-    if Preset.generalization in scale.presets and Preset.stability not in scale.presets:
-        fail("scale.presets", scale.presets, "generalization evaluates the stability cells: list stability too")
+    for p in scale.presets:
+        if presets.evaluates_checkpoints(p) and not presets.trained_by(p, scale.presets):
+            fail("scale.presets", scale.presets, f"{p} evaluates the checkpoints of cells a preset listed with it "
+                 f"must train: list one of {presets.trained_by(p, list(PRESETS))} too")
     if scale.failure_window == 1 or scale.failure_window < 0:
         fail("scale.failure_window", scale.failure_window,
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
@@ -190,7 +159,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_scale(cfg.scale, cfg.job)
     validate_audit(cfg.audit)
     validate_landscape(cfg.landscape)
-    if cfg.job == Job.landscape and cfg.algo.name != Algo.pi:
+    if cfg.job == Job.landscape and cfg.algo.name != pi.PI.name:
         fail("algo", cfg.algo.name, "job=landscape sweeps the PI controller's force gains: use algo=pi")
     seeds = group_seeds(cfg)
     for s in seeds:

@@ -266,11 +266,11 @@ def test_partial_reads_unfinished_cells_up_to_their_last_row(tmp_path, capsys):
 
 
 def test_every_preset_has_its_experiment_module():
-    """config.PRESETS (what `make reproduce-paper` runs) and the aggregator's registry name the same experiments,
+    """presets.PRESETS (what `make reproduce-paper` runs) and the aggregator's registry name the same experiments,
     and each has its YAML: a preset without its figure and claims would be reported as nothing."""
     from peglab import conf_dir
     from peglab.aggregate.experiments import EXPERIMENTS
-    from peglab.config import PRESETS
+    from peglab.presets import PRESETS
 
     assert set(EXPERIMENTS) == set(PRESETS)
     for name, module in EXPERIMENTS.items():

@@ -4,6 +4,7 @@ over MAX_LINES lines. Read from the source with `ast`, nothing imported."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
@@ -111,3 +112,33 @@ def test_the_wheel_lists_every_package():
     listed = set(tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {_module_name(p) for p in PACKAGE.rglob("__init__.py")}
     assert found <= listed, f"packages missing from pyproject.toml: {sorted(found - listed)}"
+
+
+def reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for w in graph.get(todo.pop(), ()):
+            if w not in seen:
+                seen.add(w)
+                todo.append(w)
+    return seen
+
+
+def test_the_runner_never_imports_the_aggregator():
+    """Data flows one way: the jobs and `peglab reproduce` reach no `peglab.aggregate` module, at any depth (the
+    CLI draws the landscape figure after its job; reproduce runs the aggregator in its own process)."""
+    graph = import_graph()
+    for start in [m for m in graph if m.startswith("peglab.jobs")] + ["peglab.cli.reproduce"]:
+        bad = sorted(m for m in reachable(graph, start) if m.startswith("peglab.aggregate"))
+        assert not bad, f"{start} imports the aggregator: {bad}"
+
+
+def test_the_registries_stay_torch_free_at_every_depth():
+    """The schema, the algorithm registry (not the `*_mean` modules) and the presets import no torch module of
+    peglab's (the import graph; test_config checks sys.modules too)."""
+    graph = import_graph()
+    top_level_torch = re.compile(r"^(import torch|from torch)", re.M)  # function-level imports run only when called
+    torch_modules = {m for m, p in modules().items() if top_level_torch.search(p.read_text())}
+    for start in ("peglab.config", "peglab.validation", "peglab.algos", "peglab.presets"):
+        bad = sorted(reachable(graph, start) & torch_modules)
+        assert not bad, f"{start} reaches torch through {bad}"

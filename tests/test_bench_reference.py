@@ -15,10 +15,10 @@ from benchmarks import bench, sb3_ppo
 from benchmarks.reference_ppo import ReferencePPO, gae
 from peglab.cli import compose
 from peglab.env import PegEnv
-from peglab.evaluate import rollout
 from peglab.jobs import run_cell
 from peglab.policy import build_actor, build_critic, gaussian_head
 from peglab.ppo import make_loss
+from peglab.rollout import rollout
 from peglab.sim import PegSim
 
 CPU = torch.device("cpu")

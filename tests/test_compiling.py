@@ -21,8 +21,8 @@ from test_reliability import KILL_CELL, _cell, _start, _wait_for_rows
 from peglab import compiling, names
 from peglab.activations import Tanh, tanh
 from peglab.cli import compose
-from peglab.evaluate import rollout
 from peglab.policy import build_actor, mean_module
+from peglab.rollout import rollout
 
 
 # ------------------------------------------------------------------------------------------------ the fast tanh

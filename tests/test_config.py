@@ -62,7 +62,10 @@ def test_overrides_reach_the_typed_config():
     ("scale.presets=[overfit]", "'scale.presets[0]' = 'overfit' is invalid: allowed values are stability, "
      "terminal_constraint, overfitting, generalization"),
     ("scale.presets=[generalization]", "config key 'scale.presets' = ['generalization'] is invalid: generalization "
-     "evaluates the stability cells: list stability too"),
+     "evaluates the checkpoints of cells a preset listed with it must train: list one of ['stability', "
+     "'overfitting'] too"),
+    ("algo.name=foo", "config key 'algo.name' = 'foo' is invalid: allowed values are ppo, ppo_tc, cppo, "
+     "cppo_robust, pi"),
 ])
 def test_composition_errors_name_the_key(override, words):
     """A typo'd key, a wrong type or an unknown option: one ValueError line, as the command line prints it."""

@@ -20,11 +20,12 @@ import torch
 from conftest import TINY
 
 from peglab import names, ppo
+from peglab.algos.cppo_mean import StackedConstrainedMean
 from peglab.cli import compose
 from peglab.config import solo
 from peglab.jobs import run_group, train
 from peglab.jobs.health import TrainingHealthError
-from peglab.replicas import StackedConstrainedMean, StackedMLP, StackedModule, stack
+from peglab.replicas import StackedMLP, StackedModule, stack
 from peglab.store import CellFiles
 
 SMALL = [*TINY, "env.num_envs=4", "algo.frames_per_batch=256", "algo.num_minibatches=2", "algo.num_epochs=2"]
@@ -147,8 +148,8 @@ def test_a_group_trains_only_its_unfinished_seeds_and_records_the_group(tmp_path
 
 def test_stacked_modules_compute_each_solo_module():
     torch.manual_seed(0)
+    from peglab.algos.cppo_mean import build as constrained_mean
     from peglab.nets import ConcatMLP
-    from peglab.policy import constrained_mean
 
     mlps = [ConcatMLP(4, 2, 8, 2, "tanh", "orthogonal", 0.01) for _ in range(3)]
     cppo = compose(["algo=cppo"])

@@ -11,9 +11,10 @@ from conftest import defaults
 from test_env import oracle_rollout, peak_to_peak
 from torch.func import jacrev
 
-from peglab.config import ConstraintConfig
-from peglab.constrained import ConstrainedPegMean, PIController
-from peglab.evaluate import rollout
+from peglab.algos.cppo import ConstraintConfig
+from peglab.algos.cppo_mean import ConstrainedPegMean
+from peglab.algos.pi_mean import PIController
+from peglab.rollout import rollout
 from peglab.stability.audit import audit_policy, policy_jacobian
 from peglab.stability.boundaries import (
     channel_jacobian,

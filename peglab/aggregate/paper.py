@@ -23,6 +23,7 @@ from peglab.aggregate.criteria import NOT_REPRODUCED, REPRODUCED
 from peglab.aggregate.data import PARTIAL_STATUSES, Arm, Pool
 from peglab.aggregate.experiments import EXPERIMENTS
 from peglab.aggregate.markdown import md_table
+from peglab.aggregate.metrics import metrics_doc, metrics_rows
 from peglab.aggregate.outcomes import CRITERION as OUTCOME_CRITERION
 from peglab.aggregate.outcomes import OUTCOMES, REACHED
 from peglab.aggregate.plots import audit_figure
@@ -37,6 +38,7 @@ from peglab.aggregate.tables import (
     pi_rows,
 )
 from peglab.identity import label
+from peglab.presets import evaluates_checkpoints
 
 REPORT_FILE = "report.md"
 CLAIMS_FILE = "claims.csv"
@@ -191,16 +193,20 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
              f"Criterion: {AUDIT_CRITERION}.\n",
              md_table(audit_summary(audit_table(pool))),
              *[part for exp in EXPERIMENTS.values() if hasattr(exp, "report") for part in exp.report(pool)],
+             "## Metrics at each arm's last mark",
+             f"Median over seeds [their range], per trained arm and distribution: {metrics_doc()} "
+             "(peglab.aggregate.metrics; per cell and mark in results.csv).\n", md_table(metrics_rows(pool)),
              "## PI baseline (algo=pi, no learning)", md_table(pi_rows(pool)),
              "## Cells"]
     for exp in EXPERIMENTS:
-        if exp not in sc.get("presets", [exp]):
+        expected = pool.expected(exp)
+        ran = any(pool.status_of(a, s, generalization=evaluates_checkpoints(exp)) == names.DONE for a, s in expected)
+        if exp not in sc.get("presets", [exp]) and not ran:  # run anyway (`--presets`): reported as the others
             parts.append(f"- `{exp}`: preset not run at this scale (`scale.presets`); cells it shares with the "
                          f"presets that ran are in its figure `{exp}.png` / `.pdf`, data `{exp}.csv`\n")
             continue
-        expected = pool.expected(exp)
         missing = [(arm, s, st) for arm, s in expected
-                   if (st := pool.status_of(arm, s, generalization=exp == "generalization")) != names.DONE]
+                   if (st := pool.status_of(arm, s, generalization=evaluates_checkpoints(exp))) != names.DONE]
         read = [(a, s, st) for a, s, st in missing if pool.partial and st in PARTIAL_STATUSES]
         missing = [m for m in missing if m not in read]
         parts.append(f"- `{exp}`: {len(expected) - len(missing) - len(read)} of {len(expected)} cells done"

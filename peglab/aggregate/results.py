@@ -6,9 +6,10 @@
 Each row carries the cell's algo, widths, seed, identity overrides (`overrides`, '' for the defaults; the same
 string as cells.csv) and scale, so any sweep's results load in one line and group by any of them. Metrics:
 
-- per evaluation mark and distribution, from eval.csv: the fractions of test trajectories with final error above
-  each threshold, the mean deterministic return over the first train_horizon steps (`eval_return`) and over the
-  whole test horizon (`eval_return_test_horizon`), the mean final error and its channels; `n` = trajectories;
+- per evaluation mark and distribution, from eval.csv: every metric of `peglab.aggregate.metrics.EVAL_METRICS`
+  (the fractions of test trajectories with final error above each threshold, the mean deterministic return over
+  the first train_horizon steps, `eval_return`, and over the whole test horizon, the mean final error and its
+  channels, and any metric added there); `n` = trajectories;
 - per audit mark and distribution, from audit.csv: each audit fraction (`audit/<metric>`), `n` = its samples;
 - per training cell, from curve.csv: the mean training return over the last 10% of episodes
   (`train_return_last_10pct`, mark = the cell's episodes, distribution = train), `n` = episodes averaged.
@@ -24,6 +25,7 @@ import pandas as pd
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _read
+from peglab.aggregate.metrics import evaluate
 from peglab.aggregate.stats import dedupe_rows
 from peglab.aggregate.tables import FINAL_SHARE
 
@@ -35,15 +37,7 @@ RESULT_COLUMNS = (*ID_COLUMNS, "mark", "distribution", "metric", "value", "n")
 def _eval_rows(ev: pd.DataFrame) -> list[tuple]:
     rows = []
     for (mark, dist), g in ev.groupby([names.EVAL_MARK, names.DISTRIBUTION], sort=True):
-        n = len(g)
-        err = g[names.FINAL_ERROR]
-        metrics = {m: float((err > thr).mean()) for m, thr in names.ERROR_THRESHOLDS.items()}
-        metrics |= {names.EVAL_RETURN: float(g[names.RETURN_TRAIN_HORIZON].mean()),
-                    "eval_return_test_horizon": float(g[names.RETURN].mean()),
-                    "mean_" + names.FINAL_ERROR: float(err.mean()),
-                    "mean_" + names.FINAL_E_X: float(g[names.FINAL_E_X].mean()),
-                    "mean_" + names.FINAL_E_F: float(g[names.FINAL_E_F].mean())}
-        rows += [(int(mark), dist, m, v, n) for m, v in metrics.items()]
+        rows += [(int(mark), dist, m, v, len(g)) for m, v in evaluate(g).items()]
     return rows
 
 

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from peglab import conf_dir, identity
 from peglab.cli.errors import one_line
 from peglab.config import RunConfig
-from peglab.mirror import check_logger
+from peglab.loggers import check_logger
 from peglab.validation import validate
 
 CONF_DIR = str(conf_dir())

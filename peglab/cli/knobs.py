@@ -7,8 +7,8 @@ policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory
   `ki_x`, `ki_f`: du/dsigma on the same channels (absent for algo=ppo, which does not read sigma); `cross`: the
   largest off-diagonal |du_i/de_j| and |du_i/dsigma_j| (exactly 0 for C-PPO, by construction);
 - `std_x`, `std_z`: the exploration noise exp(log_std) the training return is earned with;
-- C-PPO only: `m_x`, `m_f`, its gain knobs sigmoid(mix) in (0, 1) (constrained.py: the slope is
-  h_lo + (h_hi - h_lo) m N'(r)).
+- a mean's own `knobs()`: C-PPO's `m_x`, `m_f`, its gain knobs sigmoid(mix) in (0, 1) (algos/cppo_mean.py: the
+  slope is h_lo + (h_hi - h_lo) m N'(r)).
 Writes FOLDER/knobs.csv (cell: the folder relative to FOLDER, algo, actor, critic, seed, episode: the checkpoint
 mark, as eval.csv names its marks, knob, value);
 `peglab aggregate` draws it (knobs_stability.png, a report section) when present. Reads checkpoints only: the
@@ -29,7 +29,6 @@ import yaml
 from peglab import names
 from peglab.algos import spec
 from peglab.checkpoints import load_weights
-from peglab.constrained import ConstrainedPegMean
 from peglab.policy import build_actor, gaussian_head
 from peglab.store import CellFiles, atomic_write
 from peglab.validation import from_dict
@@ -57,9 +56,8 @@ def policy_knobs(actor, integral: bool) -> dict[str, float]:
     out["cross"] = max(cross)
     std = head.log_std.detach().exp().reshape(-1)
     out |= {"std_x": float(std[0]), "std_z": float(std[1])}
-    if isinstance(mean, ConstrainedPegMean):
-        m = torch.sigmoid(mean.mix)
-        out |= {"m_x": float(m[0]), "m_f": float(m[1])}
+    if hasattr(mean, "knobs"):  # a mean's own readings (C-PPO's gain knobs: algos.cppo_mean)
+        out |= mean.knobs()
     return out
 
 

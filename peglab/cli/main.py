@@ -18,6 +18,7 @@ from peglab.cli.compose import CONF_DIR, cell_identity, flags_first, quote_numer
 from peglab.cli.errors import one_line
 from peglab.cli.folders import _remove_hydra_leftovers, cells_parent
 from peglab.cli.launcher import _in_multirun, parallel_cells
+from peglab.config import Job
 from peglab.logs import LOG, set_cell
 
 
@@ -44,6 +45,10 @@ def _hydra_main(cfg: DictConfig) -> None:
             with _cell_logs(cell_dirs or []):
                 LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
                                  cell_dirs=cell_dirs))
+            if run_cfg.job == Job.landscape:  # the grid's figure: the aggregator draws it from the points
+                from peglab.aggregate.landscape import landscape_figure
+
+                LOG.info("\n".join(f"  {p}" for p in landscape_figure(cell_dir, dt=run_cfg.env.dt)))
         except CellInterrupted as exc:
             LOG.warning(f"peglab: {exc}")
             sys.exit(128 + exc.signum)

@@ -1,11 +1,11 @@
 """`make reproduce-paper SCALE=tiny|quick|paper`: every preset of the paper, then the aggregator.
 
-Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in an order that trains each
-(algo, net, seed) cell once: stability (first: its C-PPO job is the longest), terminal_constraint, overfitting
-(their shared cells are skipped as done), generalization (reads the stability cells' checkpoints), the PI baseline
-on both distributions, then `peglab knobs` (each policy's gains per checkpoint) and `python -m peglab.aggregate`.
-A failed cell does not stop the rest; rerunning the same command resumes what is unfinished. Each preset's wall
-time is written to `<sweep dir>/reproduce_timings.csv`.
+Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in the order of
+`peglab.presets.PRESETS`, which trains each (algo, net, seed) cell once: the training presets, smallest grid
+first (their shared cells are skipped as done), then generalization (reads the trained cells' checkpoints), the
+PI baseline on both distributions, then `peglab knobs` (each policy's gains per checkpoint) and
+`python -m peglab.aggregate`. A failed cell does not stop the rest; rerunning the same command resumes what is
+unfinished. Each preset's wall time is written to `<sweep dir>/reproduce_timings.csv`.
 
 At `SCALE=quick` and `SCALE=paper` it first prints the estimated CPU-hours per preset (from per-episode costs
 measured on a 2-core machine, one torch thread per cell) and how to send the same sweeps to SLURM instead.
@@ -24,25 +24,20 @@ import yaml
 
 from peglab.algos import spec
 from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_TRAJECTORIES
-from peglab.config import PRESETS
-from peglab.presets import CONF_DIR, preset_arms
+from peglab.presets import CONF_DIR, PRESETS, evaluates_checkpoints, preset_arms, trained_by
 
-ORDER = PRESETS  # a scale's `presets` run in this order (generalization reads stability's checkpoints)
-# Seconds of one core per training episode (4000 frames and their PPO updates), by width: the ppo_tc cells of
-# the SCALE=quick run of 2026-12-13 (two cells in parallel on 2 cores, one torch thread each, torch 2.13 CPU;
-# cell time / 128 episodes). C-PPO's monotone nets measured 1.3x (3x32) to 1.66x (3x256) that.
+ORDER = PRESETS  # a scale's `presets` run in this order (those reading checkpoints last)
+# The cost model's measured inputs (where and when each was measured: docs/architecture.md, "Cost model"):
+# seconds of one core per training episode (4000 frames and their PPO updates) of a lone eager ppo_tc cell, by
+# width; an algorithm's `cost_factor` (peglab.algos) scales it (C-PPO's monotone nets: 1.5).
 SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4.2}
-CPPO_FACTOR = 1.5
 EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
-# A preset's job trains every seed of a cell as one replicate group (peglab.replicas): env-steps/s of a group of 5
-# over a lone cell's, by width, measured by `make bench` (2026-12-16, one thread, medians of 3 rounds: 3.59,
-# 1.51, 0.99; README "Performance"). 16 and 64 take 32's figure, 128 256's; a group of K < 5 gains at most K.
+# A replicate group of 5's env-steps/s over a lone cell's, by width (`make bench`); 16 and 64 take 32's figure,
+# 128 256's; a group of K < 5 gains at most K.
 GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
 # compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group of 5's
-# throughput over the eager group's, by width (`make bench`, "vs eager", medians of 3 rounds, 2026-12-17: 1.45,
-# 1.10, 1.12; README "Performance"), and a compiled 3x32 rollout's speed over the eager one's (2000 x 2000, median
-# of 3 runs: 1.69; one 8000 x 8000 run measured 2.40).
+# throughput over the eager group's, by width, and a compiled 3x32 rollout's speed over the eager one's.
 COMPILE_GAIN = {32: 1.45, 256: 1.10, 512: 1.12}
 EVAL_COMPILE_GAIN = 1.69
 
@@ -81,7 +76,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
         for arm in preset_arms(exp):
             key = (arm.algo, arm.actor, arm.critic)
             width = max(arm.actor, arm.critic)
-            if exp == "generalization":  # a generalize job: compiled from AUTO_MIN_TRAJECTORIES on
+            if evaluates_checkpoints(exp):  # a generalize job: compiled from AUTO_MIN_TRAJECTORIES on
                 secs += seeds * scale["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor] \
                     / (EVAL_COMPILE_GAIN if scale["eval_trajectories"] >= AUTO_MIN_TRAJECTORIES else 1.0)
                 continue
@@ -89,7 +84,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
                 continue
             seen.add(key)
             train = scale["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
-            train *= CPPO_FACTOR if spec(arm.algo).constrained else 1.0
+            train *= spec(arm.algo).cost_factor  # C-PPO's monotone nets
             train /= group_gain(width, seeds)  # the seeds train as one group
             evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
                 EVAL_SECONDS_PER_MILLION_STEPS[width]
@@ -115,8 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     scale = scale_config(args.scale)
     if args.presets:
-        if "generalization" in args.presets and "stability" not in args.presets:
-            print("reproduce: note: generalization evaluates the stability cells' checkpoints; they must be done")
+        for exp in args.presets:
+            if evaluates_checkpoints(exp) and not trained_by(exp, args.presets):
+                print(f"reproduce: note: {exp} evaluates the checkpoints of {' or '.join(trained_by(exp, ORDER))}'s "
+                      "cells; they must be done")
         scale = {**scale, "presets": args.presets}
     if args.scale != "tiny":
         est = estimate_cpu_hours(scale)

@@ -147,13 +147,11 @@ def run_job(cfg: RunConfig, folder: Path, *, parallel_cells: int = 1, identity: 
             cell_dirs: list[Path] | None = None) -> str:
     """Run the job `cfg.job` names in `folder`; return the lines to print. A replicate group (`seed` a list) writes
     seed k's cell into `cell_dirs[k]` (the CLI names them; `folder` then holds only the group's log)."""
-    if cfg.job == Job.landscape:
-        from peglab.aggregate.landscape import landscape_figure
+    if cfg.job == Job.landscape:  # its figure is the aggregator's (the CLI draws it: peglab.cli.main)
         from peglab.jobs.landscape import run_landscape
 
         run_landscape(cfg, folder, parallel_cells=parallel_cells)
-        written = landscape_figure(folder, dt=cfg.env.dt)
-        return "peglab: landscape done:\n" + "\n".join(f"  {p}" for p in written)
+        return f"peglab: landscape done: {folder / names.LANDSCAPE_FILE}"
     seeds = group_seeds(cfg)
     if cell_dirs is None:
         if isinstance(cfg.seed, list):

@@ -33,7 +33,7 @@ from peglab.config import RunConfig, to_dict
 from peglab.env import PegEnv
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.health import Health
-from peglab.mirror import make_mirror
+from peglab.loggers import make_mirror
 from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
 from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
 from peglab.progress import Progress

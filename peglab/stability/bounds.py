@@ -34,7 +34,7 @@ class EnvLike(Protocol):
 
 
 class ConstraintLike(Protocol):
-    """What the bounds read of C-PPO's constraint section (`config.ConstraintConfig`)."""
+    """What the bounds read of C-PPO's constraint section (`algos.cppo.ConstraintConfig`)."""
 
     certify_for: str
     theta: Sequence[float]

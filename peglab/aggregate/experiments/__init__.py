@@ -1,19 +1,25 @@
 """The paper's experiments as a registry: one module per preset (`conf/experiment/<name>.yaml`), each with
 
-- `NAME`: the preset's name;
+- `NAME`: the preset's name; `SECTION`: the paper's section (the report walks the experiments in its order);
 - `figures(pool, out) -> list[Path]`: its figures (PNG, PDF) and the CSV behind each, under `out`;
 - `claims(pool, claims)`: its claims, added to a `claims.Claims` collector with the paper's numbers beside ours;
 - optionally `report(pool) -> list[str]`: its own sections of report.md (markdown blocks).
 
-The report (peglab.aggregate.paper) walks EXPERIMENTS in this order; every preset of `config.PRESETS` has its
-module (tests/test_aggregate.py checks it).
+Every module of this folder is one: adding a preset is its YAML and its module (docs/architecture.md); the
+presets `make reproduce-paper` runs (`peglab.presets.PRESETS`, read from the YAML) and these name the same
+experiments (tests/test_aggregate.py checks it).
 """
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from types import ModuleType
 
-from peglab.aggregate.experiments import generalization, overfitting, stability, terminal_constraint
 
-EXPERIMENTS: dict[str, ModuleType] = {m.NAME: m for m in (terminal_constraint, stability, generalization,
-                                                           overfitting)}
+def _section_key(module: ModuleType) -> tuple[int | str, ...]:
+    return tuple(int(p) if p.isdigit() else p for p in module.SECTION.split("-"))
+
+
+_MODULES = [importlib.import_module(f"{__name__}.{m.name}") for m in pkgutil.iter_modules(__path__)]
+EXPERIMENTS: dict[str, ModuleType] = {m.NAME: m for m in sorted(_MODULES, key=_section_key)}

@@ -12,6 +12,7 @@ from peglab.aggregate.plots import curves_figure
 from peglab.aggregate.tables import binned_curve
 
 NAME = "overfitting"
+SECTION = "V-E-3"  # the paper's section: the report walks the experiments in this order
 COLLAPSE = "collapse: last curve bin below peak - 0.5 abs(peak) (binned mean over seeds)"
 
 

@@ -1,4 +1,4 @@
-"""terminal_constraint (the paper's V-B): PPO without the integral input (ppo) against PPO with it (ppo_tc) at
+"""terminal_constraint (the paper's V-D): PPO without the integral input (ppo) against PPO with it (ppo_tc) at
 3x16, 3x32 and 3x64. Paper: about -1000 without the integral, about -100 with it, similar at every width."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from peglab.aggregate.plots import curves_figure
 from peglab.aggregate.tables import estimate, final_returns
 
 NAME = "terminal_constraint"
+SECTION = "V-D"  # the paper's section: the report walks the experiments in this order
 
 
 def figures(pool: Pool, out: Path) -> list[Path]:

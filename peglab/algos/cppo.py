@@ -1,0 +1,63 @@
+"""C-PPO (SPEC §3, design/cppo.md §6), torch-free: its config section `algo.constraint`, its checks, and its
+certified set. PPO's settings and critic, with an actor mean whose slopes are certified stable for every input
+(`peglab.algos.cppo_mean`): `cppo` certified for the training distribution, `cppo_robust` for the shifted one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from peglab.algos.registry import Algorithm, register
+from peglab.checks import check_positive, fail
+from peglab.stability.bounds import CertifiedBounds, certified_bounds
+
+SECTION = "constraint"
+
+
+@dataclass
+class ConstraintConfig:
+    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi.
+
+    The one section whose values live here rather than in YAML: two consumers read them, `algo=cppo` (its
+    `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every other policy, which
+    checks against C-PPO's certified set (`certified_set`) without an algo config to read it from."""
+
+    certify_for: str = "train"  # train: K_sur <= K_sur_range max, nominal tau | shifted: the generalisation test's
+    # range
+    theta: list[float] = field(default_factory=lambda: [0.9, 0.9])  # margin per channel (x, f): h_hi = theta x
+    # the certified limit; paper leaves open; chosen: 0.9
+    h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])  # lower slope bounds (x, f): strict
+    # contraction and a unique goal equilibrium (design §6.2)
+    init_std: float = 0.5  # std of the raw monotone-net weights at init (larger saturates the net, design §6.3)
+    alpha0: float = 0.3  # initial gain knob m_c in (0, 1): initial slope h_lo + alpha0 (h_hi - h_lo)
+    in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])  # fixed input scale of N_x, N_f (leaves the
+    # bound unchanged)
+    bias: list[float] = field(default_factory=lambda: [2.0, 0.0])  # initial b_x, b_z (mid of the x range; surface)
+
+
+def certified_set(env: Any, constraint: ConstraintConfig | None = None) -> CertifiedBounds:
+    """C-PPO's certified slope bounds for `env` (design §6.2); with no section, the default design's: the set the
+    stability audit checks every policy against."""
+    return certified_bounds(env, constraint or ConstraintConfig())
+
+
+def validate(algo: Any, env: Any) -> None:
+    if env.action_mode != "absolute":
+        fail("env.action_mode", env.action_mode, f"algo={algo.name} is certified for absolute commands only")
+    c = algo.constraint
+    for key in ("theta", "h_lo", "in_scale", "bias"):
+        if len(getattr(c, key)) != 2:
+            fail(f"algo.constraint.{key}", getattr(c, key), "must give one value per channel (x, f)")
+    for key in ("init_std", "alpha0"):
+        check_positive(f"algo.constraint.{key}", getattr(c, key))
+    if not c.alpha0 < 1:
+        fail("algo.constraint.alpha0", c.alpha0, "must lie in (0, 1)")
+    certified_set(env, c)  # raises if the bounds leave the certified region
+
+
+_COMMON = dict(mean="peglab.algos.cppo_mean:build", needs_integral=True, section=SECTION, validate=validate,
+               certified=certified_set, cost_factor=1.5)  # cost: its monotone nets, 1.3x (3x32) to 1.66x (3x256)
+CPPO = register(Algorithm("cppo", "C-PPO: PPO on a mean whose slopes are certified stable for the training "
+                          "distribution", **_COMMON), ConstraintConfig)
+CPPO_ROBUST = register(Algorithm("cppo_robust", "C-PPO certified for the shifted distribution too "
+                                 "(algo.constraint.certify_for=shifted)", **_COMMON))

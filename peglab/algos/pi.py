@@ -1,0 +1,33 @@
+"""The classical PI controller (SPEC §3), torch-free: its gains `algo.pi` and their checks. Not trained: it goes
+through the same evaluation, audit and files as the trained policies, at mark 0 (`peglab.algos.pi_mean`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import MISSING
+
+from peglab.algos.registry import Algorithm, register
+from peglab.checks import fail
+
+SECTION = "pi"
+
+
+@dataclass
+class PIGains:
+    """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, channels (x, f)."""
+
+    kp: list[float] = MISSING
+    ki: list[float] = MISSING
+    bias: list[float] = MISSING
+
+
+def validate(algo: Any, env: Any) -> None:
+    for key in ("kp", "ki", "bias"):
+        if len(getattr(algo.pi, key)) != 2:
+            fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
+
+
+PI = register(Algorithm("pi", "the classical PI controller, not trained", mean="peglab.algos.pi_mean:build",
+                        trained=False, needs_integral=True, section=SECTION, validate=validate), PIGains)

@@ -1,0 +1,70 @@
+"""PPO (paper Table I; the rest as OpenAI baselines PPO2), torch-free: the settings every algorithm's `algo`
+section holds (`PPOSettings`, the base of the schema's `AlgoConfig`), their checks, and the two PPO variants:
+`ppo` reads the error e, `ppo_tc` also its integral sigma (the soft terminal constraint). Their actor mean is an
+MLP (`peglab.algos.ppo_mean`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import MISSING
+
+from peglab.algos.registry import Algorithm, register
+from peglab.checks import check_positive, check_within, fail
+
+INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
+
+
+@dataclass
+class PPOSettings:
+    name: str = MISSING  # a registry name (peglab.algos.REGISTRY), checked by validation.validate
+    integral_input: bool = MISSING
+    frames_per_batch: int = MISSING
+    num_epochs: int = MISSING
+    num_minibatches: int = MISSING
+    lr: float = MISSING
+    adam_eps: float = MISSING
+    clip_epsilon: float = MISSING
+    clip_value: bool = MISSING
+    vf_coef: float = MISSING
+    entropy_coeff: float = MISSING
+    max_grad_norm: float = MISSING
+    gamma: float = MISSING
+    lmbda: float = MISSING
+    normalize_advantage: bool = MISSING
+    init_log_std: float = MISSING
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.frames_per_batch // self.num_minibatches
+
+    @property
+    def critic_coeff(self) -> float:
+        """TorchRL's weight on its l2 value loss `(V - R)^2`: baselines' `vf_coef` weighs `0.5 (V - R)^2`."""
+        return 0.5 * self.vf_coef
+
+
+def validate_settings(algo: PPOSettings, env: Any) -> None:
+    """The PPO settings' own rules and how they meet the env's batch (every algorithm, PI included, holds them)."""
+    for key in ("frames_per_batch", "num_epochs", "num_minibatches", "adam_eps", "max_grad_norm"):
+        check_positive(f"algo.{key}", getattr(algo, key))
+    check_within("algo.lr", algo.lr, 0, 1, open_lo=True)
+    check_within("algo.clip_epsilon", algo.clip_epsilon, 0, 1, open_lo=True, open_hi=True)
+    check_within("algo.init_log_std", algo.init_log_std, *INIT_LOG_STD_RANGE)
+    for key in ("vf_coef", "entropy_coeff"):
+        if getattr(algo, key) < 0:
+            fail(f"algo.{key}", getattr(algo, key), "must be >= 0")
+    for key in ("gamma", "lmbda"):
+        check_within(f"algo.{key}", getattr(algo, key), 0, 1)
+    if algo.frames_per_batch % env.num_envs:
+        fail("algo.frames_per_batch", algo.frames_per_batch,
+             f"must be a multiple of env.num_envs={env.num_envs} (each env runs the same number of steps)")
+    if algo.frames_per_batch % algo.num_minibatches:
+        fail("algo.num_minibatches", algo.num_minibatches,
+             f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
+
+
+PPO = register(Algorithm("ppo", "PPO on the error e (no integral input)", mean="peglab.algos.ppo_mean:build"))
+PPO_TC = register(Algorithm("ppo_tc", "PPO with the integral of the error (the soft terminal constraint), input "
+                            "[e, sigma]", mean="peglab.algos.ppo_mean:build"))
