@@ -20,6 +20,7 @@ import torch
 from conftest import TINY
 
 from peglab import names, ppo
+from peglab.algos import ALGOS
 from peglab.algos.cppo_mean import StackedConstrainedMean
 from peglab.cli import compose
 from peglab.config import solo
@@ -263,3 +264,22 @@ def test_reproduce_runs_the_presets_asked_for(tmp_path, monkeypatch):
     assert firsts == ["experiment=stability", "experiment=generalization", "algo=pi", "experiment=generalization",
                       "knobs", str(tmp_path / "paper" / "tiny")]
     assert (tmp_path / "paper" / "tiny" / "reproduce_timings.csv").read_text().count("\n") == 5
+
+
+@pytest.mark.parametrize("name", list(ALGOS))
+def test_every_registered_algorithms_group_form_computes_each_seeds_mean(name):
+    """Over the registry: each algorithm's mean (built from its YAML) stacks into a group module whose seed-k
+    block is seed k's own mean, whatever form it takes (batched matmuls, the mean's own `stacked`, vmap)."""
+    cfg = compose([f"algo={name}"])
+    torch.manual_seed(0)
+    solos = [ALGOS[name].build_mean(cfg) for _ in range(3)]
+    for s in solos[1:]:  # distinct seeds' parameters (the PI controller has none)
+        for p in s.parameters():
+            p.data.add_(torch.randn_like(p) * 0.1)
+    group = stack(solos)
+    width = 2 if cfg.algo.integral_input else 1
+    inputs = [torch.randn(3 * 5, 2) for _ in range(width)]
+    out = group(*inputs)
+    for k, m in enumerate(solos):
+        rows = slice(5 * k, 5 * (k + 1))
+        torch.testing.assert_close(out[rows], m(*(x[rows] for x in inputs)))

@@ -19,7 +19,7 @@ import torch
 import yaml
 from conftest import TINY
 
-from peglab import names
+from peglab import interrupts, names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.cli import compose
 from peglab.interrupts import CellInterrupted
@@ -395,6 +395,40 @@ def test_interruption_in_process_raises_cell_interrupted(tiny_cfg, tmp_path):
         run_cell(tiny_cfg(), tmp_path / "cell", callback=sigterm_self)
     assert info.value.signum == signal.SIGTERM
     assert CellFiles(tmp_path / "cell").latest_checkpoint().name == "ep000016-it0000003.pt"
+    # a lone process (a notebook) forgets the stop with its cell: the next run starts, and resumes
+    assert interrupts.requested() is None
+    run_cell(tiny_cfg(), tmp_path / "cell")
+    assert CellFiles(tmp_path / "cell").done.exists()
+
+
+STOPS = """
+import os, signal, sys, time
+from peglab import interrupts
+from peglab.interrupts import CellInterrupted, StopRequests
+from peglab.jobs import run_group
+interrupts.record_stops()  # as a sweep's worker between cells
+with StopRequests() as stop:
+    os.kill(os.getpid(), signal.SIGTERM)
+    os.kill(os.getpid(), signal.SIGTERM)  # the same request again (forwarded by a parent): not a second one
+    assert stop.signum == signal.SIGTERM
+    time.sleep(interrupts.REPEAT_WINDOW_S + 0.2)
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        sys.exit("a later second signal must stop at once")
+    except KeyboardInterrupt as exc:
+        assert "second SIGTERM" in str(exc)
+assert interrupts.requested() == signal.SIGTERM  # a sweep's process remembers it: no further cell
+try:
+    run_group([], [])
+    sys.exit("a cell started after the stop")
+except CellInterrupted as exc:
+    assert "not started" in str(exc) and exc.signum == signal.SIGTERM
+"""
+
+
+def test_a_sweeps_process_counts_a_repeated_stop_once_and_starts_no_cell_after_it():
+    res = subprocess.run([sys.executable, "-c", STOPS], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
 
 
 # --------------------------------------------------------------------------------- concurrency

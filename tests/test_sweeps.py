@@ -310,3 +310,36 @@ def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_ta
     for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
         assert (moved / table).read_bytes() == (whole / "default" / "tiny" / name / table).read_bytes(), table
     assert make("pack", "DIR=", "TO=").returncode == 2  # a missing argument says what to give
+
+
+def test_a_stopped_joblib_sweep_loses_no_cell_and_starts_no_other(tmp_path):
+    """SIGTERM to a joblib multirun's parent: it passes the stop to its workers and waits; each running cell
+    writes its checkpoint and returns (an exiting worker made joblib kill its siblings mid-checkpoint), no
+    further cell starts, the parent exits 143; rerunning resumes every cell from its own checkpoint."""
+    args = ["-m", "algo=ppo_tc", "seed=0,1,2", *FAST, f"out_dir={tmp_path}", "name=stop", "scale.episodes=96",
+            "scale.checkpoint_marks=[16,96]", "scale.eval_marks=[96]", "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2", "threads=1"]
+    sweep = tmp_path / "stop" / "tiny"
+    order = [cell(*args, f"seed={s}") for s in (0, 1, 2)]
+    proc = subprocess.Popen([sys.executable, "-m", "peglab", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while sum(bool(list((sweep / c / names.CHECKPOINT_DIR).glob("ep000016-*.pt"))) for c in order) < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before two cells checkpointed"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # the parent only (its own session): it must pass the stop on
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + signal.SIGTERM, out[-3000:]
+    states = status(sweep)
+    started = [c for c in order if (sweep / c / names.CONFIG_FILE).exists()]
+    assert len(started) == 2, states  # the third cell never started
+    latest = {}
+    for c in started:
+        assert states[c] == "interrupted", (c, states)
+        assert "interrupted by SIGTERM" in (sweep / c / "peglab.log").read_text()  # its own stop, checkpointed
+        latest[c] = sorted((sweep / c / names.CHECKPOINT_DIR).glob("*.pt"))[-1].name
+    res = peglab(args)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert status(sweep) == dict.fromkeys(order, "done")
+    for c in started:  # each resumed from the checkpoint its stop wrote
+        assert f"resuming from {latest[c]}" in (sweep / c / "peglab.log").read_text()
