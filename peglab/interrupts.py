@@ -1,11 +1,82 @@
-"""Graceful stops: SIGINT and SIGTERM ask a running cell to stop after a final checkpoint."""
+"""Graceful stops: SIGINT and SIGTERM ask a running cell to stop after a final checkpoint.
+
+A process remembers the first stop signal it received (`requested`): a sweep's worker that was asked to stop
+starts no further cell, and the processes above it (a joblib multirun's parent, `peglab reproduce`) forward the
+request to their children and wait for them instead of dying (`forward_to_children`), so that no cell is killed
+while it writes its checkpoint. The same request can reach a cell twice (a terminal's Ctrl-C signals the whole
+process group, and the parents forward it): a repeat within REPEAT_WINDOW_S counts once.
+"""
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import signal
 import sys
 import threading
+import time
+from collections.abc import Callable
 from typing import Any
+
+REPEAT_WINDOW_S = 2.0  # a second signal sooner than this after the first is the same request, forwarded
+_FIRST: tuple[int, float] | None = None  # (signal, time.monotonic()) of this process's first stop signal
+_REMEMBER = False  # a sweep's process (record_stops, forward_to_children): a stop outlives the cell it stopped
+
+
+def requested() -> int | None:
+    """The first stop signal this process received (None: none)."""
+    return _FIRST[0] if _FIRST else None
+
+
+def _record(signum: int) -> bool:
+    """Record a stop signal; True if it is a new request (not the first one arriving again)."""
+    global _FIRST
+    now = time.monotonic()
+    if _FIRST is None:
+        _FIRST = (signum, now)
+        return True
+    return now - _FIRST[1] >= REPEAT_WINDOW_S
+
+
+def _on_main_thread(install: Callable[[], None]) -> None:
+    if threading.current_thread() is threading.main_thread():
+        install()
+
+
+def record_stops() -> None:
+    """Between cells (a sweep's worker): a stop signal is remembered, not fatal; the next cell will not start."""
+    global _REMEMBER
+    _REMEMBER = True
+
+    def handler(signum, frame):
+        _record(signum)
+
+    _on_main_thread(lambda: [signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)])
+
+
+def forward_to_children(children: Callable[[], list[int]] | None = None) -> None:
+    """A parent of cells (a joblib multirun, `peglab reproduce`): the first stop signal is passed on to the
+    children as SIGTERM (each stops after its checkpoint) and the parent goes on waiting for them; a second one,
+    later than REPEAT_WINDOW_S, stops the parent at once."""
+    global _REMEMBER
+    _REMEMBER = True
+    children = children or (lambda: [p.pid for p in multiprocessing.active_children()])
+
+    def handler(signum, frame):
+        first = _FIRST is None
+        if not _record(signum):
+            return
+        if not first:
+            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping now")
+        print(f"[peglab] {signal.Signals(signum).name}: asking the running cells to stop after their checkpoint "
+              "(again to stop now)", file=sys.stderr, flush=True)
+        for pid in children():
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    _on_main_thread(lambda: [signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)])
 
 
 class CellInterrupted(KeyboardInterrupt):
@@ -29,7 +100,10 @@ class StopRequests:
         return self.signum is not None
 
     def _handle(self, signum, frame):
+        new = _record(signum)
         if self.signum is not None:
+            if not new:  # the same request, forwarded by a parent
+                return
             raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
         self.signum = signum
         print(f"[peglab] {signal.Signals(signum).name}: stopping after this iteration (again to stop now)",
@@ -42,5 +116,8 @@ class StopRequests:
         return self
 
     def __exit__(self, *exc) -> None:
+        global _FIRST
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        if not _REMEMBER:  # a lone cell (a notebook's run_cell): the next one starts afresh
+            _FIRST = None

@@ -12,7 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import identity, names
+from peglab import identity, interrupts, names
 from peglab.cli import sweep
 from peglab.cli.compose import CONF_DIR, cell_identity, flags_first, quote_numeric_choices, to_run_config
 from peglab.cli.errors import one_line
@@ -30,6 +30,10 @@ def _hydra_main(cfg: DictConfig) -> None:
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
     set_cell(cell_dir.name if cell_dir.parent.name != names.GENERALIZATION_DIR
              else f"{names.GENERALIZATION_DIR}/{cell_dir.name}")
+    if _in_multirun():
+        from peglab.interrupts import record_stops
+
+        record_stops()  # between this sweep's cells a stop is remembered: the next cell does not start
     try:
         run_cfg = to_run_config(cfg)
         from peglab.interrupts import CellInterrupted
@@ -51,7 +55,9 @@ def _hydra_main(cfg: DictConfig) -> None:
                 LOG.info("\n".join(f"  {p}" for p in landscape_figure(cell_dir, dt=run_cfg.env.dt)))
         except CellInterrupted as exc:
             LOG.warning(f"peglab: {exc}")
-            sys.exit(128 + exc.signum)
+            if not _in_multirun():
+                sys.exit(128 + exc.signum)
+            # a multirun's cell returns: an exiting worker would make joblib kill its siblings mid-checkpoint
     except CellBusy as exc:
         LOG.warning(f"peglab: {exc}")
     except ValueError as exc:
@@ -122,10 +128,14 @@ def main() -> None:
 
     sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
+    if "-m" in sys.argv[1:] or "--multirun" in sys.argv[1:]:
+        interrupts.forward_to_children()  # a stop reaches the cells; this process waits for their checkpoints
     try:
         _hydra_main()
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    if (signum := interrupts.requested()) is not None:
+        sys.exit(128 + signum)
     if sweep.EXIT_STATUS:
         sys.exit(sweep.EXIT_STATUS)

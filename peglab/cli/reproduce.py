@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import yaml
 
+from peglab import interrupts
 from peglab.algos import spec
 from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_TRAJECTORIES
 from peglab.presets import CONF_DIR, PRESETS, evaluates_checkpoints, preset_arms, trained_by
@@ -137,16 +139,25 @@ def main(argv: list[str] | None = None) -> int:
     steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", "seed=0", *common])]
     rc = 0
     timings = []
+    running: list[subprocess.Popen] = []
+    interrupts.forward_to_children(lambda: [p.pid for p in running if p.poll() is None])
     for label, cli in steps:
         print(f"reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
         t0 = time.monotonic()
-        res = subprocess.run([sys.executable, "-m", "peglab", *cli])
-        timings.append((label, time.monotonic() - t0, res.returncode))
-        print(f"reproduce: {label}: exit {res.returncode} after {timings[-1][1] / 60:.1f} min", flush=True)
-        rc = rc or res.returncode
+        running[:] = [subprocess.Popen([sys.executable, "-m", "peglab", *cli])]
+        code = running[0].wait()
+        timings.append((label, time.monotonic() - t0, code))
+        print(f"reproduce: {label}: exit {code} after {timings[-1][1] / 60:.1f} min", flush=True)
+        rc = rc or code
+        if interrupts.requested() is not None:
+            break
     sweep.mkdir(parents=True, exist_ok=True)
     (sweep / "reproduce_timings.csv").write_text("step,seconds,exit\n" + "".join(
         f"{lab},{sec:.1f},{code}\n" for lab, sec, code in timings))
+    if (signum := interrupts.requested()) is not None:
+        print(f"reproduce: stopped by {signal.Signals(signum).name} after {timings[-1][0]}: the running cells wrote "
+              "their checkpoints; rerun the same command to resume", flush=True)
+        return 128 + signum
     knobs = subprocess.run([sys.executable, "-m", "peglab", "knobs", str(sweep)])  # read by the aggregator
     agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)])
     print(f"reproduce: report: {sweep / 'report' / 'report.md'}")

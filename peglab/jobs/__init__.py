@@ -12,12 +12,13 @@ done marker written last, and the status a failure or an interruption leaves. Th
 from __future__ import annotations
 
 import contextlib
+import signal
 import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from peglab import compiling, names
+from peglab import compiling, interrupts, names
 from peglab.algos import spec
 from peglab.config import Job, RunConfig, group_seeds, solo, to_dict
 from peglab.device import resolve_device
@@ -37,6 +38,13 @@ def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEv
     return run_group([cfg], [cell_dir], callback=callback, parallel_cells=parallel_cells, identity=identity)[0]
 
 
+def _refuse_after_a_stop() -> None:
+    """A sweep's process that was asked to stop (during an earlier cell, or between cells) starts no other."""
+    if (signum := interrupts.requested()) is not None:
+        raise CellInterrupted(signum, f"not started: this process was asked to stop ({signal.Signals(signum).name}) "
+                              "before it began; rerun to run it")
+
+
 def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
               callback: Callable[[CellEvent], None] | None = None, parallel_cells: int = 1,
               identity: dict[str, Any] | None = None) -> list[dict[str, Any] | None]:
@@ -51,7 +59,9 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
     train as one group from the latest checkpoint they all hold (peglab.checkpoints.common_checkpoint). A seed
     that fails (non-finite numbers) is marked failed and the others go on; the group then raises
     TrainingHealthError.
-    Returns each cell's summary (also written to its summary.json), None for a failed or busy one."""
+    Returns each cell's summary (also written to its summary.json), None for a failed or busy one. A process
+    asked to stop before it began runs nothing (CellInterrupted: peglab.interrupts)."""
+    _refuse_after_a_stop()
     identity = dict(identity or {})
     files = [CellFiles(d) for d in cell_dirs]
     seeds = [c.seed for c in cfgs]

@@ -216,8 +216,9 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                 break
             if stop.requested and not done_training:
                 written = saved.name if saved is not None else "none"
-                raise CellInterrupted(stop.signum, f"interrupted by {signal.Signals(stop.signum).name} {where}; "
-                                                   f"checkpoint {written} written: rerun to resume")
+                raise CellInterrupted(stop.signum, f"interrupted by {signal.Signals(stop.signum).name} at iteration "
+                                      f"{c.iteration} (episodes {c.episodes}, frames {c.frames}); checkpoint "
+                                      f"{written} written: rerun to resume")  # after this batch's episodes
             if callback is not None:
                 callback(CellEvent(counters=c, checkpoint=saved, group=run.group))
             if done_training:
