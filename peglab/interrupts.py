@@ -2,13 +2,14 @@
 
 A process remembers the first stop signal it received (`requested`): a sweep's worker that was asked to stop
 starts no further cell, and the processes above it (a joblib multirun's parent, `peglab reproduce`) forward the
-request to their children and wait for them instead of dying (`forward_to_children`), so that no cell is killed
+request to their children and wait for them instead of dying (`forwarding`), so that no cell is killed
 while it writes its checkpoint. The same request can reach a cell twice (a terminal's Ctrl-C signals the whole
 process group, and the parents forward it): a repeat within REPEAT_WINDOW_S counts once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -20,7 +21,7 @@ from typing import Any
 
 REPEAT_WINDOW_S = 2.0  # a second signal sooner than this after the first is the same request, forwarded
 _FIRST: tuple[int, float] | None = None  # (signal, time.monotonic()) of this process's first stop signal
-_REMEMBER = False  # a sweep's process (record_stops, forward_to_children): a stop outlives the cell it stopped
+_REMEMBER = False  # a sweep's process (record_stops, forwarding): a stop outlives the cell it stopped
 
 
 def requested() -> int | None:
@@ -54,12 +55,13 @@ def record_stops() -> None:
     _on_main_thread(lambda: [signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)])
 
 
-def forward_to_children(children: Callable[[], list[int]] | None = None) -> None:
-    """A parent of cells (a joblib multirun, `peglab reproduce`): the first stop signal is passed on to the
-    children as SIGTERM (each stops after its checkpoint) and the parent goes on waiting for them; a second one,
-    later than REPEAT_WINDOW_S, stops the parent at once."""
-    global _REMEMBER
-    _REMEMBER = True
+@contextlib.contextmanager
+def forwarding(children: Callable[[], list[int]] | None = None):
+    """While active, this process is a parent of cells (a joblib multirun, `peglab reproduce`): the first stop
+    signal is passed on to the children as SIGTERM (each stops after its checkpoint) and the parent goes on waiting
+    for them; a second one, later than REPEAT_WINDOW_S, stops the parent at once. Handlers and the remembered
+    state are restored on exit (an in-process caller, e.g. a test, is left as it was)."""
+    global _REMEMBER, _FIRST
     children = children or (lambda: [p.pid for p in multiprocessing.active_children()])
 
     def handler(signum, frame):
@@ -76,7 +78,18 @@ def forward_to_children(children: Callable[[], list[int]] | None = None) -> None
             except ProcessLookupError:
                 pass
 
-    _on_main_thread(lambda: [signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)])
+    saved, old = (_REMEMBER, _FIRST), {}
+    _REMEMBER = True
+    if threading.current_thread() is threading.main_thread():
+        old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        _REMEMBER = saved[0]
+        if not _REMEMBER:
+            _FIRST = saved[1]
 
 
 class CellInterrupted(KeyboardInterrupt):

@@ -8,6 +8,7 @@ import functools
 import pytest
 import torch
 
+from peglab import interrupts
 from peglab.cli import compose
 
 # A cell small enough for unit tests: 256-step episodes, 4 batches of 2048 frames, a short evaluation.
@@ -23,6 +24,13 @@ def _restore_torch_state():
     yield
     torch.set_num_threads(threads)
     torch.set_rng_state(rng)
+
+
+@pytest.fixture(autouse=True)
+def _forget_stops():
+    """A test that signals itself leaves no remembered stop behind (peglab.interrupts)."""
+    yield
+    interrupts._FIRST, interrupts._REMEMBER = None, False
 
 
 @pytest.fixture

@@ -256,6 +256,18 @@ def test_reproduce_runs_the_presets_asked_for(tmp_path, monkeypatch):
     from peglab.cli import reproduce
 
     calls = []
+
+    class Step:  # a preset's or PI's step, as reproduce starts it (Popen: a stop is passed on to it)
+        def __init__(self, cmd, **kw):
+            calls.append(cmd[2:])
+            self.pid = 0
+
+        def wait(self):
+            return 0
+
+        poll = wait
+
+    monkeypatch.setattr(reproduce.subprocess, "Popen", Step)
     monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: calls.append(cmd[2:]) or
                         sp.CompletedProcess(cmd, 0))
     assert reproduce.main(["--scale", "tiny", "--jobs", "1", "--out-dir", str(tmp_path),

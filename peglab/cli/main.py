@@ -128,14 +128,15 @@ def main() -> None:
 
     sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
-    if "-m" in sys.argv[1:] or "--multirun" in sys.argv[1:]:
-        interrupts.forward_to_children()  # a stop reaches the cells; this process waits for their checkpoints
-    try:
-        _hydra_main()
-    except (HydraException, OmegaConfBaseException) as exc:
-        print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
-        sys.exit(2)
-    if (signum := interrupts.requested()) is not None:
-        sys.exit(128 + signum)
+    multirun = "-m" in sys.argv[1:] or "--multirun" in sys.argv[1:]
+    # a multirun: a stop reaches the cells, and this process waits for their checkpoints
+    with interrupts.forwarding() if multirun else contextlib.nullcontext():
+        try:
+            _hydra_main()
+        except (HydraException, OmegaConfBaseException) as exc:
+            print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
+            sys.exit(2)
+        if (signum := interrupts.requested()) is not None:
+            sys.exit(128 + signum)
     if sweep.EXIT_STATUS:
         sys.exit(sweep.EXIT_STATUS)

@@ -137,24 +137,24 @@ def main(argv: list[str] | None = None) -> int:
     steps = [(exp, ["-m", f"experiment={exp}", *common, *launcher]) for exp in presets_of(scale)]
     # PI has no training and no seed: one cell per distribution (the generalization preset would make one per seed)
     steps += [("pi", ["algo=pi", *common]), ("pi_shifted", ["experiment=generalization", "algo=pi", "seed=0", *common])]
-    rc = 0
+    rc, signum = 0, None
     timings = []
     running: list[subprocess.Popen] = []
-    interrupts.forward_to_children(lambda: [p.pid for p in running if p.poll() is None])
-    for label, cli in steps:
-        print(f"reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
-        t0 = time.monotonic()
-        running[:] = [subprocess.Popen([sys.executable, "-m", "peglab", *cli])]
-        code = running[0].wait()
-        timings.append((label, time.monotonic() - t0, code))
-        print(f"reproduce: {label}: exit {code} after {timings[-1][1] / 60:.1f} min", flush=True)
-        rc = rc or code
-        if interrupts.requested() is not None:
-            break
+    with interrupts.forwarding(lambda: [p.pid for p in running if p.poll() is None]):
+        for label, cli in steps:
+            print(f"reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
+            t0 = time.monotonic()
+            running[:] = [subprocess.Popen([sys.executable, "-m", "peglab", *cli])]
+            code = running[0].wait()
+            timings.append((label, time.monotonic() - t0, code))
+            print(f"reproduce: {label}: exit {code} after {timings[-1][1] / 60:.1f} min", flush=True)
+            rc = rc or code
+            if (signum := interrupts.requested()) is not None:
+                break
     sweep.mkdir(parents=True, exist_ok=True)
     (sweep / "reproduce_timings.csv").write_text("step,seconds,exit\n" + "".join(
         f"{lab},{sec:.1f},{code}\n" for lab, sec, code in timings))
-    if (signum := interrupts.requested()) is not None:
+    if signum is not None:
         print(f"reproduce: stopped by {signal.Signals(signum).name} after {timings[-1][0]}: the running cells wrote "
               "their checkpoints; rerun the same command to resume", flush=True)
         return 128 + signum
