@@ -39,9 +39,12 @@ def _record(signum: int) -> bool:
     return now - _FIRST[1] >= REPEAT_WINDOW_S
 
 
-def _on_main_thread(install: Callable[[], None]) -> None:
-    if threading.current_thread() is threading.main_thread():
-        install()
+def _install(handler: Callable[[int, Any], None]) -> dict[int, Any]:
+    """`handler` for SIGINT and SIGTERM; the handlers it replaced. Outside the main thread signals are left alone
+    (Python only lets the main thread set them): nothing is replaced."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def record_stops() -> None:
@@ -52,7 +55,7 @@ def record_stops() -> None:
     def handler(signum, frame):
         _record(signum)
 
-    _on_main_thread(lambda: [signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)])
+    _install(handler)
 
 
 @contextlib.contextmanager
@@ -78,10 +81,9 @@ def forwarding(children: Callable[[], list[int]] | None = None):
             except ProcessLookupError:
                 pass
 
-    saved, old = (_REMEMBER, _FIRST), {}
+    saved = (_REMEMBER, _FIRST)
     _REMEMBER = True
-    if threading.current_thread() is threading.main_thread():
-        old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = _install(handler)
     try:
         yield
     finally:
@@ -123,9 +125,7 @@ class StopRequests:
               file=sys.stderr, flush=True)
 
     def __enter__(self) -> StopRequests:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
+        self._old = _install(self._handle)
         return self
 
     def __exit__(self, *exc) -> None:

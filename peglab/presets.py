@@ -7,6 +7,7 @@ part of the report in `peglab/aggregate/experiments/<name>.py`."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import yaml
@@ -34,6 +35,7 @@ class Arm:
         return f"{self.algo} {net}" + (f" [{self.variant}]" if self.variant else "")
 
 
+@functools.cache
 def _net_option(option: str) -> tuple[int, int]:
     """(actor, critic) of a net option (`critic: ${.actor}` resolves as Hydra resolves it)."""
     node = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "net" / f"{option}.yaml"), resolve=True)
@@ -44,7 +46,9 @@ def _options(value: object) -> list[str]:
     return [v.strip().strip("'\"") for v in str(value).split(",") if v.strip()]
 
 
+@functools.cache
 def _experiment(name: str) -> dict:
+    """The experiment YAML as read (cached: conf/ does not change under a running process; callers never edit it)."""
     return yaml.safe_load((CONF_DIR / "experiment" / f"{name}.yaml").read_text()) or {}
 
 

@@ -200,13 +200,13 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
              "## Cells"]
     for exp in EXPERIMENTS:
         expected = pool.expected(exp)
-        ran = any(pool.status_of(a, s, generalization=evaluates_checkpoints(exp)) == names.DONE for a, s in expected)
+        statuses = [(arm, s, pool.status_of(arm, s, generalization=evaluates_checkpoints(exp))) for arm, s in expected]
+        ran = any(st == names.DONE for _, _, st in statuses)
         if exp not in sc.get("presets", [exp]) and not ran:  # run anyway (`--presets`): reported as the others
             parts.append(f"- `{exp}`: preset not run at this scale (`scale.presets`); cells it shares with the "
                          f"presets that ran are in its figure `{exp}.png` / `.pdf`, data `{exp}.csv`\n")
             continue
-        missing = [(arm, s, st) for arm, s in expected
-                   if (st := pool.status_of(arm, s, generalization=evaluates_checkpoints(exp))) != names.DONE]
+        missing = [(arm, s, st) for arm, s, st in statuses if st != names.DONE]
         read = [(a, s, st) for a, s, st in missing if pool.partial and st in PARTIAL_STATUSES]
         missing = [m for m in missing if m not in read]
         parts.append(f"- `{exp}`: {len(expected) - len(missing) - len(read)} of {len(expected)} cells done"

@@ -68,9 +68,12 @@ def quote_numeric_choices(args: list[str]) -> list[str]:
     return out
 
 
+MULTIRUN_FLAGS = ("-m", "--multirun")
+
+
 def flags_first(args: list[str]) -> list[str]:
     """`experiment=x -m net=32` -> `-m experiment=x net=32`: Hydra's argparse refuses flags between overrides."""
-    flags = [a for a in args if a in ("-m", "--multirun")]
+    flags = [a for a in args if a in MULTIRUN_FLAGS]
     return flags + [a for a in args if a not in flags]
 
 

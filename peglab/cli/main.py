@@ -14,7 +14,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from peglab import identity, interrupts, names
 from peglab.cli import sweep
-from peglab.cli.compose import CONF_DIR, cell_identity, flags_first, quote_numeric_choices, to_run_config
+from peglab.cli.compose import (
+    CONF_DIR,
+    MULTIRUN_FLAGS,
+    cell_identity,
+    flags_first,
+    quote_numeric_choices,
+    to_run_config,
+)
 from peglab.cli.errors import one_line
 from peglab.cli.folders import _remove_hydra_leftovers, cells_parent
 from peglab.cli.launcher import _in_multirun, parallel_cells
@@ -31,12 +38,9 @@ def _hydra_main(cfg: DictConfig) -> None:
     set_cell(cell_dir.name if cell_dir.parent.name != names.GENERALIZATION_DIR
              else f"{names.GENERALIZATION_DIR}/{cell_dir.name}")
     if _in_multirun():
-        from peglab.interrupts import record_stops
-
-        record_stops()  # between this sweep's cells a stop is remembered: the next cell does not start
+        interrupts.record_stops()  # between this sweep's cells a stop is remembered: the next cell does not start
     try:
         run_cfg = to_run_config(cfg)
-        from peglab.interrupts import CellInterrupted
         from peglab.jobs import run_job  # here, so that --help and config errors stay fast
 
         try:
@@ -53,7 +57,7 @@ def _hydra_main(cfg: DictConfig) -> None:
                 from peglab.aggregate.landscape import landscape_figure
 
                 LOG.info("\n".join(f"  {p}" for p in landscape_figure(cell_dir, dt=run_cfg.env.dt)))
-        except CellInterrupted as exc:
+        except interrupts.CellInterrupted as exc:
             LOG.warning(f"peglab: {exc}")
             if not _in_multirun():
                 sys.exit(128 + exc.signum)
@@ -128,7 +132,7 @@ def main() -> None:
 
     sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
-    multirun = "-m" in sys.argv[1:] or "--multirun" in sys.argv[1:]
+    multirun = any(a in MULTIRUN_FLAGS for a in sys.argv[1:])
     # a multirun: a stop reaches the cells, and this process waits for their checkpoints
     with interrupts.forwarding() if multirun else contextlib.nullcontext():
         try:
