@@ -8,5 +8,5 @@ defaults:
   - _self_
 
 name: cppo
-constraint: {}  # C-PPO's certified design: its values and their comments are peglab/config.py's ConstraintConfig
+constraint: {}  # C-PPO's certified design: its values and their comments are peglab/algos/cppo.py's ConstraintConfig
   # (the stability audit of every other policy reads the same set); override any as algo.constraint.<key>=...
