@@ -8,6 +8,7 @@ compare trajectory by trajectory.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import torch
@@ -17,6 +18,7 @@ from peglab import names
 from peglab.algos.cppo import certified_set
 from peglab.config import DISTRIBUTIONS, RunConfig
 from peglab.failures import CLASSES as FAILURE_CLASSES
+from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.rollout import rollout
 from peglab.stability.audit import METRICS as AUDIT_METRICS
@@ -87,11 +89,15 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
+    policies_text = f"{len(members)} polic{'y' if len(members) == 1 else 'ies'} x " if k > 1 else ""  # a group
     for dist in cfg.audit.distributions:
+        LOG.info(f"auditing episode {mark}: {policies_text}{cfg.audit.samples} draws, {dist} distribution")
+        start = time.perf_counter()
         for i in members:
             res = audit_policy(policies[i], cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                bounds=bounds, distribution=dist, seed=audit_seed(cfg, dist), device=device)
             files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
+        LOG.info(f"auditing episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s")
     metrics: list[Metrics | None] = [{} if f is not None else None for f in files]
     n = cfg.scale.eval_trajectories
     if len(members) < k:  # a failed seed's non-finite commands would poison the rollout's checks: zeros instead
@@ -107,6 +113,10 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
                        device=device, tail_window=cfg.scale.failure_window, replicas=replicas, compile=compile)
 
     for dist in cfg.scale.eval_distributions:
+        how = "" if k == 1 else ", one batch" if batched else ", one policy after the other"
+        LOG.info(f"evaluating episode {mark}: {policies_text}{n} test trajectories x {cfg.env.test_horizon} steps, "
+                 f"{dist} distribution{how}")
+        start = time.perf_counter()
         if batched or k == 1:
             res = run(group_policy, dist, k)
             per_seed = {name: v.reshape(k, n) for name, v in res.items()}
@@ -125,6 +135,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             for metric, thr in names.ERROR_THRESHOLDS.items():
                 summary[metric] = float((err > thr).float().mean())
             metrics[i] |= {f"{metric}/{dist}": value for metric, value in summary.items()}
+        LOG.info(f"evaluating episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s")
     return metrics
 
 
@@ -152,6 +163,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
         for metric in names.ERROR_THRESHOLDS:
             d[metric] = d[metric] / d["n"]
     return {
+        "scale": cfg.scale.name,
         "episodes": len(returns),
         "train_return_first_10pct": sum(returns[:k]) / k if returns else None,
         "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
@@ -167,7 +179,25 @@ def _percent(v: float | None) -> str:
     return "n/a" if v is None else f"{100 * v:.2f}%"
 
 
+# Below this many training episodes a policy is not trained yet: after scale=tiny's 32 every test trajectory ends
+# above 0.2, and the earliest mark measured, 400, is where cppo 3x32 first reaches the goal
+# (docs/results/learning-compiled).
+SMOKE_EPISODES = 100
+
+
+def smoke_note(summary: dict) -> str | None:
+    """The line a summary of a policy evaluated after fewer than SMOKE_EPISODES training episodes gets (none for
+    an untrained baseline, evaluated at mark 0)."""
+    mark = summary.get("eval_mark")
+    if mark is None or not 0 < mark < SMOKE_EPISODES:
+        return None
+    budget = f"scale={summary['scale']}" if summary.get("scale") else "this budget"
+    return (f"  note: {budget} ({mark} episodes) is a smoke-test budget: the policy is not trained yet (failures "
+            f"near 100% are expected; scale=quick trains it, ~2000 episodes)")
+
+
 def format_summary(summary: dict) -> str:
+    """A summary (`summarize`) as the lines a finished cell prints."""
     lines = [f"peglab: cell done: {summary['cell_dir']}"]
     first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
     if first is not None:
@@ -182,6 +212,8 @@ def format_summary(summary: dict) -> str:
         for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
             fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
             lines.append(f"  stability audit ({dist} distribution): {fr}")
+    if note := smoke_note(summary):
+        lines.append(note)
     files = (names.CONFIG_FILE, names.PROVENANCE_FILE, names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE,
              names.SUMMARY_FILE, names.CHECKPOINT_DIR + "/", names.DONE_FILE)
     lines.append(f"  files: {' '.join(files)} (see docs/outputs.md)")

@@ -14,6 +14,7 @@ from peglab.algos import spec
 from peglab.checkpoints import load_weights
 from peglab.config import RunConfig, to_dict
 from peglab.identity import folder_name
+from peglab.logs import LOG
 from peglab.policy import build_actor
 from peglab.protocol import curve_rows, evaluate_policy, summarize
 from peglab.store import CellFiles, config_diff, sha256_file
@@ -46,6 +47,10 @@ def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
         state = load_weights(actor, ckpt)
         files.write_provenance(source_checkpoint=str(ckpt), source_checkpoint_sha256=sha256_file(ckpt),
                                source_episodes=state["counters"]["episodes"])
+        LOG.info(f"generalization: the policy of {source.root.name} at episode {state['counters']['episodes']} "
+                 f"({ckpt.name}), on the shifted distribution")
+    else:
+        LOG.info(f"generalization: {cfg.algo.name} as built (not trained), on the shifted distribution")
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
                                   audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
     metrics = evaluate_policy(shifted, actor, device, mark, files, threads.evaluate, compile=compiled)

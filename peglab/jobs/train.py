@@ -34,9 +34,10 @@ from peglab.env import PegEnv
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.health import Health
 from peglab.loggers import make_mirror
+from peglab.logs import LOG
 from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
 from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
-from peglab.progress import Progress
+from peglab.progress import Progress, start_line
 from peglab.protocol import curve_rows, evaluate_group, summarize
 from peglab.store import CellFiles
 from peglab.threads import CellThreads
@@ -91,7 +92,7 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     group = build_group(cfgs, device, states if resumed else None)
     env = PegEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
     params = group.params()
-    # fused: Adam's update in one kernel, the same formula as foreach's and faster (README, "Performance")
+    # fused: Adam's update in one kernel, the same formula as foreach's and faster (docs/performance.md)
     optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)
     counters, running = Counters(), torch.zeros(k * cfg.env.num_envs, device=device)
     if resumed:
@@ -172,9 +173,11 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     c, health = run.counters, Health(k, on_failed)
     mirrors = [make_mirror(cf.logger, f.root, to_dict(cf), c.frames if run.resumed else None)
                for cf, f in zip(cfgs, files, strict=True)]
-    progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes)
     ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > c.episodes]
     eval_marks = [m for m in cfg.scale.eval_marks if m > c.episodes]
+    LOG.info(start_line(cfg, [cf.seed for cf in cfgs], str(device), c.episodes, compiled))
+    progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes,
+                        frames_per_episode=cfg.env.train_horizon, eval_marks=eval_marks, seeds=k)
     try:
         for batch in run.collector if c.episodes < cfg.scale.episodes else ():
             # collect: K seeds x num_envs x steps_per_env transitions
@@ -196,8 +199,9 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                 live = [f if health.alive[i] else None for i, f in enumerate(files)]
                 means = [gaussian_head(run.group.sync_solo(i)[0]).mean if health.alive[i] else None
                          for i in range(k)]
-                metrics = evaluate_group(cfg, gaussian_head(run.group.actor).mean, means, device, mark, live,
-                                         threads.evaluate, compile=compiled)
+                with progress.evaluating():  # not training time: the throughput leaves it out, the ETA adds it
+                    metrics = evaluate_group(cfg, gaussian_head(run.group.actor).mean, means, device, mark, live,
+                                             threads.evaluate, compile=compiled)
                 for i in range(k):
                     if health.alive[i]:
                         rows[i] += curve_rows(metrics[i], c.iteration, c.frames, c.episodes)
