@@ -91,9 +91,13 @@ def peglab(args: list[str], **kw) -> subprocess.CompletedProcess:
 
 
 def status(sweep: Path) -> dict[str, str]:
+    """{cell folder: status} of the table(s) `python -m peglab.status` prints for the sweep(s) at or below `sweep`."""
+    from peglab.cli.sweep import STATUS_ORDER
+
     res = subprocess.run([sys.executable, "-m", "peglab.status", str(sweep)], capture_output=True, text=True,
                          cwd=ROOT, timeout=300)
-    return {ln.split()[0]: ln.split()[1] for ln in res.stdout.splitlines()[1:-1]}
+    rows = [ln.split() for ln in res.stdout.splitlines()]
+    return {r[0]: r[1] for r in rows if len(r) > 1 and r[1] in STATUS_ORDER}
 
 
 def runs(cell: Path) -> int:
@@ -117,7 +121,9 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
             "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
     sweep = tmp_path / "paper" / "tiny"
     order = [cell(*args, f"algo={a}", f"seed={s}") for a in ("ppo_tc", "cppo") for s in (0, 1)]
-    assert order[0].startswith("ppo_tc-net32c32-seed0-cfg") and len(set(order)) == 4  # FAST etc.: a hashed identity
+    # FAST etc.: seven overrides, the first four by key readable, then a hash of all seven (peglab.identity)
+    assert order[0].startswith("ppo_tc-net32c32-seed0-audit.samples=500,env.test_horizon=512,env.train_horizon=256,"
+                               "scale.checkpoint_marks=[16,32,48,64],cfg") and len(set(order)) == 4
     victim = sweep / order[2]
     kill_at_checkpoint(args, victim, "ep000016-*.pt")
     assert not (victim / names.DONE_FILE).exists()
@@ -234,8 +240,8 @@ def test_a_plain_sweep_of_a_hyperparameter_gives_one_cell_per_value_and_records_
     assert "algo.lr=0.0003" in cells.loc[str(sweep / high), "overrides"]
     assert "algo.lr" not in cells.loc[str(sweep / lows), "overrides"]
     assert "env.train_horizon=256" in cells.loc[str(sweep / lows), "overrides"]  # FAST: shared by both cells
-    curves = pd.read_csv(sweep / "report" / "terminal_constraint.csv")
-    assert set(curves["arm"]) == {"ppo_tc 3x16", "ppo_tc 3x16 [algo.lr=0.0003]"}
+    arms = pd.read_csv(sweep / "report" / "arms.csv")  # not a preset's sweep: its arms compared, no paper claims
+    assert list(arms["arm"]) == ["ppo_tc 3x16 algo.lr=0.0001 (default)", "ppo_tc 3x16 algo.lr=0.0003"]
 
 
 def test_submitit_local_runs_a_two_cell_sweep(tmp_path):

@@ -103,9 +103,9 @@ def _claims(pool: Pool) -> list[Claim]:
     return c.rows + audit_claims(pool)
 
 
-def write_paper(pool: Pool, out: Path) -> list[Path]:
-    """Every experiment's figures and their CSVs, the audit's, claims.csv and report.md under `out`; returns the
-    paths written."""
+def write_paper(pool: Pool, out: Path, note: str = "") -> list[Path]:
+    """Every experiment's figures and their CSVs, the audit's, claims.csv and report.md under `out` (`note`: a
+    paragraph under its title, e.g. the link to arms.md); returns the paths written."""
     written: list[Path] = []
     for exp in EXPERIMENTS.values():
         written += exp.figures(pool, out)
@@ -115,7 +115,7 @@ def write_paper(pool: Pool, out: Path) -> list[Path]:
     columns = [f.name for f in dataclasses.fields(Claim)]
     pd.DataFrame([c.__dict__ for c in cl], columns=columns).to_csv(out / CLAIMS_FILE, index=False)
     written.append(out / CLAIMS_FILE)
-    written.append(write_report(pool, out, cl))
+    written.append(write_report(pool, out, cl, note))
     return written
 
 
@@ -151,7 +151,7 @@ def partial_rows(pool: Pool) -> list[dict]:
     return rows
 
 
-def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
+def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path:
     from peglab.store import atomic_write
 
     sc = pool.scale
@@ -159,7 +159,7 @@ def write_report(pool: Pool, out: Path, cl: list[Claim]) -> Path:
     for c in cl:
         counts[c.verdict] = counts.get(c.verdict, 0) + 1
     common = label(pool.common)
-    parts = [f"# peglab report: {out}\n",
+    parts = [f"# peglab report: {out}\n", *([note + "\n"] if note else []),
              *([f"Every cell here overrides its groups' defaults with `{common}`.\n"] if common else []),
              f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
              f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories, seeds {sc.get('seeds')}, "
