@@ -4,9 +4,15 @@ A cell is `<algo>-net<actor>c<critic>-seed<seed>` when it runs its groups' defau
 `env` and `scale` options), and that name plus what differs from those defaults otherwise, so every `-m key=a,b`
 sweep gives distinct cells:
 
-    ppo_tc-net32c32-seed0                       the defaults
-    ppo_tc-net32c32-seed0-algo.lr=0.0003        one or two overrides, short and filesystem-safe: readable
-    ppo_tc-net32c32-seed0-cfg3f2a9c1d           more, or long ones: a hash (the overrides are in provenance.json)
+    ppo_tc-net32c32-seed0                                  the defaults
+    ppo_tc-net32c32-seed0-algo.lr=0.0003,env.num_envs=8    up to four overrides by their full dotted key
+    ppo_tc-net32c32-seed0-algo.lr=0.0003,...,cfg3f2a9c1d   what does not fit (more than four, over 100 characters,
+                                                           a value not safe in a folder name): a hash of them all
+
+The overrides are in provenance.json either way. A readable part reads back as the overrides it shows (keys and
+values never hold `,` or `=` outside a list's brackets, a string value is a bare word that reads as no number or
+null), and the hash token `cfg<8 hex>` holds no `=`: two different overrides never make one name. Folders named
+the earlier ways (no suffix; at most two overrides readable, else a hash) are still found (`folder_name`).
 
 Keys that never change a cell's results, or that the folder's path already holds, never split a cell
 (`NOT_IDENTITY`): threads, progress, logger and device are how a cell runs, not what it computes (a run may resume
@@ -30,9 +36,13 @@ from peglab.store import RUNTIME_KEYS, CellFiles, config_diff
 # the keys a run may change on resumption (store.RUNTIME_KEYS), and those the folder's path or name already holds
 NOT_IDENTITY = (*RUNTIME_KEYS, "name", "job", "seed", "algo.name", "net.actor", "net.critic", "scale.name")
 GROUPS = ("env", "algo", "net", "scale")  # the config groups whose chosen option defines a cell's defaults
-READABLE_MAX = 2  # overrides shown by name; more make a hash
-READABLE_CHARS = 48  # the longest readable suffix
+READABLE_MAX = 4  # overrides shown by name; the rest go into a hash
+READABLE_CHARS = 100  # the longest readable part (a folder name stays far below 255 bytes)
 _SAFE = re.compile(r"^[A-Za-z0-9_.=,+\-\[\]]+$")
+_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")  # a dotted key shown as it is
+_WORD = re.compile(r"^[A-Za-z_][A-Za-z0-9_.+\-]*$")  # a string value shown as it is
+_NOT_WORDS = {"null", "true", "false", "Infinity", "NaN"}  # they would read as another type
+LEGACY_READABLE_MAX, LEGACY_READABLE_CHARS = 2, 48  # the suffix before issue 23 (`_legacy_suffix`)
 
 
 def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -58,21 +68,55 @@ def format_value(value: Any) -> str:
     return json.dumps(value, separators=(",", ":")).replace('"', "")
 
 
+def _readable(value: Any) -> bool:
+    """Whether a value can be shown in a folder name and read back as itself: numbers, booleans, null, bare
+    words, and lists of them."""
+    if isinstance(value, str):
+        return bool(_WORD.match(value)) and value not in _NOT_WORDS
+    if isinstance(value, list):
+        return all(_readable(v) for v in value)
+    return value is None or isinstance(value, (bool, int, float)) and _SAFE.match(format_value(value)) is not None
+
+
+def _digest(over: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(sorted(over.items()), default=str).encode()).hexdigest()[:8]
+
+
 def suffix(over: dict[str, Any]) -> str:
-    """'' for the defaults, `-k=v,k2=v2` when short and safe, else `-cfg<8 hex>` of the sorted overrides."""
+    """'' for the defaults; else `-k=v,k2=v2` of the overrides (sorted by key) that fit: at most READABLE_MAX
+    of them in READABLE_CHARS, each safe in a folder name; a `cfg<8 hex>` hash of all the overrides ends it when
+    any is left out (`-cfg<8 hex>` alone when none fits)."""
+    if not over:
+        return ""
+    shown: list[str] = []
+    for key, value in sorted(over.items()):
+        part = f"{key}={format_value(value)}"
+        if (len(shown) < READABLE_MAX and _KEY.match(key) and _readable(value)
+                and len(",".join([*shown, part])) <= READABLE_CHARS):
+            shown.append(part)
+    if len(shown) < len(over):
+        shown.append(f"cfg{_digest(over)}")
+    return "-" + ",".join(shown)
+
+
+def _legacy_suffix(over: dict[str, Any]) -> str:
+    """The suffix cells were named with before issue 23: `-k=v,k2=v2` for at most two short safe overrides,
+    else `-cfg<8 hex>` (kept so that `folder_name` finds those folders)."""
     if not over:
         return ""
     readable = ",".join(f"{k}={format_value(v)}" for k, v in sorted(over.items()))
-    if len(over) <= READABLE_MAX and len(readable) <= READABLE_CHARS and _SAFE.match(readable):
+    if len(over) <= LEGACY_READABLE_MAX and len(readable) <= LEGACY_READABLE_CHARS and _SAFE.match(readable):
         return f"-{readable}"
-    digest = hashlib.sha256(json.dumps(sorted(over.items()), default=str).encode()).hexdigest()[:8]
-    return f"-cfg{digest}"
+    return f"-cfg{_digest(over)}"
+
+
+def _base_name(config: dict[str, Any]) -> str:
+    return names.cell_name(config["algo"]["name"], config["net"]["actor"], config["net"]["critic"], config["seed"])
 
 
 def cell_name(config: dict[str, Any], over: dict[str, Any]) -> str:
     """The cell folder (relative to its sweep folder) of a resolved config and its identity overrides."""
-    base = names.cell_name(config["algo"]["name"], config["net"]["actor"], config["net"]["critic"], config["seed"])
-    return base + suffix(over)
+    return _base_name(config) + suffix(over)
 
 
 GROUPS_DIR = "groups"  # a replicate group's own folder (its Hydra record and log) under the sweep folder
@@ -101,17 +145,22 @@ def label(over: dict[str, Any]) -> str:
 def folder_name(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> str:
     """The cell's folder under `parent` (its sweep folder, or the generalization/ folder in it).
 
-    Folders written before cells had identities are named `<algo>-net<a>c<c>-seed<s>` whatever their overrides:
-    where the identity's folder does not exist yet and that old folder holds this very config, the old folder is
-    the cell (it is read, resumed and reported as it is, never retrained under a new name)."""
+    Folders written before are named the earlier ways: `<algo>-net<a>c<c>-seed<s>` whatever their overrides
+    (before cells had identities), or with the earlier suffix (`_legacy_suffix`: at most two overrides readable,
+    else a hash). Where the identity's folder does not exist yet and such an old folder holds this very config,
+    the old folder is the cell (it is read, resumed and reported as it is, never retrained under a new name)."""
     name = cell_name(config, over)
-    legacy = cell_name(config, {})
-    if name != legacy and not (parent / name).exists():
-        old = CellFiles(parent / legacy)
+    if (parent / name).exists():
+        return name
+    base = _base_name(config)
+    for old_name in dict.fromkeys((base + _legacy_suffix(over), base)):
+        if old_name == name:
+            continue
+        old = CellFiles(parent / old_name)
         if old.config.exists():
             try:
                 if not config_diff(old.read_config(), config):
-                    return legacy
+                    return old_name
             except ValueError:
                 pass  # an unreadable old config is not this cell
     return name

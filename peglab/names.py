@@ -13,6 +13,7 @@ SUMMARY_FILE = "summary.json"  # headline numbers of a finished cell
 CHECKPOINT_DIR = "checkpoints"  # ep<episodes>-it<iteration>.pt at checkpoint marks, the end and interruptions
 DONE_FILE = "DONE"  # written last, atomically: the cell is complete
 LOCK_FILE = ".lock"  # flock-ed while a process runs the cell
+EVALUATIONS_DIR = "evaluations"  # `peglab evaluate`: <distribution>-ep<episodes>-n<trajectories>/ (jobs/evaluate.py)
 
 
 def cell_name(algo: str, actor: int, critic: int, seed: int) -> str:
@@ -24,6 +25,7 @@ GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <s
 
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
+PENDING = "pending"  # no run has started in the folder (CellFiles.status; peglab status: no folder yet too)
 
 # ---- trajectory parameters, goals and initial states (columns of eval.csv)
 PARAM_NAMES = ("tau_x", "tau_z", "K1", "K2", "K_sur")

@@ -1,4 +1,5 @@
-"""`python -m peglab.status SWEEP_DIR`: where each cell of the sweeps recorded there stands (launches nothing)."""
+"""`python -m peglab.status DIR` (= `peglab status DIR`): where each cell of every sweep recorded at or below DIR
+stands (launches nothing)."""
 
 import sys
 

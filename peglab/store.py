@@ -263,6 +263,27 @@ class CellFiles:
     def finish(self, status: str, error: str | None = None) -> None:
         self.write_provenance(status=status, end_time=now(), error=error)
 
+    def status(self) -> tuple[str, str]:
+        """(status, detail) from the folder alone: done (DONE marker), running (another live process holds the
+        lock), failed, interrupted (stopped, or killed: its lock is free), pending (never started); detail: the
+        holder, or the last line of the recorded error. Reads only."""
+        if self.done.exists():
+            return names.DONE, ""
+        try:
+            prov = self.read_provenance()
+        except (OSError, ValueError):
+            prov = {}
+        holder = self.lock_holder()
+        if holder is not None:
+            return names.RUNNING, holder
+        error = (prov.get("error") or "").strip().splitlines()
+        detail = error[-1] if error else ""
+        if prov.get("status") == names.FAILED:
+            return names.FAILED, detail
+        if prov.get("status") in (names.RUNNING, names.INTERRUPTED):  # "running" with a free lock: it died
+            return names.INTERRUPTED, detail or "killed: rerun to resume from its checkpoint"
+        return names.PENDING, ""
+
     def tables(self) -> tuple[Table, ...]:
         return (self.curve, self.eval, self.audit)
 

@@ -111,7 +111,9 @@ def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     assert proc.returncode == 0, proc.stderr
     cells = sorted(p.parent.name for p in tmp_path.rglob(names.DONE_FILE))
     assert cells == sorted(cell_dir([*cmd[5:], f"seed={s}"]).name for s in (0, 1))
-    assert cells[0].startswith("ppo_tc-net16c16-seed0-cfg")  # TINY's overrides: a hashed identity
+    # TINY's overrides: four readable, the rest hashed
+    assert cells[0].startswith("ppo_tc-net16c16-seed0-audit.samples=2000,env.test_horizon=512,env.train_horizon=256,"
+                               "scale.checkpoint_marks=[16],cfg")
     assert proc.stderr.count("peglab: cell done") == 2
     for cell in cells:  # the cell's log: every line names the cell (progress too)
         log = (tmp_path / "default" / "tiny" / cell / "peglab.log").read_text()

@@ -18,17 +18,119 @@ def test_overrides_are_what_differs_from_the_defaults_identity_keys_only():
     ({}, ""),
     ({"algo.lr": 0.0003}, "-algo.lr=0.0003"),
     ({"env.K1_range": [-0.02, 0.02], "net.init": "torch_default"}, "-env.K1_range=[-0.02,0.02],net.init=torch_default"),
-    ({"a": 1, "b": 2, "c": 3}, "-cfg"),  # three overrides: a hash
+    ({"a": 1, "b": 2, "c": 3}, "-a=1,b=2,c=3"),  # three short overrides: readable
     ({"env.name": "a/b"}, "-cfg"),  # not filesystem-safe: a hash
 ])
 def test_suffix_is_readable_when_short_and_safe_else_a_hash(over, suffix):
     got = identity.suffix(over)
     assert got.startswith(suffix) and (suffix != "-cfg" or len(got) == len("-cfg") + 8)
+    assert suffix == "-cfg" or got == suffix
 
 
 def test_the_hash_depends_on_every_override_and_not_on_their_order():
-    a = identity.suffix({"a": 1, "b": 2, "c": 3})
-    assert a == identity.suffix({"c": 3, "b": 2, "a": 1}) != identity.suffix({"a": 1, "b": 2, "c": 4})
+    five = {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5}
+    a = identity.suffix(five)
+    assert a == identity.suffix(dict(reversed(five.items()))) != identity.suffix({**five, "e": 6})
+
+
+def test_three_swept_overrides_are_readable_in_the_folder_name():
+    over = {"algo.lr": 0.0003, "net.init": "torch_default", "env.K_sur_range": [1.0, 62.0]}
+    assert identity.suffix(over) == "-algo.lr=0.0003,env.K_sur_range=[1.0,62.0],net.init=torch_default"
+
+
+def test_what_does_not_fit_goes_into_a_hash_after_the_readable_part():
+    six = {"algo.lr": 0.0003, "algo.gamma": 0.95, "env.dt": 0.001, "env.w_du": 0.25, "scale.episodes": 64,
+           "env.name": "a b"}  # six overrides, one not safe in a folder name
+    got = identity.suffix(six)
+    # the first four safe ones by key, then a hash of all six
+    assert got.startswith("-algo.gamma=0.95,algo.lr=0.0003,env.dt=0.001,env.w_du=0.25,cfg")
+    assert len(got) == len("-algo.gamma=0.95,algo.lr=0.0003,env.dt=0.001,env.w_du=0.25,cfg") + 8
+    long = {"algo.lr": 0.0003, "env.K1_range": [0.001] * 30}  # 100+ characters: the long one is hashed
+    assert identity.suffix(long).startswith("-algo.lr=0.0003,cfg")
+    worst = {f"section.a_rather_long_key_number_{i}": [0.123456789] * 3 for i in range(40)}
+    name = identity.cell_name({"algo": {"name": "cppo_robust"}, "net": {"actor": 512, "critic": 512},
+                               "seed": 10**9 - 1}, worst)
+    assert len(name.encode()) <= 255 and "/" not in name and " " not in name
+
+
+@pytest.mark.parametrize("a,b", [
+    ({"a": "1,b=2"}, {"a": 1, "b": 2}),  # a string holding `,` and `=` never reads as two overrides
+    ({"a": "0.5"}, {"a": 0.5}),  # a string reading as a number
+    ({"a": "null"}, {"a": None}),
+    ({"a": 1}, {"a": 1.0}),
+    ({"a": [1, 2]}, {"a": "[1,2]"}),
+    ({"k": 1, "l": 2, "m": 3, "n": 4, "o": 5}, {"k": 1, "l": 2, "m": 3, "n": 4, "o": 6}),  # same shown part
+    ({"k": 1, "l": 2, "m": 3, "n": 4}, {"k": 1, "l": 2, "m": 3, "n": 4, "o": 5}),
+    ({"a": "x" * 120}, {"a": "y" * 120}),
+])
+def test_different_overrides_never_give_one_name(a, b):
+    assert identity.suffix(a) != identity.suffix(b)
+
+
+def test_distinct_overrides_of_a_small_grid_give_distinct_names():
+    values = [0, 1, 0.5, "x", "1", None, True, [0], [0, 1], "a,b", "a=b"]
+    keys = ["algo.lr", "env.dt", "scale.episodes"]
+    overs = [{}]
+    for key in keys:
+        overs = [{**o, key: v} for o in overs for v in [*values, "absent"]]
+    overs = [{k: v for k, v in o.items() if v != "absent"} for o in overs]
+    names = {identity.suffix(o) for o in overs}
+    assert len(names) == len(overs) == 12 ** 3
+
+
+def test_a_folder_named_by_the_previous_suffix_is_still_the_cell(tmp_path):
+    """Cells named before issue 23 (more than two overrides: `-cfg<hash>`) are found under their old name as
+    long as their config is this cell's: resumed there, never retrained under the new name."""
+    from peglab.cli import compose
+    from peglab.config import to_dict
+    from peglab.store import CellFiles
+
+    overrides = ["algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
+    new = cell_dir(overrides)
+    assert new.name == "ppo_tc-net32c32-seed0-algo.lr=0.0003,env.dt=0.001,scale.episodes=64"
+    over = {"algo.lr": 0.0003, "env.dt": 0.001, "scale.episodes": 64}
+    old = new.with_name("ppo_tc-net32c32-seed0" + identity._legacy_suffix(over))
+    assert old.name.startswith("ppo_tc-net32c32-seed0-cfg") and old != new
+    CellFiles(old).prepare(to_dict(compose(overrides)))
+    assert cell_dir(overrides) == old
+    assert cell_dir([*overrides, "threads=2"]) == old  # a runtime key is the same cell
+    assert cell_dir([*overrides, "algo.gamma=0.9"]).name.endswith("algo.gamma=0.9,algo.lr=0.0003,env.dt=0.001,"
+                                                                  "scale.episodes=64")  # another cell
+    CellFiles(new).prepare(to_dict(compose(overrides)))  # both exist: the new name wins
+    assert cell_dir(overrides) == new
+
+
+def test_an_old_hash_folder_holding_another_config_is_not_the_cell(tmp_path):
+    from peglab.cli import compose
+    from peglab.config import to_dict
+    from peglab.store import CellFiles
+
+    overrides = ["algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
+    new = cell_dir(overrides)
+    over = {"algo.lr": 0.0003, "env.dt": 0.001, "scale.episodes": 64}
+    old = new.with_name("ppo_tc-net32c32-seed0" + identity._legacy_suffix(over))
+    CellFiles(old).prepare(to_dict(compose([*overrides[:-2], "scale.episodes=48", overrides[-1]])))
+    assert cell_dir(overrides) == new
+
+
+def test_generalize_finds_the_training_cell_under_its_old_hash_name(tmp_path):
+    """peglab.jobs.generalize.training_cell_dir and the replicate group's folders agree with the training
+    cell's folder, old names included."""
+    from peglab import identity as ident
+    from peglab.cli import compose
+    from peglab.config import to_dict
+    from peglab.jobs.generalize import training_cell_dir
+    from peglab.store import CellFiles
+
+    overrides = ["name=paper", "algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
+    over = {"algo.lr": 0.0003, "env.dt": 0.001, "scale.episodes": 64}
+    train = compose(overrides)
+    old = tmp_path / "paper" / "tiny" / ("ppo_tc-net32c32-seed0" + ident._legacy_suffix(over))
+    CellFiles(old).prepare(to_dict(train))
+    gen = compose(["experiment=generalization", "seed=0", *overrides])
+    assert training_cell_dir(gen, over) == old
+    assert ident.group_folders(old.parent, {**to_dict(train), "seed": [0, 1]}, over) == \
+        [old.name, "ppo_tc-net32c32-seed1-algo.lr=0.0003,env.dt=0.001,scale.episodes=64"]
 
 
 def test_runtime_keys_never_split_a_cell_and_a_default_value_is_no_override():

@@ -1,8 +1,9 @@
 """The command line: `peglab [overrides]` (or `python -m peglab`), and its subcommands. The only layer that knows
 Hydra.
 
-One command, two kinds of arguments: `peglab aggregate|status|audit|knobs|reproduce ...` runs a subcommand (each
-with its own `--help`), anything else is Hydra's (overrides `key=value`, `-m`, `--cfg job`, `--help`). One entry
+One command, two kinds of arguments: `peglab aggregate|status|evaluate|audit|knobs|reproduce ...` runs a subcommand
+(each with its own `--help`), anything else is Hydra's (overrides `key=value`, `-m`, `--cfg job`); `peglab --help`
+is peglab's own (peglab.cli.help: the groups, every key with its YAML comment, the subcommands). One entry
 point to learn and to put on a cluster's PATH; no override can be mistaken for a subcommand (overrides hold `=` or start
 with `-`, `+` or `~`); `python -m peglab.aggregate` and the other modules keep working as aliases.
 

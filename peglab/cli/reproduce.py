@@ -53,7 +53,7 @@ def scale_config(scale: str) -> dict:
     path = CONF_DIR / "scale" / f"{scale}.yaml"
     if not path.exists():
         options = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
-        raise SystemExit(f"reproduce: error: SCALE={scale!r} is not a scale; allowed: {options}")
+        raise SystemExit(f"peglab reproduce: error: SCALE={scale!r} is not a scale; allowed: {options}")
     return yaml.safe_load(path.read_text())
 
 
@@ -61,7 +61,8 @@ def presets_of(scale: dict) -> list[str]:
     """The scale's presets (`scale.presets`), in the order they run."""
     unknown = [p for p in scale.get("presets", ORDER) if p not in ORDER]
     if unknown:
-        raise SystemExit(f"reproduce: error: scale.presets={unknown} are not presets; allowed: {', '.join(ORDER)}")
+        raise SystemExit(f"peglab reproduce: error: scale.presets={unknown} are not presets; "
+                         f"allowed: {', '.join(ORDER)}")
     return [p for p in ORDER if p in scale.get("presets", ORDER)]
 
 
@@ -114,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.presets:
         for exp in args.presets:
             if evaluates_checkpoints(exp) and not trained_by(exp, args.presets):
-                print(f"reproduce: note: {exp} evaluates the checkpoints of {' or '.join(trained_by(exp, ORDER))}'s "
-                      "cells; they must be done")
+                print(f"peglab reproduce: note: {exp} evaluates the checkpoints of "
+                      f"{' or '.join(trained_by(exp, ORDER))}'s cells; they must be done")
         scale = {**scale, "presets": args.presets}
     if args.scale != "tiny":
         est = estimate_cpu_hours(scale)
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
               f"  python -m peglab experiment=overfitting scale={args.scale} -m hydra/launcher=submitit_slurm \\\n"
               "      hydra.launcher.partition=<partition> hydra.launcher.timeout_min=1440 \\\n"
               "      hydra.launcher.cpus_per_task=1 hydra.launcher.mem_gb=4 hydra.launcher.array_parallelism=64\n"
-              "(README.md, 'Clusters'): one array task per (algo, net), each training every seed; rerunning skips "
+              "(docs/reproducing.md, 'Launchers and clusters'): one array task per (algo, net), each training every seed; rerunning skips "
               "the cells that are done.")
     launcher = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"] if _has_joblib() and args.jobs > 1 \
         else []
@@ -142,12 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     running: list[subprocess.Popen] = []
     with interrupts.forwarding(lambda: [p.pid for p in running if p.poll() is None]):
         for label, cli in steps:
-            print(f"reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
+            print(f"peglab reproduce: {label}: python -m peglab {' '.join(cli)}", flush=True)
             t0 = time.monotonic()
             running[:] = [subprocess.Popen([sys.executable, "-m", "peglab", *cli])]
             code = running[0].wait()
             timings.append((label, time.monotonic() - t0, code))
-            print(f"reproduce: {label}: exit {code} after {timings[-1][1] / 60:.1f} min", flush=True)
+            print(f"peglab reproduce: {label}: exit {code} after {timings[-1][1] / 60:.1f} min", flush=True)
             rc = rc or code
             if (signum := interrupts.requested()) is not None:
                 break
@@ -155,12 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     (sweep / "reproduce_timings.csv").write_text("step,seconds,exit\n" + "".join(
         f"{lab},{sec:.1f},{code}\n" for lab, sec, code in timings))
     if signum is not None:
-        print(f"reproduce: stopped by {signal.Signals(signum).name} after {timings[-1][0]}: the running cells wrote "
-              "their checkpoints; rerun the same command to resume", flush=True)
+        print(f"peglab reproduce: stopped by {signal.Signals(signum).name} after {timings[-1][0]}: the running "
+              "cells wrote their checkpoints; rerun the same command to resume", flush=True)
         return 128 + signum
     knobs = subprocess.run([sys.executable, "-m", "peglab", "knobs", str(sweep)])  # read by the aggregator
     agg = subprocess.run([sys.executable, "-m", "peglab.aggregate", str(sweep)])
-    print(f"reproduce: report: {sweep / 'report' / 'report.md'}")
+    print(f"peglab reproduce: report: {sweep / 'report' / 'report.md'}")
     return rc or knobs.returncode or agg.returncode
 
 

@@ -13,8 +13,9 @@ looked up in their folders without launching anything:
     changed   the folder holds a run with another config: rerun with restart=true to start it afresh
     invalid   the cell's config is refused (the message says why)
 
-`python -m peglab.status <sweep dir>` prints this table; a multirun prints it when it ends and exits 1 unless
-every cell is done. Part of the CLI layer: it composes configs with Hydra.
+`peglab status DIR` (or `python -m peglab.status DIR`) prints this table, with each cell's identity overrides
+(peglab.identity), for every sweep recorded at or below DIR (`outputs/` finds them all); a multirun prints its own
+when it ends and exits 1 unless every cell is done. Part of the CLI layer: it composes configs with Hydra.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from hydra.core.global_hydra import GlobalHydra
@@ -37,8 +38,11 @@ from omegaconf.errors import InterpolationResolutionError
 
 from peglab import names
 
+if TYPE_CHECKING:
+    from peglab.store import CellFiles
+
 SWEEPS_DIR = "sweeps"  # under the sweep dir: one record per launched sweep definition
-PENDING, CHANGED, INVALID = "pending", "changed", "invalid"
+PENDING, CHANGED, INVALID = names.PENDING, "changed", "invalid"
 STATUS_ORDER = (names.DONE, names.FAILED, names.RUNNING, names.INTERRUPTED, PENDING, CHANGED, INVALID)
 
 
@@ -47,6 +51,7 @@ class CellState:
     subdir: str  # the cell's folder, relative to the sweep dir
     status: str
     detail: str = ""
+    overrides: str = ""  # the cell's identity overrides (peglab.identity.label), '' for its groups' defaults
 
 
 def expand(overrides: list[str], params: dict[str, str]) -> list[list[str]]:
@@ -104,10 +109,12 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
             config = OmegaConf.to_container(cfg, resolve=True)
             parent = cells_parent(config)
             rel = parent.relative_to(Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"]))
-            folders = identity.group_folders(parent, config, cell_identity(config, choices))
+            over = cell_identity(config, choices)
+            folders = identity.group_folders(parent, config, over)
             cells = [(str(rel / f), solo(run_cfg, s))
                      for f, s in zip(folders, group_seeds(run_cfg), strict=True)]
         else:
+            over = cell_identity(OmegaConf.to_container(cfg, resolve=True), choices)
             cells = [(subdir, run_cfg)]
     except Exception as exc:  # a refused config is a state of the sweep, not a crash of this command
         return [CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])]
@@ -116,43 +123,40 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
         root = sweep_dir / sub
         files = CellFiles(root)
         if not files.config.exists():
-            states.append(CellState(sub, PENDING))
+            states.append(CellState(sub, PENDING, overrides=identity.label(over)))
             continue
         try:
             old = files.read_config()
         except (OSError, ValueError) as exc:
-            states.append(CellState(sub, CHANGED, f"{files.config} cannot be read ({exc})"))
+            states.append(CellState(sub, CHANGED, f"{files.config} cannot be read ({exc})", identity.label(over)))
             continue
         diff = config_diff(old, to_dict(c))
         if diff:
-            states.append(CellState(sub, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true"))
+            states.append(CellState(sub, CHANGED, f"differs in {', '.join(diff)}: rerun with restart=true",
+                                    identity.label(over)))
         else:
-            states.append(folder_state(root, sub))
+            state = folder_state(root, sub)
+            state.overrides = identity.label(_recorded_identity(files, over))
+            states.append(state)
     return states
 
 
+def _recorded_identity(files: CellFiles, over: dict[str, Any]) -> dict[str, Any]:
+    """The identity a cell's provenance.json recorded when it ran, else the one its composed config gives (a
+    folder written before cells had identities records none)."""
+    try:
+        recorded = files.read_provenance().get("identity")
+    except (OSError, ValueError):
+        recorded = None
+    return recorded if isinstance(recorded, dict) else over
+
+
 def folder_state(root: Path, subdir: str) -> CellState:
-    """The status of a cell folder from its DONE marker, its lock and provenance.json."""
+    """The status of a cell folder from its DONE marker, its lock and provenance.json (CellFiles.status)."""
     from peglab.store import CellFiles
 
-    files = CellFiles(root)
-    if files.done.exists():
-        return CellState(subdir, names.DONE)
-    try:
-        prov = files.read_provenance()
-    except (OSError, ValueError):
-        prov = {}
-    holder = files.lock_holder()
-    if holder is not None:
-        return CellState(subdir, names.RUNNING, holder)
-    status = prov.get("status")
-    error = (prov.get("error") or "").strip().splitlines()
-    detail = error[-1] if error else ""
-    if status == names.FAILED:
-        return CellState(subdir, names.FAILED, detail)
-    if status in (names.RUNNING, names.INTERRUPTED):  # "running" with a free lock: the process died
-        return CellState(subdir, names.INTERRUPTED, detail or "killed: rerun to resume from its checkpoint")
-    return CellState(subdir, PENDING)
+    status, detail = CellFiles(root).status()
+    return CellState(subdir, status, detail)
 
 
 def record_states(sweep_dir: Path, record: Path) -> list[CellState]:
@@ -160,6 +164,25 @@ def record_states(sweep_dir: Path, record: Path) -> list[CellState]:
     data = yaml.safe_load(record.read_text()) or {}
     jobs = expand(data.get("overrides", []), data.get("params", {}))
     return [state for job in jobs for state in cell_states(sweep_dir, job)]
+
+
+def find_sweeps(root: Path) -> list[Path]:
+    """Every sweep folder at or below `root` (a folder holding a `sweeps/` record folder), sorted. Cell folders
+    (they hold a config.yaml and no record), `sweeps/` itself and hidden folders are not searched."""
+    import os
+
+    from peglab.store import CellFiles
+
+    found = []
+    for folder, subdirs, _ in os.walk(root):
+        here = Path(folder)
+        if (here / SWEEPS_DIR).is_dir():
+            found.append(here)
+        elif CellFiles(here).config.exists():
+            subdirs[:] = []  # a cell: its checkpoints hold no sweep
+            continue
+        subdirs[:] = sorted(d for d in subdirs if d != SWEEPS_DIR and not d.startswith("."))
+    return sorted(found)
 
 
 def sweep_states(sweep_dir: Path) -> list[CellState]:
@@ -171,12 +194,20 @@ def sweep_states(sweep_dir: Path) -> list[CellState]:
     return list(seen.values())
 
 
-def format_states(states: list[CellState]) -> str:
+def format_counts(states: list[CellState]) -> str:
     counts = Counter(s.status for s in states)
+    return f"{len(states)} cells: " + ", ".join(f"{counts[k]} {k}" for k in STATUS_ORDER if counts[k])
+
+
+def format_states(states: list[CellState]) -> str:
+    """The table: one line per cell (its folder, status, identity overrides and detail), then the counts."""
     width = max((len(s.subdir) for s in states), default=4)
-    lines = [f"{'cell':<{width}}  status       detail"]
-    lines += [f"{s.subdir:<{width}}  {s.status:<11}  {s.detail}".rstrip() for s in states]
-    lines.append(f"{len(states)} cells: " + ", ".join(f"{counts[k]} {k}" for k in STATUS_ORDER if counts[k]))
+    over = max((len(s.overrides) for s in states), default=0)
+    over = max(over, len("overrides")) if over else 0
+    column = (lambda text: f"  {text:<{over}}") if over else (lambda text: "")  # noqa: E731
+    lines = [f"{'cell':<{width}}  status     {column('overrides')}  detail"]
+    lines += [f"{s.subdir:<{width}}  {s.status:<11}{column(s.overrides)}  {s.detail}".rstrip() for s in states]
+    lines.append(format_counts(states))
     return "\n".join(lines)
 
 
@@ -217,16 +248,28 @@ class SweepStatus(Callback):
 
 
 def status_main(argv: list[str] | None = None) -> int:
-    """`python -m peglab.status SWEEP_DIR`: the status of every recorded sweep's cells; launches nothing."""
+    """`peglab status DIR`: where each cell of every sweep recorded at or below DIR stands; launches nothing.
+    Exit 0 iff every cell of every sweep found is done, 1 otherwise, 2 when DIR holds no sweep record."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="peglab status", description=status_main.__doc__)
-    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>)")
+    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>) or any folder above "
+                                              "sweep folders (outputs/: every sweep in it)")
     args = ap.parse_args(argv)
-    if not (args.folder / SWEEPS_DIR).is_dir():
-        print(f"peglab.status: error: {args.folder} holds no sweep record ({SWEEPS_DIR}/); is it a sweep folder "
-              "(outputs/<name>/<scale>)?", file=sys.stderr)
+    if not args.folder.is_dir():
+        print(f"peglab status: error: {args.folder} is not a folder", file=sys.stderr)
         return 2
-    states = sweep_states(args.folder)
-    print(format_states(states))
-    return exit_status(states)
+    sweeps = find_sweeps(args.folder)
+    if not sweeps:
+        print(f"peglab status: error: no sweep record ({SWEEPS_DIR}/) at or below {args.folder}: a multirun "
+              f"(-m) writes one in its sweep folder (outputs/<name>/<scale>/{SWEEPS_DIR}/)", file=sys.stderr)
+        return 2
+    every: list[CellState] = []
+    for i, sweep_dir in enumerate(sweeps):
+        states = sweep_states(sweep_dir)
+        records = ", ".join(p.name for p in sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml"))) or "no records"
+        print(("\n" if i else "") + f"{sweep_dir} ({records}):\n{format_states(states)}")
+        every += states
+    if len(sweeps) > 1:
+        print(f"\n{len(sweeps)} sweeps, {format_counts(every)}")
+    return exit_status(every)
