@@ -50,9 +50,9 @@ landscape:  # job=landscape (experiment=landscape): the PI force-gain grid of th
 hydra:
   run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>[-<overrides>], no timestamps; the
     # suffix names what differs from the groups' defaults (peglab/identity.py), so every sweep gives distinct cells
-    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}/${peglab_cell:}
+    dir: ${peglab_out:${out_dir}}/${peglab_name:${name}}/${scale.name}/${peglab_cell:}
   sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
-    dir: ${out_dir}/${peglab_name:${name}}/${scale.name}
+    dir: ${peglab_out:${out_dir}}/${peglab_name:${name}}/${scale.name}
     subdir: ${peglab_cell:}
   callbacks:
     sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1
@@ -71,12 +71,19 @@ hydra:
     name: peglab
     chdir: false  # cells write to their folder by explicit path; the working directory never changes
   output_subdir: .hydra  # Hydra's own record of the composed config and overrides, inside the cell folder
-  help:
+  help:  # `peglab --help` is peglab/cli/help.py's (the groups, every key's default and YAML comment, the
+    # subcommands, examples) between this header and footer; the template is Hydra's, for its entry point alone
     app_name: peglab
     header: |
       peglab: reproduce "Example When Local Optimal Policies Contain Unstable Control" (Song, Slotine, Pham).
       Trains and evaluates one cell (env + algo + net + scale + seed); -m sweeps. Override any key: key=value.
     footer: |
-      Show the composed config: peglab --cfg job.  Sweep: peglab -m seed=0,1 net=16,32.
-      Subcommands: peglab aggregate|status|audit|knobs|reproduce --help (peglab help lists them).
-      README.md lists the groups and the files each cell writes. (python -m peglab is the same command.)
+      README.md: installing, the presets, a sweep end to end; docs/outputs.md: the files each cell writes.
+      python -m peglab is the same command; peglab help lists the subcommands.
+    template: |-
+      ${hydra.help.header}
+      == Configuration groups ==
+      $APP_CONFIG_GROUPS
+
+      Every key with its default and comment: peglab --help. The composed config: peglab --cfg job.
+      ${hydra.help.footer}

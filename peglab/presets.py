@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import yaml
 from omegaconf import OmegaConf
 
-from peglab import conf_dir
+from peglab.locations import conf_dir
 
 CONF_DIR = conf_dir()
 

@@ -1,6 +1,6 @@
 """How many torch threads a cell uses: `threads=auto` (the default) or a fixed count.
 
-Measured on 2 idle cores (README "Performance"; one lone cell, fresh processes, 2 threads against 1): training
+Measured on 2 idle cores (docs/performance.md; one lone cell, fresh processes, 2 threads against 1): training
 ~1.0x at 3x32, 1.0-1.06x at 3x64, ~1.07x at 3x128, ~1.36x at 3x256; the evaluation protocol's batched rollout
 1.34x and the 20k-sample audit 1.24x at 3x32. So `auto` gives a cell its share of the usable cores (all of them
 for a lone cell, one each when as many cells as cores run side by side), and uses the share for training only

@@ -129,6 +129,28 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
 
 
+ROUND_TOLERANCE = 0.05  # a budget or mark may be reached up to 5% after it (scale=quick's mark 250 at 16 envs: 256)
+
+
+def validate_rounds(scale: ScaleConfig, num_envs: int) -> None:
+    """Training finishes `env.num_envs` episodes at a time, so a budget or a mark is reached at the first multiple
+    of num_envs at or above it, and the cell's tables label it by the mark asked for. Refused where that runs more
+    than ROUND_TOLERANCE past it (`scale.episodes=8` with 16 envs would train 16 and call it 8), naming the
+    nearest values that are reached exactly. Every scale's marks pass (quick's 250 is reached at 256, 2.4% later; the
+    paper's 5000 at 5008): a mark below 20 rounds of num_envs must be a multiple of it."""
+    asked = [("scale.episodes", scale.episodes, scale.episodes),
+             *(("scale.checkpoint_marks", m, scale.checkpoint_marks) for m in scale.checkpoint_marks),
+             *(("scale.eval_marks", m, scale.eval_marks) for m in scale.eval_marks)]
+    for key, value, shown in asked:
+        reached = -(-value // num_envs) * num_envs
+        if reached - value > ROUND_TOLERANCE * value:
+            below = reached - num_envs
+            nearest = f"{below} or {reached}" if below > 0 else f"{reached}"
+            fail(key, shown, f"{value} is not reached exactly: env.num_envs={num_envs} envs finish {num_envs} "
+                 f"episodes at a time, so training would run to {reached} and label it {value}; use a multiple of "
+                 f"{num_envs} (nearest: {nearest})")
+
+
 def validate_audit(au: AuditConfig) -> None:
     for key in ("samples", "newton_iters", "newton_tol", "cert_rtol"):
         check_positive(f"audit.{key}", getattr(au, key))
@@ -156,6 +178,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_env(cfg.env, cfg.final_window)
     validate_algo(cfg.algo, cfg.env)
     validate_net(cfg.net)
+    validate_rounds(cfg.scale, cfg.env.num_envs)  # first: `scale.episodes=8` is refused for what it is
     validate_scale(cfg.scale, cfg.job)
     validate_audit(cfg.audit)
     validate_landscape(cfg.landscape)

@@ -79,6 +79,13 @@ CONFIG_CATALOGUE = [
     (["scale.episodes=0"], "'scale.episodes' = 0 is invalid: must be > 0"),
     (["scale.eval_marks=[100000]"], "'scale.eval_marks' = [100000] is invalid: every mark must lie in (0, "),
     (["scale.checkpoint_marks=[32,16]"], "'scale.checkpoint_marks' = [32, 16] is invalid: must be strictly increasing"),
+    # 16 envs finish 16 episodes at a time: a budget or mark reached far past it is refused, naming the nearest
+    (["scale.episodes=8", "scale.checkpoint_marks=[8]", "scale.eval_marks=[8]"],
+     "'scale.episodes' = 8 is invalid: 8 is not reached exactly: env.num_envs=16 envs finish 16 episodes at a time, "
+     "so training would run to 16 and label it 8; use a multiple of 16 (nearest: 16)"),
+    (["scale.eval_marks=[24]"], "'scale.eval_marks' = [24] is invalid: 24 is not reached exactly: env.num_envs=16 "
+                                "envs finish 16 episodes at a time, so training would run to 32 and label it 24; use "
+                                "a multiple of 16 (nearest: 16 or 32)"),
     (["scale.eval_distributions=[moon]"], "'scale.eval_distributions[0]' = 'moon' is invalid: allowed values are "
                                           "train, shifted"),
     (["algo=cppo", "algo.constraint.theta=[1.2,0.9]"], "'algo.constraint.theta' = [1.2, 0.9] is invalid"),
@@ -249,6 +256,26 @@ def test_cli_composition_errors_are_one_line(tmp_path, override, line):
     assert proc.returncode == 2
     assert proc.stderr.strip() == line
     assert not any(tmp_path.iterdir())
+
+
+def test_an_override_under_another_algos_section_is_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "peglab", "algo=ppo", "algo.pi.kp=[1]", f"out_dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("peglab: error: config key 'algo.pi.kp': algo=ppo has no algo.pi section; it "
+                                   "belongs to algo=pi (choose one of those, or drop the override)")
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("where", ["a-file", "a-file/below"])
+def test_an_out_dir_that_cannot_be_a_folder_is_one_line(tmp_path, where):
+    (tmp_path / "a-file").write_text("")
+    proc = subprocess.run([sys.executable, "-m", "peglab", f"out_dir={tmp_path / where}"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"peglab: error: config key 'out_dir' = '{tmp_path / where}' is invalid: "
+                                   f"{tmp_path / 'a-file'} is a file, not a folder: choose a folder for the cells")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
 
 
 def test_cli_prints_one_line_and_exits_2(tmp_path):

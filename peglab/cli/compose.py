@@ -9,9 +9,10 @@ import re
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import conf_dir, identity
-from peglab.cli.errors import one_line
+from peglab import identity
+from peglab.cli.errors import one_line, section_error
 from peglab.config import RunConfig
+from peglab.locations import conf_dir
 from peglab.loggers import check_logger
 from peglab.validation import validate
 
@@ -98,4 +99,6 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
             cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)))
         except (HydraException, OmegaConfBaseException) as exc:  # a typo'd choice, key or type: as the CLI says it
             raise ValueError(one_line(exc)) from exc
+        except AssertionError as exc:  # OmegaConf asserts on a key under an unset section (algo.pi.kp=...)
+            raise ValueError(section_error(list(overrides)) or str(exc)) from exc
         return to_run_config(cfg)

@@ -35,5 +35,26 @@ def one_line(exc: BaseException) -> str:
             continue
         lines = [ln.strip().removeprefix("ValueError raised while resolving interpolation: ")
                  for ln in str(e).strip().splitlines() if ln.strip()]
-        parts += [ln.rstrip(".") for ln in lines if not ln.startswith(("To append", "reference_type", "object_type"))]
+        parts += [ln.rstrip(".") for ln in lines
+                  if not ln.startswith(("To append", "reference_type", "object_type", "full_key: hydra."))]
     return "; ".join(dict.fromkeys(parts))
+
+
+def section_error(overrides: list[str]) -> str | None:
+    """The one line for an override under an algorithm section the chosen algo does not have (`algo.pi.kp=[1]`
+    with algo=ppo_tc: OmegaConf asserts on the unset section), naming the algorithms that own it; None if no
+    override is of that kind."""
+    from peglab.algos import REGISTRY, SECTIONS
+
+    for arg in overrides:
+        key = arg.split("=", 1)[0].lstrip("+~")
+        parts = key.split(".")
+        if len(parts) >= 3 and parts[0] == "algo" and parts[1] in SECTIONS:
+            owners = [name for name, a in REGISTRY.items() if a.section == parts[1]]
+            algo = next((a.split("=", 1)[1] for a in overrides if a.startswith("algo=")), None)
+            if algo in owners:
+                return None  # the section exists: the assertion came from elsewhere
+            chosen = f"algo={algo}" if algo else "the chosen algo"
+            return (f"config key '{key}': {chosen} has no algo.{parts[1]} section; it belongs to "
+                    f"{', '.join(f'algo={o}' for o in owners)} (choose one of those, or drop the override)")
+    return None

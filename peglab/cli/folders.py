@@ -1,5 +1,5 @@
-"""Where cells live: the cell folder Hydra makes (its `${peglab_cell:}` and `${peglab_name:}` resolvers), a
-config's cells' parent folder, and the cleanup of a folder whose config was refused."""
+"""Where cells live: the cell folder Hydra makes (its `${peglab_cell:}`, `${peglab_name:}` and `${peglab_out:}`
+resolvers), a config's cells' parent folder, and the cleanup of a folder whose config was refused."""
 
 from __future__ import annotations
 
@@ -36,9 +36,28 @@ def _checked_name(name: str) -> str:
     return str(name)
 
 
+def _checked_out_dir(out_dir: str) -> str:
+    """`${peglab_out:${out_dir}}` in the run and sweep folders: refuse an out_dir that cannot be a folder (a file
+    on its path, a parent this process cannot write) before Hydra creates any folder."""
+    import os
+
+    from peglab.checks import fail
+
+    path = Path(str(out_dir)).expanduser()
+    for folder in (path, *path.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                fail("out_dir", str(out_dir), f"{folder} is a file, not a folder: choose a folder for the cells")
+            if folder != path and not os.access(folder, os.W_OK | os.X_OK):
+                fail("out_dir", str(out_dir), f"cannot create it: {folder} is not writable by this user")
+            break
+    return str(out_dir)
+
+
 if not OmegaConf.has_resolver("peglab_cell"):
     OmegaConf.register_new_resolver("peglab_cell", _cell_folder)
     OmegaConf.register_new_resolver("peglab_name", _checked_name)
+    OmegaConf.register_new_resolver("peglab_out", _checked_out_dir)
 
 def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
     """The folder a single run with these overrides writes (`hydra.run.dir`): for tests, notebooks, benchmarks."""

@@ -22,8 +22,9 @@ from peglab.cli.compose import (
     quote_numeric_choices,
     to_run_config,
 )
-from peglab.cli.errors import one_line
+from peglab.cli.errors import one_line, section_error
 from peglab.cli.folders import _remove_hydra_leftovers, cells_parent
+from peglab.cli.help import HELP_FLAGS
 from peglab.cli.launcher import _in_multirun, parallel_cells
 from peglab.config import Job
 from peglab.logs import LOG, set_cell
@@ -100,9 +101,29 @@ def _cell_logs(cell_dirs: list[Path]):
             h.close()
 
 
+def _print_help(argv: list[str]) -> int:
+    """`peglab --help [group=option ...]` (peglab.cli.help): the groups, the keys with their YAML comments, the
+    subcommands and examples, read from conf/ before Hydra composes anything; `--hydra-help` stays Hydra's."""
+    from peglab.cli.help import render
+
+    try:
+        text = render(argv, SUBCOMMANDS)
+    except ValueError as exc:
+        print(f"peglab: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:  # `peglab --help | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
 SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit status, one line of help)
     "aggregate": ("peglab.aggregate.__main__", "main", "reduce a folder of cells to tables, figures and a report"),
-    "status": ("peglab.cli.sweep", "status_main", "where each cell of a sweep folder stands (launches nothing)"),
+    "status": ("peglab.cli.sweep", "status_main", "where each cell of every sweep at or below a folder stands"),
+    "evaluate": ("peglab.cli.evaluate", "main", "the evaluation protocol on a cell's checkpoint (any distribution, "
+                 "any size); rows beside the cell's"),
     "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
     "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
     "reproduce": ("peglab.cli.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
@@ -118,7 +139,7 @@ def entry(argv: list[str] | None = None) -> None:
         module, func, _ = SUBCOMMANDS[argv[0]]
         sys.exit(getattr(importlib.import_module(module), func)(argv[1:]))
     if argv and argv[0] in ("help", "--commands"):
-        print("peglab [overrides]           one cell (-m: a sweep); peglab --help for the config groups")
+        print("peglab [overrides]           one cell (-m: a sweep); peglab --help: the groups, every key, examples")
         for name, (_, _, text) in SUBCOMMANDS.items():
             print(f"peglab {name:<21} {text}")
         return
@@ -130,6 +151,8 @@ def main() -> None:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    if any(a in HELP_FLAGS for a in sys.argv[1:]):  # ours, not Hydra's: see peglab/cli/help.py
+        sys.exit(_print_help(sys.argv[1:]))
     sys.argv[1:] = flags_first(quote_numeric_choices(sys.argv[1:]))
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")  # let composition errors reach us, to print them in one line
     multirun = any(a in MULTIRUN_FLAGS for a in sys.argv[1:])
@@ -139,6 +162,12 @@ def main() -> None:
             _hydra_main()
         except (HydraException, OmegaConfBaseException) as exc:
             print(f"peglab: error: {one_line(exc)}", file=sys.stderr)
+            sys.exit(2)
+        except AssertionError:  # OmegaConf asserts on a key under an unset section (algo.pi.kp=... with algo=ppo)
+            line = section_error(sys.argv[1:])
+            if line is None:
+                raise
+            print(f"peglab: error: {line}", file=sys.stderr)
             sys.exit(2)
         if (signum := interrupts.requested()) is not None:
             sys.exit(128 + signum)

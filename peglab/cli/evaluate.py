@@ -1,0 +1,62 @@
+"""Evaluate a cell's policy: `peglab evaluate CELL [--mark M] [--distribution train|shifted] [--trajectories N]`.
+
+The evaluation protocol (the deterministic policy on N test trajectories, its final errors and return, and the
+stability audit) on a cell folder's checkpoint at mark M (default: its latest). The rows go to
+`CELL/evaluations/<distribution>-ep<M>-n<N>/` (eval.csv, audit.csv, summary.json); the cell's own tables are not
+touched. Prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from peglab.config import DISTRIBUTIONS
+
+
+def format_evaluation(ev) -> str:
+    from peglab import names
+
+    source = f"checkpoint {Path(ev.checkpoint).name}" if ev.checkpoint else "the policy as built (not trained)"
+    lines = [f"peglab evaluate: {ev.path.parent.parent} at episode {ev.mark} ({source}), {ev.distribution} "
+             f"distribution, {ev.trajectories} test trajectories",
+             f"  deterministic return (first train_horizon steps, mean): {ev.metrics[names.EVAL_RETURN]:.1f}",
+             "  final error " + ", ".join(f"> {thr}: {100 * ev.metrics[m]:.2f}%"
+                                          for m, thr in names.ERROR_THRESHOLDS.items())]
+    shown = ("eq_missing", "eq_unstable", "not_certified")
+    lines.append("  stability audit: " + ", ".join(
+        f"{m} {'n/a' if ev.audit.get(m) != ev.audit.get(m) else f'{100 * ev.audit[m]:.2f}%'}" for m in shown))
+    lines.append(f"  rows: {ev.path}/ ({names.EVAL_FILE}, {names.AUDIT_FILE}, {names.SUMMARY_FILE})")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="peglab evaluate", description=__doc__.splitlines()[0])
+    ap.add_argument("cell", type=Path, help="a cell folder (finished, or stopped with a checkpoint)")
+    ap.add_argument("--mark", type=int, default=None,
+                    help="the checkpoint mark, in training episodes (default: the latest checkpoint)")
+    ap.add_argument("--distribution", default="train", choices=DISTRIBUTIONS,
+                    help="train: the training dynamics; shifted: the generalisation test's (default: train)")
+    ap.add_argument("--trajectories", type=int, default=None,
+                    help="test trajectories (default: the cell's scale.eval_trajectories)")
+    ap.add_argument("--samples", type=int, default=None, help="the audit's draws (default: the cell's audit.samples)")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default: cpu)")
+    args = ap.parse_args(argv)
+    import logging
+
+    from peglab.jobs.evaluate import evaluate_cell
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # the evaluation's progress lines (stderr)
+    try:
+        ev = evaluate_cell(args.cell, mark=args.mark, distribution=args.distribution,
+                           trajectories=args.trajectories, samples=args.samples, device=args.device)
+    except ValueError as exc:
+        print(f"peglab evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_evaluation(ev))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

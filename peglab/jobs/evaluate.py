@@ -1,0 +1,151 @@
+"""Evaluating a cell after the fact (`peglab evaluate`, `Cell.evaluate`, `peglab audit`, `Cell.audit`): the
+evaluation protocol (peglab.protocol) on the deterministic policy of any cell folder at one of its checkpoint marks,
+on either distribution, with any number of test trajectories.
+
+The cell's own tables are never touched: an evaluation's rows go to
+`<cell>/evaluations/<distribution>-ep<episodes>-n<trajectories>/` (eval.csv, audit.csv, summary.json with the
+checkpoint read and its sha256), written in a `.partial` folder first and renamed when complete, so a stopped
+evaluation leaves the previous one whole. The same evaluation run again gives the same rows (same checkpoint, same
+test trajectories: peglab.protocol.eval_seed) and replaces them. An untrained policy (the PI baseline) is evaluated
+as built, at episode 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from peglab import compiling, names
+from peglab.algos import spec
+from peglab.checkpoints import cell_config, policy_at
+from peglab.config import DISTRIBUTIONS, RunConfig
+from peglab.device import resolve_device
+from peglab.logs import LOG
+from peglab.policy import mean_module
+from peglab.protocol import audit_bounds, audit_seed, evaluate_policy
+from peglab.stability.audit import METRICS as AUDIT_METRICS
+from peglab.stability.audit import audit_policy
+from peglab.store import CellFiles, atomic_write, now, sha256_file
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of a cell's policy: where its rows are, and its headline numbers."""
+
+    path: Path  # the folder holding eval.csv, audit.csv, summary.json
+    mark: int  # training episodes of the checkpoint evaluated (0: an untrained policy)
+    distribution: str
+    trajectories: int
+    metrics: dict[str, float]  # eval_return, frac_final_error_gt_0.4, frac_final_error_gt_0.2
+    audit: dict[str, float]  # the audit's fractions (peglab.stability.audit.METRICS)
+    checkpoint: str | None  # the checkpoint file read (None: the policy as built)
+
+    @property
+    def rows(self):
+        """eval.csv as a pandas DataFrame: one row per test trajectory."""
+        import pandas as pd
+
+        return pd.read_csv(self.path / names.EVAL_FILE)
+
+
+def _check_distribution(distribution: str) -> None:
+    if distribution not in DISTRIBUTIONS:
+        raise ValueError(f"distribution={distribution!r}: allowed values are {', '.join(DISTRIBUTIONS)}")
+
+
+def _positive(key: str, value: int | None) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value <= 0):
+        raise ValueError(f"{key}={value!r}: must be a positive integer")
+
+
+def checkpoint_for(files: CellFiles, cfg: RunConfig, mark: int | None) -> tuple[Path | None, int]:
+    """The checkpoint a trained cell is evaluated from and its episodes: the one written when training first
+    reached `mark` (None: the latest). An untrained policy has none: (None, 0)."""
+    if not spec(cfg.algo.name).trained:
+        if mark not in (None, 0):
+            raise ValueError(f"mark={mark}: algo={cfg.algo.name} is not trained, it has only mark 0 (or none)")
+        return None, 0
+    if mark is None:
+        ckpt = files.latest_checkpoint()
+        if ckpt is None:
+            raise ValueError(f"{files.root} has no checkpoint yet: train it first (checkpoints are written at "
+                             f"scale.checkpoint_marks, at the end and when a run is stopped)")
+    else:
+        _positive("mark", mark)
+        ckpt = files.checkpoint_at(mark, cfg.env.num_envs)
+    return ckpt, int(ckpt.name[2:8])
+
+
+def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution: str = "train",
+                  trajectories: int | None = None, samples: int | None = None, device: str = "cpu",
+                  threads: int = 0) -> Evaluation:
+    """The evaluation protocol on the cell's deterministic policy at `mark` (None: its latest checkpoint) on
+    `trajectories` test trajectories (None: the cell's scale.eval_trajectories) of `distribution`, and the stability
+    audit with `samples` draws (None: the cell's audit.samples); rows written beside the cell's (module docstring)."""
+    _check_distribution(distribution)
+    _positive("trajectories", trajectories)
+    _positive("samples", samples)
+    files = CellFiles(cell_dir)
+    cfg = cell_config(files)
+    ckpt, episodes = checkpoint_for(files, cfg, mark)
+    n = trajectories or cfg.scale.eval_trajectories
+    cfg = dataclasses.replace(
+        cfg, scale=dataclasses.replace(cfg.scale, eval_trajectories=n, eval_distributions=[distribution]),
+        audit=dataclasses.replace(cfg.audit, distributions=[distribution], samples=samples or cfg.audit.samples))
+    dev = resolve_device(device)
+    out = files.root / names.EVALUATIONS_DIR / f"{distribution}-ep{episodes}-n{n}"
+    partial = out.with_name(out.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    compiled = compiling.resolve(cfg.compile, episodes=0, trained=False, eval_trajectories=n)
+    actor = policy_at(cfg, ckpt, dev)
+    t0 = time.perf_counter()
+    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial), threads, compile=compiled)
+    audit = {r["metric"]: float(r["value"]) for r in CellFiles(partial).audit.read()}
+    summary = {
+        "cell_dir": str(files.root), "mark": episodes, "distribution": distribution, "trajectories": n,
+        "audit_samples": cfg.audit.samples, "checkpoint": str(ckpt) if ckpt else None,
+        "checkpoint_sha256": sha256_file(ckpt) if ckpt else None, "device": str(dev),
+        "metrics": {k.split("/")[0]: v for k, v in metrics.items()},
+        "audit": {k: (v if v == v else None) for k, v in audit.items()},  # JSON has no NaN
+        "seconds": round(time.perf_counter() - t0, 1), "time": now(),
+    }
+    atomic_write(partial / names.SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
+    if out.exists():
+        shutil.rmtree(out)
+    partial.rename(out)
+    LOG.info(f"evaluation written: {out}")
+    return Evaluation(out, episodes, distribution, n, summary["metrics"], audit, summary["checkpoint"])
+
+
+def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None = None,
+               distributions: list[str] | tuple[str, ...] = ("train",), device: str = "cpu"
+               ) -> dict[str, dict[str, float]]:
+    """The stability audit (design §7) of a cell's policy at `mark` (None: its latest checkpoint) or of one
+    checkpoint file; per distribution, each metric's fraction and the draws `n`. Writes nothing."""
+    path = Path(path)
+    for d in distributions:
+        _check_distribution(d)
+    _positive("samples", samples)
+    if path.is_file():  # a checkpoint file: <cell>/checkpoints/ep...pt
+        files = CellFiles(path.parent.parent)
+        cfg = cell_config(files)
+        ckpt = path
+    else:
+        files = CellFiles(path)
+        cfg = cell_config(files)
+        ckpt, _ = checkpoint_for(files, cfg, mark)
+    if samples is not None:
+        cfg = dataclasses.replace(cfg, audit=dataclasses.replace(cfg.audit, samples=samples))
+    dev = resolve_device(device)
+    policy, bounds = mean_module(policy_at(cfg, ckpt, dev)), audit_bounds(cfg)
+    out = {}
+    for dist in distributions:
+        res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
+                           distribution=dist, seed=audit_seed(cfg, dist), device=dev)
+        out[dist] = {m: res.fractions[m] for m in AUDIT_METRICS} | {"n": cfg.audit.samples}
+    return out

@@ -1,0 +1,141 @@
+"""The Python API (peglab.compose / run / load_cell, Cell) and `peglab evaluate`: a tiny C-PPO cell trained through
+the API, read back, evaluated again (the same rows as its own evaluation), on the shifted distribution, audited."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import peglab
+from peglab import names
+from peglab.cli.evaluate import main as evaluate_main
+from peglab.store import CellFiles
+
+CELL = ["algo=cppo", "scale=tiny", "scale.episodes=16", "scale.eval_marks=[16]", "scale.checkpoint_marks=[16]",
+        "audit.samples=2000", "progress=none"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("api")
+    cells = peglab.run([*CELL, f"out_dir={out}"])
+    return out, cells
+
+
+def test_compose_gives_the_validated_config_and_names_a_bad_key():
+    cfg = peglab.compose(["algo=cppo", "net=64"])
+    assert (cfg.algo.name, cfg.net.actor, cfg.scale.name) == ("cppo", 64, "tiny")
+    with pytest.raises(ValueError, match="scale.episodes"):
+        peglab.compose(["scale.episodes=8"])  # 16 envs finish 16 episodes at a time
+    with pytest.raises(ValueError, match="algo.pi"):
+        peglab.compose(["algo.pi.kp=[1]"])
+
+
+def test_run_trains_the_cell_the_command_line_would(trained):
+    out, cells = trained
+    (cell,) = cells
+    assert cell.path == out / "default" / "tiny" / cell.path.name
+    assert cell.path.name.startswith("cppo-net32c32-seed0")
+    assert cell.status == names.DONE and cell.marks == [16]
+    tables = cell.tables()
+    assert set(tables) == {"curve", "eval", "audit"}
+    assert len(tables["eval"]) == 64 and set(tables["eval"][names.EVAL_MARK]) == {16}
+    assert (tables["curve"].metric == names.TRAIN_RETURN).sum() == 16
+    assert "cell done" in (cell.path / "peglab.log").read_text()
+    assert cell.summary()["eval_mark"] == 16
+    again = peglab.run([*CELL, f"out_dir={out}"])  # done: returned as it is, not retrained
+    assert [c.path for c in again] == [cell.path]
+
+
+def test_evaluate_gives_the_cells_own_rows_and_leaves_its_tables(trained):
+    cell = peglab.load_cell(trained[1][0].path)
+    before = CellFiles(cell.path).checksums()
+    ev = cell.evaluate(mark=16)  # the cell's own protocol again: the same trajectories, the same policy
+    assert CellFiles(cell.path).checksums() == before
+    assert ev.path == cell.path / names.EVALUATIONS_DIR / "train-ep16-n64"
+    assert sorted(p.name for p in ev.path.iterdir()) == sorted([names.EVAL_FILE, names.AUDIT_FILE,
+                                                                names.SUMMARY_FILE])
+    assert not list((cell.path / names.EVALUATIONS_DIR).glob("*.partial"))
+    own = cell.tables()["eval"]
+    rows = ev.rows
+    assert list(rows.columns) == list(own.columns)
+    for col in names.EVAL_METRICS + names.PARAM_NAMES:
+        np.testing.assert_allclose(rows[col], own[col], rtol=1e-5, atol=1e-7, err_msg=col)
+    assert (rows[names.FAILURE_CLASS] == own[names.FAILURE_CLASS]).all()
+    own_audit = cell.tables()["audit"]
+    for metric, value in ev.audit.items():
+        expected = own_audit[own_audit.metric == metric].value.iloc[0]
+        assert value == pytest.approx(expected, nan_ok=True), metric
+    summary = json.loads((ev.path / names.SUMMARY_FILE).read_text())
+    assert summary["checkpoint"].endswith(".pt") and len(summary["checkpoint_sha256"]) == 64
+    assert summary["mark"] == 16 and summary["trajectories"] == 64
+
+
+def test_evaluate_on_the_shifted_distribution(trained):
+    cell = peglab.load_cell(trained[1][0].path)
+    ev = cell.evaluate(trajectories=32, distribution="shifted", samples=500)
+    rows = ev.rows
+    assert len(rows) == 32 and set(rows[names.DISTRIBUTION]) == {"shifted"}
+    train = cell.tables()["eval"].iloc[:32]
+    assert not np.allclose(rows["tau_x"], train["tau_x"])  # other dynamics, drawn from the shifted ranges
+    # the metrics are the rows' own: fractions above each threshold, the mean return over the training horizon
+    for metric, thr in names.ERROR_THRESHOLDS.items():
+        assert ev.metrics[metric] == pytest.approx((rows[names.FINAL_ERROR] > thr).mean())
+    assert ev.metrics[names.EVAL_RETURN] == pytest.approx(rows[names.RETURN_TRAIN_HORIZON].mean(), rel=1e-5)
+    assert ev.audit["not_certified"] == 0  # C-PPO's policy is certified by construction
+    assert [e["distribution"] for e in cell.evaluations()] == ["shifted", "train"]
+
+
+def test_audit_policy_and_errors(trained):
+    cell = peglab.load_cell(trained[1][0].path)
+    fr = cell.audit(samples=400, distribution="shifted")
+    assert fr["n"] == 400 and fr["not_certified"] == 0 and 0 <= fr["eq_missing"] <= 1
+    policy = cell.policy()
+    e, sigma = torch.zeros(5, 2), torch.zeros(5, 2)
+    u = policy(e, sigma) if cell.config.algo.integral_input else policy(e)
+    assert u.shape == (5, 2) and torch.isfinite(u).all()
+    with pytest.raises(ValueError, match="no checkpoint at episode 48"):
+        cell.policy(mark=48)
+    with pytest.raises(ValueError, match="distribution='sideways'"):
+        cell.evaluate(distribution="sideways")
+    with pytest.raises(ValueError, match="trajectories=0"):
+        cell.evaluate(trajectories=0)
+    with pytest.raises(ValueError, match="not a cell folder"):
+        peglab.load_cell(trained[0])
+
+
+def test_evaluate_command(trained, capsys):
+    cell = trained[1][0].path
+    assert evaluate_main([str(cell), "--distribution", "shifted", "--trajectories", "16", "--samples", "300"]) == 0
+    out = capsys.readouterr().out
+    assert "at episode 16" in out and "shifted distribution, 16 test trajectories" in out
+    assert "final error > 0.4:" in out and "not_certified 0.00%" in out
+    rows = pd.read_csv(cell / names.EVALUATIONS_DIR / "shifted-ep16-n16" / names.EVAL_FILE)
+    assert len(rows) == 16
+    assert evaluate_main([str(cell), "--mark", "48"]) == 2
+    assert "peglab evaluate: error:" in capsys.readouterr().err
+
+
+def readme_snippet() -> str:
+    """The README's Python API example, exactly as written there (its first ```python block)."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("## Python API", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readme_snippet_runs_as_written(tmp_path):
+    code = readme_snippet()
+    assert "peglab.load_cell" in code and "evaluate(" in code and "audit(" in code
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "cppo 32 32" in proc.stdout  # the compose line: cfg.algo.name, cfg.net.actor, cfg.scale.episodes
+    assert "not_certified" in proc.stdout and "frac_final_error_gt_0.2" in proc.stdout
+    cells = list((tmp_path / "outputs").rglob(names.DONE_FILE))
+    assert len(cells) == 1 and (cells[0].parent / names.EVALUATIONS_DIR / "shifted-ep16-n128").is_dir()
