@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import signal
@@ -211,7 +212,7 @@ def test_changed_config_is_refused_then_restart_moves_it_aside(tmp_path):
     assert "differs in: env.K_sur_range" in changed.stderr and "restart=true" in changed.stderr
     again = peglab([*base, "restart=true"])
     assert again.returncode == 0, again.stderr
-    aside = list(cell.parent.glob(f"{cell.name}.replaced-*"))
+    aside = list(cell.parent.glob(f"{glob.escape(cell.name)}.replaced-*"))  # the name holds [16]: escaped
     assert len(aside) == 1 and (aside[0] / names.DONE_FILE).exists()  # the old run kept, whole
     assert yaml.safe_load((cell / names.CONFIG_FILE).read_text())["env"]["K_sur_range"] == [1.0, 31.0]
 
