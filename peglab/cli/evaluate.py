@@ -18,7 +18,7 @@ from peglab.config import DISTRIBUTIONS
 def format_evaluation(ev) -> str:
     from peglab import names
 
-    source = f"checkpoint {Path(ev.checkpoint).name}" if ev.checkpoint else "the policy as built (not trained)"
+    source = f"checkpoint {Path(ev.checkpoint).name}" if ev.checkpoint else "the policy as built: not trained"
     lines = [f"peglab evaluate: {ev.path.parent.parent} at episode {ev.mark} ({source}), {ev.distribution} "
              f"distribution, {ev.trajectories} test trajectories",
              f"  deterministic return (first train_horizon steps, mean): {ev.metrics[names.EVAL_RETURN]:.1f}",
