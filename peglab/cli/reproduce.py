@@ -129,8 +129,8 @@ def main(argv: list[str] | None = None) -> int:
               f"  python -m peglab experiment=overfitting scale={args.scale} -m hydra/launcher=submitit_slurm \\\n"
               "      hydra.launcher.partition=<partition> hydra.launcher.timeout_min=1440 \\\n"
               "      hydra.launcher.cpus_per_task=1 hydra.launcher.mem_gb=4 hydra.launcher.array_parallelism=64\n"
-              "(docs/reproducing.md, 'Launchers and clusters'): one array task per (algo, net), each training every seed; rerunning skips "
-              "the cells that are done.")
+              "(docs/reproducing.md, 'Launchers and clusters'): one array task per (algo, net), each training every "
+              "seed; rerunning skips the cells that are done.")
     launcher = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={args.jobs}"] if _has_joblib() and args.jobs > 1 \
         else []
     common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]
