@@ -39,10 +39,9 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
     from omegaconf import OmegaConf, open_dict
     from omegaconf.errors import OmegaConfBaseException
 
-    from peglab import identity
     from peglab.cli.compose import CONF_DIR, cell_identity, quote_numeric_choices, to_run_config
     from peglab.cli.errors import one_line, section_error
-    from peglab.cli.folders import cells_parent
+    from peglab.cli.folders import group_cell_dirs
     from peglab.config import Job
     from peglab.jobs import run_job
     from peglab.logs import set_cell
@@ -65,10 +64,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
         raise ValueError("job=landscape: peglab.run runs cells; draw the landscape with `peglab experiment=landscape`")
     config = OmegaConf.to_container(cfg, resolve=True)
     over = cell_identity(config, choices)
-    cell_dirs = None
-    if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell beside the group's folder
-        parent = cells_parent(config)
-        cell_dirs = [parent / f for f in identity.group_folders(parent, config, over)]
+    cell_dirs = group_cell_dirs(config, over)  # a replicate group: each seed's cell (else None)
     dirs = cell_dirs or [folder]
     set_cell(folder.name)
     with _logging(dirs, console=log):

@@ -19,6 +19,15 @@ def cells_parent(config: dict) -> Path:
     return parent / names.GENERALIZATION_DIR if config["job"] == "generalize" else parent
 
 
+def group_cell_dirs(config: dict, over: dict) -> list[Path] | None:
+    """Each seed's cell folder of a replicate group (`seed` a list; None for one seed): beside the group's folder,
+    named by the seed's identity."""
+    if not isinstance(config["seed"], list):
+        return None
+    parent = cells_parent(config)
+    return [parent / f for f in identity.group_folders(parent, config, over)]
+
+
 def _cell_folder(*, _root_: DictConfig) -> str:
     """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name, or a
     replicate group's (`seed` a list: `groups/...`, peglab.identity.group_name)."""

@@ -12,7 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import identity, interrupts, names
+from peglab import interrupts, names
 from peglab.cli import sweep
 from peglab.cli.compose import (
     CONF_DIR,
@@ -23,7 +23,7 @@ from peglab.cli.compose import (
     to_run_config,
 )
 from peglab.cli.errors import one_line, section_error
-from peglab.cli.folders import _remove_hydra_leftovers, cells_parent
+from peglab.cli.folders import _remove_hydra_leftovers, group_cell_dirs
 from peglab.cli.help import HELP_FLAGS
 from peglab.cli.launcher import _in_multirun, parallel_cells
 from peglab.config import Job
@@ -47,10 +47,7 @@ def _hydra_main(cfg: DictConfig) -> None:
         try:
             config = OmegaConf.to_container(cfg, resolve=True)
             over = cell_identity(config, HydraConfig.get().runtime.choices)
-            cell_dirs = None
-            if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell beside the group's folder
-                parent = cells_parent(config)
-                cell_dirs = [parent / f for f in identity.group_folders(parent, config, over)]
+            cell_dirs = group_cell_dirs(config, over)  # a replicate group: each seed's cell (else None)
             with _cell_logs(cell_dirs or []):
                 LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
                                  cell_dirs=cell_dirs))
