@@ -13,6 +13,7 @@ from torch import nn
 from peglab.compiling import Trusted, maybe_compile
 from peglab.config import EnvConfig
 from peglab.failures import TailRecorder, classify_tails
+from peglab.frozen import frozen_weights
 from peglab.names import (
     FAILURE_CLASS,
     FINAL_E_F,
@@ -65,18 +66,19 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile)  # dynamo's guards trusted after 2 steps
     plant = sim.plant
-    for k in range(horizon):
-        sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)
-        ret += reward
-        if k < train_h:
-            ret_train += reward
-        if tail is not None and k + 1 > horizon - tail_window:
-            tail.push(sim.state.error)
-        if k + 1 >= window_start:
-            e = sim.state.error
-            err_sum += torch.linalg.vector_norm(e, dim=-1)
-            ex_sum += e[:, 0].abs()
-            ef_sum += e[:, 1].abs()
+    with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
+        for k in range(horizon):
+            sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)
+            ret += reward
+            if k < train_h:
+                ret_train += reward
+            if tail is not None and k + 1 > horizon - tail_window:
+                tail.push(sim.state.error)
+            if k + 1 >= window_start:
+                e = sim.state.error
+                err_sum += torch.linalg.vector_norm(e, dim=-1)
+                ex_sum += e[:, 0].abs()
+                ef_sum += e[:, 1].abs()
     out = {FINAL_ERROR: err_sum / final_window, FINAL_E_X: ex_sum / final_window,
            FINAL_E_F: ef_sum / final_window, RETURN_TRAIN_HORIZON: ret_train, RETURN: ret}
     out.update({k: sim.traj[k] for k in (*PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)})

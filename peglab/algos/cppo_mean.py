@@ -15,8 +15,41 @@ from torch import nn
 
 from peglab.activations import tanh
 from peglab.algos.cppo import certified_set
+from peglab.frozen import current_scope
 from peglab.replicas import Stacked, blocks
 from peglab.stability.bounds import CertifiedBounds
+
+CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.frozen)
+
+
+class WeightCache:
+    """The monotone nets' derived weights (softplus of the raw ones and the path sum) kept between the calls of one
+    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at 3x512
+    the softplus of 2 x 262k weights cost 6-7 ms per call against ~1-3 ms for the matmuls. Never used outside a
+    scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
+    compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py)."""
+
+    def __init__(self):
+        self._key: tuple | None = None
+        self._value = None
+
+    @staticmethod
+    def scope() -> int | None:
+        """The frozen scope to cache in, or None where the cache is not used."""
+        if (not CACHE_WEIGHTS or torch.is_grad_enabled() or torch.compiler.is_compiling()
+                or torch._C._functorch.maybe_current_level() is not None):
+            return None
+        return current_scope()
+
+    def get(self, params, compute):
+        scope = self.scope()
+        if scope is None:
+            return compute()
+        key = (scope, *((id(p), p.data_ptr(), p.dtype, p.device) for p in params))
+        if key != self._key:
+            self._key, self._value = None, compute()
+            self._key = key
+        return self._value
 
 
 class MonotoneMLP1D(nn.Module):
@@ -30,13 +63,19 @@ class MonotoneMLP1D(nn.Module):
         self.b = nn.ParameterList([nn.Parameter(torch.zeros(o)) for o in dims[1:]])  # zero bias: N'(0) = 1
         self.v_out = nn.Parameter(torch.randn(dims[-1]) * init_std)
         self.s = float(in_scale)  # input scale; the slope bound does not depend on it
+        self._weights = WeightCache()
 
-    def forward(self, r: torch.Tensor) -> torch.Tensor:
+    def derived(self) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+        """(softplus(V_j) per layer, softplus(v_out), the path sum w^T W_L ... W_1 of shape (1,))."""
         Ws = [F.softplus(V) for V in self.V]
         w = F.softplus(self.v_out)
         P = w
         for W in reversed(Ws):
-            P = P @ W  # the path sum w^T W_L ... W_1, shape (1,)
+            P = P @ W
+        return Ws, w, P
+
+    def forward(self, r: torch.Tensor) -> torch.Tensor:
+        Ws, w, P = self._weights.get((*self.V, self.v_out), self.derived)
         h = (r / self.s).unsqueeze(-1)
         for W, b in zip(Ws, self.b, strict=True):
             h = tanh(h @ W.T + b)
@@ -85,6 +124,7 @@ class StackedConstrainedMean(Stacked):
             self.register_buffer(name, getattr(first, name).clone())
         self._depth = len(first.N[0].V)
         self._scales = [float(n.s) for n in first.N]
+        self._weights = [WeightCache(), WeightCache()]  # per channel
         self._cache()
 
     def _cache(self) -> None:
@@ -100,13 +140,18 @@ class StackedConstrainedMean(Stacked):
         return out
 
     @staticmethod
-    def _monotone(r: torch.Tensor, Vs, bs, v_out, s: float) -> torch.Tensor:
-        """MonotoneMLP1D.forward per replica: r [K, M] -> [K, M]."""
+    def _derived(Vs, v_out) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
         Ws = [F.softplus(V) for V in Vs]  # [K, out, in]
         w = F.softplus(v_out)  # [K, d]
         P = w.unsqueeze(1)
         for W in reversed(Ws):
             P = torch.bmm(P, W)  # the path sum w^T W_L ... W_1 per replica, [K, 1, 1] at the end
+        return Ws, w, P
+
+    @classmethod
+    def _monotone(cls, r: torch.Tensor, Vs, bs, v_out, s: float, cache: WeightCache) -> torch.Tensor:
+        """MonotoneMLP1D.forward per replica: r [K, M] -> [K, M]."""
+        Ws, w, P = cache.get((*Vs, v_out), lambda: cls._derived(Vs, v_out))
         h = (r / s).unsqueeze(-1)
         for W, b in zip(Ws, bs, strict=True):
             h = tanh(torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2)))
@@ -117,7 +162,7 @@ class StackedConstrainedMean(Stacked):
         e, sig = blocks(error, self.k), blocks(error_integral, self.k)
         r = e + self.lam * sig
         m = torch.sigmoid(self._mix).unsqueeze(1)
-        n = torch.stack([self._monotone(r[..., c], *self._channels[c]) for c in range(2)], -1)
+        n = torch.stack([self._monotone(r[..., c], *self._channels[c], self._weights[c]) for c in range(2)], -1)
         out = self._b.unsqueeze(1) + self.h_lo * r + self.h_span * m * n
         return out.reshape(*lead, 2)
 

@@ -31,6 +31,7 @@ from peglab import names
 from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
 from peglab.env import PegEnv
+from peglab.frozen import frozen_batches
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.health import Health
 from peglab.loggers import make_mirror
@@ -179,7 +180,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes,
                         frames_per_episode=cfg.env.train_horizon, eval_marks=eval_marks, seeds=k)
     try:
-        for batch in run.collector if c.episodes < cfg.scale.episodes else ():
+        for batch in frozen_batches(run.collector) if c.episodes < cfg.scale.episodes else ():
+            # (each batch collected with the weights fixed: peglab.frozen)
             # collect: K seeds x num_envs x steps_per_env transitions
             c.iteration += 1
             c.frames += batch.numel() // k
