@@ -59,7 +59,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
         choices = dict(cfg.hydra.runtime.choices)
         with open_dict(cfg):
             del cfg["hydra"]
-        run_cfg = to_run_config(cfg)
+        run_cfg = to_run_config(cfg, choices)
     if run_cfg.job == Job.landscape:
         raise ValueError("job=landscape: peglab.run runs cells; draw the landscape with `peglab experiment=landscape`")
     config = OmegaConf.to_container(cfg, resolve=True)

@@ -56,12 +56,12 @@ def check_range(key: str, value: list[float]) -> None:
         fail(key, value, f"low {value[0]} is above high {value[1]}")
 
 
-def check_marks(key: str, marks: list[int], episodes: int) -> None:
+def check_marks(key: str, marks: list[int], episodes: int, episodes_key: str = "scale.episodes") -> None:
     if list(marks) != sorted(set(marks)):
         fail(key, marks, "must be strictly increasing")
     for m in marks:
         if not 0 < m <= episodes:
-            fail(key, marks, f"every mark must lie in (0, scale.episodes={episodes}]")
+            fail(key, marks, f"every mark must lie in (0, {episodes_key}={episodes}]")
 
 
 def check_finite(node: Any, key: str = "") -> None:

@@ -97,6 +97,18 @@ class NetConfig:
 
 
 @dataclass
+class WideBudget:
+    """A scale's smaller budget for its widest cells (peglab.budget): scale=tiny's, so that the smoke test's 3x128 ..
+    3x512 cells cost about what its 3x32 ones do."""
+    min_width: int = MISSING  # a cell whose actor or critic has at least this many units per layer runs it
+    episodes: int = MISSING  # scale.episodes for those cells
+    marks: list[int] = MISSING  # their scale.checkpoint_marks and scale.eval_marks (and generalization_episode)
+    num_envs: int = MISSING  # their env.num_envs (a budget below 16 episodes needs fewer than 16 envs)
+    eval_trajectories: int = MISSING  # their scale.eval_trajectories
+    audit_samples: int = MISSING  # their audit.samples
+
+
+@dataclass
 class ScaleConfig:
     name: str = MISSING
     episodes: int = MISSING
@@ -110,6 +122,8 @@ class ScaleConfig:
     # the presets `make reproduce-paper` runs at this scale (peglab.presets.PRESETS, run in that order); default all
     # (cells written before the key existed read as such)
     presets: list[str] = field(default_factory=lambda: list(PRESETS))
+    wide: Optional[WideBudget] = None  # noqa: UP045  the widest cells' budget (peglab.budget); none: every cell
+    # runs the values above
 
 
 @dataclass

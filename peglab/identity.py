@@ -159,7 +159,9 @@ def folder_name(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> s
         old = CellFiles(parent / old_name)
         if old.config.exists():
             try:
-                if not config_diff(old.read_config(), config):
+                # scale.wide aside: `config` is the composed one, the folder's what ran (peglab.budget), and the
+                # old folders were written before the key; a wide cell's budget still differs, as it should
+                if not config_diff(old.read_config(), config, (*RUNTIME_KEYS, "scale.wide")):
                     return old_name
             except ValueError:
                 pass  # an unreadable old config is not this cell

@@ -23,6 +23,7 @@ from peglab.config import (
     NetConfig,
     RunConfig,
     ScaleConfig,
+    WideBudget,
     group_seeds,
 )
 from peglab.presets import PRESETS
@@ -132,21 +133,40 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
 ROUND_TOLERANCE = 0.05  # a budget or mark may be reached up to 5% after it (scale=quick's mark 250 at 16 envs: 256)
 
 
+def validate_wide(wide: WideBudget | None) -> None:
+    """`scale.wide`, the widest cells' budget (peglab.budget), checked under its own keys whether or not it applies
+    to this cell (a cell it applies to then passes validate_rounds)."""
+    if wide is None:
+        return
+    for key in ("min_width", "episodes", "num_envs", "eval_trajectories", "audit_samples"):
+        check_positive(f"scale.wide.{key}", getattr(wide, key))
+    if not wide.marks:
+        fail("scale.wide.marks", wide.marks, "must list at least one mark (the wide cells' checkpoint and "
+             "evaluation)")
+    check_marks("scale.wide.marks", wide.marks, wide.episodes, "scale.wide.episodes")
+    _check_rounds([("scale.wide.episodes", wide.episodes, wide.episodes),
+                   *(("scale.wide.marks", m, wide.marks) for m in wide.marks)], wide.num_envs, "scale.wide.num_envs")
+
+
 def validate_rounds(scale: ScaleConfig, num_envs: int) -> None:
     """Training finishes `env.num_envs` episodes at a time, so a budget or a mark is reached at the first multiple
     of num_envs at or above it, and the cell's tables label it by the mark asked for. Refused where that runs more
     than ROUND_TOLERANCE past it (`scale.episodes=8` with 16 envs would train 16 and call it 8), naming the
     nearest values that are reached exactly. Every scale's marks pass (quick's 250 is reached at 256, 2.4% later; the
     paper's 5000 at 5008): a mark below 20 rounds of num_envs must be a multiple of it."""
-    asked = [("scale.episodes", scale.episodes, scale.episodes),
-             *(("scale.checkpoint_marks", m, scale.checkpoint_marks) for m in scale.checkpoint_marks),
-             *(("scale.eval_marks", m, scale.eval_marks) for m in scale.eval_marks)]
+    _check_rounds([("scale.episodes", scale.episodes, scale.episodes),
+                   *(("scale.checkpoint_marks", m, scale.checkpoint_marks) for m in scale.checkpoint_marks),
+                   *(("scale.eval_marks", m, scale.eval_marks) for m in scale.eval_marks)], num_envs, "env.num_envs")
+
+
+def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: str) -> None:
+    """Each (key, value, shown) of `asked` reached within ROUND_TOLERANCE by rounds of num_envs episodes."""
     for key, value, shown in asked:
         reached = -(-value // num_envs) * num_envs
         if reached - value > ROUND_TOLERANCE * value:
             below = reached - num_envs
             nearest = f"{below} or {reached}" if below > 0 else f"{reached}"
-            fail(key, shown, f"{value} is not reached exactly: env.num_envs={num_envs} envs finish {num_envs} "
+            fail(key, shown, f"{value} is not reached exactly: {envs_key}={num_envs} envs finish {num_envs} "
                  f"episodes at a time, so training would run to {reached} and label it {value}; use a multiple of "
                  f"{num_envs} (nearest: {nearest})")
 
@@ -178,6 +198,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_env(cfg.env, cfg.final_window)
     validate_algo(cfg.algo, cfg.env)
     validate_net(cfg.net)
+    validate_wide(cfg.scale.wide)
     validate_rounds(cfg.scale, cfg.env.num_envs)  # first: `scale.episodes=8` is refused for what it is
     validate_scale(cfg.scale, cfg.job)
     validate_audit(cfg.audit)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from peglab import names
+from peglab import budget, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import Pool, _is_general, _trained, common_overrides
 from peglab.aggregate.markdown import md_table
@@ -221,7 +221,7 @@ def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], sha
                 "default its config.yaml holds, marked `(default)`." if swept else "")
              + (f" Every trained cell here also overrides `{label(shared)}`." if shared else "") + "\n",
              f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
-             f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories.\n",
+             f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories.{budget.sentence(pool.wide)}\n",
              *([f"**Partial** (`--partial`): {_count(len(pool.partial), 'unfinished cell')} read up to the last row "
                 "each wrote (unverified).\n"] if pool.partial else []),
              f"Median over the seeds [their range]; each seed's value in `{ARMS_SEEDS_CSV}`, the same numbers as "

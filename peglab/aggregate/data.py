@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from peglab import names
+from peglab import budget, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS
@@ -40,6 +40,7 @@ class Pool:
     knobs: pd.DataFrame = field(default_factory=pd.DataFrame)  # <sweep>/knobs.csv (`peglab knobs`), done cells'
     partial: dict[str, int] = field(default_factory=dict)  # unfinished cells read (--partial): folder -> episodes
     reached: int | None = None  # the fewest training episodes among the trained cells read (None: none read)
+    wide: dict | None = None  # the budget the widest cells ran (peglab.budget), if any cell read ran one
 
     @property
     def episodes(self) -> int:
@@ -148,6 +149,25 @@ def load_knobs(pool: Pool, path: Path) -> None:
     pool.knobs = knobs.assign(variant=knobs["cell"].map(variants))
 
 
+def _shared_scale(done: list[Cell]) -> dict:
+    """The scale section the cells share (ValueError if they differ): the widest cells, which run a scale's own
+    budget for them (peglab.budget), share all of it but the keys that budget sets; the scale given is then the
+    other cells'."""
+    kinds: dict[str, set[str]] = {"full": set(), "wide": set()}
+    common = set()
+    for c in done:
+        kind, part = budget.pool_scale(c.config)
+        kinds[kind].add(yaml.safe_dump(part, sort_keys=True))
+        reduced = {k: v for k, v in (c.config.get("scale") or {}).items() if k not in budget.SCALE_KEYS}
+        common.add(yaml.safe_dump(reduced, sort_keys=True))
+    n = max(len(kinds["full"]), len(kinds["wide"]), len(common))
+    if n > 1:
+        raise ValueError(f"the folder mixes cells of {n} scale configurations; aggregate one "
+                         "outputs/<name>/<scale> folder at a time")
+    full = [c for c in done if budget.pool_scale(c.config)[0] == "full"]
+    return (full or done)[0].config.get("scale", {}) if done else {}
+
+
 def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
     """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ).
 
@@ -155,11 +175,8 @@ def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
     no checksum yet: they are unverified); `Pool.partial` then maps each such cell folder to the training
     episodes it reached, and `Pool.reached` is the least episodes any trained cell read has reached."""
     done = [c for c in cells if c.status == names.DONE or (partial and c.status in PARTIAL_STATUSES)]
-    scales = {yaml.safe_dump(c.config.get("scale", {}), sort_keys=True) for c in done}
-    if len(scales) > 1:
-        raise ValueError(f"the folder mixes cells of {len(scales)} scale configurations; aggregate one "
-                         "outputs/<name>/<scale> folder at a time")
-    pool = Pool(scale=done[0].config.get("scale", {}) if done else {}, cells=cells, common=common_overrides(cells))
+    pool = Pool(scale=_shared_scale(done), cells=cells, common=common_overrides(cells))
+    pool.wide = next((c.config["scale"]["wide"] for c in done if budget.pool_scale(c.config)[0] == "wide"), None)
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis, audits = [], [], [], [], []
     pi_jobs: set[bool] = set()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from peglab import names
+from peglab import budget, names
 from peglab.aggregate.claims import NO_DATA, Claim, Claims
 from peglab.aggregate.criteria import NOT_REPRODUCED, REPRODUCED
 from peglab.aggregate.data import PARTIAL_STATUSES, Arm, Pool
@@ -164,7 +164,7 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
              f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
              f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories, seeds {sc.get('seeds')}, "
              f"generalisation at episode {sc.get('generalization_episode')}. The paper: 9000 episodes, 8000 "
-             "trajectories, 5 seeds, generalisation at 5000.\n",
+             f"trajectories, 5 seeds, generalisation at 5000.{budget.sentence(pool.wide)}\n",
              "Ours: mean over seeds [95% Student-t interval] (n = seeds; each seed's value in claims.csv); within "
              "one run (PI) a Wilson interval. `at episode`: where ours was measured (a final training return: the "
              "last 10% of episodes up to it). A claim the paper makes at an episode this scale does not reach reads "

@@ -5,16 +5,17 @@ from __future__ import annotations
 
 import functools
 import re
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
-from peglab import identity
+from peglab import budget, identity
 from peglab.cli.errors import one_line, section_error
 from peglab.config import RunConfig
 from peglab.locations import conf_dir
 from peglab.loggers import check_logger
-from peglab.validation import validate
+from peglab.validation import validate, validate_wide
 
 CONF_DIR = str(conf_dir())
 
@@ -78,10 +79,17 @@ def flags_first(args: list[str]) -> list[str]:
     return flags + [a for a in args if a not in flags]
 
 
-def to_run_config(cfg: DictConfig) -> RunConfig:
-    """The typed, validated config of a composed Hydra config (raises ValueError on a cross-field rule)."""
+def to_run_config(cfg: DictConfig, choices: Any = None) -> RunConfig:
+    """The typed, validated config of a composed Hydra config (without its `hydra` node; `choices`, Hydra's
+    runtime.choices, its group options), as its cell runs it: a scale's budget for the widest cells applied
+    (peglab.budget), unless the command line set one of its keys. Raises ValueError on a cross-field rule."""
     run_cfg = OmegaConf.to_object(cfg)
     assert isinstance(run_cfg, RunConfig)
+    validate_wide(run_cfg.scale.wide)  # under its own keys, before its values become the cell's
+    if budget.is_wide(run_cfg):
+        key = tuple((g, str(choices[g])) for g in identity.GROUPS if choices and choices.get(g) is not None)
+        run_cfg = budget.apply(run_cfg, budget.set_keys(plain(cfg), group_defaults(key)))
+    run_cfg = budget.apply(run_cfg)
     validate(run_cfg)
     check_logger(run_cfg.logger)
     return run_cfg
@@ -96,9 +104,13 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         try:
-            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)))
+            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)),
+                                return_hydra_config=True)
         except (HydraException, OmegaConfBaseException) as exc:  # a typo'd choice, key or type: as the CLI says it
             raise ValueError(one_line(exc)) from exc
         except AssertionError as exc:  # OmegaConf asserts on a key under an unset section (algo.pi.kp=...)
             raise ValueError(section_error(list(overrides)) or str(exc)) from exc
-        return to_run_config(cfg)
+        choices = dict(cfg.hydra.runtime.choices)
+        with open_dict(cfg):
+            del cfg["hydra"]
+        return to_run_config(cfg, choices)

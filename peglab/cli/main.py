@@ -41,7 +41,7 @@ def _hydra_main(cfg: DictConfig) -> None:
     if _in_multirun():
         interrupts.record_stops()  # between this sweep's cells a stop is remembered: the next cell does not start
     try:
-        run_cfg = to_run_config(cfg)
+        run_cfg = to_run_config(cfg, HydraConfig.get().runtime.choices)
         from peglab.jobs import run_job  # here, so that --help and config errors stay fast
 
         try:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import yaml
 
-from peglab import interrupts
+from peglab import budget, interrupts
 from peglab.algos import spec
 from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_TRAJECTORIES
 from peglab.presets import CONF_DIR, PRESETS, evaluates_checkpoints, preset_arms, trained_by
@@ -79,17 +79,18 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
         for arm in preset_arms(exp):
             key = (arm.algo, arm.actor, arm.critic)
             width = max(arm.actor, arm.critic)
+            sc = budget.scale_for(scale, width)  # the widest cells' own budget, where the scale has one
             if evaluates_checkpoints(exp):  # a generalize job: compiled from AUTO_MIN_TRAJECTORIES on
-                secs += seeds * scale["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor] \
-                    / (EVAL_COMPILE_GAIN if scale["eval_trajectories"] >= AUTO_MIN_TRAJECTORIES else 1.0)
+                secs += seeds * sc["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor] \
+                    / (EVAL_COMPILE_GAIN if sc["eval_trajectories"] >= AUTO_MIN_TRAJECTORIES else 1.0)
                 continue
             if key in seen:
                 continue
             seen.add(key)
-            train = scale["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
+            train = sc["episodes"] * (SECONDS_PER_EPISODE[arm.actor] + SECONDS_PER_EPISODE[arm.critic]) / 2
             train *= spec(arm.algo).cost_factor  # C-PPO's monotone nets
             train /= group_gain(width, seeds)  # the seeds train as one group
-            evals = len(scale["eval_marks"]) * scale["eval_trajectories"] * 8000 / 1e6 * \
+            evals = len(sc["eval_marks"]) * sc["eval_trajectories"] * 8000 / 1e6 * \
                 EVAL_SECONDS_PER_MILLION_STEPS[width]
             if compiled:
                 train /= COMPILE_GAIN[GAIN_OF_WIDTH[width]]

@@ -104,7 +104,7 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
         choices = cfg.hydra.runtime.choices
         with open_dict(cfg):
             del cfg["hydra"]  # what the task function sees
-        run_cfg = to_run_config(cfg)
+        run_cfg = to_run_config(cfg, choices)
         if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell, beside the group's folder
             config = OmegaConf.to_container(cfg, resolve=True)
             parent = cells_parent(config)

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torchrl.collectors import Collector
 
-from peglab import names
+from peglab import budget, names
 from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
 from peglab.env import PegEnv
@@ -177,6 +177,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > c.episodes]
     eval_marks = [m for m in cfg.scale.eval_marks if m > c.episodes]
     LOG.info(start_line(cfg, [cf.seed for cf in cfgs], str(device), c.episodes, compiled))
+    if budget.describe(cfg):
+        LOG.info(budget.describe(cfg))
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes,
                         frames_per_episode=cfg.env.train_horizon, eval_marks=eval_marks, seeds=k)
     try:
