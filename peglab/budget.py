@@ -3,7 +3,7 @@
 A cell whose actor or critic is at least `scale.wide.min_width` wide runs the budget's episodes, marks, envs, test
 trajectories and audit draws instead of the scale's, unless the command line set one of those keys itself (then
 the scale's values with the ones given run, and the budget is not used). scale=tiny gives its 3x128 .. 3x512
-cells 4 episodes on 4 envs, so that `make reproduce-paper SCALE=tiny` (the smoke test) runs every preset in
+cells 2 episodes on 2 envs, so that `make reproduce-paper SCALE=tiny` (the smoke test) runs every preset in
 minutes: at tiny's 32 episodes those cells took 26 of its 37 minutes (docs/reproducing.md). The cell's config.yaml
 records what it ran: a wide cell's own episodes, marks, env.num_envs and audit.samples beside `scale.wide`; any
 other cell's config holds `scale.wide: null` (the budget changes nothing of it). The aggregator pools both

@@ -14,8 +14,8 @@ presets: [terminal_constraint, stability, overfitting, generalization]  # what `
 wide:  # the budget of the widest cells (peglab.budget; recorded in their config.yaml) | null: every cell runs the above
   min_width: 128  # a cell whose actor or critic has at least this many units per layer runs the values below,
   # unless its command line sets one of the keys they replace (then the values above and yours run)
-  episodes: 4  # its scale.episodes: one round of its 4 envs
-  marks: [4]  # its checkpoint and evaluation marks
-  num_envs: 4  # its env.num_envs
+  episodes: 2  # its scale.episodes: one round of its 2 envs (8000 frames per seed)
+  marks: [2]  # its checkpoint and evaluation marks
+  num_envs: 2  # its env.num_envs
   eval_trajectories: 16  # its test trajectories per evaluation
   audit_samples: 2000  # its audit.samples
