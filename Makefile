@@ -31,7 +31,7 @@ test: $(STAMP) ## run the test suite (without the tests marked slow)
 test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny | quick (2 h 33 min here) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed)
+reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (8.6 min here) | quick (2 h 33 min here) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed)
 	$(PY) -m peglab.cli.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)

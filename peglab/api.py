@@ -132,8 +132,7 @@ class Cell:
     @property
     def marks(self) -> list[int]:
         """The training episodes of the checkpoints on disk, in order ([] for an untrained policy)."""
-        found = sorted(self._files.checkpoints.glob("ep*-it*.pt")) if self._files.checkpoints.is_dir() else []
-        return [int(p.name[2:8]) for p in found]
+        return [ep for ep, _ in self._files.checkpoint_files()]
 
     def summary(self) -> dict[str, Any] | None:
         """summary.json of a finished cell (None until it is done)."""

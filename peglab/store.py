@@ -177,6 +177,11 @@ class Table:
         return sha256_file(self.path) if self.path.exists() else None
 
 
+def checkpoint_episodes(path: Path) -> int:
+    """The training episodes a checkpoint file's name holds (`ep000016-it0000032.pt` -> 16)."""
+    return int(path.name[2:8])
+
+
 class CellBusy(RuntimeError):
     """Another live process holds the cell's lock."""
 
@@ -340,14 +345,18 @@ class CellFiles:
             table.path.unlink(missing_ok=True)
 
     # ---------------------------------------------------------------------------------------- checkpoints
+    def checkpoint_files(self) -> list[tuple[int, Path]]:
+        """(training episodes, path) of every checkpoint on disk, in order of progress (`checkpoint_path`'s names)."""
+        found = sorted(self.checkpoints.glob("ep*-it*.pt")) if self.checkpoints.is_dir() else []
+        return [(checkpoint_episodes(p), p) for p in found]
+
     def checkpoint_at(self, episodes: int, num_envs: int) -> Path:
         """The checkpoint written when training first reached `episodes` (within one round of `num_envs`)."""
-        found = sorted(self.checkpoints.glob("ep*-it*.pt")) if self.checkpoints.is_dir() else []
-        for path in found:
-            ep = int(path.name[2:8])
+        found = self.checkpoint_files()
+        for ep, path in found:
             if episodes <= ep < episodes + num_envs:
                 return path
-        have = ", ".join(p.name for p in found) or "none"
+        have = ", ".join(p.name for _, p in found) or "none"
         raise ValueError(f"cell {self.root} has no checkpoint at episode {episodes} (has: {have}); train it first "
                          f"(experiment=stability) with {episodes} in scale.checkpoint_marks")
 

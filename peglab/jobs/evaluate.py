@@ -29,7 +29,7 @@ from peglab.policy import mean_module
 from peglab.protocol import audit_bounds, audit_seed, evaluate_policy
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
-from peglab.store import CellFiles, atomic_write, now, sha256_file
+from peglab.store import CellFiles, atomic_write, checkpoint_episodes, now, sha256_file
 
 
 @dataclass
@@ -77,7 +77,7 @@ def checkpoint_for(files: CellFiles, cfg: RunConfig, mark: int | None) -> tuple[
     else:
         _positive("mark", mark)
         ckpt = files.checkpoint_at(mark, cfg.env.num_envs)
-    return ckpt, int(ckpt.name[2:8])
+    return ckpt, checkpoint_episodes(ckpt)
 
 
 def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution: str = "train",
