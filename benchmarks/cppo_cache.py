@@ -28,11 +28,12 @@ def time_rollout(cfg, mean, n: int, horizon: int) -> float:
 
 def time_training(width: int, iterations: int, cache: bool) -> float:
     """Seconds of `iterations` training iterations of a C-PPO group of 2 (16 envs), after one untimed."""
-    from peglab.jobs.train import start_group
+    import tempfile
+
     from peglab.frozen import frozen_batches
+    from peglab.jobs.train import start_group
     from peglab.ppo import ppo_update
     from peglab.store import CellFiles
-    import tempfile
 
     cppo_mean.CACHE_WEIGHTS = cache
     cfg = compose(["algo=cppo", f"net={width}", "scale.wide=null", "progress=none", "threads=1"])
