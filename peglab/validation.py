@@ -148,24 +148,49 @@ def validate_wide(wide: WideBudget | None) -> None:
                    *(("scale.wide.marks", m, wide.marks) for m in wide.marks)], wide.num_envs, "scale.wide.num_envs")
 
 
-def validate_rounds(scale: ScaleConfig, num_envs: int) -> None:
+def validate_rounds(scale: ScaleConfig, num_envs: int, steps_per_env: int = 0, horizon: int = 0) -> None:
     """Training finishes `env.num_envs` episodes at a time, so a budget or a mark is reached at the first multiple
     of num_envs at or above it, and the cell's tables label it by the mark asked for. Refused where that runs more
     than ROUND_TOLERANCE past it (`scale.episodes=8` with 16 envs would train 16 and call it 8), naming the
     nearest values that are reached exactly. Every scale's marks pass (quick's 250 is reached at 256, 2.4% later; the
-    paper's 5000 at 5008): a mark below 20 rounds of num_envs must be a multiple of it."""
+    paper's 5000 at 5008): a mark below 20 rounds of num_envs must be a multiple of it. Where one collected batch
+    holds more than an episode per env (`steps_per_env` > `horizon`, env.train_horizon), training finishes the
+    episodes of whole batches at a time: checked the same way against those."""
     _check_rounds([("scale.episodes", scale.episodes, scale.episodes),
                    *(("scale.checkpoint_marks", m, scale.checkpoint_marks) for m in scale.checkpoint_marks),
-                   *(("scale.eval_marks", m, scale.eval_marks) for m in scale.eval_marks)], num_envs, "env.num_envs")
+                   *(("scale.eval_marks", m, scale.eval_marks) for m in scale.eval_marks)], num_envs, "env.num_envs",
+                  steps_per_env, horizon)
 
 
-def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: str) -> None:
-    """Each (key, value, shown) of `asked` reached within ROUND_TOLERANCE by rounds of num_envs episodes."""
+def _reached(value: int, num_envs: int, steps_per_env: int, horizon: int) -> tuple[int, int]:
+    """(the episodes finished when training first reaches `value`, those finished at the batch before, 0 if none):
+    after batch b, num_envs x floor(b steps_per_env / horizon) (every env truncates at the same horizon)."""
+    rounds = -(-value // num_envs)
+    batches = -(-(rounds * horizon) // steps_per_env)
+    return (num_envs * (batches * steps_per_env // horizon),
+            num_envs * ((batches - 1) * steps_per_env // horizon))
+
+
+def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: str, steps_per_env: int = 0,
+                  horizon: int = 0) -> None:
+    """Each (key, value, shown) of `asked` reached within ROUND_TOLERANCE (by rounds of num_envs episodes, or by
+    batches where one holds more than an episode per env)."""
+    by_batch = horizon > 0 and steps_per_env > horizon
     for key, value, shown in asked:
-        reached = -(-value // num_envs) * num_envs
-        if reached - value > ROUND_TOLERANCE * value:
+        if by_batch:
+            reached, below = _reached(value, num_envs, steps_per_env, horizon)
+        else:
+            reached = -(-value // num_envs) * num_envs
             below = reached - num_envs
+        if reached - value > ROUND_TOLERANCE * value:
             nearest = f"{below} or {reached}" if below > 0 else f"{reached}"
+            if by_batch:
+                fail(key, shown, f"{value} is not reached exactly: one batch (algo.frames_per_batch="
+                     f"{steps_per_env * num_envs} on {num_envs} envs) is {steps_per_env} steps per env, more than an "
+                     f"episode (env.train_horizon={horizon}), so "
+                     f"training finishes the episodes of whole batches and would run to {reached} and label it "
+                     f"{value}; use a value reached exactly (nearest: {nearest}), or longer episodes or fewer "
+                     "frames per batch")
             fail(key, shown, f"{value} is not reached exactly: {envs_key}={num_envs} envs finish {num_envs} "
                  f"episodes at a time, so training would run to {reached} and label it {value}; use a multiple of "
                  f"{num_envs} (nearest: {nearest})")
@@ -199,7 +224,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_algo(cfg.algo, cfg.env)
     validate_net(cfg.net)
     validate_wide(cfg.scale.wide)
-    validate_rounds(cfg.scale, cfg.env.num_envs)  # first: `scale.episodes=8` is refused for what it is
+    validate_rounds(cfg.scale, cfg.env.num_envs,  # first: `scale.episodes=8` is refused for what it is
+                    cfg.algo.frames_per_batch // cfg.env.num_envs, cfg.env.train_horizon)
     validate_scale(cfg.scale, cfg.job)
     validate_audit(cfg.audit)
     validate_landscape(cfg.landscape)

@@ -23,7 +23,10 @@ from peglab.sim import PegSim
 
 CPU = torch.device("cpu")
 # 16 envs x 16 steps, episodes of 8 steps: two truncations inside the batch, one on its last step
-SMALL = ["env.train_horizon=8", "algo.frames_per_batch=256", "progress=none", "threads=1"]
+# 8-step episodes in a batch of 16 steps per env (episode ends inside the batch); a batch finishes 32 episodes,
+# so the marks are whole batches' (validation.validate_rounds)
+SMALL = ["env.train_horizon=8", "algo.frames_per_batch=256", "progress=none", "threads=1", "scale.episodes=32",
+         "scale.checkpoint_marks=[32]", "scale.eval_marks=[32]"]
 
 
 @pytest.fixture(autouse=True)

@@ -86,6 +86,14 @@ CONFIG_CATALOGUE = [
     (["scale.eval_marks=[24]"], "'scale.eval_marks' = [24] is invalid: 24 is not reached exactly: env.num_envs=16 "
                                 "envs finish 16 episodes at a time, so training would run to 32 and label it 24; use "
                                 "a multiple of 16 (nearest: 16 or 32)"),
+    # one batch longer than an episode per env: whole batches' episodes at a time (here 4 per batch of 2 envs)
+    (["env.num_envs=2", "env.train_horizon=512", "scale.episodes=2", "scale.checkpoint_marks=[2]",
+      "scale.eval_marks=[2]"],
+     "'scale.episodes' = 2 is invalid: 2 is not reached exactly: one batch (algo.frames_per_batch=2048 on 2 envs) "
+     "is 1024 steps per env, more than an episode (env.train_horizon=512), so training finishes the episodes of "
+     "whole batches and would run to 4 and label it 2; use a value reached exactly (nearest: 4)"),
+    (["env.num_envs=1", "env.train_horizon=300", "scale.episodes=32", "scale.checkpoint_marks=[32]",
+      "scale.eval_marks=[32]"], "would run to 34 and label it 32; use a value reached exactly (nearest: 27 or 34)"),
     (["scale.eval_distributions=[moon]"], "'scale.eval_distributions[0]' = 'moon' is invalid: allowed values are "
                                           "train, shifted"),
     (["algo=cppo", "algo.constraint.theta=[1.2,0.9]"], "'algo.constraint.theta' = [1.2, 0.9] is invalid"),
@@ -129,6 +137,17 @@ def test_bad_config_values_are_refused_before_work(overrides, message, tmp_path)
         run_cell(compose([*TINY, *overrides, f"out_dir={tmp_path}"]), tmp_path / "cell")
     assert message in str(info.value)
     assert not result_files(tmp_path)
+
+
+def test_a_budget_of_whole_batches_is_reached_exactly(tmp_path):
+    """One env of 300-step episodes, 2048 steps a batch: batch 4 ends the 27th episode (8100 of its 8192 steps),
+    which validation accepts (32 it refuses: the catalogue), and training stops there, labelled as reached."""
+    cfg = compose([*TINY, "env.num_envs=1", "env.train_horizon=300", "env.test_horizon=300", "scale.episodes=27",
+                   "scale.checkpoint_marks=[27]", "scale.eval_marks=[27]", "scale.eval_trajectories=4"])
+    run_cell(cfg, tmp_path / "cell")
+    curve = pd.read_csv(tmp_path / "cell" / names.CURVE_FILE)
+    assert curve["episodes"].max() == 27 and curve["frames"].max() == 4 * 2048
+    assert [p.name[:8] for p in (tmp_path / "cell" / names.CHECKPOINT_DIR).glob("*.pt")] == ["ep000027"]
 
 
 def test_cuda_without_cuda_is_refused(tmp_path):
