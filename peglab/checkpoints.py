@@ -60,7 +60,7 @@ def common_checkpoint(files: list[CellFiles]) -> str | None:
     ahead, and that seed is cut back to the common one, so every seed's run continues exactly as one group."""
     shared = None
     for f in files:
-        have = {p.name for p in f.checkpoints.glob("ep*-it*.pt")} if f.checkpoints.is_dir() else set()
+        have = {p.name for _, p in f.checkpoint_files()}
         shared = have if shared is None else shared & have
     return max(shared) if shared else None
 

@@ -164,7 +164,9 @@ def validate_rounds(scale: ScaleConfig, num_envs: int, steps_per_env: int = 0, h
 
 def _reached(value: int, num_envs: int, steps_per_env: int, horizon: int) -> tuple[int, int]:
     """(the episodes finished when training first reaches `value`, those finished at the batch before, 0 if none):
-    after batch b, num_envs x floor(b steps_per_env / horizon) (every env truncates at the same horizon)."""
+    after batch b, num_envs x floor(b steps_per_env / horizon) (every env truncates at the same horizon). Where a
+    batch is at most an episode per env, that is the first multiple of num_envs at or above `value` and the one
+    below it."""
     rounds = -(-value // num_envs)
     batches = -(-(rounds * horizon) // steps_per_env)
     return (num_envs * (batches * steps_per_env // horizon),
@@ -176,12 +178,9 @@ def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: st
     """Each (key, value, shown) of `asked` reached within ROUND_TOLERANCE (by rounds of num_envs episodes, or by
     batches where one holds more than an episode per env)."""
     by_batch = horizon > 0 and steps_per_env > horizon
+    spe, h = (steps_per_env, horizon) if horizon > 0 else (1, 1)  # unknown: rounds of num_envs
     for key, value, shown in asked:
-        if by_batch:
-            reached, below = _reached(value, num_envs, steps_per_env, horizon)
-        else:
-            reached = -(-value // num_envs) * num_envs
-            below = reached - num_envs
+        reached, below = _reached(value, num_envs, spe, h)
         if reached - value > ROUND_TOLERANCE * value:
             nearest = f"{below} or {reached}" if below > 0 else f"{reached}"
             if by_batch:
@@ -218,12 +217,12 @@ def validate_landscape(la: LandscapeConfig) -> None:
 def validate(cfg: RunConfig) -> RunConfig:
     """Check a composed config section by section, then the rules across sections; return it unchanged or raise
     ValueError naming the key, the value and what is allowed. Torch-free: nothing here touches a device."""
+    validate_wide(cfg.scale.wide)  # first: a wide cell's env, scale and audit values are its budget's (config.yaml)
     check_finite(cfg)
     check_positive("final_window", cfg.final_window)
     validate_env(cfg.env, cfg.final_window)
     validate_algo(cfg.algo, cfg.env)
     validate_net(cfg.net)
-    validate_wide(cfg.scale.wide)
     validate_rounds(cfg.scale, cfg.env.num_envs,  # first: `scale.episodes=8` is refused for what it is
                     cfg.algo.frames_per_batch // cfg.env.num_envs, cfg.env.train_horizon)
     validate_scale(cfg.scale, cfg.job)

@@ -78,8 +78,9 @@ def test_the_pool_takes_wide_and_narrow_cells_of_one_scale_and_refuses_two_budge
            "generalization_episode": 4, "wide": wide_spec}
     wide = _cell({"actor": 512, "critic": 32}, {**base, **ran})
     assert budget.pool_scale(wide.config)[0] == "wide" and budget.pool_scale(narrow.config)[0] == "full"
-    assert _shared_scale([wide, narrow, old]) == narrow.config["scale"]  # the narrow cells' scale is the pool's
-    assert _shared_scale([wide])["episodes"] == 4
+    assert _shared_scale([wide, narrow, old]) == (narrow.config["scale"], wide_spec)  # the narrow cells' scale
+    assert _shared_scale([wide])[0]["episodes"] == 4
+    assert _shared_scale([narrow, old]) == (narrow.config["scale"], None)
     other_budget = _cell({"actor": 256, "critic": 256}, {**base, **ran, "episodes": 8,
                                                          "wide": {**wide_spec, "episodes": 8}})
     with pytest.raises(ValueError, match="mixes cells of 2 scale configurations"):

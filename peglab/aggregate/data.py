@@ -149,23 +149,25 @@ def load_knobs(pool: Pool, path: Path) -> None:
     pool.knobs = knobs.assign(variant=knobs["cell"].map(variants))
 
 
-def _shared_scale(done: list[Cell]) -> dict:
-    """The scale section the cells share (ValueError if they differ): the widest cells, which run a scale's own
-    budget for them (peglab.budget), share all of it but the keys that budget sets; the scale given is then the
-    other cells'."""
+def _shared_scale(done: list[Cell]) -> tuple[dict, dict | None]:
+    """(The scale section the cells share, the budget the widest of them ran or None); ValueError if they differ.
+    The widest cells, which run a scale's own budget for them (peglab.budget), share all of it but the keys that
+    budget sets; the scale given is then the other cells'."""
     kinds: dict[str, set[str]] = {"full": set(), "wide": set()}
-    common = set()
+    common, full, wide = set(), [], None
     for c in done:
         kind, part = budget.pool_scale(c.config)
         kinds[kind].add(yaml.safe_dump(part, sort_keys=True))
-        reduced = {k: v for k, v in (c.config.get("scale") or {}).items() if k not in budget.SCALE_KEYS}
-        common.add(yaml.safe_dump(reduced, sort_keys=True))
+        common.add(yaml.safe_dump({k: v for k, v in part.items() if k not in budget.SCALE_KEYS}, sort_keys=True))
+        if kind == "full":
+            full.append(c)
+        else:
+            wide = part["wide"]
     n = max(len(kinds["full"]), len(kinds["wide"]), len(common))
     if n > 1:
         raise ValueError(f"the folder mixes cells of {n} scale configurations; aggregate one "
                          "outputs/<name>/<scale> folder at a time")
-    full = [c for c in done if budget.pool_scale(c.config)[0] == "full"]
-    return (full or done)[0].config.get("scale", {}) if done else {}
+    return ((full or done)[0].config.get("scale", {}) if done else {}), wide
 
 
 def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
@@ -175,8 +177,8 @@ def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
     no checksum yet: they are unverified); `Pool.partial` then maps each such cell folder to the training
     episodes it reached, and `Pool.reached` is the least episodes any trained cell read has reached."""
     done = [c for c in cells if c.status == names.DONE or (partial and c.status in PARTIAL_STATUSES)]
-    pool = Pool(scale=_shared_scale(done), cells=cells, common=common_overrides(cells))
-    pool.wide = next((c.config["scale"]["wide"] for c in done if budget.pool_scale(c.config)[0] == "wide"), None)
+    scale, wide = _shared_scale(done)
+    pool = Pool(scale=scale, cells=cells, common=common_overrides(cells), wide=wide)
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis, audits = [], [], [], [], []
     pi_jobs: set[bool] = set()

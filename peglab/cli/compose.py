@@ -85,12 +85,12 @@ def to_run_config(cfg: DictConfig, choices: Any = None) -> RunConfig:
     (peglab.budget), unless the command line set one of its keys. Raises ValueError on a cross-field rule."""
     run_cfg = OmegaConf.to_object(cfg)
     assert isinstance(run_cfg, RunConfig)
-    validate_wide(run_cfg.scale.wide)  # under its own keys, before its values become the cell's
+    validate_wide(run_cfg.scale.wide)  # under its own keys, whether or not it applies: a narrow cell drops it
+    given: list[str] = []
     if budget.is_wide(run_cfg):
         key = tuple((g, str(choices[g])) for g in identity.GROUPS if choices and choices.get(g) is not None)
-        run_cfg = budget.apply(run_cfg, budget.set_keys(plain(cfg), group_defaults(key)))
-    run_cfg = budget.apply(run_cfg)
-    validate(run_cfg)
+        given = budget.set_keys(plain(cfg), group_defaults(key))
+    run_cfg = validate(budget.apply(run_cfg, given))
     check_logger(run_cfg.logger)
     return run_cfg
 

@@ -94,7 +94,7 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
     launches, never writes."""
     from peglab import identity
     from peglab.cli.compose import cell_identity, to_run_config
-    from peglab.cli.folders import cells_parent
+    from peglab.cli.folders import group_cell_dirs
     from peglab.config import group_seeds, solo, to_dict
     from peglab.store import CellFiles, config_diff
 
@@ -105,16 +105,14 @@ def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
         with open_dict(cfg):
             del cfg["hydra"]  # what the task function sees
         run_cfg = to_run_config(cfg, choices)
-        if isinstance(run_cfg.seed, list):  # a replicate group: each seed's cell, beside the group's folder
-            config = OmegaConf.to_container(cfg, resolve=True)
-            parent = cells_parent(config)
-            rel = parent.relative_to(Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"]))
-            over = cell_identity(config, choices)
-            folders = identity.group_folders(parent, config, over)
-            cells = [(str(rel / f), solo(run_cfg, s))
-                     for f, s in zip(folders, group_seeds(run_cfg), strict=True)]
+        config = OmegaConf.to_container(cfg, resolve=True)
+        over = cell_identity(config, choices)
+        dirs = group_cell_dirs(config, over)
+        if dirs:  # a replicate group: each seed's cell, beside the group's folder
+            base = Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"])
+            cells = [(str(d.relative_to(base)), solo(run_cfg, s))
+                     for d, s in zip(dirs, group_seeds(run_cfg), strict=True)]
         else:
-            over = cell_identity(OmegaConf.to_container(cfg, resolve=True), choices)
             cells = [(subdir, run_cfg)]
     except Exception as exc:  # a refused config is a state of the sweep, not a crash of this command
         return [CellState(" ".join(job_overrides), INVALID, str(exc).splitlines()[0])]

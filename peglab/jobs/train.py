@@ -177,8 +177,8 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     ckpt_marks = [m for m in cfg.scale.checkpoint_marks if m > c.episodes]
     eval_marks = [m for m in cfg.scale.eval_marks if m > c.episodes]
     LOG.info(start_line(cfg, [cf.seed for cf in cfgs], str(device), c.episodes, compiled))
-    if budget.describe(cfg):
-        LOG.info(budget.describe(cfg))
+    if note := budget.describe(cfg):
+        LOG.info(note)
     progress = Progress(cfg.progress, total=cfg.scale.episodes, initial=c.episodes,
                         frames_per_episode=cfg.env.train_horizon, eval_marks=eval_marks, seeds=k)
     try:
