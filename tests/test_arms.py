@@ -208,3 +208,58 @@ def test_partial_reads_the_running_seed(lr_sweep):
     assert (high["train_return_last_10pct_median"], high["train_return_last_10pct_min"]) == (-30.0, -100.0)
     assert high["seeds_at_mark"] == 2 and high[f"{names.FRAC_ERR_GT_04}/train_median"] == 0.5
     assert "**Partial**" in (report / ARMS_MD).read_text()
+
+
+def episodes_cell(root, seed, episodes, returns, errors):
+    """A cell of `peglab -m scale.episodes=10,20 scale.eval_marks=[10] ...`: its config holds the budget it ran,
+    provenance.json the override (scale.episodes is an identity key)."""
+    make_cell(root, "ppo_tc", seed, returns=returns, errors=errors)
+    files = CellFiles(root)
+    config = files.read_config()
+    config["scale"] |= {"episodes": episodes, "eval_marks": sorted(errors), "checkpoint_marks": sorted(errors)}
+    files.config.write_text(yaml.safe_dump(config, sort_keys=False))
+    files.write_provenance(identity={"scale.episodes": episodes})
+
+
+def test_a_sweep_over_the_budget_compares_its_arms(tmp_path):
+    """`-m scale.episodes=10,20`: the cells differ in their scale section; the arms report takes them, each arm
+    at its own last mark and its curve binned over its own episodes; the paper's report refuses such a folder,
+    naming the keys."""
+    from peglab.aggregate.arms import arm_scale, find_arms
+    from peglab.aggregate.tables import seed_curves
+
+    sweep = tmp_path / "default" / "tiny"
+    record(sweep, "sweep", ["scale.episodes=10,20", "seed=0,1"])
+    for seed, (short, long) in enumerate(((-60.0, -30.0), (-70.0, -20.0))):
+        episodes_cell(sweep / f"ppo_tc-net32c32-seed{seed}-scale.episodes=10", seed, 10, [-100.0] * 9 + [short],
+                      {10: [0.5] * 4})
+        episodes_cell(sweep / f"ppo_tc-net32c32-seed{seed}-scale.episodes=20", seed, 20,
+                      TEN + [-100.0] * 8 + [long] * 2, {10: [0.5] * 4, 20: [0.01, 0.01, 0.01, 0.3]})
+    assert aggregate_main([str(sweep)]) == 0
+    report = sweep / "report"
+    arms = pd.read_csv(report / ARMS_CSV).set_index("arm")
+    short_arm, long_arm = "ppo_tc 3x32 scale.episodes=10", "ppo_tc 3x32 scale.episodes=20"
+    assert list(arms.index) == [short_arm, long_arm]
+    assert (arms.loc[short_arm, "mark"], arms.loc[long_arm, "mark"]) == (10, 20)  # each arm's own last mark
+    # the last 10% of each cell's episodes: 1 of 10 (-60, -70), 2 of 20 (-30, -20)
+    assert arms.loc[short_arm, "train_return_last_10pct_median"] == -65.0
+    assert arms.loc[long_arm, "train_return_last_10pct_median"] == -25.0
+    gt04, gt02 = f"{names.FRAC_ERR_GT_04}/train", f"{names.FRAC_ERR_GT_02}/train"
+    assert arms.loc[short_arm, f"{gt04}_median"] == 1.0 and arms.loc[long_arm, f"{gt04}_median"] == 0.0
+    assert arms.loc[long_arm, f"{gt02}_median"] == 0.25
+    md = (report / ARMS_MD).read_text()
+    assert ("The cells differ in `scale.checkpoint_marks`, `scale.episodes`, `scale.eval_marks`: each arm ran its "
+            "own cells'") in md and "4 test trajectories" in md and "training episodes per cell" not in md
+    seeds = pd.read_csv(report / ARMS_SEEDS_CSV).set_index(["arm", "seed"])
+    assert (seeds.loc[(short_arm, 0), "episodes"], seeds.loc[(long_arm, 1), "episodes"]) == (10, 20)
+
+    pool = load_pool(find_cells(sweep), mixed_scale=True)
+    found, _, _ = find_arms(pool)
+    for a, episodes in zip(found, (10, 20), strict=True):
+        curve = seed_curves(arm_scale(pool, a), a.arm)  # binned over the arm's own budget
+        assert curve["episode"].max() == episodes and set(curve["seed"]) == {0, 1}
+    assert seed_curves(pool, found[0].arm).empty  # the pool's scale has no episodes of its own
+
+    with pytest.raises(ValueError, match=r"the folder's cells differ in scale\.checkpoint_marks, scale\.episodes, "
+                                         r"scale\.eval_marks; the paper's claims need one"):
+        load_pool(find_cells(sweep))

@@ -78,16 +78,23 @@ def test_the_pool_takes_wide_and_narrow_cells_of_one_scale_and_refuses_two_budge
            "generalization_episode": 4, "wide": wide_spec}
     wide = _cell({"actor": 512, "critic": 32}, {**base, **ran})
     assert budget.pool_scale(wide.config)[0] == "wide" and budget.pool_scale(narrow.config)[0] == "full"
-    assert _shared_scale([wide, narrow, old]) == (narrow.config["scale"], wide_spec)  # the narrow cells' scale
+    assert _shared_scale([wide, narrow, old]) == (narrow.config["scale"], wide_spec, ())  # the narrow cells' scale
     assert _shared_scale([wide])[0]["episodes"] == 4
-    assert _shared_scale([narrow, old]) == (narrow.config["scale"], None)
+    assert _shared_scale([narrow, old]) == (narrow.config["scale"], None, ())
     other_budget = _cell({"actor": 256, "critic": 256}, {**base, **ran, "episodes": 8,
                                                          "wide": {**wide_spec, "episodes": 8}})
-    with pytest.raises(ValueError, match="mixes cells of 2 scale configurations"):
+    with pytest.raises(ValueError, match=r"cells differ in scale\.wide; the paper's claims need one scale"):
         _shared_scale([wide, narrow, other_budget])
     other_seeds = _cell({"actor": 512, "critic": 512}, {**base, **ran, "seeds": [0, 1, 2]})
-    with pytest.raises(ValueError, match="mixes cells of 2 scale configurations"):
+    with pytest.raises(ValueError, match=r"cells differ in scale\.seeds;"):
         _shared_scale([wide, narrow, other_seeds])
+    # an arms report's pool (mixed): the keys every cell holds alike, and the others named; the wide budget's
+    # keys differ from the narrow cells' (each arm reads its own), its spec is Pool.wide, not a differing key
+    shared, spec, varies = _shared_scale([wide, narrow, other_seeds], mixed=True)
+    assert varies == ("checkpoint_marks", "episodes", "eval_marks", "eval_trajectories", "generalization_episode",
+                      "seeds")
+    assert shared == {"name": "tiny"} and spec == wide_spec
+    assert _shared_scale([wide, narrow, other_budget], mixed=True)[1] is None  # two budgets: no one sentence
 
 
 def test_a_sweep_over_widths_runs_each_cell_its_budget_and_reports_both(tmp_path):

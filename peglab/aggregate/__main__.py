@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                 pool = load_pool(split.paper, partial=args.partial) if split.preset else None
                 if pool is not None:
                     load_knobs(pool, root / names.KNOBS_FILE)
-                arms_pool = load_pool(members, partial=args.partial) if split.arms else None
+                arms_pool = load_pool(members, partial=args.partial, mixed_scale=True) if split.arms else None
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 print(f"peglab aggregate: error: {root}: {exc}", file=sys.stderr)
                 rc = 2

@@ -7,7 +7,9 @@ net and every swept key (a key some arm overrides): the value the arm sets, or, 
 the default its own config.yaml holds, marked `(default)`: `ppo_tc 3x32 algo.lr=0.0001 (default)` beside
 `ppo_tc 3x32 algo.lr=0.0003`.
 
-Which folders get it: peglab.aggregate.sweep_kind.
+Which folders get it: peglab.aggregate.sweep_kind. Its pool may hold cells whose scale sections differ (a
+`-m scale.episodes=...` sweep: `load_pool(mixed_scale=True)`): arms.md names the keys, and each arm is read under
+its own cells' scale (`arm_scale`).
 
 Numbers, per arm (arms.csv; each seed's in arms_seeds.csv): the training return (the mean over a cell's last 10%
 of episodes, `tables.final_returns`), and at the arm's last evaluation mark, per distribution, the deterministic
@@ -198,11 +200,32 @@ def md_rows(table: pd.DataFrame) -> tuple[list[dict], list[dict]]:
     return training, marks
 
 
+def scale_sentence(pool: Pool) -> str:
+    """arms.md's line on the budget: the scale's, or, where the cells differ in some scale keys (a
+    `-m scale.episodes=...` sweep), those named as each arm's own."""
+    sc = pool.scale
+    if not pool.varies:
+        return (f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
+                f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories.{budget.sentence(pool.wide)}")
+    shown = [f"{sc['episodes']} training episodes per cell" if "episodes" in sc else None,
+             f"evaluation at {sc['eval_marks']}" if "eval_marks" in sc else None,
+             f"{sc['eval_trajectories']} test trajectories" if "eval_trajectories" in sc else None]
+    shared = ", ".join(x for x in shown if x)
+    return (f"Scale `{sc.get('name')}`" + (f": {shared}" if shared else "") + ". The cells differ in "
+            + ", ".join(f"`scale.{k}`" for k in pool.varies) + ": each arm ran its own cells' (their config.yaml), "
+            "and its curve and last mark are its own." + budget.sentence(pool.wide))
+
+
+def arm_scale(pool: Pool, a: ArmCells) -> Pool:
+    """The pool read under the scale the arm's cells ran, where the folder's cells do not share one."""
+    own = a.cells[0].config.get("scale") if pool.varies and a.cells else None
+    return pool.with_scale(own) if own else pool
+
+
 def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], shared: dict, swept: list[str],
                   table: pd.DataFrame) -> Path:
     from peglab.store import atomic_write
 
-    sc = pool.scale
     training, marks = md_rows(table)
     extra = {id(c) for c in split.extra}
     outside = [a.label for a in arms if any(id(c) in extra for c in a.cells)]
@@ -220,8 +243,7 @@ def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], sha
              + (f" Swept: {', '.join(f'`{k}`' for k in swept)}; an arm that does not set a swept key runs the "
                 "default its config.yaml holds, marked `(default)`." if swept else "")
              + (f" Every trained cell here also overrides `{label(shared)}`." if shared else "") + "\n",
-             f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
-             f"{sc.get('eval_marks')} on {sc.get('eval_trajectories')} trajectories.{budget.sentence(pool.wide)}\n",
+             scale_sentence(pool) + "\n",
              *([f"**Partial** (`--partial`): {_count(len(pool.partial), 'unfinished cell')} read up to the last row "
                 "each wrote (unverified).\n"] if pool.partial else []),
              f"Median over the seeds [their range]; each seed's value in `{ARMS_SEEDS_CSV}`, the same numbers as "
@@ -279,7 +301,7 @@ def arms_figure(pool: Pool, out: Path, arms: list[ArmCells], seeds: pd.DataFrame
     ax = axes[0]
     drawn = False
     for i, a in enumerate(arms):
-        per_seed = seed_curves(pool, a.arm)
+        per_seed = seed_curves(arm_scale(pool, a), a.arm)
         if per_seed.empty:
             continue
         drawn = True

@@ -9,11 +9,10 @@ cells' configs, so a partial sweep lists what is missing instead of averaging fe
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pandas as pd
-import yaml
 
 from peglab import budget, names
 from peglab.aggregate.cells import Cell
@@ -41,6 +40,7 @@ class Pool:
     partial: dict[str, int] = field(default_factory=dict)  # unfinished cells read (--partial): folder -> episodes
     reached: int | None = None  # the fewest training episodes among the trained cells read (None: none read)
     wide: dict | None = None  # the budget the widest cells ran (peglab.budget), if any cell read ran one
+    varies: tuple[str, ...] = ()  # scale keys the cells read do not share (a pool of arms only, `mixed_scale`)
 
     @property
     def episodes(self) -> int:
@@ -83,19 +83,21 @@ class Pool:
         audit = self.audit
         if not audit.empty:
             audit = pd.concat([keep(audit[audit["source"] != PI_SOURCE]), audit[audit["source"] == PI_SOURCE]])
-        return Pool(scale=self.scale, cells=self.cells, common=self.common, variants=self.variants,
-                    curve=keep(self.curve), eval=keep(self.eval), general=keep(self.general), pi_eval=self.pi_eval,
-                    audit=audit, knobs=keep(self.knobs), partial=self.partial, reached=self.reached)
+        return replace(self, curve=keep(self.curve), eval=keep(self.eval), general=keep(self.general),
+                       audit=audit, knobs=keep(self.knobs))
 
     def only(self, variant: str) -> Pool:
         """The same pool restricted to one variant's cells."""
         pick = lambda df: df[df["variant"] == variant] if not df.empty else df  # noqa: E731
-        return Pool(scale=self.scale, cells=[c for c in self.cells if self.variant_of(c) == variant],
-                    common=self.common, variants=[variant], curve=pick(self.curve), eval=pick(self.eval),
-                    general=pick(self.general), pi_eval=self.pi_eval, knobs=pick(self.knobs),
-                    partial=self.partial, reached=self.reached,
-                    audit=self.audit[(self.audit["variant"] == variant) | (self.audit["source"] == PI_SOURCE)]
-                    if not self.audit.empty else self.audit)
+        return replace(self, cells=[c for c in self.cells if self.variant_of(c) == variant], variants=[variant],
+                       curve=pick(self.curve), eval=pick(self.eval), general=pick(self.general),
+                       knobs=pick(self.knobs),
+                       audit=self.audit[(self.audit["variant"] == variant) | (self.audit["source"] == PI_SOURCE)]
+                       if not self.audit.empty else self.audit)
+
+    def with_scale(self, scale: dict) -> Pool:
+        """The same pool read under another scale section (an arm's own, in a pool of arms that differ in it)."""
+        return replace(self, scale=scale)
 
 
 _ABSENT = object()
@@ -149,36 +151,50 @@ def load_knobs(pool: Pool, path: Path) -> None:
     pool.knobs = knobs.assign(variant=knobs["cell"].map(variants))
 
 
-def _shared_scale(done: list[Cell]) -> tuple[dict, dict | None]:
-    """(The scale section the cells share, the budget the widest of them ran or None); ValueError if they differ.
+def _shared_scale(done: list[Cell], mixed: bool = False) -> tuple[dict, dict | None, tuple[str, ...]]:
+    """(The scale section the cells share, the budget the widest of them ran or None, the keys they do not share).
     The widest cells, which run a scale's own budget for them (peglab.budget), share all of it but the keys that
-    budget sets; the scale given is then the other cells'."""
-    kinds: dict[str, set[str]] = {"full": set(), "wide": set()}
-    common, full, wide = set(), [], None
+    budget sets; the scale given is then the other cells'. Cells that differ otherwise are a ValueError, unless
+    `mixed` (an arms report: each arm runs its own cells' scale): then the scale is the keys and values every cell
+    holds alike, and the third item names the others."""
+    parts: dict[str, list[dict]] = {"full": [], "wide": []}
+    full = []
     for c in done:
         kind, part = budget.pool_scale(c.config)
-        kinds[kind].add(yaml.safe_dump(part, sort_keys=True))
-        common.add(yaml.safe_dump({k: v for k, v in part.items() if k not in budget.SCALE_KEYS}, sort_keys=True))
+        parts[kind].append(part)
         if kind == "full":
             full.append(c)
-        else:
-            wide = part["wide"]
-    n = max(len(kinds["full"]), len(kinds["wide"]), len(common))
-    if n > 1:
-        raise ValueError(f"the folder mixes cells of {n} scale configurations; aggregate one "
-                         "outputs/<name>/<scale> folder at a time")
-    return ((full or done)[0].config.get("scale", {}) if done else {}), wide
+    wide = parts["wide"][0]["wide"] if parts["wide"] else None
+    reduced = [{k: v for k, v in p.items() if k not in budget.SCALE_KEYS} for p in parts["full"] + parts["wide"]]
+    differ = _differ(reduced) or _differ(parts["full"]) or _differ(parts["wide"])
+    if differ and mixed:
+        sections = [c.config.get("scale") or {} for c in done]  # a wide cell's: its budget's values
+        varies = tuple(k for k in _differ(sections) if k != "wide")  # the budget's own: `Pool.wide`
+        shared = {k: v for k, v in sections[0].items() if k not in (*varies, "wide")}
+        one_budget = not _differ([{"wide": p["wide"]} for p in parts["wide"]])
+        return shared, (wide if one_budget else None), varies
+    if differ:
+        raise ValueError(f"the folder's cells differ in {', '.join(f'scale.{k}' for k in differ)}; the paper's "
+                         "claims need one scale configuration: aggregate one outputs/<name>/<scale> folder at a time")
+    return ((full or done)[0].config.get("scale", {}) if done else {}), wide, ()
 
 
-def load_pool(cells: list[Cell], partial: bool = False) -> Pool:
-    """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ).
+def _differ(sections: list[dict]) -> list[str]:
+    """The keys (sorted) whose value is not the same in every one of `sections` (absent counts as a value)."""
+    keys = sorted({k for s in sections for k in s})
+    return [k for k in keys if any(s.get(k, _ABSENT) != sections[0].get(k, _ABSENT) for s in sections)]
+
+
+def load_pool(cells: list[Cell], partial: bool = False, mixed_scale: bool = False) -> Pool:
+    """Tables of the done cells (ids attached); the scale is the one the cells share (ValueError if they differ,
+    unless `mixed_scale`: an arms report's pool, `_shared_scale`).
 
     partial=True also reads the running and interrupted cells, up to the last row they wrote (their tables carry
     no checksum yet: they are unverified); `Pool.partial` then maps each such cell folder to the training
     episodes it reached, and `Pool.reached` is the least episodes any trained cell read has reached."""
     done = [c for c in cells if c.status == names.DONE or (partial and c.status in PARTIAL_STATUSES)]
-    scale, wide = _shared_scale(done)
-    pool = Pool(scale=scale, cells=cells, common=common_overrides(cells), wide=wide)
+    scale, wide, varies = _shared_scale(done, mixed_scale)
+    pool = Pool(scale=scale, cells=cells, common=common_overrides(cells), wide=wide, varies=varies)
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis, audits = [], [], [], [], []
     pi_jobs: set[bool] = set()
