@@ -263,3 +263,30 @@ def test_a_sweep_over_the_budget_compares_its_arms(tmp_path):
     with pytest.raises(ValueError, match=r"the folder's cells differ in scale\.checkpoint_marks, scale\.episodes, "
                                          r"scale\.eval_marks; the paper's claims need one"):
         load_pool(find_cells(sweep))
+
+
+def test_a_preset_swept_over_a_key_labels_every_arm_its_value(preset_dir):
+    """`experiment=stability -m algo.lr=1e-4,3e-4`: the paper's claims once per value, the default's arm named by
+    its value too (it was the unprefixed one), and no arms report (every cell is a preset cell)."""
+    low, high = "[algo.lr=0.0001 (default)]", "[algo.lr=0.0003]"
+    record(preset_dir, "stability", ["algo.lr=1e-4,3e-4"])
+    for algo, (a, b) in (("ppo_tc", (-30.0, -20.0)), ("cppo", (-60.0, -50.0))):
+        for seed, ret in ((0, a), (1, b)):
+            lr_cell(preset_dir / f"{algo}-net32c32-seed{seed}-algo.lr=0.0003", algo, seed, HIGH_LR,
+                    {"algo.lr": HIGH_LR}, returns=TEN + [ret] * 10, errors={10: [0.01] * 4, 20: [0.01] * 4})
+    for c in find_cells(preset_dir):
+        if "algo.lr" not in c.root.name and c.config["algo"]["name"] != "pi":
+            c.config["algo"]["lr"] = DEFAULT_LR
+            (c.root / names.CONFIG_FILE).write_text(yaml.safe_dump(c.config, sort_keys=False))
+    assert aggregate_main([str(preset_dir)]) == 0
+    report = preset_dir / "report"
+    assert not (report / ARMS_MD).exists()
+    claims = pd.read_csv(report / "claims.csv", keep_default_na=False)
+    assert all(low in c or high in c for c in claims["claim"])  # none unlabelled
+    claims = claims[claims["experiment"] == "stability"].set_index("claim")
+    assert claims.loc[f"ppo_tc 3x32 {low}: final training return", "per_seed"] == "0:-90;1:-80"
+    assert claims.loc[f"ppo_tc 3x32 {high}: final training return", "per_seed"] == "0:-30;1:-20"
+    assert claims.loc[f"cppo 3x32 {high}: final training return", "per_seed"] == "0:-60;1:-50"
+    assert f"{low} C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark" in claims.index
+    arms = set(pd.read_csv(report / "stability.csv")["arm"])
+    assert {"ppo_tc 3x32 [algo.lr=0.0001 (default)]", "ppo_tc 3x32 [algo.lr=0.0003]"} <= arms

@@ -30,7 +30,7 @@ import pandas as pd
 
 from peglab import budget, names
 from peglab.aggregate.cells import Cell
-from peglab.aggregate.data import Pool, _is_general, _trained, common_overrides
+from peglab.aggregate.data import Pool, _is_general, _trained, arm_words, common_overrides, swept_keys
 from peglab.aggregate.markdown import md_table
 from peglab.aggregate.metrics import evaluate
 from peglab.aggregate.plots import _count, _plot, _save, _title
@@ -68,13 +68,11 @@ def find_arms(pool: Pool) -> tuple[list[ArmCells], dict, list[str]]:
     groups: dict[tuple, list[Cell]] = {}
     for c in trained:
         groups.setdefault((*arm_key(c), pool.variant_of(c)), []).append(c)
-    swept = sorted({k for g in groups.values() for k in beyond_shared(g[0], shared)})
+    swept = list(swept_keys(trained, shared))
     out = []
     for (algo, actor, critic, variant), members in groups.items():
         over = beyond_shared(members[0], shared)
-        config = flatten(members[0].config)
-        words = [f"{k}={format_value(over[k])}" if k in over else f"{k}={format_value(config[k])} (default)"
-                 for k in swept if k in over or k in config]
+        words = arm_words(members[0], over, swept)
         net = f"3x{actor}" if actor == critic else f"3x{actor}/3x{critic}"
         out.append(ArmCells(Arm(algo, int(actor), int(critic), variant), " ".join([f"{algo} {net}", *words]), over,
                             tuple(sorted(members, key=lambda c: c.config.get("seed", 0)))))

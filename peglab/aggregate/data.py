@@ -18,7 +18,7 @@ from peglab import budget, names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS
-from peglab.identity import label
+from peglab.identity import flatten, format_value, label
 from peglab.presets import Arm, preset_arms
 
 
@@ -41,6 +41,7 @@ class Pool:
     reached: int | None = None  # the fewest training episodes among the trained cells read (None: none read)
     wide: dict | None = None  # the budget the widest cells ran (peglab.budget), if any cell read ran one
     varies: tuple[str, ...] = ()  # scale keys the cells read do not share (a pool of arms only, `mixed_scale`)
+    swept: tuple[str, ...] = ()  # identity keys some trained cell overrides beyond `common` (`variant_of`)
 
     @property
     def episodes(self) -> int:
@@ -57,7 +58,10 @@ class Pool:
         return [(arm, s) for arm in self.arms(experiment) for s in seeds]
 
     def variant_of(self, cell: Cell) -> str:
-        return label({k: v for k, v in cell.identity.items() if self.common.get(k, _ABSENT) != v})
+        """A trained cell's swept keys as it ran them (`arm_words`: `algo.lr=0.0001 (default)`, `algo.lr=0.0003`);
+        another cell's overrides beyond the folder's common ones ('' for none)."""
+        over = {k: v for k, v in cell.identity.items() if self.common.get(k, _ABSENT) != v}
+        return " ".join(arm_words(cell, over, self.swept)) if self.swept and _trained(cell) else label(over)
 
     def status_of(self, arm: Arm, seed: int, generalization: bool = False) -> str:
         """done, another status, or missing: the cell's state in this folder."""
@@ -110,6 +114,20 @@ def common_overrides(cells: list[Cell]) -> dict:
         return {}
     first = dict(cells[0].identity)
     return {k: v for k, v in first.items() if all(c.identity.get(k, _ABSENT) == v for c in cells[1:])}
+
+
+def arm_words(cell: Cell, over: dict, swept: tuple[str, ...] | list[str]) -> list[str]:
+    """Each swept key as the cell ran it: `key=value` where it overrides it (`over`), else the value its config.yaml
+    holds, marked `(default)` (a key its config does not hold is left out)."""
+    config = flatten(cell.config)
+    return [f"{k}={format_value(over[k])}" if k in over else f"{k}={format_value(config[k])} (default)"
+            for k in swept if k in over or k in config]
+
+
+def swept_keys(cells: list[Cell], common: dict) -> tuple[str, ...]:
+    """The identity keys (sorted) some trained cell of `cells` overrides beyond `common`."""
+    return tuple(sorted({k for c in cells if _trained(c) and not _is_general(c)
+                         for k, v in c.identity.items() if common.get(k, _ABSENT) != v}))
 
 
 def _trained(cell: Cell) -> bool:
@@ -194,7 +212,8 @@ def load_pool(cells: list[Cell], partial: bool = False, mixed_scale: bool = Fals
     episodes it reached, and `Pool.reached` is the least episodes any trained cell read has reached."""
     done = [c for c in cells if c.status == names.DONE or (partial and c.status in PARTIAL_STATUSES)]
     scale, wide, varies = _shared_scale(done, mixed_scale)
-    pool = Pool(scale=scale, cells=cells, common=common_overrides(cells), wide=wide, varies=varies)
+    common = common_overrides(cells)
+    pool = Pool(scale=scale, cells=cells, common=common, wide=wide, varies=varies, swept=swept_keys(cells, common))
     pool.variants = sorted({pool.variant_of(c) for c in cells if _trained(c)}) or [""]
     curves, evals, general, pis, audits = [], [], [], [], []
     pi_jobs: set[bool] = set()

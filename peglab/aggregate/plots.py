@@ -195,7 +195,7 @@ def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path]
     if not table.empty:
         _fraction_panel(axes[1], table, arms)
     if len(fails):
-        labels = [f"{r.algo}\n{r.mark}" for r in fails.itertuples()]
+        labels = [f"{textwrap.fill(r.arm, 18)}\n{r.mark}" for r in fails.itertuples()]  # one bar per arm and mark
         bottom = np.zeros(len(fails))
         for cls in FAILURE_CLASSES:
             share = fails[cls].to_numpy() / fails["failures_gt_0.4"].to_numpy()
