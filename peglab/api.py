@@ -33,36 +33,16 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
     or returning it at once when it is done), and return it: one Cell per seed (`seed=[0,1]`: a replicate group,
     trained side by side). `log`: print its progress lines to stderr when nothing else configured logging.
     One job per call: for a sweep, loop over the overrides (or use the command line's `-m`)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf import OmegaConf, open_dict
-    from omegaconf.errors import OmegaConfBaseException
-
-    from peglab.cli.compose import CONF_DIR, cell_identity, quote_numeric_choices, to_run_config
-    from peglab.cli.errors import one_line, section_error
+    from peglab.cli.compose import cell_identity, compose_job
     from peglab.cli.folders import group_cell_dirs
     from peglab.config import Job
     from peglab.jobs import run_job
     from peglab.logs import set_cell
 
-    overrides = list(overrides)
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        try:
-            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(overrides),
-                                return_hydra_config=True)
-            folder = Path(str(cfg.hydra.run.dir))
-        except (HydraException, OmegaConfBaseException) as exc:
-            raise ValueError(one_line(exc)) from exc
-        except AssertionError as exc:  # OmegaConf's assert on a key under an unset section (algo.pi.kp=...)
-            raise ValueError(section_error(overrides) or str(exc)) from exc
-        choices = dict(cfg.hydra.runtime.choices)
-        with open_dict(cfg):
-            del cfg["hydra"]
-        run_cfg = to_run_config(cfg, choices)
+    job = compose_job(overrides)
+    run_cfg, config, choices, folder = job.config, job.resolved, job.choices, job.run_dir
     if run_cfg.job == Job.landscape:
         raise ValueError("job=landscape: peglab.run runs cells; draw the landscape with `peglab experiment=landscape`")
-    config = OmegaConf.to_container(cfg, resolve=True)
     over = cell_identity(config, choices)
     cell_dirs = group_cell_dirs(config, over)  # a replicate group: each seed's cell (else None)
     dirs = cell_dirs or [folder]
@@ -77,30 +57,27 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
 def _logging(cell_dirs: list[Path], console: bool):
     """The cell's lines to each cell folder's peglab.log (as the command line's), and to stderr when `console`
     and the peglab logger has nowhere else to go."""
-    from peglab.logs import CellFilter
+    from peglab.logs import CellFilter, cell_log_files
 
     logger = logging.getLogger("peglab")
     fmt = logging.Formatter("[%(asctime)s][%(cell)s][%(levelname)s] %(message)s")
-    handlers: list[logging.Handler] = []
-    for d in cell_dirs:
-        d.mkdir(parents=True, exist_ok=True)
-        handlers.append(logging.FileHandler(d / "peglab.log"))
-    if console and not logger.handlers and not logging.getLogger().handlers:
-        handlers.append(logging.StreamHandler())
+    stream = (logging.StreamHandler() if console and not logger.handlers and not logging.getLogger().handlers
+              else None)
     level = logger.level
-    for h in handlers:
-        h.setFormatter(fmt)
-        h.addFilter(CellFilter())
-        logger.addHandler(h)
+    if stream is not None:
+        stream.setFormatter(fmt)
+        stream.addFilter(CellFilter())
+        logger.addHandler(stream)
     if logger.getEffectiveLevel() > logging.INFO:
         logger.setLevel(logging.INFO)
     try:
-        yield
+        with cell_log_files(cell_dirs, logger, fmt, [CellFilter()]):
+            yield
     finally:
         logger.setLevel(level)
-        for h in handlers:
-            logger.removeHandler(h)
-            h.close()
+        if stream is not None:
+            logger.removeHandler(stream)
+            stream.close()
 
 
 def load_cell(path: Path | str) -> Cell:

@@ -5,7 +5,10 @@ defaults; nothing here configures handlers."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 LOG = logging.getLogger("peglab")
 
@@ -31,3 +34,26 @@ class ConsoleFilter(CellFilter):
 
 def set_cell(name: str) -> None:
     CellFilter.cell = name
+
+
+@contextlib.contextmanager
+def cell_log_files(folders: Sequence[Path], logger: logging.Logger, formatter: logging.Formatter | None,
+                   filters: Sequence[logging.Filter | logging.Filterer] = ()) -> Iterator[None]:
+    """While the block runs, `logger`'s lines also go to each folder's peglab.log (made if missing), with this
+    formatter and these filters: a replicate group's seeds each get the file a lone cell gets."""
+    handlers = []
+    for folder in folders:
+        folder.mkdir(parents=True, exist_ok=True)
+        h = logging.FileHandler(folder / "peglab.log")
+        if formatter is not None:
+            h.setFormatter(formatter)
+        for f in filters:
+            h.addFilter(f)
+        logger.addHandler(h)
+        handlers.append(h)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            logger.removeHandler(h)
+            h.close()

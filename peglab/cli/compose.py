@@ -3,8 +3,10 @@ them, and a config composed and validated as the command line would (`compose`, 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
+from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -95,22 +97,42 @@ def to_run_config(cfg: DictConfig, choices: Any = None) -> RunConfig:
     return run_cfg
 
 
-def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
-    """Compose and validate a config as the command line would (for tests and notebooks)."""
+@dataclasses.dataclass(frozen=True)
+class Composed:
+    """One job's config as the command line composes it: `config` the validated RunConfig, `resolved` the plain
+    resolved dict (what config.yaml holds), `choices` Hydra's group choices, `run_dir` the job's folder."""
+
+    config: RunConfig
+    resolved: dict
+    choices: dict
+    run_dir: Path
+
+
+def compose_job(overrides: list[str] | tuple[str, ...] = ()) -> Composed:
+    """Compose and validate a job's config as the command line would (ValueError in the CLI's words: a typo'd
+    choice, key or type in one line, a key under a section its algo does not have named as such)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    overrides = list(overrides)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         try:
-            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)),
+            cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(overrides),
                                 return_hydra_config=True)
+            run_dir = Path(str(cfg.hydra.run.dir))
         except (HydraException, OmegaConfBaseException) as exc:  # a typo'd choice, key or type: as the CLI says it
             raise ValueError(one_line(exc)) from exc
         except AssertionError as exc:  # OmegaConf asserts on a key under an unset section (algo.pi.kp=...)
-            raise ValueError(section_error(list(overrides)) or str(exc)) from exc
+            raise ValueError(section_error(overrides) or str(exc)) from exc
         choices = dict(cfg.hydra.runtime.choices)
         with open_dict(cfg):
             del cfg["hydra"]
-        return to_run_config(cfg, choices)
+        config = to_run_config(cfg, choices)
+        return Composed(config, OmegaConf.to_container(cfg, resolve=True), choices, run_dir)
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Compose and validate a config as the command line would (for tests and notebooks)."""
+    return compose_job(overrides).config

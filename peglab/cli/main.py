@@ -75,27 +75,14 @@ def _hydra_main(cfg: DictConfig) -> None:
                   f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
 
 
-@contextlib.contextmanager
 def _cell_logs(cell_dirs: list[Path]):
     """A replicate group's log lines also go to each seed's own `peglab.log` (Hydra's file handler writes the
     group folder's), so that every cell folder holds the same files as a lone cell's."""
+    from peglab.logs import cell_log_files
+
     source = next((h for h in logging.getLogger().handlers if isinstance(h, logging.FileHandler)), None)
-    handlers = []
-    for d in cell_dirs:
-        d.mkdir(parents=True, exist_ok=True)
-        h = logging.FileHandler(d / "peglab.log")
-        if source is not None:
-            h.setFormatter(source.formatter)
-            for f in source.filters:
-                h.addFilter(f)
-        logging.getLogger().addHandler(h)
-        handlers.append(h)
-    try:
-        yield
-    finally:
-        for h in handlers:
-            logging.getLogger().removeHandler(h)
-            h.close()
+    return cell_log_files(cell_dirs, logging.getLogger(), source.formatter if source else None,
+                          source.filters if source else ())
 
 
 def _print_help(argv: list[str]) -> int:
