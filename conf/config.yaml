@@ -16,7 +16,7 @@ seed: 0  # training seed: network init, exploration noise, minibatch order and t
   # ([0,1,2]): a replicate group, every seed's cell trained side by side in one process (peglab/replicas.py), each
   # seed from its own generators; the presets set it to scale.seeds (there is no `seeds` key)
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
-final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (SPEC §4)
+final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (docs/protocol.md)
 device: cpu  # cpu, cuda or cuda:N
 threads: auto  # torch threads of a job (a cell or a replicate group) | auto: its share of the cores (all for a lone
   # job, 1 each with as many jobs as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
@@ -29,7 +29,7 @@ out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
 progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
 restart: false  # true: a cell folder holding another config is moved aside (<folder>.replaced-<time>) and rerun
-audit:  # the stability audit at every evaluation mark (design §7); see peglab/stability/audit.py
+audit:  # the stability audit at every evaluation mark (docs/protocol.md; peglab/stability/audit.py)
   samples: 20000  # (mu, goal) draws, one sampled state each
   contact_fraction: 0.5  # share of sampled states in contact
   x_spread: 0.05  # sampled positions x = x_d + U[-x_spread, x_spread]

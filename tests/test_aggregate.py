@@ -123,6 +123,9 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
     missing = claims_csv[claims_csv["experiment"] == "overfitting"]
     assert set(missing["ours"]) == {"n/a"} and set(missing["verdict"]) == {NOT_RUN}
     assert not any(isinstance(v, float) and math.isnan(v) for v in claims_csv["verdict"])
+    for needle in ("SPEC §", "design §", "../shared"):  # documents a user of the repository does not have
+        cited = claims_csv.apply(lambda col, n=needle: col.astype(str).str.contains(n, regex=False))
+        assert needle not in report and not cited.any().any()
 
 
 def test_results_table_by_hand(pool_dir):

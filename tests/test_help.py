@@ -44,8 +44,9 @@ def test_groups_list_their_options_in_natural_order_with_each_files_first_commen
         in lines
     text = flat(help_text)
     # each option's leading comment: its first sentence, the option's name not repeated
-    assert "512c32 the overfitting experiment's last row: a 3x512 actor with a 3x32 critic (SPEC §5)." in text
-    assert "peg The peg-touching task (SPEC §1, paper V-A)." in text
+    assert "512c32 the overfitting experiment's last row: a 3x512 actor with a 3x32 critic (the paper's V-E-3)." \
+        in text
+    assert "peg The peg-touching task (the paper's V-A; docs/protocol.md)." in text
     assert "landscape The paper's Fig. 1(a) made real" in text  # `Fig. 1` ends no sentence
     assert "@package" not in text
 
@@ -53,7 +54,7 @@ def test_groups_list_their_options_in_natural_order_with_each_files_first_commen
 def test_every_key_shows_its_default_and_its_yaml_comment(help_text):
     text = flat(help_text)
     assert ("final_window=5 final error = mean of ||e_k|| over the last this-many steps of a test trajectory "
-            "(SPEC §4)") in text
+            "(docs/protocol.md)") in text
     # a comment continued on the next lines is joined
     assert "seed=0 training seed: network init" in text and "(there is no `seeds` key)" in text
     assert "env.dt=0.002 s, 500 Hz sampling" in text  # a group option's key, under its section
@@ -143,3 +144,11 @@ def test_the_comment_parser_reads_keys_nesting_continuations_and_skips_blocks():
 def test_natural_order_puts_numbers_first_numerically():
     assert sorted(["128", "16", "512c32", "256", "32", "512", "64", "big"], key=cli_help.natural_key) == \
         ["16", "32", "64", "128", "256", "512", "512c32", "big"]
+
+
+@pytest.mark.parametrize("needle", ["SPEC §", "design §", "design/", "../shared"])
+def test_no_config_comment_cites_a_document_users_do_not_have(needle):
+    """`peglab --help` prints every option's YAML comments: they point to docs/ and the paper, nothing else."""
+    found = [f"{p.relative_to(conf_dir())}:{n}" for p in sorted(conf_dir().rglob("*.yaml"))
+             for n, line in enumerate(p.read_text().splitlines(), 1) if needle in line]
+    assert not found, f"conf/ comments cite {needle!r}: {found}"

@@ -46,9 +46,12 @@ def test_readme_is_at_most_25_kib():
 
 
 @pytest.mark.parametrize("needle", ["SPEC §", "design §", "../shared"])
-def test_readme_cites_nothing_outside_the_repository(needle):
-    lines = [n for n, line in enumerate(README.read_text(encoding="utf-8").splitlines(), 1) if needle in line]
-    assert not lines, f"README.md mentions {needle!r} (a file users do not have) on lines {lines}"
+def test_readme_and_docs_cite_nothing_outside_the_repository(needle):
+    """The guides (README, docs/*.md; docs/results/ holds dated runs' outputs as they were written) point only to
+    what a clone holds."""
+    found = [f"{md.relative_to(ROOT)}:{n}" for md in (README, *DOCS)
+             for n, line in enumerate(md.read_text(encoding="utf-8").splitlines(), 1) if needle in line]
+    assert not found, f"{needle!r} (a file users do not have) on {found}"
 
 
 @pytest.mark.parametrize("md", [README, *DOCS], ids=lambda p: str(p.relative_to(ROOT)))

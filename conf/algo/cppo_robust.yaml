@@ -1,6 +1,6 @@
-# C-PPO certified for the whole shifted test range (tau +-50 %, K_sur up to 62): an ablation (design §6.4).
-# The certified limits there are 20.36 (x) and 0.0574 (f); the design note's rounded bounds [0.5, 20] and
-# [0.01, 0.0557] correspond to theta = 0.982 and 0.971; we keep those margins.
+# C-PPO certified for the whole shifted test range (tau +-50 %, K_sur up to 62): an ablation (docs/protocol.md).
+# The certified limits there are 20.36 (x) and 0.0574 (f); the rounded bounds used here, [0.5, 20] and
+# [0.01, 0.0557], correspond to theta = 0.982 and 0.971; we keep those margins.
 defaults:
   - cppo
   - _self_

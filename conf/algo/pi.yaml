@@ -1,6 +1,6 @@
-# The classical PI controller, no learning (SPEC §3): u_c = bias_c + kp_c e_c + ki_c sigma_c.
+# The classical PI controller, no learning: u_c = bias_c + kp_c e_c + ki_c sigma_c.
 # It goes through the same evaluation, audit and files as the trained policies (at mark 0).
-# Gains chosen analytically, not tuned on returns: ki_c = lam_c kp_c with lam_c = 1/(tau_c - dt) (design A's
+# Gains chosen analytically, not tuned on returns: ki_c = lam_c kp_c with lam_c = 1/(tau_c - dt) (a
 # pole-zero cancellation), which makes the auxiliary error r_c = e_c + lam_c sigma_c contract by
 # |1 - kappa kp_c dt/(tau_c - dt)| per step. Position: kp_x = 10 gives 0.52. Force: kp_f = 0.125 gives
 # 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 at the nominal tau_z (with tau_z halved,

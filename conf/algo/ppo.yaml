@@ -1,4 +1,4 @@
-# PPO without the terminal constraint: the policy and the critic read [e] only (SPEC §3, paper V-D left).
+# PPO without the terminal constraint: the policy and the critic read [e] only (the paper's V-D, left figure).
 # Settings: paper Table I, the rest as OpenAI baselines PPO2.
 name: ppo
 integral_input: false  # policy input [e]

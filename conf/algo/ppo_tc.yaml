@@ -1,4 +1,4 @@
-# PPO with the soft terminal constraint: policy and critic read [e, sigma] (SPEC §3; the paper's "PPO" in V-E).
+# PPO with the soft terminal constraint: policy and critic read [e, sigma] (the paper's "PPO" in V-E).
 # Settings: paper Table I, the rest as OpenAI baselines PPO2.
 name: ppo_tc
 integral_input: true  # policy input [e, sigma], sigma = dt * sum of e including the current one

@@ -1,4 +1,4 @@
-# The peg-touching task (SPEC §1, paper V-A). Explicit Euler at dt; parameters mu, goals and initial states are
+# The peg-touching task (the paper's V-A; docs/protocol.md). Explicit Euler at dt; parameters mu, goals and initial states are
 # drawn per trajectory from a generator the env owns. Ranges are [low, high] of uniform draws; low == high fixes it.
 name: peg
 dt: 0.002  # s, 500 Hz sampling

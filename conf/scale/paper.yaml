@@ -1,4 +1,4 @@
-# paper: the paper's budget (SPEC §4-§5): 9000 episodes (36 M frames), the stability test every 1000 episodes
+# paper: the paper's budget (its V-E): 9000 episodes (36 M frames), the stability test every 1000 episodes
 # from 4000 on with 8000 trajectories, five seeds, the generalisation test at episode 5000.
 # Cost: ~258 CPU-hours for every preset, compiled (`make reproduce-paper SCALE=paper` prints it per preset; most of
 # them the overfitting preset's wide nets: a GPU or a cluster); the stability and generalization presets alone,

@@ -40,7 +40,7 @@ EVAL_METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric(names.EVAL_RETURN, "deterministic return over the first train_horizon steps (a training episode's)",
            _mean(names.RETURN_TRAIN_HORIZON)),
     Metric("eval_return_test_horizon", "deterministic return over the whole test horizon", _mean(names.RETURN)),
-    Metric("mean_" + names.FINAL_ERROR, "mean final error (SPEC §4)", _mean(names.FINAL_ERROR)),
+    Metric("mean_" + names.FINAL_ERROR, "mean final error", _mean(names.FINAL_ERROR)),
     Metric("mean_" + names.FINAL_E_X, "mean final |e_x| (position)", _mean(names.FINAL_E_X)),
     Metric("mean_" + names.FINAL_E_F, "mean final |e_f| (force)", _mean(names.FINAL_E_F)),
 )}

@@ -64,7 +64,9 @@ def audit_claims(pool: Pool) -> list[Claim]:
                 f"{pct(worst['predicted'])}, measured {pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
         verdict = NO_DATA if not n else REPRODUCED if share >= AUDIT_SHARE else NOT_REPRODUCED
         out.append(Claim("audit", f"the audit predicts the rollouts' failures ({text})",
-                         "design §8.4: 0.150 predicted, 0.135 measured", ours, verdict, AUDIT_CRITERION,
+                         "no claim of the paper (peglab's audit); checked on a C-PPO-form actor at its largest "
+                         "gains, shifted dynamics, 2000 episodes: 0.150 predicted, 0.135 measured",
+                         ours, verdict, AUDIT_CRITERION,
                          share, math.nan, math.nan, n, "", int(t["mark"].max()) if n else episodes))
     return out
 
@@ -177,7 +179,7 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
                 "up to the last one written are in the numbers (unverified: a cell's tables get their checksum when "
                 f"it is done). Claims the paper makes past episode {pool.episodes} (the fewest any trained cell "
                 "reached) read `not reached yet`.\n", md_table(partial_rows(pool))] if pool.partial else []),
-             "## Claims (SPEC §5, and the audit)",
+             "## Claims (the paper's, and the audit's)",
              md_table([{"experiment": c.experiment, "claim": c.claim, "paper": c.paper, "ours": c.ours,
                          "at episode": c.episode, "verdict": c.verdict, "criterion": c.criterion} for c in cl]),
              "## Seed outcomes",
@@ -186,9 +188,10 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
              md_table(outcome_rows(pool)),
              "## The stability audit against the rollouts",
              "Figure `audit.png` / `.pdf`, data `" + AUDIT_CSV + "` (one row per cell, mark and distribution). "
-             "The audit (design §7) predicts from the policy's Jacobians alone the fraction of (mu, goal) draws "
+             "The audit (docs/protocol.md in the peglab repository) predicts from the policy's Jacobians alone "
+             "the fraction of (mu, goal) draws "
              "whose goal equilibrium is unstable (`eq_unstable`) or missing (`eq_missing`); the rollouts measure "
-             "the fraction of test trajectories with final error > 0.2 (design §8.4's comparison) on other draws "
+             "the fraction of test trajectories with final error > 0.2 on other draws "
              "of the same distribution. "
              f"Criterion: {AUDIT_CRITERION}.\n",
              md_table(audit_summary(audit_table(pool))),

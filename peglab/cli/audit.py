@@ -1,7 +1,7 @@
 """Audit a finished cell or a checkpoint: `peglab audit PATH [--mark M] [--samples N] [--distributions ...]`.
 
 PATH is a cell folder (its latest checkpoint is audited, or the one at `--mark`) or a checkpoint file inside one.
-Prints the audit's fractions (design §7) for each distribution; `--json` prints them as JSON instead. Writes
+Prints the audit's fractions (docs/protocol.md) for each distribution; `--json` prints them as JSON instead. Writes
 nothing.
 """
 
