@@ -56,7 +56,7 @@ def validate(algo: Any, env: Any) -> None:
 
 
 _COMMON = dict(mean="peglab.algos.cppo_mean:build", needs_integral=True, section=SECTION, validate=validate,
-               certified=certified_set, cost_factor=1.5)  # cost: its monotone nets, 1.3x (3x32) to 1.66x (3x256)
+               certified=certified_set, cost_factor=1.5)  # monotone nets: 1.32x-1.52x (architecture.md)
 CPPO = register(Algorithm("cppo", "C-PPO: PPO on a mean whose slopes are certified stable for the training "
                           "distribution", **_COMMON), ConstraintConfig)
 CPPO_ROBUST = register(Algorithm("cppo_robust", "C-PPO certified for the shifted distribution too "
