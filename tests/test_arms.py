@@ -290,3 +290,26 @@ def test_a_preset_swept_over_a_key_labels_every_arm_its_value(preset_dir):
     assert f"{low} C-PPO: no trajectory with error > 0.2 (or 0.4) at any mark" in claims.index
     arms = set(pd.read_csv(report / "stability.csv")["arm"])
     assert {"ppo_tc 3x32 [algo.lr=0.0001 (default)]", "ppo_tc 3x32 [algo.lr=0.0003]"} <= arms
+
+
+def test_a_preset_run_at_two_budgets_gets_its_arms_compared_not_claims(tmp_path, capsys):
+    """`experiment=stability -m scale.episodes=10,20`: preset cells that differ in their scale. The paper's claims
+    need one scale (the error names the keys, exit 2); the arms report compares them instead, and report.md says
+    why there is no paper report."""
+    sweep = tmp_path / "paper" / "tiny"
+    record(sweep, "stability", ["scale.episodes=10,20"])
+    for seed in (0, 1):
+        episodes_cell(sweep / f"ppo_tc-net32c32-seed{seed}-scale.episodes=10", seed, 10, [-100.0] * 9 + [-60.0],
+                      {10: [0.5] * 4})
+        episodes_cell(sweep / f"ppo_tc-net32c32-seed{seed}-scale.episodes=20", seed, 20, TEN + [-30.0] * 10,
+                      {10: [0.5] * 4, 20: [0.01] * 4})
+    assert aggregate_main([str(sweep)]) == 2
+    assert "the folder's cells differ in scale.checkpoint_marks, scale.episodes" in capsys.readouterr().err
+    report = sweep / "report"
+    arms = pd.read_csv(report / ARMS_CSV).set_index("arm")
+    assert list(arms.index) == ["ppo_tc 3x32 scale.episodes=10", "ppo_tc 3x32 scale.episodes=20"]
+    assert list(arms["mark"]) == [10, 20] and list(arms["train_return_last_10pct_median"]) == [-60.0, -30.0]
+    for text in ((report / ARMS_MD).read_text(), (report / "report.md").read_text()):
+        assert "is a preset sweep (its sweep records name the preset stability), but the paper's report could not " \
+               "be made of it (the folder's cells differ in scale.checkpoint_marks" in text
+    assert not (report / "claims.csv").exists()

@@ -17,12 +17,14 @@
 - every landscape job folder (with landscape_points.csv) gets its figure and the CSV behind it.
 
 Exit status: 0 when everything found is done and verified, 1 when some cells are unfinished or failed, 2 when
-some are corrupt or nothing was found.
+some are corrupt, a report could not be made (a preset folder whose cells differ in their scale gets its arms
+report only), or nothing was found.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -31,7 +33,7 @@ import pandas as pd
 from peglab import names
 from peglab.aggregate.arms import paper_note, pointer_report, write_arms
 from peglab.aggregate.cells import CORRUPT, Cell, cells_table, find_cells, status_counts
-from peglab.aggregate.data import Pool, load_knobs, load_pool
+from peglab.aggregate.data import MixedScale, Pool, load_knobs, load_pool
 from peglab.aggregate.experiments import EXPERIMENTS
 from peglab.aggregate.landscape import landscape_figure
 from peglab.aggregate.paper import CLAIMS_FILE, write_paper
@@ -100,9 +102,16 @@ def main(argv: list[str] | None = None) -> int:
         for root, members in sorted(group_by_sweep(cells).items()):
             split = split_sweep(root, members)
             try:
-                pool = load_pool(split.paper, partial=args.partial) if split.preset else None
-                if pool is not None:
-                    load_knobs(pool, root / names.KNOBS_FILE)
+                pool = None
+                if split.preset:
+                    try:
+                        pool = load_pool(split.paper, partial=args.partial)
+                    except MixedScale as exc:  # no claims of cells run at two budgets: their arms still compared
+                        print(f"peglab aggregate: error: {root}: {exc}", file=sys.stderr)
+                        rc = 2
+                        split = dataclasses.replace(split, refused=str(exc))
+                    else:
+                        load_knobs(pool, root / names.KNOBS_FILE)
                 arms_pool = load_pool(members, partial=args.partial, mixed_scale=True) if split.arms else None
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 print(f"peglab aggregate: error: {root}: {exc}", file=sys.stderr)

@@ -227,7 +227,10 @@ def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], sha
     training, marks = md_rows(table)
     extra = {id(c) for c in split.extra}
     outside = [a.label for a in arms if any(id(c) in extra for c in a.cells)]
-    intro = (f"This folder is a preset sweep ({split.why}) that also holds arms outside the presets' cells "
+    intro = (f"This folder is a preset sweep ({split.why}), but the paper's report could not be made of it "
+             f"({split.refused}): every trained arm is compared here instead."
+             if split.refused else
+             f"This folder is a preset sweep ({split.why}) that also holds arms outside the presets' cells "
              f"({', '.join(f'`{x}`' for x in outside)}; peglab.aggregate.sweep_kind gives the rule): every trained "
              "arm is compared here; the paper's report (report.md) reads the preset cells only."
              if split.preset else
@@ -272,7 +275,9 @@ def pointer_report(out: Path, split: Split, paper_files: list[str]) -> Path:
     from peglab.store import atomic_write
 
     stale = [f for f in paper_files if (out / f).exists()]
-    why = (f"This folder is a preset sweep ({split.why}), but none of its preset cells is done yet"
+    why = (f"This folder is a preset sweep ({split.why}), but the paper's report could not be made of it "
+           f"({split.refused})" if split.refused else
+           f"This folder is a preset sweep ({split.why}), but none of its preset cells is done yet"
            if split.preset else
            f"This sweep folder is not a preset sweep ({split.why}), so the paper's claims and figures, which need "
            "the presets' cells, are not made for it")

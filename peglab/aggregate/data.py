@@ -108,6 +108,10 @@ _ABSENT = object()
 PI_SOURCE = names.PI_SOURCE
 
 
+class MixedScale(ValueError):
+    """The cells differ in their scale section, which the paper's claims cannot take (`_shared_scale`)."""
+
+
 def common_overrides(cells: list[Cell]) -> dict:
     """The identity overrides (key and value) that every cell shares: shown once, not in each arm's label."""
     if not cells:
@@ -192,7 +196,7 @@ def _shared_scale(done: list[Cell], mixed: bool = False) -> tuple[dict, dict | N
         one_budget = not _differ([{"wide": p["wide"]} for p in parts["wide"]])
         return shared, (wide if one_budget else None), varies
     if differ:
-        raise ValueError(f"the folder's cells differ in {', '.join(f'scale.{k}' for k in differ)}; the paper's "
+        raise MixedScale(f"the folder's cells differ in {', '.join(f'scale.{k}' for k in differ)}; the paper's "
                          "claims need one scale configuration: aggregate one outputs/<name>/<scale> folder at a time")
     return ((full or done)[0].config.get("scale", {}) if done else {}), wide, ()
 

@@ -41,10 +41,11 @@ class Split:
     why: str  # the rule's reading, for the reports
     paper: list[Cell]
     extra: list[Cell]  # trained cells outside `paper`
+    refused: str = ""  # why the paper's report could not be made of `paper` (its cells differ in their scale)
 
     @property
     def arms(self) -> bool:
-        return not self.preset or bool(self.extra)
+        return not self.preset or bool(self.extra) or bool(self.refused)
 
 
 def _records(root: Path) -> dict[str, list[str]]:
