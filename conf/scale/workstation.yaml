@@ -1,0 +1,16 @@
+# workstation: the overfitting preset (the paper's V-E-3) on one CPU machine. The paper's claims sit early in
+# training (PPO at 3x256 rises to ~-100, then collapses near episode 2000; C-PPO at 3x512/3x32 learns), so 3000
+# episodes decide them; the stability test at four marks around the collapse and at the end, the audit at each,
+# and the policy of every 250 episodes kept as a checkpoint (a later audit or evaluation needs no retraining).
+# Run its arms in the order they decide a claim, one process per seed (a replicate group gains nothing at these
+# widths): the commands, the measured cost and the report are in docs/results/overfitting-workstation/.
+name: workstation
+episodes: 3000
+checkpoint_marks: [250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250, 2500, 2750, 3000]  # resume points
+eval_marks: [1000, 1500, 2000, 3000]  # before, around and after the paper's collapse, and the end
+eval_trajectories: 1000  # test trajectories per evaluation (8000 steps each): fractions resolve to 0.1%
+eval_distributions: [train]
+seeds: [0, 1, 2]
+generalization_episode: 3000  # experiment=generalization evaluates this checkpoint (not run at this scale)
+failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
+presets: [overfitting]  # what `make reproduce-paper SCALE=workstation` runs
