@@ -50,7 +50,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import phases
+from benchmarks import flops, phases
 
 REPO = Path(__file__).resolve().parents[1]
 IMPLS = ("peglab", "reference", "sb3")
@@ -85,6 +85,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--phases", action=argparse.BooleanOptionalAction, default=True,
                    help="where a 3x32 group of 5's time goes, eager and compiled (benchmarks/phases.py; default on)")
     phases.add_arguments(p)
+    p.add_argument("--flops", action=argparse.BooleanOptionalAction, default=True,
+                   help="the wide nets' update against this machine's sgemm rate (benchmarks/flops.py; default on)")
+    flops.add_arguments(p)
     p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=None,
                    help="run the evaluation and the memory probes in child processes and report their peak RSS "
                    "(default: on); --no-rss times the evaluation in this process")
@@ -728,15 +731,20 @@ def main(argv: list[str] | None = None) -> dict:
     if args.phases:
         log("phases (benchmarks/phases.py):")
         rows += phases.bench_phases(args, log)
+    if args.flops:
+        log("the update against the matmul limit (benchmarks/flops.py):")
+        rows += flops.bench_flops(args, log)
     if args.learning:
         log("learning regression:")
         rows += bench_learning(args, log)
     info = {"date": started.strftime("%Y-%m-%d %H:%M UTC"), **machine(),
             "load average (start, end)": f"{load_start}; {loadavg()}", "wall time": f"{time.perf_counter() - t0:.0f} s",
             "settings": ", ".join(f"{k}={v}" for k, v in settings.items())}
-    table = markdown([r for r in rows if r["section"] != "phases"], info, notes)
+    table = markdown([r for r in rows if r["section"] not in ("phases", "flops")], info, notes)
     if args.phases:
         table += "\n## Where a group's time goes (benchmarks/phases.py)\n\n" + phases.markdown(rows)
+    if args.flops:
+        table += "\n## The update against the matmul limit (benchmarks/flops.py)\n\n" + flops.markdown(rows)
     print("\n" + table)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"bench-{started.strftime('%Y%m%d-%H%M%S')}"

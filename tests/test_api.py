@@ -139,3 +139,30 @@ def test_the_readme_snippet_runs_as_written(tmp_path):
     assert "not_certified" in proc.stdout and "frac_final_error_gt_0.2" in proc.stdout
     cells = list((tmp_path / "outputs").rglob(names.DONE_FILE))
     assert len(cells) == 1 and (cells[0].parent / names.EVALUATIONS_DIR / "shifted-ep16-n128").is_dir()
+
+
+def test_policies_keeps_the_weights_only_and_evaluates_as_the_cell(trained, tmp_path, capsys):
+    """`peglab policies`: each mark's actor alone, in a cell folder `peglab evaluate` reads with the same numbers."""
+    from peglab.cli.policies import main as policies_main
+
+    out, (cell,) = trained
+    dest = tmp_path / "policies"
+    assert policies_main([str(out / "default" / "tiny"), str(dest)]) == 0
+    copy = dest / cell.path.name
+    ((episodes, ckpt),) = CellFiles(copy).checkpoint_files()
+    assert episodes == 16
+    state = torch.load(ckpt, weights_only=True)
+    assert set(state) == {"version", "counters", "actor", "weights_only"}  # no optimiser, env or generators
+    (orig,) = (cell.path / names.CHECKPOINT_DIR).glob(ckpt.name)
+    for k, v in torch.load(orig, weights_only=True)["actor"].items():
+        assert torch.equal(state["actor"][k], v), k
+    assert ckpt.stat().st_size < orig.stat().st_size
+    assert (copy / names.CONFIG_FILE).read_text() == (cell.path / names.CONFIG_FILE).read_text()
+    assert "1 cells" in capsys.readouterr().out
+    ours, theirs = (peglab.load_cell(p).evaluate(mark=16, trajectories=8, samples=300) for p in (copy, cell.path))
+    pd.testing.assert_frame_equal(ours.rows, theirs.rows)
+    assert ours.audit == pytest.approx(theirs.audit, nan_ok=True)
+    assert policies_main([str(out / "default" / "tiny"), str(dest), "--critic"]) == 0
+    assert "critic" in torch.load(ckpt, weights_only=True)
+    assert policies_main([str(out), str(out / "inside")]) == 2
+    assert "must lie outside" in capsys.readouterr().err

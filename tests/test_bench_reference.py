@@ -171,7 +171,8 @@ def test_gym_env_steps_as_pegsim():
 def test_bench_smoke_writes_the_table(tmp_path):
     res = bench.main(["--quick", "--widths", "32", "--windows", "1", "--iters-per-window", "1", "--warmup", "1",
                       "--eval-n", "32", "--eval-h", "100", "--audit-samples", "500", "--no-rss", "--no-learning",
-                      "--no-phases", "--groups-w32", "", "--out", str(tmp_path)])
+                      "--no-phases", "--groups-w32", "", "--flops-arms", "ppo_tc:32,cppo:32", "--flops-rounds", "1",
+                      "--flops-reps", "1", "--no-flops-compile", "--out", str(tmp_path)])
     by = {(r["metric"], r["impl"]): r for r in res["rows"]}
     expected = ["peglab", "reference", "peglab/reference"] + (["sb3", "peglab/sb3"] if sb3_ppo.AVAILABLE else [])
     for impl in expected:
@@ -181,6 +182,14 @@ def test_bench_smoke_writes_the_table(tmp_path):
     assert by["evaluation 32x100, W=32, compiled", "compiled/eager"]["n"] == 1
     header = "| measurement | unit | peglab | reference | sb3 | peglab/reference | peglab/sb3 | vs eager |"
     assert header in res["table"] and res["markdown"].read_text() == res["table"]
+    # the update's FLOPs, by formula: per epoch and frame, both 3x32 MLPs' matmuls (4->32, 32->32 twice, 32->2 or
+    # 32->1) forward, their weight gradients, and the input gradients of every layer but the first (the input
+    # needs none); 2 FLOPs a multiply-add, 10 epochs. FlopCounterMode counts the same.
+    macs = sum(3 * (4 * 32 + 2 * 32 * 32 + 32 * out) - 4 * 32 for out in (2, 1))
+    assert by["ppo_tc 3x32", "FLOPs per env-step"]["center"] == pytest.approx(10 * 2 * macs / 1e6, rel=1e-6)
+    assert 0 < by["ppo_tc 3x32", "share of sgemm"]["center"] < 1.5 and by["sgemm 512^3", "torch.mm, one thread"]
+    assert by["cppo 3x32", "time vs ppo_tc"]["center"] > 0
+    assert "| arm | FLOPs per env-step | update env-steps/s | achieved | share of sgemm |" in res["table"]
     with open(res["csv"], newline="") as f:
         rows = list(csv.DictReader(f))
     assert {r["impl"] for r in rows if r["metric"] == "training W=32"} == set(expected)

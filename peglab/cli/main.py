@@ -110,6 +110,8 @@ SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit st
                  "any size); rows beside the cell's"),
     "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
     "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
+    "policies": ("peglab.cli.policies", "main", "every trained cell's policy weights at its marks (weights only), "
+                 "as cell folders evaluate and audit read"),
     "reproduce": ("peglab.cli.reproduce", "main", "every preset of the paper, then the report (make reproduce-paper)"),
 }
 

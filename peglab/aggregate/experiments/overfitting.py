@@ -1,45 +1,218 @@
 """overfitting (the paper's V-E-3): PPO (ppo_tc) and C-PPO at 3x32 ... 3x512 and 3x512/3x32. Paper: PPO collapses
 from 3x256 on (after rising to ~-100, near episode 2000); C-PPO is unstable at 3x512/3x512 but learns with a
-3x32 critic; PPO fails there too."""
+3x32 critic; PPO fails there too.
+
+Each claim is judged per seed on its own curve (peglab.aggregate.curve_rules: collapse, unstable learning, learns
+against the same algorithm's 3x32 control), then over the seeds: reproduced when every seed read does what the
+paper says, not reproduced when none does, else inconclusive, with the count of seeds beside it. The figure sets
+each arm's per-seed curves beside what the stability test and the audit found at each mark: does the audit see
+the instability before the return collapses?"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
+from peglab import names
+from peglab.aggregate import curve_rules as rules
 from peglab.aggregate.claims import Claims
+from peglab.aggregate.criteria import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
 from peglab.aggregate.data import Arm, Pool
-from peglab.aggregate.plots import curves_figure
-from peglab.aggregate.tables import binned_curve
+from peglab.aggregate.tables import arm_rows, audit_table
 
 NAME = "overfitting"
 SECTION = "V-E-3"  # the paper's section: the report walks the experiments in this order
-COLLAPSE = "collapse: last curve bin below peak - 0.5 abs(peak) (binned mean over seeds)"
+NEEDS = 3000  # the paper's claims sit at ~2000 episodes; a collapse there must also be held (COLLAPSE_HOLD)
+CURVE_CSV_COLUMNS = ["arm", "algo", "actor", "critic", "seed", "episode", "batch_mean", "smoothed"]
+SEED_COLUMNS = ["arm", "algo", "actor", "critic", "seed", "episodes", "collapsed", "onset", "best", "best_episode",
+                "final", "drops", "unstable", "mark", "det_return", "frac_gt_0.2", "learns", "verdict"]
 
 
-def figures(pool: Pool, out: Path) -> list[Path]:
-    arms = pool.arms(NAME)
-    return curves_figure(pool, out, NAME, {"PPO (ppo_tc)": [a for a in arms if a.algo == "ppo_tc"],
-                                           "C-PPO": [a for a in arms if a.algo == "cppo"]})
+@dataclass(frozen=True)
+class SeedResult:
+    seed: int
+    curve: pd.DataFrame  # curve_rules.smoothed
+    verdict: rules.CurveVerdict
+    mark: int | None  # the last evaluation mark, its deterministic return and failure fraction (train)
+    det_return: float
+    frac: float
+    learns: bool | None = None
 
 
-def collapsed(pool: Pool, arm: Arm) -> tuple[bool | None, str, int]:
-    c = binned_curve(pool, arm)
-    if c.empty:
-        return None, "n/a", 0
-    peak, final = c["mean"].max(), c["mean"].iloc[-1]
-    return final < peak - 0.5 * abs(peak), f"peak {peak:.3g}, final {final:.3g}", int(c["n"].min())
+def seed_results(pool: Pool, arm: Arm) -> list[SeedResult]:
+    """Each seed of `arm` read: its smoothed curve, the curve's verdict, its last mark's test numbers."""
+    cu = arm_rows(pool.curve, arm)
+    if cu.empty:
+        return []
+    cu = cu[cu["metric"] == names.TRAIN_RETURN]
+    ev = arm_rows(pool.eval, arm)
+    ev = ev[ev[names.DISTRIBUTION] == "train"] if not ev.empty else ev
+    out = []
+    for seed, g in cu.groupby("seed"):
+        curve = rules.smoothed(g)
+        mark, det, frac = None, np.nan, np.nan
+        e = ev[ev["seed"] == seed] if not ev.empty else ev
+        if not e.empty:
+            mark = int(e[names.EVAL_MARK].max())
+            last = e[e[names.EVAL_MARK] == mark]
+            det, frac = float(last[names.RETURN_TRAIN_HORIZON].mean()), float((last[names.FINAL_ERROR] > 0.2).mean())
+        out.append(SeedResult(int(seed), curve, rules.judge(curve), mark, det, frac))
+    return out
+
+
+def with_learns(results: list[SeedResult], control: list[SeedResult]) -> list[SeedResult]:
+    """`learns` of each seed against the control's seeds at the same mark."""
+    out = []
+    for r in results:
+        ctl = [c for c in control if c.mark == r.mark and not np.isnan(c.det_return)]
+        ok = rules.learned(-r.det_return, r.frac, [-c.det_return for c in ctl], [c.frac for c in ctl])
+        out.append(SeedResult(r.seed, r.curve, r.verdict, r.mark, r.det_return, r.frac, ok))
+    return out
+
+
+def control_of(arm: Arm) -> Arm:
+    return Arm(arm.algo, 32, 32, arm.variant)
+
+
+def arm_results(pool: Pool, arm: Arm) -> list[SeedResult]:
+    return with_learns(seed_results(pool, arm), seed_results(pool, control_of(arm)))
+
+
+# ------------------------------------------------------------------------------------------------ the claims
+COLLAPSES, NO_COLLAPSE, UNSTABLE, LEARNS, FAILS = "collapses", "no collapse", "unstable", "learns", "fails"
+EXPECT_RULE = {COLLAPSES: rules.COLLAPSE_RULE, NO_COLLAPSE: f"no collapse ({rules.COLLAPSE_RULE})",
+               UNSTABLE: rules.UNSTABLE_RULE, LEARNS: f"no collapse, and {rules.LEARNS_RULE}",
+               FAILS: f"a collapse, or not: {rules.LEARNS_RULE}"}
+CLAIMS = ((Arm("ppo_tc", 256, 256), COLLAPSES, "PPO 3x256 collapses (after rising to ~-100)"),
+          (Arm("ppo_tc", 32, 32), NO_COLLAPSE, "PPO 3x32 (the control) does not collapse"),
+          (Arm("ppo_tc", 512, 512), COLLAPSES, "PPO 3x512 collapses"),
+          (Arm("cppo", 512, 512), UNSTABLE, "C-PPO 3x512/3x512 learns unstably"),
+          (Arm("cppo", 256, 256), LEARNS, "C-PPO 3x256 learns (no collapse)"),
+          (Arm("cppo", 512, 32), LEARNS, "C-PPO 3x512/3x32 learns (no collapse)"),
+          (Arm("ppo_tc", 512, 32), FAILS, "PPO 3x512/3x32 fails"))
+
+
+def meets(r: SeedResult, expect: str) -> bool | None:
+    """Does this seed do what the paper says (None: not decided yet, a collapse under way or no control)?"""
+    v = r.verdict
+    if expect == COLLAPSES:
+        return v.collapsed
+    if expect == NO_COLLAPSE:
+        return None if v.collapsed is None else not v.collapsed
+    if expect == UNSTABLE:
+        return v.unstable or (None if v.collapsed is None else False)
+    if v.collapsed is None or r.learns is None:
+        return True if expect == FAILS and v.collapsed else None
+    learns = not v.collapsed and r.learns
+    return learns if expect == LEARNS else not learns
+
+
+def over_seeds(met: list[bool | None]) -> str | None:
+    """Reproduced when every seed meets the claim, not reproduced when none does, else inconclusive."""
+    if not met:
+        return None
+    if all(m is True for m in met):
+        return REPRODUCED
+    if all(m is False for m in met):
+        return NOT_REPRODUCED
+    return INCONCLUSIVE
+
+
+def seed_text(r: SeedResult) -> str:
+    test = (f"; mark {r.mark}: deterministic {r.det_return:.0f}, > 0.2 on {100 * r.frac:.3g}%"
+            + ("" if r.learns is None else f", {'learns' if r.learns else 'does not learn'} vs 3x32")
+            if r.mark is not None else "")
+    return f"s{r.seed}: {r.verdict.text()}{test}"
 
 
 def claims(pool: Pool, c: Claims) -> None:
     (variant,) = pool.variants
-    for arm, expect, text in ((Arm("ppo_tc", 256, 256, variant), True, "PPO 3x256 collapses (after rising to ~-100)"),
-                              (Arm("ppo_tc", 512, 512, variant), True, "PPO 3x512 collapses"),
-                              (Arm("cppo", 512, 512, variant), True, "C-PPO 3x512/3x512 is unstable (collapses)"),
-                              (Arm("cppo", 256, 256, variant), False, "C-PPO 3x256 learns (no collapse)"),
-                              (Arm("cppo", 512, 32, variant), False, "C-PPO 3x512/3x32 learns (no collapse)"),
-                              (Arm("ppo_tc", 512, 32, variant), True, "PPO 3x512/3x32 fails (collapses)")):
-        ok, ours, n = collapsed(pool, arm)
-        if ok is None and NAME not in pool.scale.get("presets", [NAME]):
+    for base, expect, text in CLAIMS:
+        arm = Arm(base.algo, base.actor, base.critic, variant)
+        results = arm_results(pool, arm)
+        met = [meets(r, expect) for r in results]
+        if results:
+            ours = f"{sum(m is True for m in met)} of {len(met)} seeds: " + "; ".join(map(seed_text, results))
+        elif NAME not in pool.scale.get("presets", [NAME]):
             ours = "preset not run at this scale (scale.presets)"
-        c.add(NAME, text, paper="collapses" if expect else "learns", ours=ours,
-              ok=None if ok is None else ok == expect, needs=3000, n=n, criterion=COLLAPSE, episode=c.episodes)
+        else:
+            ours = "n/a"
+        c.add(NAME, text, paper=expect, ours=ours, ok=over_seeds(met), needs=NEEDS, n=len(results),
+              criterion=f"per seed: {EXPECT_RULE[expect]}; over seeds: all (reproduced), none (not), else "
+                        "inconclusive", episode=c.episodes)
+
+
+# ------------------------------------------------------------------------------------------------ the figure
+def seed_table(pool: Pool) -> pd.DataFrame:
+    """One row per arm and seed read: the curve's verdict and the last mark's test numbers."""
+    rows = []
+    for arm in pool.arms(NAME):
+        for r in arm_results(pool, arm):
+            v = r.verdict
+            rows.append({"arm": arm.label, "algo": arm.algo, "actor": arm.actor, "critic": arm.critic,
+                         "seed": r.seed, "episodes": v.episodes, "collapsed": v.collapsed, "onset": v.onset,
+                         "best": v.best, "best_episode": v.best_episode, "final": v.final, "drops": len(v.drops),
+                         "unstable": v.unstable, "mark": r.mark, "det_return": r.det_return, "frac_gt_0.2": r.frac,
+                         "learns": r.learns, "verdict": v.text()})
+    return pd.DataFrame(rows, columns=SEED_COLUMNS)
+
+
+def figures(pool: Pool, out: Path) -> list[Path]:
+    from peglab.aggregate.plots import _plot, _save, _title
+
+    plt = _plot()
+    arms = [a for a in pool.arms(NAME) if seed_results(pool, a)]
+    audit = audit_table(pool)
+    curve_rows = []
+    n = max(1, len(arms))
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.5 * n), squeeze=False, gridspec_kw={"width_ratios": [2.2, 1]})
+    for row, arm in zip(axes, arms, strict=False):
+        ax, fx = row
+        results = arm_results(pool, arm)
+        for i, r in enumerate(results):
+            color, v = f"C{i}", r.verdict
+            ax.plot(r.curve["episode"], -r.curve["batch_mean"], color=color, lw=0.4, alpha=0.25)
+            ax.plot(r.curve["episode"], -r.curve["smoothed"], color=color, lw=1.4, label=f"seed {r.seed}: "
+                    + ("collapsed" if v.collapsed else "collapsing" if v.collapsed is None else
+                       "no collapse" if v.learned_first else "not learned")
+                    + (", unstable" if v.unstable and not v.collapsed else ""))
+            if not np.isnan(v.onset):
+                ax.plot([v.onset], [-float(np.interp(v.onset, r.curve["episode"], r.curve["smoothed"]))],
+                        marker="x", color=color, ms=8, mew=2)
+            ax.plot([v.best_episode], [-v.best], marker="o", mfc="none", color=color, ms=6)
+            curve_rows += [{"arm": arm.label, "algo": arm.algo, "actor": arm.actor, "critic": arm.critic,
+                            "seed": r.seed, **p} for p in r.curve.to_dict("records")]
+            det = arm_rows(pool.eval, arm)
+            if not det.empty:
+                d = det[(det["seed"] == r.seed) & (det[names.DISTRIBUTION] == "train")]
+                d = d.groupby(names.EVAL_MARK)[names.RETURN_TRAIN_HORIZON].mean()
+                ax.plot(d.index, -d.to_numpy(), color=color, ls="--", marker="s", ms=4, lw=0.8)
+                a = audit[(audit["arm"] == arm.label) & (audit["seed"] == r.seed)
+                          & (audit["distribution"] == "train")] if not audit.empty else audit
+                e = d.index.to_numpy()
+                fr = det[(det["seed"] == r.seed) & (det[names.DISTRIBUTION] == "train")].groupby(
+                    names.EVAL_MARK)[names.FINAL_ERROR].apply(lambda x: (x > 0.2).mean())
+                fx.plot(e, 100 * fr.reindex(e).to_numpy(), color=color, marker="o", lw=1)
+                if not a.empty:
+                    fx.plot(a["mark"], 100 * a["predicted"], color=color, marker="^", mfc="none", ls=":", lw=1)
+        ax.set_yscale("log")
+        ax.set_title(f"{arm.label}: cost per episode (-return, log)", fontsize=8)
+        ax.legend(fontsize=6, loc="upper right")
+        fx.set_title(f"{arm.label}: % of test trajectories > 0.2 (o) and audit's % unstable or no eq. (^)",
+                     fontsize=7)
+        fx.set_ylim(bottom=-2)
+        if not fx.lines:
+            fx.text(0.5, 0.5, "no evaluation mark reached yet", transform=fx.transAxes, ha="center", fontsize=7)
+    axes[-1][0].set_xlabel("training episode")
+    axes[-1][1].set_xlabel("evaluation mark (episode)")
+    if not arms:
+        axes[0][0].text(0.5, 0.5, "no cells yet", transform=axes[0][0].transAxes, ha="center")
+    _title(fig, f"{NAME}: each seed's training cost (thin: per batch; bold: its {rules.SMOOTH_EPISODES}-episode "
+                "trailing mean; o its best, x a collapse's onset) and its deterministic policy's at the marks "
+                "(dashed squares); right: the stability test (o) and the audit (^) at each mark")
+    pd.DataFrame(curve_rows, columns=CURVE_CSV_COLUMNS).to_csv(out / f"{NAME}.csv", index=False)
+    seed_table(pool).to_csv(out / f"{NAME}_seeds.csv", index=False)
+    return _save(fig, out, NAME)
