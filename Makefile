@@ -31,15 +31,17 @@ test: $(STAMP) ## run the test suite (without the tests marked slow)
 test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (8.6 min here) | quick (2 h 33 min here) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed)
+reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (8.6 min here) | quick (2 h 33 min here) | workstation (the overfitting preset's arms, scale.arms) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed; a wide arm of scale.arms: one seed)
 	$(PY) -m peglab.cli.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
-pack: ## a sweep folder's resumable state as one archive, to carry a long run to another machine: make pack DIR=outputs/paper/paper TO=run.tar.xz
+pack: ## a sweep folder's resumable state as one archive, to carry a long run to another machine: make pack DIR=outputs/paper/paper TO=run.tar.xz [LATEST=1: each cell's latest checkpoint only, what a resume needs]
 	@test -d "$(DIR)" -a -n "$(TO)" || { echo "make pack: give DIR=<sweep folder> TO=<archive.tar.xz>"; exit 2; }
-	tar --exclude=.lock --exclude=report -cJf $(TO) -C $(dir $(abspath $(DIR))) $(notdir $(abspath $(DIR)))
+	cd $(dir $(abspath $(DIR))) && find $(notdir $(abspath $(DIR))) -type f ! -name .lock ! -path '*/report/*' | sort \
+	  $(if $(LATEST),| awk '/\/checkpoints\/[^/]*\.pt$$/ { d = $$0; sub(/\/[^/]*$$/, "", d); last[d] = $$0; next } { print } END { for (d in last) print last[d] }') \
+	  | tar -cJf $(abspath $(TO)) --no-recursion -T -
 	@ls -l $(TO)
 
 unpack: ## restore it under the folder it came from, then rerun the same command to resume: make unpack FROM=run.tar.xz DIR=outputs/paper

@@ -84,6 +84,7 @@ def pool_scale(config: dict) -> tuple[str, dict]:
     """('wide' or 'full', the part of a cell's config.yaml scale section that cells of its kind in one pool share): a
     wide cell's scale with its budget in place of the keys that budget set, any other's whole."""
     scale = dict(config.get("scale") or {})
+    scale.pop("arms", None)  # what `peglab reproduce` runs, not what a cell ran: cells need not share it
     wide = scale.pop("wide", None)  # none, or absent (cells written before the key): the same
     if wide and width(config.get("net") or {}) >= int(wide.get("min_width", 0)):
         return "wide", {**{k: v for k, v in scale.items() if k not in SCALE_KEYS}, "wide": wide}

@@ -124,6 +124,8 @@ class ScaleConfig:
     presets: list[str] = field(default_factory=lambda: list(PRESETS))
     wide: Optional[WideBudget] = None  # noqa: UP045  the widest cells' budget (peglab.budget); none: every cell
     # runs the values above
+    arms: Optional[list[str]] = None  # noqa: UP045  "algo:net" entries of the presets' grids, in the order
+    # `peglab reproduce` runs them (and the only arms its report expects); none: every arm of each preset
 
 
 @dataclass

@@ -65,6 +65,24 @@ def preset_arms(experiment: str) -> list[Arm]:
     return [Arm(a, *_net_option(n)) for a in _options(params["algo"]) for n in _options(params["net"])]
 
 
+def arm_of(entry: str) -> tuple[str, str, Arm]:
+    """A `scale.arms` entry, "algo:net" (a conf/net option), as (algo, net option, its Arm); ValueError otherwise."""
+    algo, sep, net = str(entry).partition(":")
+    options = sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
+    if not sep or not algo or net not in options:
+        raise ValueError(f"{entry!r} is not an arm: write it algo:net, net one of {', '.join(options)}")
+    return algo, net, Arm(algo, *_net_option(net))
+
+
+def selected_arms(experiment: str, arms: list[str] | None) -> list[Arm]:
+    """The preset's grid, narrowed to `arms` (a scale's `scale.arms`; None: the whole grid), in the grid's order."""
+    grid = preset_arms(experiment)
+    if arms is None:
+        return grid
+    keep = {arm_of(e)[2] for e in arms}
+    return [a for a in grid if a in keep]
+
+
 def evaluates_checkpoints(experiment: str) -> bool:
     """The preset trains nothing: it evaluates other presets' cells' checkpoints (`job: generalize`)."""
     return _experiment(experiment).get("job") == "generalize"

@@ -27,7 +27,7 @@ from peglab import names
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "scale.seeds",
-                "scale.generalization_episode")
+                "scale.generalization_episode", "scale.arms")
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 

@@ -125,6 +125,17 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
         if presets.evaluates_checkpoints(p) and not presets.trained_by(p, scale.presets):
             fail("scale.presets", scale.presets, f"{p} evaluates the checkpoints of cells a preset listed with it "
                  f"must train: list one of {presets.trained_by(p, list(PRESETS))} too")
+    if scale.arms is not None:
+        grids = {(a.algo, a.actor, a.critic) for p in scale.presets for a in presets.preset_arms(p)}
+        if not scale.arms or len(set(scale.arms)) != len(scale.arms):
+            fail("scale.arms", scale.arms, "must be null or a non-empty list of distinct algo:net entries")
+        for i, entry in enumerate(scale.arms):
+            try:
+                _, _, arm = presets.arm_of(entry)
+            except ValueError as exc:
+                fail(f"scale.arms[{i}]", entry, str(exc))
+            if (arm.algo, arm.actor, arm.critic) not in grids:
+                fail(f"scale.arms[{i}]", entry, f"is in no grid of scale.presets={list(scale.presets)}")
     if scale.failure_window == 1 or scale.failure_window < 0:
         fail("scale.failure_window", scale.failure_window,
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import tarfile
 import time
 from pathlib import Path
 
@@ -306,8 +307,14 @@ def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_ta
     archive = tmp_path / "run.tar.xz"
     make = lambda *a: subprocess.run(["make", "--no-print-directory", *a], cwd=ROOT, capture_output=True,  # noqa: E731
                                      text=True, timeout=300)
-    packed = make("pack", f"DIR={first / 'default' / 'tiny'}", f"TO={archive}")
+    packed = make("pack", f"DIR={first / 'default' / 'tiny'}", f"TO={archive}", "LATEST=1")
     assert packed.returncode == 0, packed.stderr
+    listed = lambda a: [m for m in tarfile.open(a).getnames() if m.endswith(".pt")]  # noqa: E731
+    latest = sorted((victim / names.CHECKPOINT_DIR).glob("*.pt"))[-1]  # zero-padded: the name order is progress
+    assert [Path(m).name for m in listed(archive)] == [latest.name]
+    whole_state = tmp_path / "all.tar.xz"
+    assert make("pack", f"DIR={first / 'default' / 'tiny'}", f"TO={whole_state}").returncode == 0
+    assert len(listed(whole_state)) == len(list((victim / names.CHECKPOINT_DIR).glob("*.pt"))) >= 2
     unpacked = make("unpack", f"FROM={archive}", f"DIR={second / 'default'}")
     assert unpacked.returncode == 0, unpacked.stderr
     moved = second / "default" / "tiny" / name

@@ -1,9 +1,7 @@
 # paper: the paper's budget (its V-E): 9000 episodes (36 M frames), the stability test every 1000 episodes
 # from 4000 on with 8000 trajectories, five seeds, the generalisation test at episode 5000.
-# Cost: ~258 CPU-hours for every preset, compiled (`make reproduce-paper SCALE=paper` prints it per preset; most of
-# them the overfitting preset's wide nets: a GPU or a cluster); the stability and generalization presets alone,
-# compiled, from throughput measured on this 2-core machine on 2026-12-17: ~4 h wall, 2 jobs (was ~8 h eager;
-# docs/results/paper-stability/).
+# Cost: `make reproduce-paper SCALE=paper` prints it per preset before it starts (most of it the overfitting
+# preset's wide nets: a GPU or a cluster); what was measured: docs/reproducing.md, docs/results/paper-stability/.
 name: paper
 episodes: 9000
 checkpoint_marks: [1000, 2000, 3000, 4000, 5000, 6000, 7000, 8000, 9000]

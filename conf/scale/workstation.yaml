@@ -2,8 +2,9 @@
 # training (PPO at 3x256 rises to ~-100, then collapses near episode 2000; C-PPO at 3x512/3x32 learns), so 3000
 # episodes decide them; the stability test at four marks around the collapse and at the end, the audit at each,
 # and the policy of every 250 episodes kept as a checkpoint (a later audit or evaluation needs no retraining).
-# Run its arms in the order they decide a claim, one process per seed (a replicate group gains nothing at these
-# widths): the commands, the measured cost and the report are in docs/results/overfitting-workstation/.
+# `make reproduce-paper SCALE=workstation` runs the arms below in the order they decide a claim, a wide arm's seeds
+# one process each (a replicate group gains nothing at these widths); the measured cost and the report are in
+# docs/results/overfitting-workstation/.
 name: workstation
 episodes: 3000
 checkpoint_marks: [250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250, 2500, 2750, 3000]  # resume points
@@ -14,3 +15,10 @@ seeds: [0, 1, 2]
 generalization_episode: 3000  # experiment=generalization evaluates this checkpoint (not run at this scale)
 failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
 presets: [overfitting]  # what `make reproduce-paper SCALE=workstation` runs
+arms:  # of the overfitting grid, in this order: each claim's arm and its control first, the costliest last
+  - ppo_tc:256  # PPO 3x256 collapses (after rising to ~-100)
+  - ppo_tc:32  # its 3x32 control
+  - cppo:512c32  # C-PPO 3x512/3x32 learns
+  - cppo:32  # C-PPO's 3x32 control (its `learns` is judged against it)
+  - ppo_tc:512c32  # PPO 3x512/3x32 fails
+  - cppo:512  # C-PPO 3x512/3x512 learns unstably

@@ -19,7 +19,7 @@ from peglab.aggregate.cells import Cell
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS
 from peglab.identity import flatten, format_value, label
-from peglab.presets import Arm, preset_arms
+from peglab.presets import Arm, selected_arms
 
 
 @dataclass
@@ -51,7 +51,8 @@ class Pool:
 
     def arms(self, experiment: str) -> list[Arm]:
         """The preset's (algo, net) grid, once per variant found in the folder."""
-        return [Arm(a.algo, a.actor, a.critic, v) for v in self.variants for a in preset_arms(experiment)]
+        return [Arm(a.algo, a.actor, a.critic, v) for v in self.variants
+                for a in selected_arms(experiment, self.scale.get("arms"))]
 
     def expected(self, experiment: str) -> list[tuple[Arm, int]]:
         seeds = self.scale.get("seeds") or []
@@ -195,10 +196,15 @@ def _shared_scale(done: list[Cell], mixed: bool = False) -> tuple[dict, dict | N
         shared = {k: v for k, v in sections[0].items() if k not in (*varies, "wide")}
         one_budget = not _differ([{"wide": p["wide"]} for p in parts["wide"]])
         return shared, (wide if one_budget else None), varies
+    named = [c.config["scale"]["arms"] for c in done if (c.config.get("scale") or {}).get("arms")]
+    arms = named[0] if named else None  # scale.arms: what reproduce runs (a runtime key, not every cell's)
     if differ:
         raise MixedScale(f"the folder's cells differ in {', '.join(f'scale.{k}' for k in differ)}; the paper's "
                          "claims need one scale configuration: aggregate one outputs/<name>/<scale> folder at a time")
-    return ((full or done)[0].config.get("scale", {}) if done else {}), wide, ()
+    shared = dict((full or done)[0].config.get("scale", {})) if done else {}
+    if arms is not None:  # cells written before scale.arms lack it: the report expects the arms a cell names
+        shared["arms"] = arms
+    return shared, wide, ()
 
 
 def _differ(sections: list[dict]) -> list[str]:

@@ -55,8 +55,14 @@ def validate(algo: Any, env: Any) -> None:
     certified_set(env, c)  # raises if the bounds leave the certified region
 
 
+def actor_nets(width: int, depth: int) -> list[list[tuple[int, int]]]:
+    """Its mean's matmuls: one monotone net R -> R per channel, `depth` hidden layers of `width` each."""
+    return [[(1, width), *[(width, width)] * (depth - 1), (width, 1)] for _ in range(2)]
+
+
 _COMMON = dict(mean="peglab.algos.cppo_mean:build", needs_integral=True, section=SECTION, validate=validate,
-               certified=certified_set, cost_factor=1.5)  # monotone nets: 1.32x-1.52x (architecture.md)
+               certified=certified_set, cost_factor=1.5,  # monotone nets: 1.32x-1.52x (architecture.md)
+               actor_nets=actor_nets)
 CPPO = register(Algorithm("cppo", "C-PPO: PPO on a mean whose slopes are certified stable for the training "
                           "distribution", **_COMMON), ConstraintConfig)
 CPPO_ROBUST = register(Algorithm("cppo_robust", "C-PPO certified for the shifted distribution too "

@@ -29,6 +29,9 @@ class Algorithm:
     validate: Callable[[Any, Any], None] | None = None  # (algo, env) -> None or a ValueError naming the key
     certified: Callable[[Any, Any], Any] | None = None  # (env, section) -> its certified set (C-PPO's bounds)
     cost_factor: float = 1.0  # its training cost per episode over an MLP policy's (peglab.cli.reproduce's model)
+    # the actor mean's matmul layers, (inputs, outputs) per network, for (width, depth): the cost model's FLOPs of
+    # a wide cell (peglab.cli.reproduce); None: one MLP from the policy's inputs to the two commands
+    actor_nets: Callable[[int, int], list[list[tuple[int, int]]]] | None = None
 
     @property
     def constrained(self) -> bool:
