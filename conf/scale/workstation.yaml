@@ -15,10 +15,6 @@ seeds: [0, 1, 2]
 generalization_episode: 3000  # experiment=generalization evaluates this checkpoint (not run at this scale)
 failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
 presets: [overfitting]  # what `make reproduce-paper SCALE=workstation` runs
-arms:  # of the overfitting grid, in this order: each claim's arm and its control first, the costliest last
-  - ppo_tc:256  # PPO 3x256 collapses (after rising to ~-100)
-  - ppo_tc:32  # its 3x32 control
-  - cppo:512c32  # C-PPO 3x512/3x32 learns
-  - cppo:32  # C-PPO's 3x32 control (its `learns` is judged against it)
-  - ppo_tc:512c32  # PPO 3x512/3x32 fails
-  - cppo:512  # C-PPO 3x512/3x512 learns unstably
+arms: [ppo_tc:256, ppo_tc:32, cppo:512c32, cppo:32, ppo_tc:512c32, cppo:512]  # of the overfitting grid, in the
+  # order they run: PPO 3x256 (collapses?) and its 3x32 control, C-PPO 3x512/3x32 (learns?) and its control, PPO
+  # 3x512/3x32 (fails?), C-PPO 3x512/3x512 (unstable?), the costliest last

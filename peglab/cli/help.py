@@ -203,13 +203,14 @@ def option_entries(option: Option, groups: dict[str, dict[str, Option]]) -> dict
 
 
 def _unset_sections(group: str, choice: str, groups: dict[str, dict[str, Option]]) -> dict[str, Entry]:
-    """The sections other options of the group set and this one leaves null in the schema (`algo.constraint`
-    is C-PPO's, `algo.pi` the PI controller's), each naming the options that set it."""
+    """The sections (and optional keys) other options of the group set and this one leaves null in the schema
+    (`algo.constraint` is C-PPO's, `algo.pi` the PI controller's, `scale.arms` workstation's), each naming the
+    options that set it."""
     mine = {k.split(".")[0] for k in option_entries(groups[group][choice], groups)}
     setters: dict[str, list[str]] = {}
     for name, opt in groups[group].items():
         for key, e in option_entries(opt, groups).items():
-            if "." not in key and key not in mine and (e.value is None or e.value == "{}"):
+            if "." not in key and key not in mine:
                 setters.setdefault(key, []).append(name)
     return {f"{group}.{key}": Entry(f"{group}.{key}", "null", f"set by {group}={', '.join(names)} (peglab --help "
                                     f"{group}={names[0]} lists it)") for key, names in setters.items()}
