@@ -84,3 +84,43 @@ def test_learns_is_read_against_the_control():
     assert learning.learned(500.0, 0.0, control_costs, control_fracs) is False  # cost above 2 x the median
     assert learning.learned(200.0, 0.02, control_costs, control_fracs) is False  # failures above 0.4% + 1 point
     assert learning.learned(200.0, 0.0, [], []) is None
+
+
+def test_the_overfitting_claims_count_the_seeds_that_do_what_the_paper_says(tmp_path):
+    """Synthetic cells at scale=workstation: PPO 3x256's seeds 0, 1 collapse at 2000, seed 2 does not; the 3x32
+    control learns; C-PPO 3x512/3x32 learns as well as its control. The claims count the seeds per verdict."""
+    from peglab import names
+    from peglab.aggregate.claims import Claims
+    from peglab.aggregate.criteria import INCONCLUSIVE, REPRODUCED
+    from peglab.aggregate.data import Pool
+    from peglab.aggregate.experiments import overfitting
+
+    collapse = lambda e: learn(e) if e < 2000 else 1500  # noqa: E731
+    arms = {("ppo_tc", 256, 256): [collapse, collapse, learn], ("ppo_tc", 32, 32): [learn] * 3,
+            ("cppo", 512, 32): [learn] * 3, ("cppo", 32, 32): [learn] * 3}
+    curves, evals = [], []
+    for (algo, actor, critic), fns in arms.items():
+        for seed, fn in enumerate(fns):
+            curves.append(rows(fn, seed=seed).assign(algo=algo, actor=actor, critic=critic, seed=seed, variant="",
+                                                     metric=names.TRAIN_RETURN))
+            bad = fn is collapse
+            evals.append(pd.DataFrame({names.EVAL_MARK: 3000, names.DISTRIBUTION: "train", "algo": algo,
+                                       "actor": actor, "critic": critic, "seed": seed, "variant": "",
+                                       names.RETURN_TRAIN_HORIZON: [-2000.0 if bad else -150.0] * 10,
+                                       names.FINAL_ERROR: [0.5 if bad else 0.01] * 10}))
+    pool = Pool(scale={"episodes": 3000, "presets": ["overfitting"], "seeds": [0, 1, 2]},
+                curve=pd.concat(curves), eval=pd.concat(evals))
+    c = Claims(pool)
+    overfitting.claims(pool, c)
+    by = {r.claim: r for r in c.rows}
+    ppo = by["PPO 3x256 collapses (after rising to ~-100)"]
+    assert ppo.verdict == INCONCLUSIVE and ppo.ours.startswith("2 of 3 seeds:") and ppo.n == 3
+    assert "s0: collapsed at 20" in ppo.ours and "s2: no collapse" in ppo.ours
+    assert by["PPO 3x32 (the control) does not collapse"].verdict == REPRODUCED
+    cppo = by["C-PPO 3x512/3x32 learns (no collapse)"]
+    assert cppo.verdict == REPRODUCED and "learns vs 3x32" in cppo.ours
+    assert by["PPO 3x512 collapses"].verdict == "no data"
+    paths = overfitting.figures(pool, tmp_path)
+    assert [p.name for p in paths] == ["overfitting.png", "overfitting.pdf"]
+    seeds = pd.read_csv(tmp_path / "overfitting_seeds.csv")
+    assert len(seeds) == 12 and seeds[seeds.arm == "ppo_tc 3x256"]["collapsed"].tolist() == [True, True, False]

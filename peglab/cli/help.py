@@ -209,7 +209,7 @@ def _unset_sections(group: str, choice: str, groups: dict[str, dict[str, Option]
     mine = {k.split(".")[0] for k in option_entries(groups[group][choice], groups)}
     setters: dict[str, list[str]] = {}
     for name, opt in groups[group].items():
-        for key, e in option_entries(opt, groups).items():
+        for key in option_entries(opt, groups):
             if "." not in key and key not in mine:
                 setters.setdefault(key, []).append(name)
     return {f"{group}.{key}": Entry(f"{group}.{key}", "null", f"set by {group}={', '.join(names)} (peglab --help "

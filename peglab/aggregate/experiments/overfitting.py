@@ -36,10 +36,20 @@ class SeedResult:
     seed: int
     curve: pd.DataFrame  # curve_rules.smoothed
     verdict: rules.CurveVerdict
-    mark: int | None  # the last evaluation mark, its deterministic return and failure fraction (train)
-    det_return: float
-    frac: float
-    learns: bool | None = None
+    marks: pd.DataFrame  # per evaluation mark (index): det_return, frac (> 0.2), on the train distribution
+    learns: bool | None = None  # at the last mark, against the control (`with_learns`)
+
+    @property
+    def mark(self) -> int | None:
+        return int(self.marks.index[-1]) if len(self.marks) else None
+
+    @property
+    def det_return(self) -> float:
+        return float(self.marks["det_return"].iloc[-1]) if len(self.marks) else np.nan
+
+    @property
+    def frac(self) -> float:
+        return float(self.marks["frac"].iloc[-1]) if len(self.marks) else np.nan
 
 
 def seed_results(pool: Pool, arm: Arm) -> list[SeedResult]:
@@ -53,13 +63,11 @@ def seed_results(pool: Pool, arm: Arm) -> list[SeedResult]:
     out = []
     for seed, g in cu.groupby("seed"):
         curve = rules.smoothed(g)
-        mark, det, frac = None, np.nan, np.nan
         e = ev[ev["seed"] == seed] if not ev.empty else ev
-        if not e.empty:
-            mark = int(e[names.EVAL_MARK].max())
-            last = e[e[names.EVAL_MARK] == mark]
-            det, frac = float(last[names.RETURN_TRAIN_HORIZON].mean()), float((last[names.FINAL_ERROR] > 0.2).mean())
-        out.append(SeedResult(int(seed), curve, rules.judge(curve), mark, det, frac))
+        marks = pd.DataFrame({"det_return": e.groupby(names.EVAL_MARK)[names.RETURN_TRAIN_HORIZON].mean(),
+                              "frac": (e[names.FINAL_ERROR] > 0.2).groupby(e[names.EVAL_MARK]).mean()}
+                             ) if not e.empty else pd.DataFrame(columns=["det_return", "frac"])
+        out.append(SeedResult(int(seed), curve, rules.judge(curve), marks.sort_index()))
     return out
 
 
@@ -69,7 +77,7 @@ def with_learns(results: list[SeedResult], control: list[SeedResult]) -> list[Se
     for r in results:
         ctl = [c for c in control if c.mark == r.mark and not np.isnan(c.det_return)]
         ok = rules.learned(-r.det_return, r.frac, [-c.det_return for c in ctl], [c.frac for c in ctl])
-        out.append(SeedResult(r.seed, r.curve, r.verdict, r.mark, r.det_return, r.frac, ok))
+        out.append(SeedResult(r.seed, r.curve, r.verdict, r.marks, ok))
     return out
 
 
@@ -146,11 +154,11 @@ def claims(pool: Pool, c: Claims) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ the figure
-def seed_table(pool: Pool) -> pd.DataFrame:
+def seed_table(results: dict[Arm, list[SeedResult]]) -> pd.DataFrame:
     """One row per arm and seed read: the curve's verdict and the last mark's test numbers."""
     rows = []
-    for arm in pool.arms(NAME):
-        for r in arm_results(pool, arm):
+    for arm, per_seed in results.items():
+        for r in per_seed:
             v = r.verdict
             rows.append({"arm": arm.label, "algo": arm.algo, "actor": arm.actor, "critic": arm.critic,
                          "seed": r.seed, "episodes": v.episodes, "collapsed": v.collapsed, "onset": v.onset,
@@ -160,50 +168,48 @@ def seed_table(pool: Pool) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=SEED_COLUMNS)
 
 
+def _label(v: rules.CurveVerdict) -> str:
+    head = ("collapsed" if v.collapsed else "collapsing" if v.collapsed is None else
+            "no collapse" if v.learned_first else "not learned")
+    return head + (", unstable" if v.unstable and not v.collapsed else "")
+
+
 def figures(pool: Pool, out: Path) -> list[Path]:
     from peglab.aggregate.plots import _plot, _save, _title
 
     plt = _plot()
-    arms = [a for a in pool.arms(NAME) if seed_results(pool, a)]
+    results = {arm: arm_results(pool, arm) for arm in pool.arms(NAME)}
+    arms = [a for a, per_seed in results.items() if per_seed]
     audit = audit_table(pool)
     curve_rows = []
     n = max(1, len(arms))
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.5 * n), squeeze=False, gridspec_kw={"width_ratios": [2.2, 1]})
-    for row, arm in zip(axes, arms, strict=False):
-        ax, fx = row
-        results = arm_results(pool, arm)
-        for i, r in enumerate(results):
+    for (ax, fx), arm in zip(axes, arms, strict=False):
+        for i, r in enumerate(results[arm]):
             color, v = f"C{i}", r.verdict
             ax.plot(r.curve["episode"], -r.curve["batch_mean"], color=color, lw=0.4, alpha=0.25)
-            ax.plot(r.curve["episode"], -r.curve["smoothed"], color=color, lw=1.4, label=f"seed {r.seed}: "
-                    + ("collapsed" if v.collapsed else "collapsing" if v.collapsed is None else
-                       "no collapse" if v.learned_first else "not learned")
-                    + (", unstable" if v.unstable and not v.collapsed else ""))
+            ax.plot(r.curve["episode"], -r.curve["smoothed"], color=color, lw=1.4, label=f"seed {r.seed}: {_label(v)}")
             if not np.isnan(v.onset):
                 ax.plot([v.onset], [-float(np.interp(v.onset, r.curve["episode"], r.curve["smoothed"]))],
                         marker="x", color=color, ms=8, mew=2)
             ax.plot([v.best_episode], [-v.best], marker="o", mfc="none", color=color, ms=6)
             curve_rows += [{"arm": arm.label, "algo": arm.algo, "actor": arm.actor, "critic": arm.critic,
                             "seed": r.seed, **p} for p in r.curve.to_dict("records")]
-            det = arm_rows(pool.eval, arm)
-            if not det.empty:
-                d = det[(det["seed"] == r.seed) & (det[names.DISTRIBUTION] == "train")]
-                d = d.groupby(names.EVAL_MARK)[names.RETURN_TRAIN_HORIZON].mean()
-                ax.plot(d.index, -d.to_numpy(), color=color, ls="--", marker="s", ms=4, lw=0.8)
-                a = audit[(audit["arm"] == arm.label) & (audit["seed"] == r.seed)
-                          & (audit["distribution"] == "train")] if not audit.empty else audit
-                e = d.index.to_numpy()
-                fr = det[(det["seed"] == r.seed) & (det[names.DISTRIBUTION] == "train")].groupby(
-                    names.EVAL_MARK)[names.FINAL_ERROR].apply(lambda x: (x > 0.2).mean())
-                fx.plot(e, 100 * fr.reindex(e).to_numpy(), color=color, marker="o", lw=1)
-                if not a.empty:
-                    fx.plot(a["mark"], 100 * a["predicted"], color=color, marker="^", mfc="none", ls=":", lw=1)
+            if len(r.marks):
+                ax.plot(r.marks.index, -r.marks["det_return"], color=color, ls="--", marker="s", ms=4, lw=0.8)
+                fx.plot(r.marks.index, 100 * r.marks["frac"], color=color, marker="o", lw=1)
+            a = audit[(audit["arm"] == arm.label) & (audit["seed"] == r.seed)
+                      & (audit["distribution"] == "train")] if not audit.empty else audit
+            if not a.empty:
+                fx.plot(a["mark"], 100 * a["predicted"], color=color, marker="^", mfc="none", ls=":", lw=1)
+        for panel in (ax, fx):  # the scale's whole budget, so that a partial run shows how far it got
+            panel.set_xlim(0, max(pool.episodes, int(pool.scale.get("episodes", 0))) * 1.02)
         ax.set_yscale("log")
         ax.set_title(f"{arm.label}: cost per episode (-return, log)", fontsize=8)
         ax.legend(fontsize=6, loc="upper right")
         fx.set_title(f"{arm.label}: % of test trajectories > 0.2 (o) and audit's % unstable or no eq. (^)",
                      fontsize=7)
-        fx.set_ylim(bottom=-2)
+        fx.set_ylim(-2, max(5.0, fx.get_ylim()[1]))  # a panel of zeros still shows its scale
         if not fx.lines:
             fx.text(0.5, 0.5, "no evaluation mark reached yet", transform=fx.transAxes, ha="center", fontsize=7)
     axes[-1][0].set_xlabel("training episode")
@@ -214,5 +220,5 @@ def figures(pool: Pool, out: Path) -> list[Path]:
                 "trailing mean; o its best, x a collapse's onset) and its deterministic policy's at the marks "
                 "(dashed squares); right: the stability test (o) and the audit (^) at each mark")
     pd.DataFrame(curve_rows, columns=CURVE_CSV_COLUMNS).to_csv(out / f"{NAME}.csv", index=False)
-    seed_table(pool).to_csv(out / f"{NAME}_seeds.csv", index=False)
+    seed_table(results).to_csv(out / f"{NAME}_seeds.csv", index=False)
     return _save(fig, out, NAME)
