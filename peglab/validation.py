@@ -191,6 +191,7 @@ def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: st
     by_batch = horizon > 0 and steps_per_env > horizon
     spe, h = (steps_per_env, horizon) if horizon > 0 else (1, 1)  # unknown: rounds of num_envs
     for key, value, shown in asked:
+        check_positive(key, value)  # before any rounding: a nearest value is then always positive, never refused
         reached, below = _reached(value, num_envs, spe, h)
         if reached - value > ROUND_TOLERANCE * value:
             nearest = f"{below} or {reached}" if below > 0 else f"{reached}"

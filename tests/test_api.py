@@ -166,3 +166,36 @@ def test_policies_keeps_the_weights_only_and_evaluates_as_the_cell(trained, tmp_
     assert "critic" in torch.load(ckpt, weights_only=True)
     assert policies_main([str(out), str(out / "inside")]) == 2
     assert "must lie outside" in capsys.readouterr().err
+
+
+def test_a_mark_with_no_checkpoint_is_refused_naming_the_marks(trained):
+    """Mark 7 would round up to the checkpoint at 16 (one round of 16 envs): refused, not evaluated in silence."""
+    cell = peglab.load_cell(trained[1][0].path)
+    with pytest.raises(ValueError, match="no checkpoint at episode 7: its marks are 16 "):
+        cell.evaluate(mark=7, trajectories=4)
+    with pytest.raises(ValueError, match="no checkpoint at episode 7"):
+        cell.policy(mark=7)
+
+
+def test_audit_json_is_strict(trained, capsys):
+    """`peglab audit --json`: a fraction with no draws to count is null, never NaN (strict JSON readers)."""
+    from peglab.cli.audit import main as audit_main
+
+    assert audit_main([str(trained[1][0].path), "--json", "--samples", "300", "--distributions", "train"]) == 0
+
+    def refuse(name):
+        raise AssertionError(f"{name} in strict JSON")
+
+    out = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert out["train"]["n"] == 300 and out["train"]["not_certified"] == 0
+
+
+def test_audit_json_writes_a_nan_fraction_as_null(monkeypatch, capsys):
+    """A policy whose goal equilibrium is never found (plain ppo) has no draws to say stable or not: NaN -> null."""
+    import peglab.jobs.evaluate as jobs_evaluate
+    from peglab.cli.audit import main as audit_main
+
+    monkeypatch.setattr(jobs_evaluate, "audit_cell", lambda *a, **k: {"train": {"eq_missing": 1.0,
+                                                                                "eq_unstable": float("nan"), "n": 9}})
+    assert audit_main(["any-cell", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"train": {"eq_missing": 1.0, "eq_unstable": None, "n": 9}}

@@ -98,3 +98,15 @@ def test_license_is_mit():
     text = (ROOT / "LICENSE").read_text(encoding="utf-8")
     assert text.startswith("MIT License")
     assert "Copyright (c) 2026 the peglab developers" in text
+
+
+def test_running_md_says_tinys_wide_budget_as_tiny_yaml_sets_it():
+    """docs/running.md quotes scale=tiny's budget for its widest cells: the numbers are conf/scale/tiny.yaml's."""
+    import re
+
+    import yaml
+
+    wide = yaml.safe_load((ROOT / "conf" / "scale" / "tiny.yaml").read_text())["wide"]
+    text = (ROOT / "docs" / "running.md").read_text()
+    quoted = re.findall(r"`scale\.wide`'s (\d+) episodes on (\d+) envs", text)
+    assert quoted and all((int(e), int(n)) == (wide["episodes"], wide["num_envs"]) for e, n in quoted), quoted

@@ -77,6 +77,7 @@ CONFIG_CATALOGUE = [
     (["net.actor=0"], "'net.actor' = 0 is invalid: must be > 0"),
     (["net.init=xavier"], "'net.init' = 'xavier' is invalid: allowed values are orthogonal, torch_default"),
     (["scale.episodes=0"], "'scale.episodes' = 0 is invalid: must be > 0"),
+    (["scale.episodes=-5"], "'scale.episodes' = -5 is invalid: must be > 0"),  # not "nearest: 0", itself refused
     (["scale.eval_marks=[100000]"], "'scale.eval_marks' = [100000] is invalid: every mark must lie in (0, "),
     (["scale.checkpoint_marks=[32,16]"], "'scale.checkpoint_marks' = [32, 16] is invalid: must be strictly increasing"),
     # 16 envs finish 16 episodes at a time: a budget or mark reached far past it is refused, naming the nearest
@@ -263,14 +264,20 @@ def test_an_unwritable_output_folder_is_refused(tiny_cfg, tmp_path):
 
 
 @pytest.mark.parametrize("override,line", [
-    ("algo.lrr=1", "peglab: error: Could not override 'algo.lrr'; Key 'lrr' not in 'AlgoConfig'; full_key: algo.lrr"),
+    ("algo.lrr=1", "peglab: error: config key 'algo.lrr' does not exist: did you mean 'algo.lr'?; Could not override "
+                   "'algo.lrr'; Key 'lrr' not in 'AlgoConfig'; full_key: algo.lrr"),
+    ("algo.constraint.h_loo=1", "peglab: error: config key 'algo.constraint.h_loo' does not exist: did you mean "
+     "'algo.constraint.h_lo'?; Could not override 'algo.constraint.h_loo'; Key 'h_loo' not in 'ConstraintConfig'; "
+     "full_key: algo.constraint.h_loo"),
+    ("zzzz=1", "peglab: error: Could not override 'zzzz'; Key 'zzzz' not in 'RunConfig'; full_key: zzzz"),
     ("algo=foo", "peglab: error: Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
     ("net=33", "peglab: error: Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
     ("env.num_envs=abc", "peglab: error: Error merging override env.num_envs=abc; Value 'abc' of type 'str' could "
                          "not be converted to Integer; full_key: env.num_envs"),
 ])
 def test_cli_composition_errors_are_one_line(tmp_path, override, line):
-    proc = subprocess.run([sys.executable, "-m", "peglab", override, f"out_dir={tmp_path}"], capture_output=True,
+    algo = ["algo=cppo"] if override.startswith("algo.constraint") else []
+    proc = subprocess.run([sys.executable, "-m", "peglab", *algo, override, f"out_dir={tmp_path}"], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip() == line
@@ -295,6 +302,20 @@ def test_an_out_dir_that_cannot_be_a_folder_is_one_line(tmp_path, where):
     assert proc.stderr.strip() == (f"peglab: error: config key 'out_dir' = '{tmp_path / where}' is invalid: "
                                    f"{tmp_path / 'a-file'} is a file, not a folder: choose a folder for the cells")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+
+
+def test_an_out_dir_where_no_folder_can_be_made_is_one_line_and_leaves_nothing(tmp_path):
+    """Permission bits do not say it (root passes them on /proc): peglab tries, in the nearest existing folder."""
+    proc = subprocess.run([sys.executable, "-m", "peglab", "out_dir=/proc/peglab-nope"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("peglab: error: config key 'out_dir' = '/proc/peglab-nope' is invalid: cannot "
+                                   "create it: no folder can be made in /proc (No such file or directory)")
+    assert not list(Path("/proc").glob(".peglab-probe-*"))
+    from peglab.cli.folders import _checked_out_dir
+
+    assert _checked_out_dir(str(tmp_path / "new" / "cells")) == str(tmp_path / "new" / "cells")
+    assert list(tmp_path.iterdir()) == []  # the probe folder is gone, nothing made
 
 
 def test_cli_prints_one_line_and_exits_2(tmp_path):

@@ -33,8 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"peglab audit: error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        print(json.dumps(result, indent=2))
+    if args.json:  # strict JSON: a fraction with no draws to count (NaN) is null
+        print(json.dumps({d: {k: None if v != v else v for k, v in fr.items()} for d, fr in result.items()},
+                         indent=2, allow_nan=False))
     else:
         for dist, fr in result.items():
             print(f"{args.path} [{dist}, n={fr['n']}]")

@@ -6,6 +6,31 @@ import re
 
 _BAD_CHOICE = re.compile(r"Invalid value '(?P<value>[^']*)', expected one of \[(?P<allowed>[^\]]*)\]\s+"
                          r"full_key: (?P<key>\S+)")
+_NOT_A_KEY = re.compile(r"Key '[^']+' not in '\w+'\s+full_key: (?P<key>[\w.]+)")
+
+
+def closest_key(full_key: str) -> str | None:
+    """The schema's key closest to a typo'd one (`algo.lrr` -> `algo.lr`), among its section's keys; None if
+    none is close (difflib's ratio >= 0.6) or the section is not a dataclass of the schema."""
+    import dataclasses
+    import difflib
+    import typing
+
+    from peglab.algos import SECTIONS
+    from peglab.config import RunConfig
+
+    *parents, last = full_key.split(".")
+    node: type = RunConfig
+    for part in parents:
+        hints = typing.get_type_hints(node) if dataclasses.is_dataclass(node) else {}
+        if part not in hints and part not in SECTIONS:
+            return None
+        hint = hints.get(part, SECTIONS.get(part))
+        node = next((a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)), hint)  # Optional[X] -> X
+        if not dataclasses.is_dataclass(node):
+            return None
+    found = difflib.get_close_matches(last, [f.name for f in dataclasses.fields(node)], n=1)
+    return ".".join([*parents, found[0]]) if found else None
 
 
 def one_line(exc: BaseException) -> str:
@@ -27,6 +52,9 @@ def one_line(exc: BaseException) -> str:
             allowed = ", ".join(v.strip() for v in m["allowed"].split(","))
             return f"config key '{m['key']}' = '{m['value']}' is invalid: allowed values are {allowed}"
     parts = []
+    m = _NOT_A_KEY.search(f"{exc} {exc.__cause__}")
+    if m and (near := closest_key(m["key"])):
+        parts.append(f"config key '{m['key']}' does not exist: did you mean '{near}'?")
     if "Key 'seeds' not in 'RunConfig'" in f"{exc} {exc.__cause__}":  # the spelling `seed` takes instead
         parts.append("config key 'seeds' does not exist: a replicate group (every seed trained in one process) is "
                      "seed=[0,1,2]; scale.seeds is the list a preset trains")

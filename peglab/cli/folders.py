@@ -47,8 +47,11 @@ def _checked_name(name: str) -> str:
 
 def _checked_out_dir(out_dir: str) -> str:
     """`${peglab_out:${out_dir}}` in the run and sweep folders: refuse an out_dir that cannot be a folder (a file
-    on its path, a parent this process cannot write) before Hydra creates any folder."""
+    on its path, a parent in which no folder can be made) before Hydra creates any folder. Whether a folder can be
+    made is tried, not guessed from permission bits (root passes those on /proc, where mkdir fails): an empty
+    probe folder is made in the nearest existing one and removed at once."""
     import os
+    import tempfile
 
     from peglab.checks import fail
 
@@ -57,8 +60,11 @@ def _checked_out_dir(out_dir: str) -> str:
         if folder.exists():
             if not folder.is_dir():
                 fail("out_dir", str(out_dir), f"{folder} is a file, not a folder: choose a folder for the cells")
-            if folder != path and not os.access(folder, os.W_OK | os.X_OK):
-                fail("out_dir", str(out_dir), f"cannot create it: {folder} is not writable by this user")
+            try:
+                os.rmdir(tempfile.mkdtemp(prefix=".peglab-probe-", dir=folder))
+            except OSError as exc:
+                what = "use it" if folder == path else "create it"
+                fail("out_dir", str(out_dir), f"cannot {what}: no folder can be made in {folder} ({exc.strerror})")
             break
     return str(out_dir)
 

@@ -76,6 +76,11 @@ def checkpoint_for(files: CellFiles, cfg: RunConfig, mark: int | None) -> tuple[
                              f"scale.checkpoint_marks, at the end and when a run is stopped)")
     else:
         _positive("mark", mark)
+        marks = sorted({*cfg.scale.checkpoint_marks, *(ep for ep, _ in files.checkpoint_files())})
+        if mark not in marks:  # one round of num_envs later, a checkpoint holds another episode count than asked
+            raise ValueError(f"cell {files.root} has no checkpoint at episode {mark}: its marks are "
+                             f"{', '.join(map(str, marks)) or 'none'} (scale.checkpoint_marks and the checkpoints "
+                             "on disk)")
         ckpt = files.checkpoint_at(mark, cfg.env.num_envs)
     return ckpt, checkpoint_episodes(ckpt)
 
