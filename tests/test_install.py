@@ -27,6 +27,7 @@ def installed(tmp_path_factory) -> Path:
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation",
                             "-w", str(wheels), "-q"], capture_output=True, text=True, timeout=600)
     assert build.returncode == 0, build.stderr[-3000:]
+    assert "absent from the `packages` configuration" not in build.stderr  # a silent install
     (wheel,) = wheels.glob("peglab-*.whl")
     env_dir = tmp / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
@@ -53,6 +54,8 @@ def test_the_installed_wheel_composes_and_runs_a_cell_from_an_empty_folder(insta
     module, conf = where.stdout.split()
     assert Path(module).is_relative_to(installed) and Path(conf).is_relative_to(installed)  # not the checkout
 
+    shipped = sorted(str(p.relative_to(conf)) for p in Path(conf).rglob("*.yaml"))
+    assert shipped == sorted(str(p.relative_to(ROOT / "conf")) for p in (ROOT / "conf").rglob("*.yaml"))
     shown = run(installed, tmp_path, "--cfg", "job", "net=64")
     assert shown.returncode == 0, shown.stderr
     cfg = yaml.safe_load(shown.stdout)
