@@ -12,9 +12,10 @@ from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.aggregate.cells import find_cells
 from peglab.aggregate.claims import NOT_RUN
 from peglab.aggregate.criteria import REPRODUCED
-from peglab.aggregate.data import load_pool, preset_arms
+from peglab.aggregate.data import load_pool
 from peglab.aggregate.paper import claims
 from peglab.aggregate.tables import final_returns, pi_rows, stability_table
+from peglab.presets import preset_arms
 from peglab.store import CellFiles
 
 SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajectories": 4, "seeds": [0, 1],
@@ -281,3 +282,24 @@ def test_every_preset_has_its_experiment_module():
     for name, module in EXPERIMENTS.items():
         assert (conf_dir() / "experiment" / f"{name}.yaml").exists()
         assert callable(module.figures) and callable(module.claims)
+
+
+def test_a_preset_the_scale_leaves_out_is_said_not_run_not_missing(tmp_path):
+    """A scale without the overfitting preset (quick): its shared 3x32 cells are done, the others never trained:
+    the Cells list says so, it does not list them as missing."""
+    global SCALE
+    saved = SCALE
+    SCALE = {**saved, "presets": ["terminal_constraint", "stability", "generalization"]}
+    try:
+        sweep = tmp_path / "paper" / "tiny"
+        for algo in ("ppo_tc", "cppo"):
+            for seed in (0, 1):
+                make_cell(sweep / f"{algo}-net32c32-seed{seed}", algo, seed, returns=[-70.0] * 20,
+                          errors={10: [0.01] * 4, 20: [0.01] * 4})
+    finally:
+        SCALE = saved
+    assert aggregate_main([str(sweep)]) == 0
+    cells = (sweep / "report" / "report.md").read_text().split("## Cells")[1]
+    line = next(ln for ln in cells.splitlines() if ln.startswith("- `overfitting`"))
+    assert "preset not run at this scale (`scale.presets`): 4 of its 24 cells are done" in line
+    assert "(missing)" not in line

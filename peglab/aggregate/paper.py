@@ -204,10 +204,11 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
     for exp in EXPERIMENTS:
         expected = pool.expected(exp)
         statuses = [(arm, s, pool.status_of(arm, s, generalization=evaluates_checkpoints(exp))) for arm, s in expected]
-        ran = any(st == names.DONE for _, _, st in statuses)
-        if exp not in sc.get("presets", [exp]) and not ran:  # run anyway (`--presets`): reported as the others
-            parts.append(f"- `{exp}`: preset not run at this scale (`scale.presets`); cells it shares with the "
-                         f"presets that ran are in its figure `{exp}.png` / `.pdf`, data `{exp}.csv`\n")
+        done = sum(st == names.DONE for _, _, st in statuses)
+        if exp not in sc.get("presets", [exp]) and done < len(statuses):  # all done: run anyway (`--presets`)
+            parts.append(f"- `{exp}`: preset not run at this scale (`scale.presets`): {done} of its "
+                         f"{len(statuses)} cells are done as cells of the presets that ran and share them, in its "
+                         f"figure `{exp}.png` / `.pdf`, data `{exp}.csv`; the others were not trained\n")
             continue
         missing = [(arm, s, st) for arm, s, st in statuses if st != names.DONE]
         read = [(a, s, st) for a, s, st in missing if pool.partial and st in PARTIAL_STATUSES]
