@@ -183,13 +183,18 @@ def _percent(v: float | None) -> str:
 # above 0.2, and the earliest mark measured, 400, is where cppo 3x32 first reaches the goal
 # (docs/results/learning-compiled).
 SMOKE_EPISODES = 100
+UNTRAINED_FAILURES = 0.5  # ... and the note only where the policy's own numbers look untrained: this share or
+# more of its test trajectories (train distribution) end above 0.2 (C-PPO's certified mean settles from the start)
 
 
 def smoke_note(summary: dict) -> str | None:
-    """The line a summary of a policy evaluated after fewer than SMOKE_EPISODES training episodes gets (none for
-    an untrained baseline, evaluated at mark 0)."""
+    """The line a summary of a policy evaluated after fewer than SMOKE_EPISODES training episodes gets, where at
+    least UNTRAINED_FAILURES of its test trajectories failed (none for an untrained baseline, evaluated at mark 0)."""
     mark = summary.get("eval_mark")
     if mark is None or not 0 < mark < SMOKE_EPISODES:
+        return None
+    train = (summary.get("final_error_fractions") or {}).get("train")
+    if train and train.get(names.FRAC_ERR_GT_02, 1.0) < UNTRAINED_FAILURES:
         return None
     budget = f"scale={summary['scale']}" if summary.get("scale") else "this budget"
     return (f"  note: {budget} ({mark} episodes) is a smoke-test budget: the policy is not trained yet (failures "

@@ -139,6 +139,8 @@ def test_the_readme_snippet_runs_as_written(tmp_path):
     assert "not_certified" in proc.stdout and "frac_final_error_gt_0.2" in proc.stdout
     cells = list((tmp_path / "outputs").rglob(names.DONE_FILE))
     assert len(cells) == 1 and (cells[0].parent / names.EVALUATIONS_DIR / "shifted-ep16-n128").is_dir()
+    # its own folder: the README's CLI sweeps (outputs/default/tiny) never gain its cell as another arm
+    assert cells[0].parent.parent == tmp_path / "outputs" / "api-example" / "tiny"
 
 
 def test_policies_keeps_the_weights_only_and_evaluates_as_the_cell(trained, tmp_path, capsys):

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from peglab import progress
+from peglab import names, progress
 from peglab.config import solo
 from peglab.policy import build_group, gaussian_head
 from peglab.progress import Progress, duration, start_line
@@ -159,6 +159,12 @@ def test_the_summary_of_a_smoke_budget_says_the_policy_is_not_trained_yet():
     assert smoke_note(summary(eval_mark=2000)) is None
     assert smoke_note(summary(eval_mark=0, episodes=0)) is None  # the PI baseline: untrained by design
     assert smoke_note(summary(eval_mark=None)) is None  # nothing evaluated
+    # the note only where the policy's numbers look untrained (C-PPO's certified mean settles from the start)
+    settled = {"train": {"n": 64, names.FRAC_ERR_GT_04: 0.0, names.FRAC_ERR_GT_02: 0.0}}
+    failing = {"train": {"n": 64, names.FRAC_ERR_GT_04: 0.9, names.FRAC_ERR_GT_02: 0.95}}
+    assert smoke_note(summary(final_error_fractions=settled)) is None
+    assert "smoke-test budget" not in format_summary(summary(final_error_fractions=settled))
+    assert smoke_note(summary(final_error_fractions=failing)) == note
 
 
 def test_a_cell_without_a_terminal_says_what_it_does(tmp_path):
