@@ -90,9 +90,33 @@ def test_nothing_recorded_or_no_folder_is_exit_2_naming_the_command(tmp_path, ca
     (tmp_path / "a" / "cell").mkdir(parents=True)
     assert status_main([str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"peglab status: error: no sweep record (sweeps/) at or below {tmp_path}")
+    assert err.startswith(f"peglab status: error: no cell folder and no sweep record (sweeps/) at or below {tmp_path}")
     assert status_main([str(tmp_path / "missing")]) == 2
     assert capsys.readouterr().err == f"peglab status: error: {tmp_path / 'missing'} is not a folder\n"
+
+
+def test_cells_outside_any_sweep_are_listed_and_counted_as_aggregate_counts_them(tmp_path, capsys):
+    """A plain run's cell, an interrupted one and an API run's, in folders with no sweep record: status lists each
+    with its state, and its count is the aggregator's."""
+    from peglab.aggregate.cells import find_cells
+    from tests.test_aggregate import make_cell
+
+    base = tmp_path / "default" / "tiny"
+    make_cell(base / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-70.0] * 20, errors={10: [0.01] * 4})
+    make_cell(base / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=[-70.0] * 5, errors={}, done=False)
+    make_cell(tmp_path / "api-example" / "tiny" / "cppo-net32c32-seed0", "cppo", 0, returns=[-70.0] * 20,
+              errors={10: [0.01] * 4})
+    assert status_main([str(tmp_path)]) == 1  # not every cell is done
+    out = capsys.readouterr().out
+    assert out.startswith(f"{tmp_path} (cells outside any sweep record):")
+    states = table(out)
+    assert states["default/tiny/ppo_tc-net32c32-seed0"][0] == "done"
+    assert states["default/tiny/ppo_tc-net32c32-seed1"][0] in ("running", "interrupted")
+    assert states["api-example/tiny/cppo-net32c32-seed0"][0] == "done"
+    assert out.splitlines()[-1] == "3 cells: 2 done, 1 " + states["default/tiny/ppo_tc-net32c32-seed1"][0]
+    assert len(find_cells(tmp_path)) == 3  # what `peglab aggregate` reads there
+    assert status_main([str(base / "ppo_tc-net32c32-seed0")]) == 0  # a cell folder itself
+    assert "1 cells: 1 done" in capsys.readouterr().out
 
 
 def test_find_sweeps_searches_every_depth_but_not_cells_or_hidden_folders(tmp_path):

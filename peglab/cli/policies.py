@@ -23,7 +23,6 @@ from pathlib import Path
 
 import yaml
 
-from peglab import names
 from peglab.algos import spec
 from peglab.store import CellFiles, atomic_write, checkpoint_episodes
 
@@ -90,11 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.dest.resolve() == args.folder.resolve() or args.folder.resolve() in args.dest.resolve().parents:
         print(f"peglab policies: error: dest {args.dest} must lie outside {args.folder}", file=sys.stderr)
         return 2
+    from peglab.cli.sweep import find_cell_folders
+
     total, cells = 0, 0
-    for cfg_path in sorted(args.folder.rglob(names.CONFIG_FILE)):
-        cell = cfg_path.parent
-        if cell.name == ".hydra" or names.EVALUATIONS_DIR in cell.parts:
-            continue
+    for cell in find_cell_folders(args.folder):
         rel = cell.relative_to(args.folder) if cell != args.folder else Path(cell.name)
         try:
             written = copy_cell(cell, args.dest / rel, args.marks, args.critic)

@@ -14,8 +14,9 @@ looked up in their folders without launching anything:
     invalid   the cell's config is refused (the message says why)
 
 `peglab status DIR` (or `python -m peglab.status DIR`) prints this table, with each cell's identity overrides
-(peglab.identity), for every sweep recorded at or below DIR (`outputs/` finds them all); a multirun prints its own
-when it ends and exits 1 unless every cell is done. Part of the CLI layer: it composes configs with Hydra.
+(peglab.identity), for every sweep recorded at or below DIR (`outputs/` finds them all), then one for the cell
+folders no sweep record names (a plain run's, the Python API's); a multirun prints its own when it ends and exits
+1 unless every cell is done. Part of the CLI layer: it composes configs with Hydra.
 """
 
 from __future__ import annotations
@@ -183,6 +184,23 @@ def find_sweeps(root: Path) -> list[Path]:
     return sorted(found)
 
 
+def find_cell_folders(root: Path) -> list[Path]:
+    """Every cell folder at or below `root` (one holding a config.yaml), sorted; none is searched inside (its
+    checkpoints and `evaluations/` hold no cell), nor `sweeps/` and hidden folders."""
+    import os
+
+    from peglab.store import CellFiles
+
+    found = []
+    for folder, subdirs, _ in os.walk(root):
+        if CellFiles(folder).config.exists():
+            found.append(Path(folder))
+            subdirs[:] = []
+            continue
+        subdirs[:] = sorted(d for d in subdirs if d != SWEEPS_DIR and not d.startswith("."))
+    return sorted(found)
+
+
 def sweep_states(sweep_dir: Path) -> list[CellState]:
     """Every cell of every sweep recorded under `sweep_dir`, once each, in launch order."""
     seen: dict[str, CellState] = {}
@@ -246,28 +264,43 @@ class SweepStatus(Callback):
 
 
 def status_main(argv: list[str] | None = None) -> int:
-    """`peglab status DIR`: where each cell of every sweep recorded at or below DIR stands; launches nothing.
-    Exit 0 iff every cell of every sweep found is done, 1 otherwise, 2 when DIR holds no sweep record."""
+    """`peglab status DIR`: where each cell at or below DIR stands, those of every sweep recorded there (pending
+    ones too) and any other cell folder (a plain run, the Python API's, an interrupted one); launches nothing.
+    Exit 0 iff every cell found is done, 1 otherwise, 2 when DIR holds no cell and no sweep record."""
     import argparse
 
+    from peglab import identity
+    from peglab.store import CellFiles
+
     ap = argparse.ArgumentParser(prog="peglab status", description=status_main.__doc__)
-    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>) or any folder above "
-                                              "sweep folders (outputs/: every sweep in it)")
+    ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>), a cell folder, or any "
+                                              "folder above them (outputs/: everything in it)")
     args = ap.parse_args(argv)
     if not args.folder.is_dir():
         print(f"peglab status: error: {args.folder} is not a folder", file=sys.stderr)
         return 2
     sweeps = find_sweeps(args.folder)
-    if not sweeps:
-        print(f"peglab status: error: no sweep record ({SWEEPS_DIR}/) at or below {args.folder}: a multirun "
-              f"(-m) writes one in its sweep folder (outputs/<name>/<scale>/{SWEEPS_DIR}/)", file=sys.stderr)
-        return 2
     every: list[CellState] = []
+    seen: set[Path] = set()
     for i, sweep_dir in enumerate(sweeps):
         states = sweep_states(sweep_dir)
         records = ", ".join(p.name for p in sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml"))) or "no records"
         print(("\n" if i else "") + f"{sweep_dir} ({records}):\n{format_states(states)}")
         every += states
-    if len(sweeps) > 1:
-        print(f"\n{len(sweeps)} sweeps, {format_counts(every)}")
+        seen |= {(sweep_dir / s.subdir).resolve() for s in states}
+    loose = []
+    for cell in find_cell_folders(args.folder):
+        if cell.resolve() not in seen:
+            state = folder_state(cell, str(cell.relative_to(args.folder)) if cell != args.folder else cell.name)
+            state.overrides = identity.label(_recorded_identity(CellFiles(cell), {}))
+            loose.append(state)
+    if loose:
+        print(("\n" if sweeps else "") + f"{args.folder} (cells outside any sweep record):\n{format_states(loose)}")
+        every += loose
+    if not every:
+        print(f"peglab status: error: no cell folder and no sweep record ({SWEEPS_DIR}/) at or below "
+              f"{args.folder}", file=sys.stderr)
+        return 2
+    if len(sweeps) + bool(loose) > 1:
+        print(f"\n{len(sweeps)} sweeps{' and the cells outside them' if loose else ''}, {format_counts(every)}")
     return exit_status(every)
