@@ -108,8 +108,8 @@ def meets(r: SeedResult, expect: str) -> bool | None:
     v = r.verdict
     if expect == COLLAPSES:
         return v.collapsed
-    if expect == NO_COLLAPSE:
-        return None if v.collapsed is None else not v.collapsed
+    if expect == NO_COLLAPSE:  # undecided until the seed has learned (a curve that never rose cannot fall)
+        return None if v.collapsed is None or not v.learned_first else not v.collapsed
     if expect == UNSTABLE:
         return v.unstable or (None if v.collapsed is None else False)
     if v.collapsed is None or r.learns is None:
