@@ -124,7 +124,9 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
     missing = claims_csv[claims_csv["experiment"] == "overfitting"]
     assert set(missing["verdict"]) == {NOT_RUN}  # the scale ends before the claims' episodes; ours shown all the same
     control = missing["claim"].str.startswith("PPO 3x32")  # the pool's ppo_tc 3x32 cells are the control arm
-    assert set(missing[~control]["ours"]) == {"n/a"} and missing[control]["ours"].str.startswith("2 of 2 seeds").all()
+    assert set(missing[~control]["ours"]) == {"n/a"}
+    ours = missing[control]["ours"].iloc[0]  # its curves (-100 -> -90) never learned: undecided, not "no collapse"
+    assert ours.startswith("0 of 2 seeds") and ours.count("not learned") == 2
     assert not any(isinstance(v, float) and math.isnan(v) for v in claims_csv["verdict"])
     for needle in ("SPEC §", "design §", "../shared"):  # documents a user of the repository does not have
         cited = claims_csv.apply(lambda col, n=needle: col.astype(str).str.contains(n, regex=False))
