@@ -53,10 +53,12 @@ def copy_cell(root: Path, dest: Path, which: str, critic: bool) -> list[Path]:
     if raw.get("job") != "cell" or not spec(raw["algo"]["name"]).trained:
         return []
     num_envs = int(raw["env"]["num_envs"])
-    found = files.checkpoint_files()
     keep = []
     for mark in marks_to_keep(raw, which):
-        keep += [p for ep, p in found if mark <= ep < mark + num_envs][:1]
+        try:
+            keep.append(files.checkpoint_at(mark, num_envs))
+        except ValueError:  # not reached yet (a run still going keeps what it reached)
+            continue
     if not keep:
         return []
     out = CellFiles(dest)
