@@ -10,6 +10,8 @@ import importlib.util
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from peglab import names
+
 NEEDS = {"tensorboard": ("tensorboard", "tensorboard"), "wandb": ("wandb", "wandb")}  # logger: (module, extra)
 
 
@@ -23,7 +25,9 @@ def check_logger(kind: str) -> None:
 
 
 class Mirror:
-    """Forwards curve rows (iteration, frames, episodes, metric, value) to a TorchRL logger, keyed by frames."""
+    """Forwards curve rows (iteration, frames, episodes, metric, value) to a TorchRL logger, keyed by frames: one
+    step per collector batch, so a batch's training return goes as its mean and spread (the per-episode rows, which
+    share the batch's frame, stay in curve.csv only)."""
 
     def __init__(self, logger=None):
         self.logger = logger
@@ -32,6 +36,8 @@ class Mirror:
         if self.logger is None:
             return
         for _, frames, _, metric, value in rows:
+            if metric == names.TRAIN_RETURN:
+                continue
             self.logger.log_scalar(metric, float(value), step=int(frames))
 
     def close(self) -> None:

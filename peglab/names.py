@@ -35,6 +35,11 @@ INIT_NAMES = ("x0", "z0")
 # ---- curve.csv: columns and metric names
 CURVE_COLUMNS = ("iteration", "frames", "episodes", "metric", "value")
 TRAIN_RETURN = "train_return"  # one row per finished training episode, `episodes` = that episode's number
+# per collector batch (the batch's envs finish their episodes at the same frame): the mean and the spread (population
+# standard deviation) of the returns of the episodes it finished, at the batch's frames and the episodes then reached;
+# the loggers and the figures use these, one step per batch
+TRAIN_RETURN_MEAN = "train_return_mean"
+TRAIN_RETURN_STD = "train_return_std"
 LOSS_OBJECTIVE = "loss_objective"  # per iteration: means over the update's minibatches
 LOSS_CRITIC = "loss_critic"
 LOSS_ENTROPY = "loss_entropy"

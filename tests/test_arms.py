@@ -313,3 +313,31 @@ def test_a_preset_run_at_two_budgets_gets_its_arms_compared_not_claims(tmp_path,
         assert "is a preset sweep (its sweep records name the preset stability), but the paper's report could not " \
                "be made of it (the folder's cells differ in scale.checkpoint_marks" in text
     assert not (report / "claims.csv").exists()
+
+
+def test_many_arms_with_long_labels_are_numbered_and_keep_their_colours(tmp_path, monkeypatch):
+    """Nine arms whose labels run past 100 characters: the axes carry the arms' numbers, the key beneath the
+    figure each full label (wrapped), and each arm's colour is its label's (`plots.arm_colours`), not its place."""
+    import peglab.aggregate.arms as arms_mod
+    from peglab.aggregate.plots import arm_colours
+
+    sweep = tmp_path / "default" / "tiny"
+    record(sweep, "sweep", ["algo.lr=1e-5,...", "algo.ent_coef=0,0.01,0.1"])
+    long = "algo.clip_epsilon=0.2 algo.gae_lambda=0.95 algo.gamma=0.99 algo.max_grad_norm=0.5"
+    for i, (lr, ent) in enumerate((lr, ent) for lr in (1e-5, 1e-4, 3e-4) for ent in (0.0, 0.01, 0.1)):
+        identity = {**SHARED, "algo.lr": lr, "algo.ent_coef": ent, "algo.note": f"{long} arm {i}"}
+        lr_cell(sweep / f"ppo_tc-net32c32-seed0-{i}", "ppo_tc", 0, lr, identity, returns=TEN + [-50.0 - i] * 10,
+                errors={10: [0.1] * 4, 20: [0.1] * 4})
+    figures = []
+    monkeypatch.setattr(arms_mod, "_save", lambda fig, out, stem: figures.append(fig) or [])
+    assert aggregate_main([str(sweep)]) == 0
+    fig = figures[-1]
+    ticks = [t.get_text() for t in fig.axes[1].get_xticklabels()]
+    assert [t.split("\n")[0] for t in ticks] == [str(i) for i in range(1, 10)]
+    key = fig.legends[0]
+    labels = [t.get_text().replace("\n", " ") for t in key.get_texts()]
+    assert len(labels) == 9 and all(len(t) > 100 for t in labels)
+    assert all(len(line) <= arms_mod.ARM_LABEL_WIDTH for t in key.get_texts() for line in t.get_text().split("\n"))
+    arm_labels = [t.split(": ", 1)[1].rsplit(" (", 1)[0] for t in labels]
+    colours = arm_colours(arm_labels)
+    assert [h.get_color() for h in key.legend_handles] == [colours[a] for a in arm_labels]

@@ -16,11 +16,28 @@ def test_csv_mirror_copies_the_training_curve(tiny_cfg, tmp_path):
              tmp_path / "cell")
     curve = pd.read_csv(tmp_path / "cell" / names.CURVE_FILE)
     scalars = tmp_path / "cell" / "logs" / "csv" / "scalars"
-    for metric in (names.TRAIN_RETURN, names.LOSS_OBJECTIVE, f"{names.EVAL_RETURN}/train"):
+    for metric in (names.TRAIN_RETURN_MEAN, names.TRAIN_RETURN_STD, names.LOSS_OBJECTIVE,
+                   f"{names.EVAL_RETURN}/train"):
         mirrored = pd.read_csv(scalars / f"{metric}.csv", header=None, names=["frames", "value"])
         rows = curve[curve.metric == metric]
         assert mirrored.frames.tolist() == rows.frames.tolist(), metric
         assert mirrored.value.to_numpy() == pytest.approx(rows.value.to_numpy()), metric
+    # one step per collector batch: the per-episode returns (16 envs finish at one frame) stay in curve.csv only
+    assert not (scalars / f"{names.TRAIN_RETURN}.csv").exists()
+
+
+def test_the_batch_rows_are_the_mean_and_spread_of_the_batch_episodes(tiny_cfg, tmp_path):
+    run_cell(tiny_cfg("scale.episodes=32", "scale.checkpoint_marks=[32]", "scale.eval_marks=[32]"), tmp_path / "c")
+    curve = pd.read_csv(tmp_path / "c" / names.CURVE_FILE)
+    per_episode = curve[curve.metric == names.TRAIN_RETURN]
+    assert len(per_episode) == 32 and per_episode.frames.nunique() == 2  # 16 envs: two batches of 16 episodes
+    for metric, reduce in ((names.TRAIN_RETURN_MEAN, lambda v: v.mean()),
+                           (names.TRAIN_RETURN_STD, lambda v: v.std(ddof=0))):
+        rows = curve[curve.metric == metric].set_index("iteration")
+        assert rows.frames.is_unique and len(rows) == 2, metric
+        expected = per_episode.groupby("iteration")["value"].agg(reduce)
+        assert rows["value"].to_numpy() == pytest.approx(expected.loc[rows.index].to_numpy()), metric
+        assert rows["episodes"].tolist() == [16, 32], metric  # the episodes reached at the batch's end
 
 
 @pytest.mark.parametrize("kind", ["tensorboard", "wandb"])

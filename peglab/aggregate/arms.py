@@ -33,7 +33,7 @@ from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import Pool, _is_general, _trained, arm_words, common_overrides, swept_keys
 from peglab.aggregate.markdown import md_table
 from peglab.aggregate.metrics import evaluate
-from peglab.aggregate.plots import _count, _plot, _save, _title
+from peglab.aggregate.plots import _count, _plot, _save, _title, arm_colours
 from peglab.aggregate.sweep_kind import Split, arm_key, beyond_shared
 from peglab.aggregate.tables import arm_rows, final_returns, pi_rows, seed_curves
 from peglab.identity import flatten, format_value, label
@@ -293,36 +293,49 @@ def pointer_report(out: Path, split: Split, paper_files: list[str]) -> Path:
 
 
 # ------------------------------------------------------------------------------------------------ arms.png
+ARM_LABEL_WIDTH = 70  # characters per line of an arm's label in the figure's key (fontsize 6, under two panels)
+
+
 def arms_figure(pool: Pool, out: Path, arms: list[ArmCells], seeds: pd.DataFrame) -> list[Path]:
-    """Left: each arm's training return, each seed thin (binned as `tables.seed_curves` bins it), their median
-    bold. Then one panel per distribution: each seed's fraction of test trajectories with final error > 0.4
-    (circles) and > 0.2 (squares) at the arm's last mark, an arm per categorical position, their median a bar."""
+    """Left: each arm's training return, each seed thin (one point per collector batch, binned as
+    `tables.seed_curves` bins it), their median bold. Then one panel per distribution: each seed's fraction of test
+    trajectories with final error > 0.4 (circles) and > 0.2 (squares) at the arm's last mark, an arm per
+    categorical position, their median a bar. The arms are numbered on the axes and named in the key beneath, so
+    any number of arms and labels of any length read; each label keeps its colour (`plots.arm_colours`)."""
     plt = _plot()
     dists = [d for d in _distributions(pool.eval) if f"{names.FRAC_ERR_GT_04}/{d}" in seeds.columns]
     fig, axes = plt.subplots(1, 1 + len(dists), figsize=(5.6 * (1 + len(dists)), 4.4), squeeze=False)
     axes = axes[0]
     ax = axes[0]
+    colours = arm_colours(a.label for a in arms)
     drawn = False
-    for i, a in enumerate(arms):
+    for i, a in enumerate(arms, 1):
         per_seed = seed_curves(arm_scale(pool, a), a.arm)
         if per_seed.empty:
             continue
         drawn = True
         for _, g in per_seed.groupby("seed"):
-            ax.plot(g["episode"], g["value"], color=f"C{i % 10}", lw=0.7, alpha=0.45)
+            ax.plot(g["episode"], g["value"], color=colours[a.label], lw=0.7, alpha=0.45)
         centre = per_seed.groupby("episode")["value"].median()
-        ax.plot(centre.index, centre.to_numpy(), color=f"C{i % 10}", lw=2, marker="." if len(centre) < 3 else None,
-                label=f"{a.label}: median of {_count(per_seed['seed'].nunique(), 'seed')}")
-    ax.set_xlabel("training episode")
+        ax.plot(centre.index, centre.to_numpy(), color=colours[a.label], lw=2, marker="." if len(centre) < 3 else None)
+        ax.annotate(str(i), (centre.index[-1], centre.iloc[-1]), xytext=(3, 0), textcoords="offset points",
+                    fontsize=7, color=colours[a.label], va="center")
+    ax.set_xlabel("training episodes reached (one point per collector batch)")
     ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.set_ylabel("training return per episode")
+    ax.set_ylabel("training return per episode (batch mean)")
     ax.set_title("training return: thin each seed, bold their median", fontsize=9)
-    if drawn:
-        ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
-    else:
+    if not drawn:
         ax.text(0.5, 0.5, "no training curve yet", transform=ax.transAxes, ha="center")
-    ticks = [textwrap.fill(a.label, 22) + (f"\n(episode {m})" if (m := last_mark(pool, a.arm)) is not None else "")
-             for a in arms]
+    key = [plt.Line2D([], [], color=colours[a.label], lw=2) for a in arms]
+    names_ = [textwrap.fill(f"{i}: {a.label} ({_count(len(a.cells), 'seed')})", ARM_LABEL_WIDTH)
+              for i, a in enumerate(arms, 1)]
+    fig.legend(key, names_, fontsize=6, loc="upper left", bbox_to_anchor=(0.0, 0.0), frameon=False,
+               ncol=max(1, min(len(arms), len(axes))))
+    marks = [last_mark(pool, a.arm) for a in arms]
+    one_mark = len(set(marks)) == 1 and marks[0] is not None
+    ticks = [str(i) + (f"\n({m})" if m is not None and not one_mark else "") for i, m in enumerate(marks, 1)]
+    axis = "arm (numbered as in the key below)" + (f", at episode {marks[0]}" if one_mark else
+                                                    ": (episode of its last mark)")
     for ax, d in zip(axes[1:], dists, strict=True):
         for i, a in enumerate(arms):
             s = seeds[seeds["arm"] == a.label]
@@ -332,14 +345,15 @@ def arms_figure(pool: Pool, out: Path, arms: list[ArmCells], seeds: pd.DataFrame
                 if not len(v):
                     continue
                 jitter = np.linspace(-0.05, 0.05, len(v)) if len(v) > 1 else np.zeros(1)
-                ax.scatter([i + dx], [100 * float(np.median(v))], marker="_", s=260, color=f"C{i % 10}", linewidths=2,
-                           zorder=3)
-                ax.scatter(i + dx + jitter, 100 * v, marker=marker, s=22, facecolors="white", edgecolors=f"C{i % 10}",
-                           linewidths=0.9, zorder=4)
+                ax.scatter([i + dx], [100 * float(np.median(v))], marker="_", s=260, color=colours[a.label],
+                           linewidths=2, zorder=3)
+                ax.scatter(i + dx + jitter, 100 * v, marker=marker, s=22, facecolors="white",
+                           edgecolors=colours[a.label], linewidths=0.9, zorder=4)
         for marker, text in (("o", "final error > 0.4 (each seed)"), ("s", "final error > 0.2 (each seed)")):
             ax.scatter([], [], marker=marker, facecolors="none", edgecolors="k", label=text)
         ax.scatter([], [], marker="_", s=120, color="k", label="median of the seeds")
-        ax.set_xticks(range(len(arms)), ticks, fontsize=6)
+        ax.set_xticks(range(len(arms)), ticks, fontsize=7)
+        ax.set_xlabel(axis)
         ax.set_xlim(-0.6, len(arms) - 0.4)
         ax.set_yscale("symlog", linthresh=0.01)  # percent: linear below 0.01%, so 0.01-1% reads beside 100%
         ax.set_ylim(-0.003, 140)

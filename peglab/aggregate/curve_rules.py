@@ -50,17 +50,28 @@ LEARNS_RULE = (f"the last mark's deterministic cost <= {CONTROL_FACTOR:g} x the 
                f"fraction > 0.2 <= the control's highest + {100 * CONTROL_MARGIN:g} points")
 
 
+def per_batch(rows: pd.DataFrame) -> pd.DataFrame:
+    """One seed's per-episode training returns (curve rows: `iteration`, `episodes`, `value`) reduced to one point per
+    collector batch, in time order: `episode` (the last episode the batch finished), `batch_mean` and `batch_std`
+    (population spread) of its episodes' returns: what curve.csv's train_return_mean / _std rows hold, derived
+    here so that cells written before those rows read the same."""
+    if rows.empty:
+        return pd.DataFrame(columns=["episode", "batch_mean", "batch_std"])
+    batches = rows.groupby("iteration").agg(episode=("episodes", "max"), batch_mean=("value", "mean"),
+                                            batch_std=("value", lambda v: float(np.std(v.to_numpy(float)))))
+    return batches.sort_values("episode").reset_index(drop=True)
+
+
 def smoothed(rows: pd.DataFrame, window: int = SMOOTH_EPISODES) -> pd.DataFrame:
     """One seed's training returns (curve rows: `iteration`, `episodes`, `value`), one point per collector batch:
-    `episode` (the last episode the batch finished), `batch_mean` (the mean return of the batch's episodes) and
+    `episode`, `batch_mean`, `batch_std` (`per_batch`) and
     `smoothed` (the mean return of the episodes numbered in (episode - window, episode]), by episode."""
     if rows.empty:
-        return pd.DataFrame(columns=["episode", "batch_mean", "smoothed"])
+        return pd.DataFrame(columns=["episode", "batch_mean", "batch_std", "smoothed"])
     per_episode = rows.sort_values("episodes")
     ep, ret = per_episode["episodes"].to_numpy(float), per_episode["value"].to_numpy(float)
     csum = np.concatenate([[0.0], np.cumsum(ret)])
-    batches = rows.groupby("iteration").agg(episode=("episodes", "max"), batch_mean=("value", "mean"))
-    batches = batches.sort_values("episode").reset_index(drop=True)
+    batches = per_batch(rows)
     hi = np.searchsorted(ep, batches["episode"].to_numpy(), side="right")
     lo = np.searchsorted(ep, batches["episode"].to_numpy() - window, side="right")
     return batches.assign(smoothed=(csum[hi] - csum[lo]) / (hi - lo))

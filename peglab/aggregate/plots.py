@@ -10,6 +10,7 @@ without data are not drawn; thresholds that span decades get log axes; legends c
 from __future__ import annotations
 
 import textwrap
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,25 @@ def _title(fig, text: str, width: int = TITLE_WIDTH) -> None:
     fig.suptitle(textwrap.fill(text, width), fontsize=9, y=1.0, va="bottom")
 
 
+PALETTE_SIZE = 10  # matplotlib's default colour cycle, C0 ... C9
+
+
+def arm_colours(labels) -> dict[str, str]:
+    """Each arm label's colour, picked by the label itself (its CRC32 names a place in the colour cycle), so an arm
+    keeps its colour whichever other arms a figure or a later aggregate shows; a label whose place another took
+    takes the next free one, labels in sorted order (one set of arms always gets the same colours). Past
+    PALETTE_SIZE arms colours repeat."""
+    out: dict[str, str] = {}
+    taken: set[int] = set()
+    for lab in sorted(set(labels)):
+        c = zlib.crc32(lab.encode()) % PALETTE_SIZE
+        while c in taken and len(taken) < PALETTE_SIZE:
+            c = (c + 1) % PALETTE_SIZE
+        taken.add(c)
+        out[lab] = f"C{c}"
+    return out
+
+
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" + ("" if n == 1 else "s")
 
@@ -81,12 +101,12 @@ def _curves_panel(ax, pool: Pool, arms: list[Arm], rows: list[dict], experiment:
     """Per arm: each seed's training return as a thin line and their median bold (more than SEED_LINES_MAX
     seeds: the mean with its t interval, clipped to <= 0); the deterministic policy's return at each mark the same
     way, dashed with markers. Returns whether anything was drawn."""
-    drawn = False
-    for i, arm in enumerate(arms):
+    drawn, colours = False, arm_colours(a.label for a in arms)
+    for arm in arms:
         per_seed = seed_curves(pool, arm)
         if per_seed.empty:
             continue
-        drawn, color = True, f"C{i}"
+        drawn, color = True, colours[arm.label]
         c = binned_curve(pool, arm)
         n = int(c["n"].max())
         for _, g in per_seed.groupby("seed"):
@@ -150,7 +170,9 @@ def _fraction_panel(ax, table: pd.DataFrame, arms: list[Arm]) -> None:
     above SEED_LINES_MAX seeds, the mean with its t interval clipped to [0, 1]. The paper's one run beside them."""
     marks = sorted(table["mark"].unique()) if not table.empty else []
     step = (marks[1] - marks[0]) if len(marks) > 1 else max(marks[0], 1) if marks else 1
-    for i, arm in enumerate(arms):
+    colours = arm_colours(a.label for a in arms)
+    for arm in arms:
+        color = colours[arm.label]
         t = table[table["arm"] == arm.label].sort_values("mark") if not table.empty else table
         if t.empty:
             continue
@@ -159,15 +181,15 @@ def _fraction_panel(ax, table: pd.DataFrame, arms: list[Arm]) -> None:
             n = max(len(v) for v in per_seed)
             for mark, vals in zip(t["mark"], per_seed, strict=True):
                 ax.scatter(np.full(len(vals), mark + dx * step), 100 * vals.to_numpy(), s=14, marker=style[-1],
-                           facecolors="none", edgecolors=f"C{i}", linewidths=0.8, alpha=0.8)
+                           facecolors="none", edgecolors=color, linewidths=0.8, alpha=0.8)
             if n > SEED_LINES_MAX:
                 ax.errorbar(t["mark"], 100 * t[f"frac_gt_{thr}"],
                             yerr=[100 * (t[f"frac_gt_{thr}"] - t[f"frac_gt_{thr}_lo"]),
                                   100 * (t[f"frac_gt_{thr}_hi"] - t[f"frac_gt_{thr}"])],
-                            fmt=style, color=f"C{i}", capsize=3, lw=1.5,
+                            fmt=style, color=color, capsize=3, lw=1.5,
                             label=f"{arm.label}: error > {thr} (mean of {n} seeds)")
             else:
-                ax.plot(t["mark"], [100 * float(v.median()) for v in per_seed], style, color=f"C{i}", lw=1.5,
+                ax.plot(t["mark"], [100 * float(v.median()) for v in per_seed], style, color=color, lw=1.5,
                         ms=4, label=f"{arm.label}: error > {thr} (median of {_count(n, 'seed')})")
     if marks:
         pts = [(m, v) for m, v in PAPER_GT_02 if min(marks) <= m <= max(marks)]
@@ -236,13 +258,14 @@ def generalization_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
             continue
         top = max(float(data[col].max()), tol * 10)
         edges = np.logspace(np.log10(GENERAL_FLOOR), np.log10(top * 1.05), 41)
-        for i, (arm_label, g) in enumerate(data.groupby("arm", sort=False)):
+        colours = arm_colours(data["arm"].unique()) | {names.PI_SOURCE: "k"}
+        for arm_label, g in data.groupby("arm", sort=False):
             values = g[col].clip(lower=edges[0], upper=edges[-1])
             counts, _ = np.histogram(values, bins=edges)
             seeds = g["seed"].nunique() if arm_label != names.PI_SOURCE else 0
             above = float((g[col] > tol).mean())
             who = f"{_count(seeds, 'seed')}, " if seeds else "no training, "
-            ax.hist(values, bins=edges, histtype="step", lw=1.6, color="k" if arm_label == names.PI_SOURCE else f"C{i}",
+            ax.hist(values, bins=edges, histtype="step", lw=1.6, color=colours[arm_label],
                     ls=":" if arm_label == names.PI_SOURCE else "-",
                     label=f"{arm_label} ({who}{len(g)} trajectories; {100 * above:.2g}% above {tol})")
             rows += [{"channel": title, "arm": arm_label, "bin_lo": lo, "bin_hi": hi, "count": int(c)}
@@ -279,6 +302,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
     grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
     arms = [a for a in dict.fromkeys(table["arm"])] if not table.empty else []
     arms = sorted(arms, key=lambda a: a != names.PI_SOURCE)  # PI first: underneath
+    colours = arm_colours(arms)
     for ax, dist in zip(axes, dists, strict=True):
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
@@ -292,7 +316,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
                 continue
             at_zero = int(((g["predicted"] == 0) & (g["frac_gt_0.2"] == 0)).sum())
             style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == names.PI_SOURCE else
-                     {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": f"C{i % 10}",
+                     {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": colours[arm],
                       "s": max(30, 110 - 35 * i)})
             ax.scatter(g["predicted"], g["frac_gt_0.2"], facecolors="none", linewidths=1.1, zorder=2 + i,
                        label=f"{arm} ({_count(len(g), 'point')}" + (f", {at_zero} at (0, 0))" if at_zero else ")"),
@@ -326,18 +350,20 @@ def knobs_figure(pool: Pool, out: Path, arms: list[Arm]) -> list[Path]:
     plt = _plot()
     table = knobs_table(pool, arms)
     fig, axes = plt.subplots(2, 5, figsize=(17, 6.2), sharex=True)
+    colours = arm_colours(a.label for a in arms)
     for ax, (knob, title) in zip(axes.ravel(), KNOB_PANELS, strict=True):
-        for i, arm in enumerate(arms):
+        for arm in arms:
+            color = colours[arm.label]
             k = arm_rows(pool.knobs, arm)
             k = k[k["knob"] == knob]
             if k.empty:
                 continue
             for _, g in k.groupby("seed"):
                 g = g.sort_values("episode")
-                ax.plot(g["episode"], g["value"], color=f"C{i}", lw=0.7, alpha=0.5)
+                ax.plot(g["episode"], g["value"], color=color, lw=0.7, alpha=0.5)
             m = k.groupby("episode")["value"].agg(_centre)
             n = k["seed"].nunique()
-            ax.plot(m.index, m.to_numpy(), color=f"C{i}", lw=2, marker="o", ms=3,
+            ax.plot(m.index, m.to_numpy(), color=color, lw=2, marker="o", ms=3,
                     label=f"{arm.label} ({'median' if n <= SEED_LINES_MAX else 'mean'} of {_count(n, 'seed')})")
         ax.set_title(title, fontsize=9)
         if ax.get_legend_handles_labels()[0]:

@@ -4,8 +4,9 @@ rollouts, the policies' knobs, the PI baseline (pandas only; never plots, never 
 Statistics (SPEC §4): a cell's number is computed from its own trajectories/episodes; across seeds the mean gets
 a 95% Student-t interval and n (`stats.seed_mean`; why t: its docstring), clipped to what the quantity can take
 (a fraction to [0, 1], a return to <= 0), the per-seed values beside it; a fraction within one run (the PI
-baseline) gets a Wilson interval. Trajectories are never treated as if they were runs. Learning curves are binned
-into `CURVE_BINS` bins of training episodes per cell before they are compared across seeds.
+baseline) gets a Wilson interval. Trajectories are never treated as if they were runs. Learning curves are one
+point per collector batch, binned into `CURVE_BINS` bins of training episodes per cell where longer, before they
+are compared across seeds.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from peglab import names
+from peglab.aggregate.curve_rules import per_batch
 from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.outcomes import seed_outcomes
 from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed_mean, wilson
@@ -84,17 +86,23 @@ def estimate(values: pd.Series, fraction: bool = False) -> Estimate:
 
 
 def seed_curves(pool: Pool, arm: Arm) -> pd.DataFrame:
-    """Each seed's training return, binned as `binned_curve` bins it: columns seed, episode, value. A bin is drawn
-    at its right edge, or at the last episode any seed reached in it where that is earlier (a sweep still
-    running, read with --partial)."""
+    """Each seed's training return as a time series: columns seed, episode, value. One point per collector batch
+    (`curve_rules.per_batch`: the episodes a batch finishes end at the same frame, so their spread is across envs,
+    not time) at the episodes reached by its end; where a cell has more than `CURVE_BINS` batches, the batch means
+    are averaged in `CURVE_BINS` equal bins of episodes, each drawn at its right edge, or at the last episode any
+    seed reached in it where that is earlier (a sweep still running, read with --partial)."""
     cu = arm_rows(pool.curve, arm)
     episodes = int(pool.scale.get("episodes", 0))
     if cu.empty or episodes <= 0:
         return pd.DataFrame(columns=["seed", "episode", "value"])
+    batches = pd.concat([per_batch(g).assign(seed=seed) for seed, g in cu.groupby("seed")], ignore_index=True)
+    if batches.groupby("seed").size().max() <= CURVE_BINS:
+        return batches.rename(columns={"batch_mean": "value"})[["seed", "episode", "value"]]
     edges = np.linspace(0, episodes, CURVE_BINS + 1)
-    cu = cu.assign(bin=np.clip(np.searchsorted(edges, cu["episodes"], side="left") - 1, 0, CURVE_BINS - 1))
-    per_seed = cu.groupby(["seed", "bin"])["value"].mean().reset_index()
-    reached = cu.groupby("bin")["episodes"].max()
+    batches = batches.assign(bin=np.clip(np.searchsorted(edges, batches["episode"], side="left") - 1, 0,
+                                         CURVE_BINS - 1))
+    per_seed = batches.groupby(["seed", "bin"])["batch_mean"].mean().reset_index(name="value")
+    reached = batches.groupby("bin")["episode"].max()
     x = np.minimum(edges[per_seed["bin"].to_numpy() + 1], reached.loc[per_seed["bin"]].to_numpy())
     return per_seed.assign(episode=x)[["seed", "episode", "value"]]
 

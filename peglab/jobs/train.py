@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import signal
+import statistics
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,10 +123,12 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
 
 def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
                   ) -> tuple[list[list[tuple]], list[float]]:
-    """This iteration's curve rows per seed (each finished episode's return, then the update's diagnostics at the
-    episodes now reached) and the live seeds' finished returns; advances the episode counter."""
+    """This iteration's curve rows per seed (each finished episode's return, the batch's mean and spread of them,
+    then the update's diagnostics, at the episodes now reached) and the live seeds' finished returns; advances the
+    episode counter."""
     k, c = len(alive), run.counters
     rows: list[list[tuple]] = [[] for _ in range(k)]
+    batch_returns: list[list[float]] = [[] for _ in range(k)]
     all_returns: list[float] = []
     reward, done = batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1)
     finished = 0
@@ -135,10 +138,15 @@ def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: li
         finished = len(returns)  # every seed's envs finish together (the same horizon)
         if alive[i]:
             all_returns += returns
+            batch_returns[i] = returns
             rows[i] += [(c.iteration, c.frames, c.episodes + j + 1, names.TRAIN_RETURN, r)
                         for j, r in enumerate(returns)]
     c.episodes += finished
     for i in range(k):
+        if batch_returns[i]:
+            at = (c.iteration, c.frames, c.episodes)
+            rows[i] += [(*at, names.TRAIN_RETURN_MEAN, statistics.fmean(batch_returns[i])),
+                        (*at, names.TRAIN_RETURN_STD, statistics.pstdev(batch_returns[i]))]
         rows[i] += [(c.iteration, c.frames, c.episodes, name, v[i]) for name, v in stats.items()]
     return rows, all_returns
 
