@@ -69,6 +69,25 @@ EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOA
 
 # ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
+# what each audit fraction counts, in one line (docs/protocol.md, "The stability audit", says why each is computed)
+AUDIT_MEANINGS = {
+    "eq_missing": "draws where no integral state makes the policy command the goal's input: a steady error or "
+                  "drift is certain",
+    "eq_unstable": "draws whose goal equilibrium is unstable (spectral radius > 1): a trajectory cannot settle there",
+    "eq_unstable_osc": "of eq_unstable, the leading eigenvalue negative or complex: an oscillation",
+    "eq_unstable_drift": "of eq_unstable, the leading eigenvalue real and > 1: a drift",
+    "frozen_unstable_contact": "in-contact states with no command clipped where the frozen closed loop has spectral "
+                               "radius >= 1 (neither necessary nor sufficient for a failure)",
+    "jury_violation_x": "those in-contact states where the position channel fails the Jury conditions",
+    "jury_violation_f": "those in-contact states where the force channel fails the Jury conditions",
+    "not_certified": "draws whose policy Jacobian leaves C-PPO's certified set: 100% for any unconstrained network "
+                     "by its structure, 0% for C-PPO by construction",
+}
+AUDIT_SHOWN = ("eq_missing", "eq_unstable", "not_certified")  # the audit's fractions a cell's summary prints
+_NO_CONTACT = "n/a: no sampled state was in contact with no command clipped"
+AUDIT_NAN = {"frozen_unstable_contact": _NO_CONTACT, "jury_violation_x": _NO_CONTACT,
+             "jury_violation_f": _NO_CONTACT}  # why a fraction has nothing to count (any other: no draws)
+AUDIT_DOC = "docs/protocol.md, 'The stability audit'"
 
 # ---- the landscape job (experiment=landscape) and its figure
 LANDSCAPE_POINTS_FILE = "landscape_points.csv"  # raw grid: p, q, trajectories, mean_return, fractions

@@ -176,7 +176,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
 
 
 def _percent(v: float | None) -> str:
-    return "n/a" if v is None else f"{100 * v:.2f}%"
+    return "n/a" if v is None or v != v else f"{100 * v:.2f}%"
 
 
 # Below this many training episodes a policy is not trained yet: after scale=tiny's 32 every test trajectory ends
@@ -201,6 +201,12 @@ def smoke_note(summary: dict) -> str | None:
             f"near 100% are expected; scale=quick trains it, ~2000 episodes)")
 
 
+def audit_legend(indent: str = "    ") -> str:
+    """What the summary's audit fractions mean, a line each, and where the audit is described."""
+    return "\n".join([*(f"{indent}{m}: {names.AUDIT_MEANINGS[m]}" for m in names.AUDIT_SHOWN),
+                      f"{indent}(every audit fraction: {names.AUDIT_DOC})"])
+
+
 def format_summary(summary: dict) -> str:
     """A summary (`summarize`) as the lines a finished cell prints."""
     lines = [f"peglab: cell done: {summary['cell_dir']}"]
@@ -213,10 +219,10 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  final error on {d['n']} test trajectories ({dist} distribution, episode "
                      f"{summary['eval_mark']}): {fr}")
     if summary.get("audit"):
-        shown = ("eq_missing", "eq_unstable", "not_certified")
         for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
-            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in shown)
+            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in names.AUDIT_SHOWN)
             lines.append(f"  stability audit ({dist} distribution): {fr}")
+        lines.append(audit_legend())
     if note := smoke_note(summary):
         lines.append(note)
     files = (names.CONFIG_FILE, names.PROVENANCE_FILE, names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE,

@@ -305,3 +305,35 @@ def test_a_preset_the_scale_leaves_out_is_said_not_run_not_missing(tmp_path):
     line = next(ln for ln in cells.splitlines() if ln.startswith("- `overfitting`"))
     assert "preset not run at this scale (`scale.presets`): 4 of its 24 cells are done" in line
     assert "(missing)" not in line
+
+
+def test_failure_kinds_are_counted_per_seed_not_pooled(tmp_path, monkeypatch):
+    """One seed stuck everywhere must not hide the other seed's mix: at the last mark (20) seed 0 fails 3 of 4
+    (2 oscillating, 1 drifting), seed 1 fails 4 of 4, all stuck; pooled that would read 'mostly stuck'."""
+    import peglab.aggregate.plots as plots
+    from peglab.aggregate.tables import seed_failure_kinds
+
+    sweep = tmp_path / "paper" / "tiny"
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-100.0] * 20,
+              errors={10: [0.5] * 4, 20: [0.5, 0.6, 0.7, 0.1]},
+              classes={(20, 0): "oscillating", (20, 1): "oscillating", (20, 2): "drifting"})
+    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=[-100.0] * 20,
+              errors={10: [0.1] * 4, 20: [0.9] * 4})
+    pool = load_pool(find_cells(sweep))
+    ppo, cppo = preset_arms("stability")
+    kinds = seed_failure_kinds(pool, [ppo, cppo]).set_index("seed")
+    assert kinds.loc[0, ["mark", "failures", "trajectories", "oscillating", "drifting", "stuck"]].tolist() == \
+        [20, 3, 4, 2, 1, 0]
+    assert kinds.loc[1, ["failures", "oscillating", "drifting", "stuck"]].tolist() == [4, 0, 0, 4]
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, out, stem: figures.append((stem, fig)) or [])
+    plots.stability_figure(pool, tmp_path, [ppo, cppo])
+    fig = dict(figures)["stability"]
+    panel = fig.axes[2]
+    assert [t.get_text().split("\n")[-1] for t in panel.get_xticklabels()] == ["seed 0", "seed 1"]
+    heights = {}  # each kind's bar per seed, as a share of that seed's failures
+    for container, cls in zip(panel.containers, names.FAILURE_CLASSES, strict=True):
+        heights[cls] = [round(b.get_height(), 6) for b in container]
+    assert heights == {"oscillating": [pytest.approx(200 / 3), 0], "drifting": [pytest.approx(100 / 3), 0],
+                       "stuck": [0, 100]}
+    assert [t.get_text() for t in panel.texts] == ["3/4", "4/4"]

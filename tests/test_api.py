@@ -4,6 +4,7 @@ the API, read back, evaluated again (the same rows as its own evaluation), on th
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -201,3 +202,21 @@ def test_audit_json_writes_a_nan_fraction_as_null(monkeypatch, capsys):
                                                                                 "eq_unstable": float("nan"), "n": 9}})
     assert audit_main(["any-cell", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"train": {"eq_missing": 1.0, "eq_unstable": None, "n": 9}}
+
+
+def test_audit_text_says_what_each_fraction_means_and_why_one_is_missing(monkeypatch, capsys):
+    """Each fraction printed with its one-line meaning; a fraction with nothing to count says why, not `nan%`."""
+    import peglab.jobs.evaluate as jobs_evaluate
+    from peglab.cli.audit import main as audit_main
+    from peglab.stability.audit import METRICS
+
+    fractions = dict.fromkeys(METRICS, 0.25) | {"frozen_unstable_contact": float("nan"), "n": 9}
+    monkeypatch.setattr(jobs_evaluate, "audit_cell", lambda *a, **k: {"train": fractions})
+    assert audit_main(["any-cell", "--distributions", "train"]) == 0
+    out = capsys.readouterr().out
+    assert not re.search(r"\bnan\b", out, re.IGNORECASE)
+    lines = {ln.split()[0]: ln for ln in out.splitlines() if ln.startswith("  ")}
+    assert set(lines) == set(METRICS)
+    assert "25.000%" in lines["eq_missing"] and names.AUDIT_MEANINGS["eq_missing"] in lines["eq_missing"]
+    assert "no sampled state was in contact" in lines["frozen_unstable_contact"]
+    assert names.AUDIT_DOC in out

@@ -4,6 +4,7 @@ the start line, the evaluation's and the audit's announcements, and the smoke-bu
 from __future__ import annotations
 
 import logging
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -165,6 +166,19 @@ def test_the_summary_of_a_smoke_budget_says_the_policy_is_not_trained_yet():
     assert smoke_note(summary(final_error_fractions=settled)) is None
     assert "smoke-test budget" not in format_summary(summary(final_error_fractions=settled))
     assert smoke_note(summary(final_error_fractions=failing)) == note
+
+
+def test_the_summary_says_what_its_audit_fractions_mean():
+    audit = {f"{d}/{m}": v for d in ("train", "shifted") for m, v in
+             (("eq_missing", 1.0), ("eq_unstable", float("nan")), ("not_certified", 1.0))}
+    text = format_summary(summary(audit=audit))
+    assert "stability audit (train distribution): eq_missing 100.00%, eq_unstable n/a, not_certified 100.00%" in text
+    assert not re.search(r"\bnan\b", text, re.IGNORECASE)
+    for m in names.AUDIT_SHOWN:  # once, after both distributions' lines
+        assert text.count(f"    {m}: {names.AUDIT_MEANINGS[m]}") == 1
+    assert names.AUDIT_DOC in text
+    assert "stability audit" not in format_summary(summary())  # no audit, no legend
+    assert "eq_missing:" not in format_summary(summary())
 
 
 def test_a_cell_without_a_terminal_says_what_it_does(tmp_path):

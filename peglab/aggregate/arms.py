@@ -42,7 +42,7 @@ from peglab.presets import Arm
 ARMS_MD, ARMS_CSV, ARMS_SEEDS_CSV, ARMS_FIGURE = "arms.md", "arms.csv", "arms_seeds.csv", "arms"
 TRAIN_RETURN = "train_return_last_10pct"  # results.csv's name for it
 EVAL_VALUES = (names.EVAL_RETURN, names.FRAC_ERR_GT_04, names.FRAC_ERR_GT_02)
-AUDIT_VALUES = ("eq_missing", "eq_unstable", "not_certified")
+AUDIT_VALUES = names.AUDIT_SHOWN
 STATS = ("median", "min", "max")
 ID_COLUMNS = ["arm", "algo", "actor", "critic", "overrides"]
 

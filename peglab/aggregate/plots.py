@@ -35,6 +35,7 @@ from peglab.aggregate.tables import (
     estimate,
     knobs_table,
     seed_curves,
+    seed_failure_kinds,
     seeds_of,
     stability_table,
 )
@@ -205,10 +206,32 @@ def _fraction_panel(ax, table: pd.DataFrame, arms: list[Arm]) -> None:
         ax.legend(fontsize=6)
 
 
+def _failure_kinds_panel(ax, kinds: pd.DataFrame) -> None:
+    """One bar per arm and seed at the arm's last mark: that seed's failures (> 0.4) by kind, as shares, its count
+    above the bar (a seed whose every failure is one kind no longer hides the others' mix, as a pooled bar did)."""
+    labels = [f"{textwrap.fill(r.arm, 14)}\nseed {r.seed}" for r in kinds.itertuples()]
+    x = np.arange(len(kinds))
+    bottom = np.zeros(len(kinds))
+    for cls in FAILURE_CLASSES:
+        share = kinds[cls].to_numpy() / kinds["failures"].to_numpy()
+        ax.bar(x, 100 * share, bottom=100 * bottom, label=cls)
+        bottom += share
+    for xi, r in zip(x, kinds.itertuples(), strict=True):
+        ax.text(xi, 101, f"{r.failures}/{r.trajectories}", ha="center", va="bottom", fontsize=6)
+    ax.set_xticks(x, labels, fontsize=6)
+    ax.set_ylim(0, 112)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)  # beside: no bar hidden
+    marks = sorted(set(kinds["mark"]))
+    ax.set_title(f"failures (> 0.4) by kind, each seed at episode {', '.join(map(str, marks))} (above: failures / "
+                 "trajectories; seeds without failures left out)", fontsize=8, wrap=True)
+    ax.set_ylabel("% of the seed's failures")
+
+
 def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path], pd.DataFrame]:
     plt = _plot()
     table = stability_table(pool, arms)
-    fails = table[table["failures_gt_0.4"] > 0] if not table.empty else table
+    kinds = seed_failure_kinds(pool, arms)
+    fails = kinds[kinds["failures"] > 0]
     panels = 1 + (not table.empty) + (not fails.empty)  # no empty panel: fractions once evaluated, kinds once failed
     fig, axes = plt.subplots(1, panels, figsize=(5.4 * panels, 4.2), squeeze=False)
     axes = axes[0]
@@ -217,20 +240,11 @@ def stability_figure(pool: Pool, out: Path, arms: list[Arm]) -> tuple[list[Path]
     if not table.empty:
         _fraction_panel(axes[1], table, arms)
     if len(fails):
-        labels = [f"{textwrap.fill(r.arm, 18)}\n{r.mark}" for r in fails.itertuples()]  # one bar per arm and mark
-        bottom = np.zeros(len(fails))
-        for cls in FAILURE_CLASSES:
-            share = fails[cls].to_numpy() / fails["failures_gt_0.4"].to_numpy()
-            axes[2].bar(labels, 100 * share, bottom=100 * bottom, label=cls)
-            bottom += share
-        axes[2].tick_params(axis="x", labelsize=6)
-        axes[2].legend(fontsize=7)
-        axes[2].set_title("failures (> 0.4) by kind, pooled over seeds", fontsize=9)
-        axes[2].set_ylabel("% of failures")
+        _failure_kinds_panel(axes[2], fails)
     _title(fig, f"stability: thin lines and hollow points are the seeds, bold their median (the mean and its 95% "
                 f"t interval, clipped to returns <= 0 and fractions in [0, 1], above {SEED_LINES_MAX} seeds)"
                 + ("; no evaluation yet, so no panel of failure fractions" if table.empty else
-                   "" if len(fails) else "; no failure above 0.4 at any mark, so no panel of failure kinds"),
+                   "" if len(fails) else "; no failure above 0.4 at the last mark, so no panel of failure kinds"),
            width=int(TITLE_WIDTH * panels / 3) + 40)
     table.to_csv(out / "stability.csv", index=False)
     return _save(fig, out, "stability"), table

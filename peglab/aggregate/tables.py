@@ -118,6 +118,24 @@ def deterministic_returns(pool: Pool, arm: Arm) -> pd.DataFrame:
     return out.rename(columns={names.EVAL_MARK: "mark", names.RETURN_TRAIN_HORIZON: "value"})
 
 
+def seed_failure_kinds(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
+    """Per arm and seed at the arm's last mark (train distribution): the failures (final error > 0.4) by kind, as
+    counts, with the seed's failures and trajectories; a seed with no failure has a row of zeros."""
+    rows = []
+    ev = pool.eval[pool.eval[names.DISTRIBUTION] == "train"] if not pool.eval.empty else pool.eval
+    for arm in arms:
+        a = arm_rows(ev, arm)
+        if a.empty:
+            continue
+        last = a[a[names.EVAL_MARK] == a[names.EVAL_MARK].max()]
+        for seed, g in last.groupby("seed"):
+            failed = g[g[names.FINAL_ERROR] > 0.4]
+            rows.append({"arm": arm.label, "seed": int(seed), "mark": int(g[names.EVAL_MARK].iloc[0]),
+                         "failures": len(failed), "trajectories": len(g),
+                         **{cls: int((failed[names.FAILURE_CLASS] == cls).sum()) for cls in FAILURE_CLASSES}})
+    return pd.DataFrame(rows, columns=["arm", "seed", "mark", "failures", "trajectories", *FAILURE_CLASSES])
+
+
 def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
     """Per arm and mark: fractions with final error > 0.4 / > 0.2 (mean over seeds, and each seed's), the
     deterministic return (over the first train_horizon steps, comparable to a training episode's), and the failure

@@ -25,13 +25,14 @@ from torch import nn
 from torch.func import jacrev, vmap
 
 from peglab.config import AuditConfig, EnvConfig
+from peglab.names import AUDIT_MEANINGS
 from peglab.sim import sample_trajectories, surface, surface_slope
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
 
-METRICS = ("eq_missing", "eq_unstable", "eq_unstable_osc", "eq_unstable_drift", "frozen_unstable_contact",
-           "jury_violation_x", "jury_violation_f", "not_certified")
+METRICS = tuple(AUDIT_MEANINGS)  # eq_missing, eq_unstable (_osc, _drift), frozen_unstable_contact, jury_violation_x
+# / _f, not_certified
 
 
 @dataclass
