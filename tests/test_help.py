@@ -89,6 +89,24 @@ def _chosen(argv):
     return cli_help.chosen(list(argv), defaults, groups), config, groups
 
 
+def test_help_lists_every_key_of_a_section_a_dataclass_holds():
+    """algo=cppo's `constraint: {}` takes ConstraintConfig's defaults: the page lists each key with its default and
+    the comment beside it in peglab/algos/cppo.py; cppo_robust's own values replace two of them."""
+    import dataclasses
+
+    from peglab.algos.cppo import ConstraintConfig
+
+    text = flat(peglab("-h", "algo=cppo").stdout)
+    for f in dataclasses.fields(ConstraintConfig):
+        assert f"algo.constraint.{f.name}=" in text, f.name
+    assert ("algo.constraint.h_lo=[0.5, 0.01] lower slope bounds (x, f): strict contraction and a unique goal "
+            "equilibrium (design §6.2)") in text
+    assert "algo.constraint.certify_for=train train: K_sur" in text
+    robust = flat(peglab("-h", "algo=cppo_robust").stdout)
+    assert "algo.constraint.certify_for=shifted" in robust and "algo.constraint.h_lo=[0.5, 0.01]" in robust
+    assert "algo.constraint.h_lo" not in flat(peglab("-h", "algo=ppo_tc").stdout)  # null there: no keys
+
+
 def test_help_for_chosen_options_and_a_preset():
     res = peglab("-h", "algo=cppo_robust", "experiment=stability")
     assert res.returncode == 0, res.stderr

@@ -216,6 +216,50 @@ def _unset_sections(group: str, choice: str, groups: dict[str, dict[str, Option]
                                     f"{group}={names[0]} lists it)") for key, names in setters.items()}
 
 
+def dataclass_entries(prefix: str, cls: type) -> dict[str, Entry]:
+    """A config section whose defaults live in a dataclass (`algo.constraint`: peglab.algos.cppo's
+    ConstraintConfig), as help entries: each field's default as YAML, and the comment beside it in the source
+    (with the comment lines continuing it)."""
+    import dataclasses
+    import inspect
+
+    comments: dict[str, str] = {}
+    last = None
+    for line in inspect.getsource(cls).splitlines():
+        m = re.match(r"\s+(\w+): [^#]*?(?:#\s?(.*))?$", line)
+        if m and not line.strip().startswith("#"):
+            last = m.group(1)
+            comments[last] = (m.group(2) or "").strip()
+        elif last and (c := re.match(r"\s+#\s?(.*)$", line)):
+            comments[last] = f"{comments[last]} {c.group(1).strip()}".strip()
+        else:
+            last = None
+    out = {}
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        text = yaml.safe_dump(default, default_flow_style=True).strip().removesuffix("...").strip()
+        out[f"{prefix}.{f.name}"] = Entry(f"{prefix}.{f.name}", text, comments.get(f.name, ""))
+    return out
+
+
+def _dataclass_sections(flat: dict[str, Entry]) -> dict[str, Entry]:
+    """`flat` with each algo section a registered dataclass holds expanded into its keys, after the section's own
+    line: the values the composed config sets kept, the others the dataclass's defaults."""
+    from peglab.algos import SECTIONS  # torch-free
+
+    out: dict[str, Entry] = {}
+    for key, e in flat.items():
+        if key.startswith("algo.") and key.count(".") >= 2 and key.split(".")[1] in SECTIONS:
+            continue  # placed below, with the rest of its section
+        out[key] = e
+        section = key.split(".")[1] if key.startswith("algo.") and key.count(".") == 1 else None
+        if section in SECTIONS and e.value != "null":
+            for sub, entry in dataclass_entries(key, SECTIONS[section]).items():
+                given = flat.get(sub)
+                out[sub] = replace(given, comment=given.comment or entry.comment) if given else entry
+    return out
+
+
 def keys(choices: dict, config: YamlText, groups: dict[str, dict[str, Option]]) -> dict[str, list[Entry]]:
     """The composed keys, as sections: '' (the top-level keys), each group's, then config.yaml's own sections,
     each entry keyed by its full dotted name; an experiment preset's keys replace what they set."""
@@ -232,6 +276,7 @@ def keys(choices: dict, config: YamlText, groups: dict[str, dict[str, Option]]) 
             if key.split(".")[0] != "hydra":
                 before = flat.get(key)
                 flat[key] = replace(e, comment=e.comment or (before.comment if before else ""))
+    flat = _dataclass_sections(flat)
     sections: dict[str, list[Entry]] = {"": []}
     for group in SECTION_ORDER:
         sections[group] = []
