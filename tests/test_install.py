@@ -70,3 +70,16 @@ def test_the_installed_wheel_composes_and_runs_a_cell_from_an_empty_folder(insta
     status = run(installed, tmp_path, "aggregate", "outputs/default/tiny")
     assert status.returncode == 0, status.stderr[-3000:]
     assert (tmp_path / "outputs" / "default" / "tiny" / "report" / "report.md").exists()
+
+
+def test_the_troubleshooting_case_of_a_folder_named_peglab_beside_the_notebook(tmp_path):
+    """README, Troubleshooting: started beside a folder named `peglab` (the clone, seen from its parent), `import
+    peglab` finds that folder as a namespace package (no `run`); started inside the clone it finds the package."""
+    (tmp_path / "peglab").mkdir()
+    probe = "import peglab; print(getattr(peglab, '__file__', None), hasattr(peglab, 'run'))"
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    beside = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, env=clean)
+    inside = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, env=clean)
+    assert beside.stdout.split() == ["None", "False"], beside.stderr
+    assert inside.stdout.split() == [str(ROOT / "peglab" / "__init__.py"), "True"], inside.stderr
+    assert "Start Jupyter or the script inside the clone" in (ROOT / "README.md").read_text()

@@ -208,3 +208,23 @@ def test_a_cell_without_a_terminal_says_what_it_does(tmp_path):
         at = [text.find(e) for e in expected]
         assert -1 not in at, [e for e, i in zip(expected, at, strict=True) if i < 0]
         assert at == sorted(at), "announced out of order"
+
+
+def test_a_long_cell_name_is_a_short_tag_on_each_line_and_whole_once(caplog):
+    from peglab.logs import TAG_MAX, CellFilter, set_cell, short_tag
+
+    long = "ppo_tc-net32c32-seed0-algo.lr=0.0003-algo.ent_coef=0.01-algo.clip_epsilon=0.2-env.num_envs=8"
+    other = long.replace("0.0003", "0.0001")
+    assert short_tag("ppo_tc-net32c32-seed0") == "ppo_tc-net32c32-seed0"  # short names stay whole
+    assert short_tag(long).startswith("ppo_tc-net32c32-seed0+") and len(short_tag(long)) <= TAG_MAX
+    assert short_tag(long) != short_tag(other) and short_tag(long) == short_tag(long)
+    assert short_tag("cppo-net512c32-seeds0_1_2-" + "x" * 40).startswith("cppo-net512c32-seeds0_1_2+")
+    assert len(short_tag("y" * 100)) <= TAG_MAX
+    before = CellFilter.cell
+    try:
+        with caplog.at_level(logging.INFO, logger="peglab"):
+            set_cell(long)
+        assert CellFilter.cell == short_tag(long)
+        assert caplog.messages == [f"log lines tagged [{short_tag(long)}] are cell {long}"]
+    finally:
+        CellFilter.cell = before
