@@ -19,11 +19,13 @@ eval_seed: 1000000000  # evaluation trajectories, disjoint from every training s
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (docs/protocol.md)
 device: cpu  # cpu, cuda or cuda:N
 threads: auto  # torch threads of a job (a cell or a replicate group) | auto: its share of the cores (all for a lone
-  # job, 1 each with as many jobs as cores in parallel, read from the launcher), for training only from width 128 on (2 threads measured ~1.0x
-  # at 3x32, 1.36x at 3x256; 1.34x for evaluation at 3x32) | N: N threads throughout | 0: torch's default (peglab.threads)
+  # job, 1 each with as many jobs as cores in parallel, read from the launcher) for training and the audit from width
+  # 128 on and for evaluation rollouts from 1000 test trajectories on, else 1 (smaller ops gain nothing from a second
+  # thread) | N: N threads throughout | 0: torch's default (peglab.threads; docs/performance.md)
 compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab/compiling.py):
-  # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize) of >= 1000 test trajectories
-  # (never at scale=tiny) | true | false. Same functions, another float order; ~20-60 s of compiling per process
+  # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize, peglab evaluate) of >= 4000 x 8000
+  # trajectory-steps (never at scale=tiny) | true | false. Same functions, another float order; ~5-60 s of
+  # compiling per process
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth

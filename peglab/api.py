@@ -46,8 +46,8 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
     over = cell_identity(config, choices)
     cell_dirs = group_cell_dirs(config, over)  # a replicate group: each seed's cell (else None)
     dirs = cell_dirs or [folder]
-    set_cell(folder.name)
     with _logging(dirs, console=log):
+        set_cell(folder.name)
         for line in run_job(run_cfg, folder, identity=over, cell_dirs=cell_dirs).splitlines():
             logging.getLogger("peglab").info(line)
     return [Cell(d) for d in dirs]
@@ -140,14 +140,17 @@ class Cell:
         return mean_module(actor) if deterministic else actor
 
     def evaluate(self, trajectories: int | None = None, distribution: str = "train", mark: int | None = None, *,
-                 samples: int | None = None, device: str = "cpu"):
+                 samples: int | None = None, device: str = "cpu", force: bool = False, log: bool = True):
         """The evaluation protocol at checkpoint `mark` (None: the latest) on `trajectories` test trajectories
         (None: the cell's scale.eval_trajectories) of `distribution` (train | shifted), and the audit with `samples`
-        draws: an `Evaluation` (.metrics, .audit, .rows, .path), its rows written under `<cell>/evaluations/`."""
+        draws: an `Evaluation` (.metrics, .audit, .rows, .path), its rows written under `<cell>/evaluations/`; one
+        already there of the same checkpoint, size and draws is read instead (`force`: redo it). `log`: print its
+        cost estimate and progress to stderr when nothing else configured logging."""
         from peglab.jobs.evaluate import evaluate_cell
 
-        return evaluate_cell(self.path, mark=mark, distribution=distribution, trajectories=trajectories,
-                             samples=samples, device=device)
+        with _logging([], console=log):
+            return evaluate_cell(self.path, mark=mark, distribution=distribution, trajectories=trajectories,
+                                 samples=samples, device=device, force=force)
 
     def audit(self, samples: int | None = None, distribution: str = "train", mark: int | None = None, *,
               device: str = "cpu") -> dict[str, float]:
@@ -159,9 +162,10 @@ class Cell:
             distribution]
 
     def evaluations(self) -> list[dict[str, Any]]:
-        """The summaries of the evaluations written under `<cell>/evaluations/` so far."""
+        """The summaries of the evaluations written under `<cell>/evaluations/` so far, each with `path`: the folder
+        of its rows (eval.csv, audit.csv)."""
         import json
 
         folder = self.path / names.EVALUATIONS_DIR
-        return [json.loads(p.read_text()) for p in sorted(folder.glob(f"*/{names.SUMMARY_FILE}"))
+        return [json.loads(p.read_text()) | {"path": p.parent} for p in sorted(folder.glob(f"*/{names.SUMMARY_FILE}"))
                 if not p.parent.name.endswith(".partial")]

@@ -10,8 +10,11 @@ The collection policy stays eager: compiled, a 3x32 group's collection measured 
 
 `auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on its graphs: a training run
 from `AUTO_MIN_EPISODES` episodes on (scale=quick and paper; never scale=tiny, 32 episodes, nor the unit tests),
-an evaluation-only job (the PI baseline, generalize: the rollout alone) from `AUTO_MIN_TRAJECTORIES` test
-trajectories on (quick's 2000, paper's 8000; tiny's 64 not). Compiled code computes the
+an evaluation-only job (the PI baseline, generalize, `peglab evaluate`: the rollout alone) from
+`AUTO_MIN_EVAL_STEPS` trajectory-steps on: a rollout's eager step costs ~0.24 ms plus ~0.5 us per trajectory at
+3x32, a compiled one about half the second part, against 5-8 s of compiling the rollout's graph, so compiling pays
+from ~4000 trajectories of 8000 steps (paper's 8000; quick's 2000 and tiny's 64 run faster eager:
+benchmarks/eval_compile.py, docs/performance.md). Compiled code computes the
 same functions as the eager code in another float order; tests/test_compiling.py bounds the difference.
 
 Guards: before each call of a compiled function dynamo checks its guards (every module, parameter and TensorDict
@@ -36,7 +39,7 @@ from typing import Any
 AUTO = "auto"
 ALLOWED = "auto, true or false"
 AUTO_MIN_EPISODES = 500  # auto compiles training runs of at least this many episodes
-AUTO_MIN_TRAJECTORIES = 1000  # and evaluation-only jobs of at least this many test trajectories
+AUTO_MIN_EVAL_STEPS = 4000 * 8000  # and evaluation-only jobs of at least this many trajectory-steps
 RECOMPILE_LIMIT = 64  # graphs dynamo keeps per compiled function
 
 
@@ -52,12 +55,13 @@ def parse(value: Any) -> str | bool:
     raise ValueError(f"config key 'compile' = {value!r} is invalid: allowed values are {ALLOWED}")
 
 
-def resolve(value: Any, *, episodes: int, trained: bool, eval_trajectories: int = 0) -> bool:
+def resolve(value: Any, *, episodes: int, trained: bool, eval_steps: int = 0) -> bool:
     """Whether a job compiles: true/false as given; auto for a training run of >= AUTO_MIN_EPISODES episodes and
-    for an evaluation-only job (the PI baseline, generalize) of >= AUTO_MIN_TRAJECTORIES test trajectories."""
+    for an evaluation-only job (the PI baseline, generalize, peglab evaluate) whose rollout runs >=
+    AUTO_MIN_EVAL_STEPS trajectory-steps (test trajectories x test horizon)."""
     choice = parse(value)
     if choice == AUTO:
-        return episodes >= AUTO_MIN_EPISODES if trained else eval_trajectories >= AUTO_MIN_TRAJECTORIES
+        return episodes >= AUTO_MIN_EPISODES if trained else eval_steps >= AUTO_MIN_EVAL_STEPS
     return choice
 
 

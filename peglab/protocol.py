@@ -25,7 +25,7 @@ from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
 from peglab.store import CellFiles
-from peglab.threads import torch_threads
+from peglab.threads import CellThreads, torch_threads
 
 
 def eval_seed(cfg: RunConfig, distribution: str) -> int:
@@ -51,10 +51,11 @@ def curve_rows(metrics: Metrics, iteration: int, frames: int, episodes: int) -> 
     return [(iteration, frames, episodes, name, value) for name, value in metrics.items()]
 
 
-def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, files: CellFiles, threads: int = 0,
-                    compile: bool = False) -> Metrics:
-    """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set); write eval and audit
-    rows; return its metrics (a group of one: `evaluate_group`)."""
+def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, files: CellFiles,
+                    threads: int | CellThreads = 0, compile: bool = False) -> Metrics:
+    """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set; a CellThreads: its
+    `evaluate` for the audit, its `rollout` for the rollouts); write eval and audit rows; return its metrics (a
+    group of one: `evaluate_group`)."""
     policy = mean_module(actor)
     return evaluate_group(cfg, policy, [policy], device, mark, [files], threads, compile=compile)[0]
 
@@ -70,8 +71,8 @@ def batched_rollouts(device: torch.device) -> bool:
 
 
 def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None], device: torch.device,
-                   mark: int, files: list[CellFiles | None], threads: int = 0, batched: bool | None = None,
-                   compile: bool = False) -> list[Metrics | None]:
+                   mark: int, files: list[CellFiles | None], threads: int | CellThreads = 0,
+                   batched: bool | None = None, compile: bool = False) -> list[Metrics | None]:
     """Evaluate and audit a replicate group's K deterministic policies at one mark, all on the same test
     trajectories: one batched rollout of all K (`group_policy`, peglab.replicas) or one rollout per policy
     (`policies[k]`, seed k's solo mean module; `batched` None: `batched_rollouts(device)`), and each policy's
@@ -79,13 +80,16 @@ def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Mo
     `files[k]` is None (failed) is neither written nor returned. `compile`: the rollouts run compiled
     (peglab.compiling)."""
     batched = batched_rollouts(device) if batched is None else batched
-    with torch_threads(threads):
-        return _evaluate_group(cfg, group_policy, policies, device, mark, files, batched, compile)
+    if not isinstance(threads, CellThreads):
+        threads = CellThreads(train=threads, evaluate=threads)
+    rollout_threads = threads.evaluate if threads.rollout is None else threads.rollout
+    with torch_threads(threads.evaluate):
+        return _evaluate_group(cfg, group_policy, policies, device, mark, files, batched, compile, rollout_threads)
 
 
 def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],
                     device: torch.device, mark: int, files: list[CellFiles | None], batched: bool = True,
-                    compile: bool = False) -> list[Metrics | None]:
+                    compile: bool = False, rollout_threads: int = 0) -> list[Metrics | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
     bounds = audit_bounds(cfg)
@@ -108,9 +112,11 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             return torch.where(torch.isfinite(u), u, torch.zeros_like(u))
 
     def run(policy: nn.Module, dist: str, replicas: int) -> dict[str, torch.Tensor]:
-        return rollout(policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
-                       distribution=dist, integral_input=cfg.algo.integral_input, final_window=cfg.final_window,
-                       device=device, tail_window=cfg.scale.failure_window, replicas=replicas, compile=compile)
+        with torch_threads(rollout_threads):
+            return rollout(policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
+                           distribution=dist, integral_input=cfg.algo.integral_input,
+                           final_window=cfg.final_window, device=device, tail_window=cfg.scale.failure_window,
+                           replicas=replicas, compile=compile)
 
     for dist in cfg.scale.eval_distributions:
         how = "" if k == 1 else ", one batch" if batched else ", one policy after the other"

@@ -7,6 +7,8 @@ module mapping the policy's input tensors to the mean action.
 
 from __future__ import annotations
 
+import time
+
 import torch
 from torch import nn
 
@@ -14,6 +16,7 @@ from peglab.compiling import Trusted, maybe_compile
 from peglab.config import EnvConfig
 from peglab.failures import TailRecorder, classify_tails
 from peglab.frozen import frozen_weights
+from peglab.logs import LOG
 from peglab.names import (
     FAILURE_CLASS,
     FINAL_E_F,
@@ -26,6 +29,24 @@ from peglab.names import (
     RETURN_TRAIN_HORIZON,
 )
 from peglab.sim import PegSim, Plant, SimState, advance, sample_trajectories
+
+PROGRESS_EVERY_S = 10.0  # a rollout longer than this says how far it got, about this often
+
+
+class _Progress:
+    """Log lines while a rollout runs: its step, the seconds it took so far and those left at that pace."""
+
+    def __init__(self, horizon: int, n: int):
+        self.horizon, self.n = horizon, n
+        self.t0 = self.last = time.monotonic()
+
+    def step(self, k: int) -> None:
+        now = time.monotonic()
+        if now - self.last >= PROGRESS_EVERY_S:
+            self.last = now
+            left = (now - self.t0) * (self.horizon - k) / k
+            LOG.info(f"rollout of {self.n} trajectories: step {k:,} of {self.horizon:,} "
+                     f"({100 * k / self.horizon:.0f}%), {now - self.t0:.0f} s so far, ~{left:.0f} s left")
 
 
 def _tick(policy: nn.Module, integral_input: bool, state: SimState, traj: dict[str, torch.Tensor], plant: Plant
@@ -67,8 +88,10 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile)  # dynamo's guards trusted after 2 steps
     plant = sim.plant
     with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
+        progress = _Progress(horizon, n)
         for k in range(horizon):
             sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)
+            progress.step(k + 1)
             ret += reward
             if k < train_h:
                 ret_train += reward

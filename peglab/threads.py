@@ -4,7 +4,12 @@ Measured on 2 idle cores (docs/performance.md; one lone cell, fresh processes, 2
 ~1.0x at 3x32, 1.0-1.06x at 3x64, ~1.07x at 3x128, ~1.36x at 3x256; the evaluation protocol's batched rollout
 1.34x and the 20k-sample audit 1.24x at 3x32. So `auto` gives a cell its share of the usable cores (all of them
 for a lone cell, one each when as many cells as cores run side by side), and uses the share for training only
-from width 128 on, where the PPO update's matrices are big enough to split; evaluation and audit always use it.
+from width 128 on, where the PPO update's matrices are big enough to split; so does the audit (its 20000 draws'
+Jacobians at 3x32 take ~0.5 s on one thread), and the evaluation rollout from `ROLLOUT_SPLIT_MIN` test
+trajectories on. Below those a step is a few small ops (0.2-0.5 ms at 8-512 trajectories): two threads gained
+little or nothing on idle cores (0.22 against 0.24 ms at 8, 0.49 against 0.38 ms at 512) and, with the other
+core busy (a sweep beside it), made `peglab evaluate` of 8 trajectories ~10x slower and the 3x32 audit ~5x
+(benchmarks/eval_compile.py; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from dataclasses import dataclass
 
 AUTO = "auto"
 WIDE = 128  # from this actor/critic width on, training gains from more than one thread (measured above)
+ROLLOUT_SPLIT_MIN = 1000  # from this many test trajectories on, the evaluation rollout gains from more threads
 ALLOWED = "auto, or a thread count >= 0 (0 keeps torch's default)"
 
 
@@ -24,7 +30,8 @@ class CellThreads:
     """Torch threads for the two phases of a cell; 0 leaves torch's setting as it is."""
 
     train: int
-    evaluate: int
+    evaluate: int  # the audit's (and a rollout's where `rollout` is None)
+    rollout: int | None = None  # the evaluation rollout's
 
 
 def usable_cores() -> int:
@@ -50,14 +57,17 @@ def parse(threads: str | int) -> str | int:
     return int(text)
 
 
-def cell_threads(threads: str | int, *, width: int, parallel_cells: int = 1,
-                 cores: int | None = None) -> CellThreads:
-    """The threads of one cell of width `width` among `parallel_cells` cells running at once on `cores` cores."""
+def cell_threads(threads: str | int, *, width: int, parallel_cells: int = 1, cores: int | None = None,
+                 eval_trajectories: int | None = None) -> CellThreads:
+    """The threads of one cell of width `width` among `parallel_cells` cells running at once on `cores` cores,
+    its evaluation rollouts of `eval_trajectories` test trajectories (None: not known, as the audit's)."""
     value = parse(threads)
     if value != AUTO:
         return CellThreads(train=value, evaluate=value)
     share = max(1, (cores or usable_cores()) // max(1, parallel_cells))
-    return CellThreads(train=share if width >= WIDE else 1, evaluate=share)
+    rollout = None if eval_trajectories is None else share if eval_trajectories >= ROLLOUT_SPLIT_MIN else 1
+    wide = share if width >= WIDE else 1
+    return CellThreads(train=wide, evaluate=wide, rollout=rollout)
 
 
 @contextlib.contextmanager

@@ -4,6 +4,7 @@ the API, read back, evaluated again (the same rows as its own evaluation), on th
 from __future__ import annotations
 
 import json
+import logging
 import re
 import subprocess
 import sys
@@ -220,3 +221,52 @@ def test_audit_text_says_what_each_fraction_means_and_why_one_is_missing(monkeyp
     assert "25.000%" in lines["eq_missing"] and names.AUDIT_MEANINGS["eq_missing"] in lines["eq_missing"]
     assert "no sampled state was in contact" in lines["frozen_unstable_contact"]
     assert names.AUDIT_DOC in out
+
+
+def test_an_evaluation_on_disk_is_read_not_redone_unless_forced(trained, caplog):
+    """The same checkpoint, distribution, size and audit draws: the rows on disk come back (nothing rewritten);
+    other draws or force=True redo it."""
+    cell = peglab.load_cell(trained[1][0].path)
+    first = cell.evaluate(trajectories=8, samples=300, log=False)
+    summary = first.path / names.SUMMARY_FILE
+    written = summary.read_text()
+    with caplog.at_level(logging.INFO, logger="peglab"):
+        again = cell.evaluate(trajectories=8, samples=300, log=False)
+    assert summary.read_text() == written  # its time stamp too: read, not redone
+    assert (again.path, again.mark, again.metrics) == (first.path, first.mark, first.metrics)
+    assert again.audit == pytest.approx(first.audit, nan_ok=True)
+    assert any(m.startswith("evaluation read, not redone") for m in caplog.messages)
+    assert not any("auditing episode" in m for m in caplog.messages)
+    other = cell.evaluate(trajectories=8, samples=200, log=False)  # other draws: another audit, redone
+    assert json.loads(summary.read_text())["audit_samples"] == 200 and other.path == first.path
+    forced = cell.evaluate(trajectories=8, samples=200, force=True, log=False)
+    assert json.loads(summary.read_text())["time"] != json.loads(written)["time"]
+    assert forced.metrics == pytest.approx(first.metrics)  # the same trajectories and policy: the same numbers
+    paths = {e["path"] for e in cell.evaluations()}
+    assert first.path in paths and all((p / names.EVAL_FILE).exists() for p in paths)
+
+
+def test_an_evaluation_says_its_cost_first_and_its_progress_while_it_runs(trained, caplog, monkeypatch):
+    import peglab.rollout as rollout_mod
+
+    monkeypatch.setattr(rollout_mod, "PROGRESS_EVERY_S", 0.0)  # a line every step of this short rollout
+    cell = peglab.load_cell(trained[1][0].path)
+    with caplog.at_level(logging.INFO, logger="peglab"):
+        cell.evaluate(trajectories=5, samples=100, force=True, log=False)
+    first = caplog.messages[0]
+    assert first.startswith(f"evaluating {cell.path.name} at episode 16: 5 test trajectories x 8000 steps (eager, "
+                            "1 thread) and 100 audit draws, expected ~") and "on an idle core" in first
+    steps = [m for m in caplog.messages if m.startswith("rollout of 5 trajectories: step ")]
+    assert steps and steps[-1].startswith("rollout of 5 trajectories: step 8,000 of 8,000 (100%)")
+
+
+def test_the_evaluation_cost_model_by_hand():
+    from peglab import costs
+
+    # eager: 8000 steps x (0.24 ms + 64 x 0.7 us) = 8000 x 0.2848 ms = 2.2784 s; audit 20000 x 25 us = 0.5 s
+    assert costs.rollout_seconds(32, 64, 8000, compiled=False) == pytest.approx(2.2784)
+    assert costs.evaluation_seconds(32, 64, 8000, 20000, compiled=False) == pytest.approx(2.7784)
+    # compiled: 8000 x (0.13 ms + 8000 x 0.7 us / 1.69) + 8 s of compiling
+    assert costs.rollout_seconds(32, 8000, 8000, compiled=True) == pytest.approx(8000 * (0.13e-3 + 5.6e-3 / 1.69) + 8)
+    assert costs.audit_seconds(512, 20000) == pytest.approx(0.5 * 16.0 / 0.7)  # a 3x512 net: as its rollout
+    assert costs.rollout_seconds(48, 1, 1, False) == costs.rollout_seconds(64, 1, 1, False)  # the nearest width

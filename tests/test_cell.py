@@ -105,6 +105,8 @@ def test_a_done_cell_is_not_rerun_and_a_changed_config_is_refused(tiny_cfg, tmp_
 def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     from conftest import TINY
 
+    from peglab.logs import short_tag
+
     cmd = [sys.executable, "-m", "peglab", "-m", "seed=0,1", "net=16", *TINY, "scale.episodes=16",
            "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", f"out_dir={tmp_path}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -115,10 +117,11 @@ def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     assert cells[0].startswith("ppo_tc-net16c16-seed0-audit.samples=2000,env.test_horizon=512,env.train_horizon=256,"
                                "scale.checkpoint_marks=[16],cfg")
     assert proc.stderr.count("peglab: cell done") == 2
-    for cell in cells:  # the cell's log: every line names the cell (progress too)
+    for cell in cells:  # the cell's log: every line names the cell by its short tag (progress too), once whole
         log = (tmp_path / "default" / "tiny" / cell / "peglab.log").read_text()
         starts = [ln for ln in log.splitlines() if ln.startswith("[")]
-        assert starts and all(f"][{cell}][" in ln for ln in starts)
+        assert starts and all(f"][{short_tag(cell)}][" in ln for ln in starts)
+        assert short_tag(cell) != cell and f"log lines tagged [{short_tag(cell)}] are cell {cell}" in starts[0]
         assert any("peglab: cell done" in ln for ln in starts)
     for cell in tmp_path.rglob(names.DONE_FILE):
         cfg = yaml.safe_load((cell.parent / names.CONFIG_FILE).read_text())

@@ -60,8 +60,9 @@ def test_a_bad_compile_value_names_the_key():
 def test_auto_compiles_long_training_runs_only():
     assert not compiling.resolve("auto", episodes=32, trained=True)  # scale=tiny, the unit tests
     assert compiling.resolve("auto", episodes=compiling.AUTO_MIN_EPISODES, trained=True)
-    assert not compiling.resolve("auto", episodes=9000, trained=False, eval_trajectories=64)  # PI, generalize
-    assert compiling.resolve("auto", episodes=0, trained=False, eval_trajectories=compiling.AUTO_MIN_TRAJECTORIES)
+    assert not compiling.resolve("auto", episodes=9000, trained=False, eval_steps=64 * 8000)  # PI, generalize
+    assert not compiling.resolve("auto", episodes=0, trained=False, eval_steps=2000 * 8000)  # quick's: eager faster
+    assert compiling.resolve("auto", episodes=0, trained=False, eval_steps=8000 * 8000)  # paper's 8000 trajectories
     assert compiling.resolve("true", episodes=1, trained=False) and not compiling.resolve("false", episodes=9000,
                                                                                          trained=True)
     assert not compiling.resolve(compose([]).compile, episodes=compose([]).scale.episodes, trained=True)

@@ -3,7 +3,8 @@
 The evaluation protocol (the deterministic policy on N test trajectories, its final errors and return, and the
 stability audit) on a cell folder's checkpoint at mark M (default: its latest). The rows go to
 `CELL/evaluations/<distribution>-ep<M>-n<N>/` (eval.csv, audit.csv, summary.json); the cell's own tables are not
-touched. Prints a summary.
+touched; an evaluation already there of the same checkpoint, size and audit draws is read, not redone (`--force`
+redoes it). Prints its expected cost first, its progress while it runs, then a summary.
 """
 
 from __future__ import annotations
@@ -24,9 +25,12 @@ def format_evaluation(ev) -> str:
              f"  deterministic return (first train_horizon steps, mean): {ev.metrics[names.EVAL_RETURN]:.1f}",
              "  final error " + ", ".join(f"> {thr}: {100 * ev.metrics[m]:.2f}%"
                                           for m, thr in names.ERROR_THRESHOLDS.items())]
-    shown = ("eq_missing", "eq_unstable", "not_certified")
+    from peglab.protocol import audit_legend
+
     lines.append("  stability audit: " + ", ".join(
-        f"{m} {'n/a' if ev.audit.get(m) != ev.audit.get(m) else f'{100 * ev.audit[m]:.2f}%'}" for m in shown))
+        f"{m} {'n/a' if ev.audit.get(m) != ev.audit.get(m) else f'{100 * ev.audit[m]:.2f}%'}"
+        for m in names.AUDIT_SHOWN))
+    lines.append(audit_legend())
     lines.append(f"  rows: {ev.path}/ ({names.EVAL_FILE}, {names.AUDIT_FILE}, {names.SUMMARY_FILE})")
     return "\n".join(lines)
 
@@ -42,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="test trajectories (default: the cell's scale.eval_trajectories)")
     ap.add_argument("--samples", type=int, default=None, help="the audit's draws (default: the cell's audit.samples)")
     ap.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default: cpu)")
+    ap.add_argument("--threads", default="auto", help="torch threads, as the config key threads (default: auto)")
+    ap.add_argument("--force", action="store_true", help="redo an evaluation that is already on disk")
     args = ap.parse_args(argv)
     import logging
 
@@ -50,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # the evaluation's progress lines (stderr)
     try:
         ev = evaluate_cell(args.cell, mark=args.mark, distribution=args.distribution,
-                           trajectories=args.trajectories, samples=args.samples, device=args.device)
+                           trajectories=args.trajectories, samples=args.samples, device=args.device,
+                           threads=args.threads, force=args.force)
     except ValueError as exc:
         print(f"peglab evaluate: error: {exc}", file=sys.stderr)
         return 2

@@ -28,7 +28,8 @@ import yaml
 
 from peglab import budget, interrupts
 from peglab.algos import spec
-from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_TRAJECTORIES
+from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_EVAL_STEPS
+from peglab.costs import EVAL_COMPILE_GAIN, EVAL_SECONDS_PER_MILLION_STEPS
 from peglab.presets import CONF_DIR, PRESETS, arm_of, evaluates_checkpoints, preset_arms, selected_arms, trained_by
 
 ORDER = PRESETS  # a scale's `presets` run in this order (those reading checkpoints last)
@@ -36,15 +37,13 @@ ORDER = PRESETS  # a scale's `presets` run in this order (those reading checkpoi
 # seconds of one core per training episode (4000 frames and their PPO updates) of a lone eager ppo_tc cell, by
 # width; an algorithm's `cost_factor` (peglab.algos) scales it (C-PPO's monotone nets: 1.5).
 SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4.2}
-EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
 # A replicate group of 5's env-steps/s over a lone cell's, by width (`make bench`); 16 and 64 take 32's figure,
 # 128 256's; a group of K < 5 gains at most K.
 GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
 # compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group of 5's
-# throughput over the eager group's, by width, and a compiled 3x32 rollout's speed over the eager one's.
+# throughput over the eager group's, by width (the evaluation's costs: peglab.costs).
 COMPILE_GAIN = {32: 1.45, 256: 1.10, 512: 1.12}
-EVAL_COMPILE_GAIN = 1.69
 
 
 def group_gain(width: int, seeds: int) -> float:
@@ -142,9 +141,9 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
             key = (arm.algo, arm.actor, arm.critic)
             width = max(arm.actor, arm.critic)
             sc = budget.scale_for(scale, width)  # the widest cells' own budget, where the scale has one
-            if evaluates_checkpoints(exp):  # a generalize job: compiled from AUTO_MIN_TRAJECTORIES on
+            if evaluates_checkpoints(exp):  # a generalize job: compiled from AUTO_MIN_EVAL_STEPS on
                 secs += seeds * sc["eval_trajectories"] * 8000 / 1e6 * EVAL_SECONDS_PER_MILLION_STEPS[arm.actor] \
-                    / (EVAL_COMPILE_GAIN if sc["eval_trajectories"] >= AUTO_MIN_TRAJECTORIES else 1.0)
+                    / (EVAL_COMPILE_GAIN if sc["eval_trajectories"] * 8000 >= AUTO_MIN_EVAL_STEPS else 1.0)
                 continue
             if key in seen:
                 continue

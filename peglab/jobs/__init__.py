@@ -67,10 +67,10 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
     seeds = [c.seed for c in cfgs]
     device = resolve_device(cfgs[0].device)
     threads = cell_threads(cfgs[0].threads, width=max(cfgs[0].net.actor, cfgs[0].net.critic),
-                           parallel_cells=parallel_cells)
+                           parallel_cells=parallel_cells, eval_trajectories=cfgs[0].scale.eval_trajectories)
     compiled = compiling.resolve(cfgs[0].compile, episodes=cfgs[0].scale.episodes,
                                  trained=spec(cfgs[0].algo.name).trained and cfgs[0].job == Job.cell,
-                                 eval_trajectories=cfgs[0].scale.eval_trajectories)
+                                 eval_steps=cfgs[0].scale.eval_trajectories * cfgs[0].env.test_horizon)
     for c, f in zip(cfgs, files, strict=True):
         f.prepare(to_dict(c), restart=c.restart)
     results: list[dict[str, Any] | None] = [None] * len(cfgs)
@@ -94,7 +94,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             raise busy[0]
         for i in pending:
             files[i].start(str(device), threads=cfgs[i].threads, parallel_cells=parallel_cells,
-                           torch_threads={"train": threads.train, "evaluate": threads.evaluate},
+                           torch_threads={"train": threads.train, "evaluate": threads.evaluate,
+                                          "rollout": threads.rollout},
                            compile=cfgs[i].compile, compiled=compiled)
             files[i].write_provenance(identity=identity, group=seeds)
         unfinished = set(pending)

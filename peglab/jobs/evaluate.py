@@ -5,15 +5,17 @@ on either distribution, with any number of test trajectories.
 The cell's own tables are never touched: an evaluation's rows go to
 `<cell>/evaluations/<distribution>-ep<episodes>-n<trajectories>/` (eval.csv, audit.csv, summary.json with the
 checkpoint read and its sha256), written in a `.partial` folder first and renamed when complete, so a stopped
-evaluation leaves the previous one whole. The same evaluation run again gives the same rows (same checkpoint, same
-test trajectories: peglab.protocol.eval_seed) and replaces them. An untrained policy (the PI baseline) is evaluated
-as built, at episode 0.
+evaluation leaves the previous one whole. An evaluation already on disk of the same checkpoint (its sha256),
+distribution, test trajectories and audit draws is read, not redone (the same rows would come back: the test
+trajectories are peglab.protocol.eval_seed's); `force=True` (`--force`) redoes it and replaces it. An untrained
+policy (the PI baseline) is evaluated as built, at episode 0.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -23,13 +25,16 @@ from peglab import compiling, names
 from peglab.algos import spec
 from peglab.checkpoints import cell_config, policy_at
 from peglab.config import DISTRIBUTIONS, RunConfig
+from peglab.costs import evaluation_seconds
 from peglab.device import resolve_device
 from peglab.logs import LOG
 from peglab.policy import mean_module
+from peglab.progress import duration
 from peglab.protocol import audit_bounds, audit_seed, evaluate_policy
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.store import CellFiles, atomic_write, checkpoint_episodes, now, sha256_file
+from peglab.threads import cell_threads
 
 
 @dataclass
@@ -85,12 +90,31 @@ def checkpoint_for(files: CellFiles, cfg: RunConfig, mark: int | None) -> tuple[
     return ckpt, checkpoint_episodes(ckpt)
 
 
+def _from_summary(path: Path, summary: dict) -> Evaluation:
+    audit = {k: (math.nan if v is None else float(v)) for k, v in summary["audit"].items()}
+    return Evaluation(path, summary["mark"], summary["distribution"], summary["trajectories"], summary["metrics"],
+                      audit, summary["checkpoint"])
+
+
+def on_disk(out: Path, ckpt: Path | None, samples: int) -> Evaluation | None:
+    """The evaluation written at `out`, if it is of this checkpoint's bytes and this many audit draws."""
+    try:
+        summary = json.loads((out / names.SUMMARY_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    same = (summary.get("checkpoint_sha256") == (sha256_file(ckpt) if ckpt else None)
+            and summary.get("audit_samples") == samples and (out / names.EVAL_FILE).exists())
+    return _from_summary(out, summary) if same else None
+
+
 def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution: str = "train",
                   trajectories: int | None = None, samples: int | None = None, device: str = "cpu",
-                  threads: int = 0) -> Evaluation:
+                  threads: int | str = "auto", force: bool = False) -> Evaluation:
     """The evaluation protocol on the cell's deterministic policy at `mark` (None: its latest checkpoint) on
     `trajectories` test trajectories (None: the cell's scale.eval_trajectories) of `distribution`, and the stability
-    audit with `samples` draws (None: the cell's audit.samples); rows written beside the cell's (module docstring)."""
+    audit with `samples` draws (None: the cell's audit.samples); rows written beside the cell's, or read from there
+    unless `force` (module docstring). `threads`: as the config key (auto: the rollout's rule,
+    peglab.threads.rollout_threads)."""
     _check_distribution(distribution)
     _positive("trajectories", trajectories)
     _positive("samples", samples)
@@ -103,13 +127,26 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
         audit=dataclasses.replace(cfg.audit, distributions=[distribution], samples=samples or cfg.audit.samples))
     dev = resolve_device(device)
     out = files.root / names.EVALUATIONS_DIR / f"{distribution}-ep{episodes}-n{n}"
+    if not force and (found := on_disk(out, ckpt, cfg.audit.samples)) is not None:
+        LOG.info(f"evaluation read, not redone (the same checkpoint, distribution, trajectories and audit draws): "
+                 f"{out} (force=True / --force redoes it)")
+        return found
     partial = out.with_name(out.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
-    compiled = compiling.resolve(cfg.compile, episodes=0, trained=False, eval_trajectories=n)
+    horizon = cfg.env.test_horizon
+    compiled = compiling.resolve(cfg.compile, episodes=0, trained=False, eval_steps=n * horizon)
+    width = max(cfg.net.actor, cfg.net.critic)
+    cell = cell_threads(threads, width=width, eval_trajectories=n)
+    if dev.type == "cpu":  # the cost model is one CPU core's
+        LOG.info(f"evaluating {files.root.name} at episode {episodes}: {n} test trajectories x {horizon} steps "
+                 f"({'compiled' if compiled else 'eager'}, {cell.rollout} thread{'s' * (cell.rollout != 1)}) and "
+                 f"{cfg.audit.samples} audit draws, expected ~"
+                 f"{duration(evaluation_seconds(width, n, horizon, cfg.audit.samples, compiled))} on an idle core "
+                 "(peglab.costs)")
     actor = policy_at(cfg, ckpt, dev)
     t0 = time.perf_counter()
-    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial), threads, compile=compiled)
+    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial), cell, compile=compiled)
     audit = {r["metric"]: float(r["value"]) for r in CellFiles(partial).audit.read()}
     summary = {
         "cell_dir": str(files.root), "mark": episodes, "distribution": distribution, "trajectories": n,
@@ -124,7 +161,7 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
         shutil.rmtree(out)
     partial.rename(out)
     LOG.info(f"evaluation written: {out}")
-    return Evaluation(out, episodes, distribution, n, summary["metrics"], audit, summary["checkpoint"])
+    return _from_summary(out, summary)
 
 
 def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None = None,

@@ -53,6 +53,6 @@ def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: 
         LOG.info(f"generalization: {cfg.algo.name} as built (not trained), on the shifted distribution")
     shifted = dataclasses.replace(cfg, scale=dataclasses.replace(cfg.scale, eval_distributions=["shifted"]),
                                   audit=dataclasses.replace(cfg.audit, distributions=["shifted"]))
-    metrics = evaluate_policy(shifted, actor, device, mark, files, threads.evaluate, compile=compiled)
+    metrics = evaluate_policy(shifted, actor, device, mark, files, threads, compile=compiled)
     files.curve.append(curve_rows(metrics, 0, 0, mark))  # not trained here: the checkpoint's episodes only
     return summarize(cfg, files)

@@ -61,7 +61,7 @@ def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.d
         f.clear_tables()
     group = build_group(cfgs, device)
     means = [gaussian_head(a).mean for a in group.solo_actors]
-    metrics = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, files, threads.evaluate,
+    metrics = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, files, threads,
                              compile=compiled)
     for f, m in zip(files, metrics, strict=True):
         f.curve.append(curve_rows(m, 0, 0, 0))
@@ -213,7 +213,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                          for i in range(k)]
                 with progress.evaluating():  # not training time: the throughput leaves it out, the ETA adds it
                     metrics = evaluate_group(cfg, gaussian_head(run.group.actor).mean, means, device, mark, live,
-                                             threads.evaluate, compile=compiled)
+                                             threads, compile=compiled)
                 for i in range(k):
                     if health.alive[i]:
                         rows[i] += curve_rows(metrics[i], c.iteration, c.frames, c.episodes)
