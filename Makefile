@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 SCALE ?= tiny
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+TEST_JOBS ?= $(JOBS)
 
 .DEFAULT_GOAL := help
 .PHONY: help install run test test-slow lint clean reproduce-paper status pack unpack bench bench-learning identical
@@ -25,8 +26,8 @@ install: $(STAMP) ## create .venv and install peglab with its pinned dependencie
 run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at the tiny budget
 	$(PY) -m peglab $(ARGS)
 
-test: $(STAMP) ## run the test suite (without the tests marked slow)
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+test: $(STAMP) ## run the test suite (without the tests marked slow), one worker per core (TEST_JOBS=1: one process)
+	$(PY) -m pytest -m "not slow" -n $(TEST_JOBS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
 test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)

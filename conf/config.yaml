@@ -30,6 +30,9 @@ name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
 progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
+objective: eval_return/train  # what a cell returns to an optimising sweeper (hydra/sweeper=optuna, README): the last
+  # mark's eval_return/<dist> (maximise) or frac_final_error_gt_0.4|0.2/<dist> (minimise), or
+  # train_return_last_10pct; a replicate group's mean over its seeds (peglab/objective.py)
 restart: false  # true: a cell folder holding another config is moved aside (<folder>.replaced-<time>) and rerun
 audit:  # the stability audit at every evaluation mark (docs/protocol.md; peglab/stability/audit.py)
   samples: 20000  # (mu, goal) draws, one sampled state each

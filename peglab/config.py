@@ -171,6 +171,8 @@ class RunConfig:
     logger: Logger = MISSING
     progress: ProgressMode = MISSING
     restart: bool = MISSING  # true: move a cell folder that holds another config aside and start the cell afresh
+    objective: str = "eval_return/train"  # what a cell returns to an optimising sweeper (peglab.objective); cells
+    # written before the key read the default
 
     @property
     def steps_per_env(self) -> int:

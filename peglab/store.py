@@ -26,8 +26,8 @@ from typing import Any
 from peglab import names
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
-RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "scale.seeds",
-                "scale.generalization_episode", "scale.arms")
+RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
+                "scale.seeds", "scale.generalization_episode", "scale.arms")
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 

@@ -26,6 +26,7 @@ from peglab.config import (
     WideBudget,
     group_seeds,
 )
+from peglab.objective import check as check_objective
 from peglab.presets import PRESETS
 from peglab.threads import parse as parse_threads
 
@@ -252,6 +253,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     parse_threads(cfg.threads)
     parse_compile(cfg.compile)
     check_device(cfg.device)
+    check_objective(cfg.objective, cfg.scale.eval_distributions)
     return cfg
 
 

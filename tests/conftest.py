@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import os
 
 import pytest
 import torch
@@ -15,6 +16,10 @@ from peglab.cli import compose
 TINY = ["env.train_horizon=256", "env.test_horizon=512", "scale.episodes=32", "scale.checkpoint_marks=[16,32]",
         "scale.eval_marks=[16,32]", "scale.eval_trajectories=32", "progress=none", "threads=1",
         "audit.samples=2000"]
+
+
+if os.environ.get("PYTEST_XDIST_WORKER"):  # `make test` runs a worker per core: one torch thread each
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)

@@ -31,8 +31,10 @@ from peglab.logs import LOG, set_cell
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def _hydra_main(cfg: DictConfig) -> None:
-    """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed)."""
+def _hydra_main(cfg: DictConfig) -> float | None:
+    """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed).
+    Under an optimising sweeper (not Hydra's basic one: `hydra/sweeper=optuna`) it returns the cell's `objective`
+    (peglab.objective; NaN where the cell has none, which Optuna records as a failed trial)."""
     from peglab.store import CellBusy
 
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -51,6 +53,12 @@ def _hydra_main(cfg: DictConfig) -> None:
             with _cell_logs(cell_dirs or []):
                 LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
                                  cell_dirs=cell_dirs))
+            if _optimising():
+                from peglab import objective
+
+                value = objective.value([Path(d) for d in cell_dirs or [cell_dir]], run_cfg.objective)
+                LOG.info(f"objective {run_cfg.objective} = {value:.6g} (returned to the sweeper)")
+                return value
             if run_cfg.job == Job.landscape:  # the grid's figure: the aggregator draws it from the points
                 from peglab.aggregate.landscape import landscape_figure
 
@@ -73,6 +81,14 @@ def _hydra_main(cfg: DictConfig) -> None:
             raise
         LOG.error(f"peglab: cell failed: {cell_dir}: {type(exc).__name__}: {exc} (traceback in "
                   f"{cell_dir / names.PROVENANCE_FILE}); the sweep goes on", exc_info=exc)
+
+
+def _optimising() -> bool:
+    """Whether this job runs under a sweeper that reads the task's return (any but Hydra's basic one)."""
+    if not _in_multirun():
+        return False
+    target = str(HydraConfig.get().sweeper.get("_target_", ""))
+    return bool(target) and not target.endswith("BasicSweeper")
 
 
 def _cell_logs(cell_dirs: list[Path]):

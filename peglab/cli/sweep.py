@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 from collections import Counter
 from dataclasses import dataclass
@@ -72,11 +73,35 @@ def write_record(config: DictConfig) -> Path:
     raw = config.hydra.sweeper.get("params")  # None for a plain sweep: no preset, only the command line's lists
     params = {} if raw is None else {str(k): str(v) for k, v in OmegaConf.to_container(raw, resolve=True).items()}
     experiment = config.hydra.runtime.choices.get("experiment") or "sweep"
-    digest = hashlib.sha256(json.dumps([overrides, params]).encode()).hexdigest()[:8]
+    sweeper = str(config.hydra.sweeper.get("_target_", BASIC))
+    digest = hashlib.sha256(json.dumps([overrides, params, sweeper]).encode()).hexdigest()[:8]
     path = Path(config.hydra.sweep.dir) / SWEEPS_DIR / f"{experiment}-{digest}.yaml"
-    atomic_write(path, yaml.safe_dump({"overrides": overrides, "params": params, "launched": now()},
-                                      sort_keys=False))
+    atomic_write(path, yaml.safe_dump({"overrides": overrides, "params": params, "sweeper": sweeper,
+                                       "launched": now()}, sort_keys=False))
     return path
+
+
+BASIC = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+RECORD_ENV = "PEGLAB_SWEEP_RECORD"  # the record's path, for the jobs of a sweep whose sweeper chooses them
+
+
+def chooses_its_jobs(sweeper: str | None) -> bool:
+    """A sweeper other than the basic one (Optuna's) picks each job as it goes: its record cannot be expanded, so
+    each job, as it ends, writes its overrides beside the record (`jobs_dir`)."""
+    return bool(sweeper) and not str(sweeper).endswith("BasicSweeper")
+
+
+def jobs_dir(record: Path) -> Path:
+    return record.with_suffix(".jobs")
+
+
+def record_job(record: Path, overrides: list[str]) -> None:
+    """One launched job of a sweep that chooses its jobs, a file of its own (parallel jobs never share one)."""
+    from peglab.store import atomic_write
+
+    text = json.dumps(list(overrides))
+    atomic_write(jobs_dir(record) / f"{hashlib.sha256(text.encode()).hexdigest()[:12]}.yaml",
+                 yaml.safe_dump({"overrides": list(overrides)}, sort_keys=False))
 
 
 def _compose(overrides: list[str]) -> DictConfig:
@@ -159,9 +184,13 @@ def folder_state(root: Path, subdir: str) -> CellState:
 
 
 def record_states(sweep_dir: Path, record: Path) -> list[CellState]:
-    """The cells of one recorded sweep, in launch order."""
+    """The cells of one recorded sweep, in launch order (a sweeper that chooses its jobs: those it launched)."""
     data = yaml.safe_load(record.read_text()) or {}
-    jobs = expand(data.get("overrides", []), data.get("params", {}))
+    if chooses_its_jobs(data.get("sweeper")):
+        files = sorted(jobs_dir(record).glob("*.yaml"), key=lambda p: (p.stat().st_mtime_ns, p.name))
+        jobs = [(yaml.safe_load(f.read_text()) or {}).get("overrides", []) for f in files]
+    else:
+        jobs = expand(data.get("overrides", []), data.get("params", {}))
     return [state for job in jobs for state in cell_states(sweep_dir, job)]
 
 
@@ -248,7 +277,13 @@ class SweepStatus(Callback):
         try:
             self.record = write_record(config)
         except InterpolationResolutionError:  # e.g. a bad `name`: the launcher refuses it next, in one line
-            pass
+            return
+        os.environ[RECORD_ENV] = str(self.record)  # the jobs' processes (joblib, submitit) inherit it
+
+    def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
+        record = os.environ.get(RECORD_ENV)
+        if record and chooses_its_jobs(config.hydra.sweeper.get("_target_")):
+            record_job(Path(record), list(job_return.overrides or []))
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         global EXIT_STATUS
