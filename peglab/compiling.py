@@ -120,12 +120,23 @@ def maybe_compile(fn: Callable, name: str, enabled: bool) -> Callable:
     return _COMPILED[key]
 
 
+UNSAFE_RECOMPILE = "Recompilation triggered with skip_guard_eval_unsafe stance"
+
+
 class Trusted:
     """`fn` (compiled) called with full guards for its first `warmup` calls, then trusting them (module docstring).
-    One instance per run of calls of one kind; `fn` itself when not compiled."""
+    One instance per run of calls of one kind; `fn` itself when not compiled.
 
-    def __init__(self, fn: Callable, warmup: int, enabled: bool = True):
+    A trusted call that takes a path the warm-up never took (a data-dependent branch inside the compiled code, e.g.
+    a loss's first clipped minibatch) makes dynamo refuse to compile under the unsafe stance: that call is made
+    again with full guards, which compiles the new path, after `before_retry` undoes what the failed call left
+    (the update's partial gradients); later calls trust the guards again. Without this, a 3x256 cell failed at
+    episode ~70 of 3000."""
+
+    def __init__(self, fn: Callable, warmup: int, enabled: bool = True, name: str = "",
+                 before_retry: Callable[[], None] | None = None):
         self.fn, self.warmup, self.enabled, self.calls = fn, warmup, enabled, 0
+        self.name, self.before_retry, self.retries = name, before_retry, 0
 
     def __call__(self, *args):
         if not self.enabled or self.calls < self.warmup:
@@ -133,5 +144,15 @@ class Trusted:
             return self.fn(*args)
         import torch
 
-        with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
-            return self.fn(*args)
+        try:
+            with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+                return self.fn(*args)
+        except RuntimeError as exc:
+            if UNSAFE_RECOMPILE not in str(exc):
+                raise
+        self.retries += 1
+        _log(f"torch.compile: {self.name or 'a compiled function'} took a path its warm-up did not (a "
+             f"data-dependent branch; {self.retries} so far): called again with full guards, which compiles it")
+        if self.before_retry is not None:
+            self.before_retry()
+        return self.fn(*args)

@@ -115,7 +115,8 @@ class UpdateStep:
         one whole update (every minibatch shape a batch has)."""
         self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
-        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup, compile)
+        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup, compile,
+                                         name="update", before_retry=lambda: optim.zero_grad(set_to_none=True))
 
     def __call__(self, minibatch) -> torch.Tensor:
         self.optim.zero_grad(set_to_none=True)

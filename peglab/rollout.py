@@ -85,7 +85,7 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
     tail_window = min(tail_window, horizon)
     tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
-    tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile)  # dynamo's guards trusted after 2 steps
+    tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile, name="rollout")  # trusted after 2 steps
     plant = sim.plant
     with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
         progress = _Progress(horizon, n)

@@ -112,3 +112,31 @@ def test_a_killed_compiled_cell_resumes_to_the_uninterrupted_tables(tmp_path):
     a, b = _cell(straight), _cell(killed)
     for table in (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE):
         pd.testing.assert_frame_equal(pd.read_csv(a / table), pd.read_csv(b / table), obj=table)
+
+
+def _branchy(x):
+    y = x * 2
+    if y.sum() > 0:  # data-dependent: the warm-up below only ever takes this branch
+        return y + 1
+    return y - 1
+
+
+def test_a_trusted_call_down_a_path_the_warm_up_never_took_is_made_again_with_full_guards(caplog):
+    """What failed a 3x256 cell at episode ~70: dynamo refuses to compile under the unsafe stance. The call is made
+    again with full guards (after `before_retry`), and later calls down either path trust their guards again."""
+    import logging
+
+    undone = []
+    t = compiling.Trusted(compiling.maybe_compile(_branchy, "branchy", True), 2, True, name="branchy",
+                          before_retry=lambda: undone.append(1))
+    pos = torch.ones(3)
+    for _ in range(3):
+        assert torch.equal(t(pos), torch.full((3,), 3.0))
+    with caplog.at_level(logging.INFO, logger="peglab"):
+        assert torch.equal(t(-pos), torch.full((3,), -3.0))  # the other branch: compiled now, the right value
+    assert t.retries == 1 and undone == [1]
+    assert any("branchy took a path its warm-up did not" in m for m in caplog.messages)
+    assert torch.equal(t(-pos), torch.full((3,), -3.0)) and torch.equal(t(pos), torch.full((3,), 3.0))
+    assert t.retries == 1  # both paths known: no more retries
+    with pytest.raises(ValueError):  # any other error is the caller's
+        compiling.Trusted(lambda x: (_ for _ in ()).throw(ValueError("x")), 0, True)(pos)
