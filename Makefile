@@ -29,8 +29,8 @@ run: $(STAMP) ## train and evaluate the default cell (ppo_tc, net=32, seed=0) at
 test: $(STAMP) ## run the test suite (without the tests marked slow), one worker per core (TEST_JOBS=1: one process)
 	$(PY) -m pytest -m "not slow" -n $(TEST_JOBS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
-test-slow: $(STAMP) ## run only the tests marked slow (ppo_tc over 800 episodes, its deterministic policy judged: ~7 min)
-	$(PY) -m pytest -m slow $(PYTEST_ARGS)
+test-slow: $(STAMP) ## run only the tests marked slow: ppo_tc over 800 episodes (its deterministic policy judged), the kill/resume, stopped-sweep and pack/unpack runs
+	$(PY) -m pytest -m slow -n $(TEST_JOBS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
 reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (8.6 min here) | quick (2 h 33 min here) | workstation (the overfitting preset's arms, scale.arms) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed; a wide arm of scale.arms: one seed)
 	$(PY) -m peglab.cli.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)

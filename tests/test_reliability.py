@@ -385,6 +385,7 @@ def _wait_for_rows(cell_dir_parent: Path, iterations: int, proc: subprocess.Pope
         time.sleep(0.05)
 
 
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_metrics(tmp_path):
     straight = tmp_path / "straight"
     assert subprocess.run([sys.executable, "-m", "peglab", *KILL_CELL, f"out_dir={straight}"],
@@ -407,6 +408,7 @@ def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_metrics(tm
     assert len(json.loads((b / names.PROVENANCE_FILE).read_text())["runs"]) >= 2
 
 
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_sigkill_a_group_at_random_points_then_resume_gives_each_seed_the_uninterrupted_metrics(tmp_path):
     """A replicate group of three (one process): killed at five random points, resumed each time."""
     group = ["seed=[0,1,2]"]
@@ -434,7 +436,7 @@ def test_sigkill_a_group_at_random_points_then_resume_gives_each_seed_the_uninte
         assert len(prov["runs"]) >= 2 and prov["group"] == [0, 1, 2]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_sigterm_or_sigint_writes_a_checkpoint_and_marks_the_cell_interrupted(tmp_path, sig):
     proc = _start(tmp_path)
     _wait_for_rows(tmp_path, 3, proc)
@@ -499,6 +501,7 @@ def test_a_sweeps_process_counts_a_repeated_stop_once_and_starts_no_cell_after_i
 
 
 # --------------------------------------------------------------------------------- concurrency
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_two_concurrent_launches_of_a_sweep_train_each_cell_once(tmp_path):
     cmd = [sys.executable, "-m", "peglab", "-m", "seed=0,1,2,3", *TINY, "scale.episodes=16",
            "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", f"out_dir={tmp_path}"]

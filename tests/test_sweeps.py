@@ -118,6 +118,7 @@ def kill_at_checkpoint(args: list[str], cell_dir: Path, pattern: str) -> None:
     proc.wait()
 
 
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path):
     args = ["experiment=stability", "-m", *FAST, f"out_dir={tmp_path}", "scale.episodes=64",
             "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
@@ -202,7 +203,8 @@ def test_changed_config_is_refused_then_restart_moves_it_aside(tmp_path):
     cell = cell_dir(base)
     run = json.loads((cell / names.PROVENANCE_FILE).read_text())["runs"][0]  # threads=auto, a single run
     assert run["threads"] == "auto" and run["parallel_cells"] == 1
-    assert run["torch_threads"] == {"train": 1, "evaluate": usable_cores()}  # net=16: one thread for training
+    # net=16: one thread for training and the audit, and for its rollouts of 16 trajectories (< 1000)
+    assert run["torch_threads"] == {"train": 1, "evaluate": 1, "rollout": 1}
     # A folder that holds another config (one written before cells had identities, say) is refused, or moved
     # aside with restart=true. Today another config gets its own folder, so fake the old layout by hand.
     changed_cfg = yaml.safe_load((cell / names.CONFIG_FILE).read_text())
@@ -259,7 +261,7 @@ def test_submitit_local_runs_a_two_cell_sweep(tmp_path):
     assert "2 cells: 2 done" in res.stderr
     run = json.loads((sweep / cell(*args, "seed=0") / names.PROVENANCE_FILE).read_text())["runs"][0]
     assert run["parallel_cells"] == usable_cores()  # submitit_local may run every cell at once: one thread each
-    assert run["torch_threads"] == {"train": 1, "evaluate": 1}
+    assert run["torch_threads"] == {"train": 1, "evaluate": 1, "rollout": 1}
 
 
 def test_joblib_cells_share_the_cores(tmp_path):
@@ -274,7 +276,8 @@ def test_joblib_cells_share_the_cores(tmp_path):
         folder = tmp_path / "paper" / "tiny" / cell(*args, f"seed={seed}")
         run = json.loads((folder / names.PROVENANCE_FILE).read_text())["runs"][0]
         assert run["parallel_cells"] == 2  # hydra.launcher.n_jobs
-        assert run["torch_threads"] == {"train": share, "evaluate": share}  # net=128: the share for training too
+        # net=128: the share for training and the audit; its rollouts of 16 trajectories (< 1000) one thread
+        assert run["torch_threads"] == {"train": share, "evaluate": share, "rollout": 1}
 
 
 def test_a_folder_from_before_identities_is_read_as_the_cell(tmp_path):
@@ -294,6 +297,7 @@ def test_a_folder_from_before_identities_is_read_as_the_cell(tmp_path):
     assert cell_dir([*base, "algo.lr=0.0002"]) != legacy  # another config: its own identity folder
 
 
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_tables(tmp_path):
     """`make pack` / `make unpack` carry a cell's resumable state to another folder (another machine): resumed
     there it writes exactly the tables of the same cell run without a stop."""
@@ -326,6 +330,7 @@ def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_ta
     assert make("pack", "DIR=", "TO=").returncode == 2  # a missing argument says what to give
 
 
+@pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_a_stopped_joblib_sweep_loses_no_cell_and_starts_no_other(tmp_path):
     """SIGTERM to a joblib multirun's parent: it passes the stop to its workers and waits; each running cell
     writes its checkpoint and returns (an exiting worker made joblib kill its siblings mid-checkpoint), no
