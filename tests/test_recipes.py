@@ -112,7 +112,7 @@ def width16_sweep(tree, tmp_path_factory) -> Path:
     """`peglab reproduce --presets width16` at the tiny scale: the new preset, the PI baseline, knobs, report."""
     out = tmp_path_factory.mktemp("width16")
     proc = run(tree, "peglab.cli.reproduce", "--scale", "tiny", "--presets", "width16", "--jobs", "1",
-               "--out-dir", str(out))
+               "--out-dir", str(out), "env.train_horizon=512", "env.test_horizon=1024", "audit.samples=1000")
     assert "reproduce: width16: python -m peglab -m experiment=width16" in proc.stdout
     return out / "paper" / "tiny"
 
