@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -116,6 +117,68 @@ def test_closed_loop_jacobian_equals_autograd_of_the_true_step():
         gp = K1 * torch.cos(x) - K2 * torch.sin(x)
         J = closed_loop_jacobian(Jp[..., :2], Jp[..., 2:], kappa, gp.reshape(1), a[:1], a[1:], DT)[0]
         assert torch.allclose(J, J_true, atol=1e-12), contact
+
+
+def _audit_like_states(env, n: int, distribution: str, seed: int):
+    """Trajectories and states as the audit samples them: x near x_d, half in contact, sigma near zero."""
+    from peglab.sim import sample_trajectories, surface
+
+    gen = torch.Generator().manual_seed(seed)
+    t = sample_trajectories(env, n, gen, distribution, torch.device("cpu"))
+    contact = torch.arange(n) < n // 2
+    x = t["x_d"] + 0.05 * (2 * torch.rand(n, generator=gen) - 1)
+    g = surface(x, t["K1"], t["K2"])
+    z = torch.where(contact, g - 3.0 * torch.rand(n, generator=gen).clamp(min=1e-3) / t["K_sur"],
+                    g + 0.5 * torch.rand(n, generator=gen).clamp(min=1e-3))
+    sig = 0.05 * (2 * torch.rand(n, 2, generator=gen) - 1)
+    return t, x, z, contact, sig
+
+
+@pytest.mark.parametrize("algo", ["pi", "ppo_tc", "ppo", "cppo"])
+@pytest.mark.parametrize("distribution", ["train", "shifted"])
+def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, distribution):
+    """peglab.stability.jacobian.autograd_closed_loop_jacobian (jacrev of the policy composed with sim.advance,
+    under vmap) against the hand-derived formula on 512 random states, clipped commands included: float64
+    policies agree to 1e-10 of the matrix's size, the float32 ones the audit runs to 1e-5 (up to 4.3e-6 seen)."""
+    from peglab.checkpoints import policy_at
+    from peglab.cli import compose
+    from peglab.policy import mean_module
+    from peglab.sim import Plant, surface_slope, tracking_error
+    from peglab.stability.audit import _as_state_fn, _clip_mask
+    from peglab.stability.jacobian import autograd_closed_loop_jacobian
+
+    torch.manual_seed(0)
+    cfg = compose([f"algo={algo}", "net=16"])
+    env = cfg.env
+    plant = Plant(env.dt, torch.tensor([env.u_x_clip[0], env.u_z_clip[0]]),
+                  torch.tensor([env.u_x_clip[1], env.u_z_clip[1]]), env.w_du, env.du_penalty, env.action_mode)
+    policy32 = mean_module(policy_at(cfg, None, torch.device("cpu")))
+    t32, x32, z32, contact, sig32 = _audit_like_states(env, 512, distribution, seed=3)
+    policy64 = copy.deepcopy(policy32).double()
+    for policy, dtype, tol in ((policy32, torch.float32, 1e-5), (policy64, torch.float64, 1e-10)):
+        t = {k: v.to(dtype) for k, v in t32.items()}
+        x, z, sig = x32.to(dtype), z32.to(dtype), sig32.to(dtype)
+        p = Plant(plant.dt, plant.u_lo.to(dtype), plant.u_hi.to(dtype), plant.w_du, plant.du_penalty,
+                  plant.action_mode)
+        e = tracking_error(x, z, t)
+        xi = torch.cat([torch.stack([x, z], -1), sig - env.dt * e], -1)  # sigma_{k-1}; the policy reads sigma_k
+        S = torch.cat([e, sig], -1)
+        fn = _as_state_fn(policy, cfg.algo.integral_input)
+        Jp = policy_jacobian(fn, S).to(torch.float64)
+        Jp = Jp * _clip_mask(fn(S), env).double().unsqueeze(-1)  # a clipped channel is flat
+        kappa = torch.where(contact, t["K_sur"], torch.zeros_like(t["K_sur"])).double()
+        J = closed_loop_jacobian(Jp[..., :2], Jp[..., 2:], kappa, surface_slope(x, t["K1"], t["K2"]).double(),
+                                 (env.dt / t["tau_x"]).double(), (env.dt / t["tau_z"]).double(), env.dt,
+                                 env.action_mode)
+        with torch.no_grad():
+            J_auto = autograd_closed_loop_jacobian(policy, cfg.algo.integral_input, xi, t, p)
+        scale = J.abs().amax(dim=(-2, -1))
+        err = float(((J_auto.double() - J).abs().amax(dim=(-2, -1)) / scale).max())
+        assert err <= tol, (dtype, err)
+    S = torch.cat([tracking_error(x32, z32, t32), sig32], -1)
+    clipped = (_clip_mask(_as_state_fn(policy32, cfg.algo.integral_input)(S), env) == 0).any(-1)
+    if algo == "pi":
+        assert clipped.any()  # the comparison covered clipped commands (PI's large gains hit the box)
 
 
 # ------------------------------------------------------------------------------------- certified bounds

@@ -1,15 +1,25 @@
-"""The exact discrete closed-loop Jacobian of the peg task for any policy (design §4.1).
+"""The exact discrete closed-loop Jacobian of the peg task for any policy (design §4.1), two ways.
 
 State xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and Pi_s = dpi/dsigma (2x2 each) at s_k,
 A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]:
 
     J = [[I - A + A (Pi_e + dt Pi_s) E,  A Pi_s],      (incremental commands: drop the "- A")
          [dt E,                          I     ]]
+
+`closed_loop_jacobian` is that formula (the peg's, derived by hand); `autograd_closed_loop_jacobian` is the same
+derivative taken by autograd through `closed_loop_step`, the policy composed with `peglab.sim.advance`, so any
+differentiable step has one. tests/test_stability.py holds each to the other on random states of both
+distributions.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+from torch.func import jacrev, vmap
+
+from peglab.sim import Plant, SimState, advance, tracking_error
 
 
 def error_jacobian(kappa: torch.Tensor, g_prime: torch.Tensor) -> torch.Tensor:
@@ -39,3 +49,32 @@ def spectral_radius(J: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     idx = eig.abs().argmax(-1, keepdim=True)
     lead = eig.gather(-1, idx).squeeze(-1)
     return lead.abs(), lead
+
+
+def closed_loop_step(policy: Callable[..., torch.Tensor], integral_input: bool, xi: torch.Tensor,
+                     traj: dict[str, torch.Tensor], plant: Plant) -> torch.Tensor:
+    """One step of the closed loop on one trajectory's state xi = (x, z, sigma_x,k-1, sigma_f,k-1) [4]: the error
+    and its integral sigma_k, the policy's command at (e_k, sigma_k), the physics; returns xi_{k+1} [4]. `traj`
+    holds that trajectory's parameters and goal (0-dim tensors)."""
+    x, z, sigma_prev = xi[0], xi[1], xi[2:]
+    e = tracking_error(x, z, traj)
+    sigma = sigma_prev + plant.dt * e
+    u = (policy(e[None], sigma[None]) if integral_input else policy(e[None]))[0]
+    state = SimState(x=x, z=z, error=e, error_integral=sigma, u_prev=u, step=torch.zeros((), dtype=torch.long))
+    nxt, _ = advance(state, traj, u, plant)
+    return torch.cat([torch.stack([nxt.x, nxt.z]), sigma])
+
+
+def autograd_closed_loop_jacobian(policy: Callable[..., torch.Tensor], integral_input: bool, xi: torch.Tensor,
+                                  traj: dict[str, torch.Tensor], plant: Plant, chunk: int = 8192) -> torch.Tensor:
+    """J [N, 4, 4] = d xi_{k+1} / d xi_k at states xi [N, 4] of trajectories `traj` ([N] tensors), by autograd
+    (`jacrev` of `closed_loop_step` under `vmap`). A clipped command and free space come out flat, as the clip and
+    the contact force's min are."""
+    keys = sorted(traj)
+
+    def one(x1: torch.Tensor, *values: torch.Tensor) -> torch.Tensor:
+        return closed_loop_step(policy, integral_input, x1, dict(zip(keys, values, strict=True)), plant)
+
+    jac = vmap(jacrev(one))
+    parts = [jac(xi[i:i + chunk], *(traj[k][i:i + chunk] for k in keys)) for i in range(0, len(xi), chunk)]
+    return torch.cat(parts) if parts else xi.new_zeros(0, 4, 4)
