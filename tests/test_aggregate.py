@@ -179,31 +179,38 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
 
     sweep = tmp_path / "paper" / "tiny"
     ten = [-100.0] * 20
-    # seed 0: mark 10 predicted 10% + 0%, measured 0 of 4 above 0.2 (disagree); mark 20 predicted 20% + 5%,
-    # measured 2 of 4 = 50% (agree: within a factor 2). seed 1: mark 20 predicted 0.1%, measured 0 (agree: both
-    # below 0.5%); mark 10 has no audit row: no point. The audit's shifted row at mark 20 has no shifted rollouts:
-    # no point.
+    # Agreement (tables.audit_agrees): the 95% Wilson intervals overlap, or the fractions lie within a factor 2.
+    # seed 0, mark 10: predicted 10% + 0% of 1000 draws, [8.3%, 12.0%]; measured 0 of 100 above 0.2, [0, 3.7%]:
+    # apart, and 0 is no factor of 10%: disagree. Mark 20: predicted 20% + 5% = 25%, [22.4%, 27.8%]; measured 50 of
+    # 100 = 50%, [40.4%, 59.6%]: apart, but a factor 2: agree. seed 1, mark 20: predicted 0.1%, [0.02%, 0.56%];
+    # measured 0 of 100, [0, 3.7%]: overlapping: agree (no factor exists at 0); mark 10 has no audit row: no point.
+    # The audit's shifted row at mark 20 has no shifted rollouts: no point.
+    hundred = lambda k, bad, good=0.1: [bad] * k + [good] * (100 - k)  # noqa: E731
     make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=ten,
-              errors={10: [0.1] * 4, 20: [0.5, 0.1, 0.3, 0.05]},
+              errors={10: hundred(0, 0.5), 20: [0.5] * 25 + [0.3] * 25 + [0.05] * 50},
               audit={(10, "train"): (0.1, 0.0), (20, "train"): (0.2, 0.05), (20, "shifted"): (0.5, 0.0)})
-    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=ten, errors={10: [0.1] * 4, 20: [0.1] * 4},
+    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=ten, errors={10: hundred(0, 0.5),
+                                                                                  20: hundred(0, 0.5)},
               audit={(20, "train"): (0.001, 0.0)})
-    # the PI baseline on the shifted distribution: predicted 30%, measured 3 of 4 = 75% (disagree: 2.5x)
-    make_cell(sweep / "generalization" / "pi-net32c32-seed0", "pi", 0, returns=[], errors={10: [0.5, 0.5, 0.5, 0]},
+    # the PI baseline on the shifted distribution: predicted 30%, [27.2%, 32.9%]; measured 75 of 100, [65.7%,
+    # 82.5%]: apart, 2.5x: disagree
+    make_cell(sweep / "generalization" / "pi-net32c32-seed0", "pi", 0, returns=[], errors={10: hundred(75, 0.5, 0)},
               dist="shifted", job="generalize", audit={(10, "shifted"): (0.3, 0.0)})
     # a second PI seed (the generalization preset makes one per seed) is a copy: PI ignores its seed; counted once
-    make_cell(sweep / "generalization" / "pi-net32c32-seed1", "pi", 1, returns=[], errors={10: [0.5, 0.5, 0.5, 0]},
+    make_cell(sweep / "generalization" / "pi-net32c32-seed1", "pi", 1, returns=[], errors={10: hundred(75, 0.5, 0)},
               dist="shifted", job="generalize", audit={(10, "shifted"): (0.3, 0.0)})
     pool = load_pool(find_cells(sweep))
-    assert len(pool.pi_eval) == 4 and [r["trajectories"] for r in pi_rows(pool)] == [4]
+    assert len(pool.pi_eval) == 100 and [r["trajectories"] for r in pi_rows(pool)] == [100]
     t = audit_table(pool).set_index(["source", "seed", "mark", "distribution"])
     assert len(t) == 4
-    assert t.loc[("training", 0, 20, "train"), "predicted"] == pytest.approx(0.25)
-    assert t.loc[("training", 0, 20, "train"), "frac_gt_0.2"] == 0.5
-    assert t.loc[("training", 0, 20, "train"), "frac_gt_0.4"] == 0.25
-    assert t.loc[("training", 0, 20, "train"), "audit_n"] == 1000 and t.loc[("training", 0, 20, "train"), "agree"]
-    assert not t.loc[("training", 0, 10, "train"), "agree"]
-    assert t.loc[("training", 1, 20, "train"), "agree"]
+    b = t.loc[("training", 0, 20, "train")]
+    assert b["predicted"] == pytest.approx(0.25) and b["frac_gt_0.2"] == 0.5 and b["frac_gt_0.4"] == 0.25
+    assert (b["predicted_lo"], b["predicted_hi"]) == (pytest.approx(0.2242, abs=1e-4), pytest.approx(0.2777, abs=1e-4))
+    assert (b["frac_gt_0.2_lo"], b["frac_gt_0.2_hi"]) == (pytest.approx(0.4038, abs=1e-4),
+                                                          pytest.approx(0.5962, abs=1e-4))
+    assert b["audit_n"] == 1000 and b["agree"]  # apart, but within a factor 2
+    assert not t.loc[("training", 0, 10, "train"), "agree"]  # apart, and no factor
+    assert t.loc[("training", 1, 20, "train"), "agree"]  # overlapping intervals
     assert t.loc[("pi", 0, 10, "shifted"), "frac_gt_0.2"] == 0.75 and not t.loc[("pi", 0, 10, "shifted"), "agree"]
     trained, pi = audit_claims(pool)
     assert (trained.value, trained.n, trained.verdict) == (pytest.approx(2 / 3), 3, NOT_REPRODUCED)  # < 80%
@@ -212,6 +219,7 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     assert aggregate_main([str(sweep)]) == 0
     written = pd.read_csv(sweep / "report" / AUDIT_CSV)
     assert len(written) == 4 and (sweep / "report" / "audit.png").stat().st_size > 0
+    assert {"predicted_lo", "predicted_hi"} <= set(written.columns)
     assert "## The stability audit against the rollouts" in (sweep / "report" / "report.md").read_text()
 
 
@@ -337,3 +345,19 @@ def test_failure_kinds_are_counted_per_seed_not_pooled(tmp_path, monkeypatch):
     assert heights == {"oscillating": [pytest.approx(200 / 3), 0], "drifting": [pytest.approx(100 / 3), 0],
                        "stuck": [0, 100]}
     assert [t.get_text() for t in panel.texts] == ["3/4", "4/4"]
+
+
+def test_the_audit_criterion_counts_both_sides_uncertainty():
+    """Synthetic points whose answer is known: a few trajectories agree with almost any prediction (their interval
+    is wide), many trajectories and draws only with a close one; a factor 2 agrees whatever the intervals."""
+    from peglab.aggregate.stats import wilson
+    from peglab.aggregate.tables import audit_agrees
+
+    assert audit_agrees(wilson(2, 1000), wilson(0, 64))  # 0.2% predicted, 0 of 64 seen: [0, 5.7%] holds it
+    assert not audit_agrees(wilson(100, 1000), wilson(0, 1000))  # 10% against 0 of 1000: apart, no factor
+    assert audit_agrees(wilson(100, 1000), wilson(1, 8))  # 10% against 1 of 8: [2.2%, 47%] holds it
+    assert not audit_agrees(wilson(100, 20000), wilson(150, 1000))  # 0.5% against 15%: apart, 30x
+    assert audit_agrees(wilson(2000, 20000), wilson(190, 1000))  # 10% against 19%: apart, but a factor 1.9
+    assert not audit_agrees(wilson(2000, 20000), wilson(250, 1000))  # 10% against 25%: apart, 2.5x
+    assert audit_agrees(wilson(0, 20000), wilson(0, 8000))  # both zero: the intervals meet at 0
+    assert not audit_agrees(wilson(0, 0), wilson(0, 10))  # no draws: nothing to agree with

@@ -21,7 +21,6 @@ from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.tables import (
     AUDIT_CSV,
     AUDIT_FACTOR,
-    AUDIT_FLOOR,
     CURVE_COLUMNS,
     FAILURE_CLASSES,
     FORCE_TOL,
@@ -321,9 +320,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
         ax.fill_between(grid, grid / AUDIT_FACTOR, np.minimum(grid * AUDIT_FACTOR, 1), color="k", alpha=0.07,
-                        label=f"agree: within a factor {AUDIT_FACTOR:g}")
-        ax.add_patch(plt.Rectangle((-1e-4, -1e-4), AUDIT_FLOOR + 1e-4, AUDIT_FLOOR + 1e-4, color="g", alpha=0.08,
-                                   label=f"agree: both below {AUDIT_FLOOR:.1%}"))
+                        label=f"agree: within a factor {AUDIT_FACTOR:g} (or the 95% intervals, bars, overlap)")
         for i, arm in enumerate(arms):
             g = t[t["arm"] == arm] if not t.empty else t
             if g.empty:
@@ -332,6 +329,11 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
             style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == names.PI_SOURCE else
                      {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": colours[arm],
                       "s": max(30, 110 - 35 * i)})
+            color = "k" if arm == names.PI_SOURCE else colours[arm]
+            if {"predicted_lo", "predicted_hi"} <= set(g.columns):  # each side's 95% Wilson interval
+                ax.errorbar(g["predicted"], g["frac_gt_0.2"], fmt="none", ecolor=color, elinewidth=0.6, alpha=0.5,
+                            xerr=[g["predicted"] - g["predicted_lo"], g["predicted_hi"] - g["predicted"]],
+                            yerr=[g["frac_gt_0.2"] - g["frac_gt_0.2_lo"], g["frac_gt_0.2_hi"] - g["frac_gt_0.2"]])
             ax.scatter(g["predicted"], g["frac_gt_0.2"], facecolors="none", linewidths=1.1, zorder=2 + i,
                        label=f"{arm} ({_count(len(g), 'point')}" + (f", {at_zero} at (0, 0))" if at_zero else ")"),
                        **style)

@@ -167,28 +167,35 @@ def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
 
 # ------------------------------------------------------------------------------------------------ the audit
 AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "eq_unstable",
-                       "eq_missing", "predicted", "audit_n", "frac_gt_0.2", "frac_gt_0.2_lo", "frac_gt_0.2_hi",
-                       "frac_gt_0.4", "trajectories", "agree"]
-AUDIT_FACTOR, AUDIT_FLOOR, AUDIT_SHARE = 2.0, 0.005, 0.8
+                       "eq_missing", "predicted", "predicted_lo", "predicted_hi", "audit_n", "frac_gt_0.2",
+                       "frac_gt_0.2_lo", "frac_gt_0.2_hi", "frac_gt_0.4", "trajectories", "agree"]
+AUDIT_FACTOR, AUDIT_SHARE = 2.0, 0.8
 AUDIT_CSV = "audit_vs_rollouts.csv"  # in the report folder (a cell's own audit.csv is what it is built from)
-AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the rollouts' fraction "
-                   f"with error > 0.2 within a factor {AUDIT_FACTOR:g} of the audit's eq_unstable + eq_missing, or "
-                   f"both below {AUDIT_FLOOR:.1%}")
+AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the 95% Wilson intervals "
+                   f"of the rollouts' fraction with error > 0.2 (over its test trajectories) and of the audit's "
+                   f"eq_unstable + eq_missing (over its draws) overlap, or the two fractions lie within a factor "
+                   f"{AUDIT_FACTOR:g}")
 
 
-def _agrees(predicted: float, measured: float) -> bool:
-    """AUDIT_CRITERION for one point. Design §8.4 sets "predicted unstable or no equilibrium" beside "simulated
-    error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium leaves a steady error whose size
-    the audit does not know (often between 0.2 and 0.4), so the stricter threshold is the one to compare."""
-    if predicted < AUDIT_FLOOR and measured < AUDIT_FLOOR:
+def audit_agrees(predicted: Estimate, measured: Estimate) -> bool:
+    """AUDIT_CRITERION for one point, each side's sampling uncertainty counted: a few hundred test trajectories
+    cannot tell 0.1% from 0.3%, nor 20000 draws 25.0% from 25.5%. Design §8.4 sets "predicted unstable or no
+    equilibrium" beside "simulated error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium
+    leaves a steady error whose size the audit does not know (often between 0.2 and 0.4), so the stricter
+    threshold is the one to compare."""
+    if predicted.n == 0 or measured.n == 0:
+        return False
+    if measured.lo <= predicted.hi and predicted.lo <= measured.hi:
         return True
-    return predicted > 0 and measured > 0 and 1 / AUDIT_FACTOR <= measured / predicted <= AUDIT_FACTOR
+    p, m = predicted.value, measured.value
+    return p > 0 and m > 0 and 1 / AUDIT_FACTOR <= m / p <= AUDIT_FACTOR
 
 
 def audit_table(pool: Pool) -> pd.DataFrame:
     """Per cell, mark and distribution that has both: the audit's predicted unstable fraction (eq_unstable +
     eq_missing over audit.samples draws) beside the rollouts' failure fractions on the same distribution (other
-    draws of it: fractions compare, trajectories do not), with a Wilson interval over the rollouts."""
+    draws of it: fractions compare, trajectories do not), each with its Wilson interval, and whether they agree
+    (`audit_agrees`)."""
     if pool.audit.empty:
         return pd.DataFrame(columns=AUDIT_TABLE_COLUMNS)
     rollouts = {"training": pool.eval, "generalization": pool.general, names.PI_SOURCE: pool.pi_eval}
@@ -207,14 +214,17 @@ def audit_table(pool: Pool) -> pd.DataFrame:
             a = wide.loc[key]
             w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
             pred = float(a["eq_unstable"]) + float(a["eq_missing"])
+            draws = int(counts.loc[key])
+            pw = wilson(round(pred * draws), draws)  # both fractions count over the same draws
             arm = Arm(algo, int(actor), int(critic), variant)
             rows.append({"source": source, "arm": names.PI_SOURCE if source == names.PI_SOURCE else arm.label,
                          "algo": algo, "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
                          "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
-                         "eq_missing": float(a["eq_missing"]), "predicted": pred, "audit_n": int(counts.loc[key]),
+                         "eq_missing": float(a["eq_missing"]), "predicted": pred, "predicted_lo": pw.lo,
+                         "predicted_hi": pw.hi, "audit_n": draws,
                          "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,
                          "frac_gt_0.4": float((g[names.FINAL_ERROR] > 0.4).mean()), "trajectories": len(g),
-                         "agree": _agrees(pred, w.value)})
+                         "agree": audit_agrees(pw, w)})
     return pd.DataFrame(rows, columns=AUDIT_TABLE_COLUMNS)
 
 
