@@ -113,8 +113,8 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
     """The evaluation protocol on the cell's deterministic policy at `mark` (None: its latest checkpoint) on
     `trajectories` test trajectories (None: the cell's scale.eval_trajectories) of `distribution`, and the stability
     audit with `samples` draws (None: the cell's audit.samples); rows written beside the cell's, or read from there
-    unless `force` (module docstring). `threads`: as the config key (auto: the rollout's rule,
-    peglab.threads.rollout_threads)."""
+    unless `force` (module docstring). `threads`: as the config key (auto: one thread below 1000
+    trajectories and width 128, peglab.threads.cell_threads)."""
     _check_distribution(distribution)
     _positive("trajectories", trajectories)
     _positive("samples", samples)
