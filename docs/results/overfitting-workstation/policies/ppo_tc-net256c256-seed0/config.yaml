@@ -99,6 +99,13 @@ scale:
   presets:
   - overfitting
   wide: null
+  arms:
+  - ppo_tc:256
+  - ppo_tc:32
+  - cppo:512c32
+  - cppo:32
+  - ppo_tc:512c32
+  - cppo:512
 audit:
   samples: 20000
   contact_fraction: 0.5
@@ -136,3 +143,4 @@ out_dir: outputs
 logger: none
 progress: auto
 restart: false
+objective: eval_return/train
