@@ -82,9 +82,8 @@ def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Mo
     batched = batched_rollouts(device) if batched is None else batched
     if not isinstance(threads, CellThreads):
         threads = CellThreads(train=threads, evaluate=threads)
-    rollout_threads = threads.evaluate if threads.rollout is None else threads.rollout
     with torch_threads(threads.evaluate):
-        return _evaluate_group(cfg, group_policy, policies, device, mark, files, batched, compile, rollout_threads)
+        return _evaluate_group(cfg, group_policy, policies, device, mark, files, batched, compile, threads.rollouts)
 
 
 def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Module | None],

@@ -33,6 +33,11 @@ class CellThreads:
     evaluate: int  # the audit's (and a rollout's where `rollout` is None)
     rollout: int | None = None  # the evaluation rollout's
 
+    @property
+    def rollouts(self) -> int:
+        """The threads an evaluation rollout runs with: `rollout`, or `evaluate` where no rule set it."""
+        return self.evaluate if self.rollout is None else self.rollout
+
 
 def usable_cores() -> int:
     """Cores this process may run on: its CPU affinity (`taskset`, a cgroup cpuset), at most a SLURM job's

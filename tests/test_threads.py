@@ -35,6 +35,7 @@ def test_the_rollout_takes_the_share_from_a_thousand_trajectories(trajectories, 
     got = cell_threads("auto", width=width, cores=2, eval_trajectories=trajectories)
     assert got.rollout == expected
     assert cell_threads("3", width=width, cores=2, eval_trajectories=trajectories).evaluate == 3  # fixed: as given
+    assert got.rollouts == expected and cell_threads("3", width=width, cores=2).rollouts == 3  # unset: evaluate's
 
 
 @pytest.mark.parametrize("bad", ["-1", "two", "1.5", ""])

@@ -315,7 +315,7 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
     grid = np.concatenate([[0], np.logspace(-4, 0, 60)])
     arms = [a for a in dict.fromkeys(table["arm"])] if not table.empty else []
     arms = sorted(arms, key=lambda a: a != names.PI_SOURCE)  # PI first: underneath
-    colours = arm_colours(arms)
+    colours = arm_colours(arms) | {names.PI_SOURCE: "k"}
     for ax, dist in zip(axes, dists, strict=True):
         t = table[table["distribution"] == dist] if not table.empty else table
         ax.plot(grid, grid, "k-", lw=0.8, label="measured = predicted")
@@ -329,11 +329,9 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
             style = ({"marker": "*", "edgecolors": "k", "s": 260} if arm == names.PI_SOURCE else
                      {"marker": ARM_MARKERS[i % len(ARM_MARKERS)], "edgecolors": colours[arm],
                       "s": max(30, 110 - 35 * i)})
-            color = "k" if arm == names.PI_SOURCE else colours[arm]
-            if {"predicted_lo", "predicted_hi"} <= set(g.columns):  # each side's 95% Wilson interval
-                ax.errorbar(g["predicted"], g["frac_gt_0.2"], fmt="none", ecolor=color, elinewidth=0.6, alpha=0.5,
-                            xerr=[g["predicted"] - g["predicted_lo"], g["predicted_hi"] - g["predicted"]],
-                            yerr=[g["frac_gt_0.2"] - g["frac_gt_0.2_lo"], g["frac_gt_0.2_hi"] - g["frac_gt_0.2"]])
+            ax.errorbar(g["predicted"], g["frac_gt_0.2"], fmt="none", ecolor=colours[arm], elinewidth=0.6, alpha=0.5,
+                        xerr=[g["predicted"] - g["predicted_lo"], g["predicted_hi"] - g["predicted"]],
+                        yerr=[g["frac_gt_0.2"] - g["frac_gt_0.2_lo"], g["frac_gt_0.2_hi"] - g["frac_gt_0.2"]])  # 95%
             ax.scatter(g["predicted"], g["frac_gt_0.2"], facecolors="none", linewidths=1.1, zorder=2 + i,
                        label=f"{arm} ({_count(len(g), 'point')}" + (f", {at_zero} at (0, 0))" if at_zero else ")"),
                        **style)

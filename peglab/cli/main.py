@@ -85,10 +85,7 @@ def _hydra_main(cfg: DictConfig) -> float | None:
 
 def _optimising() -> bool:
     """Whether this job runs under a sweeper that reads the task's return (any but Hydra's basic one)."""
-    if not _in_multirun():
-        return False
-    target = str(HydraConfig.get().sweeper.get("_target_", ""))
-    return bool(target) and not target.endswith("BasicSweeper")
+    return _in_multirun() and sweep.chooses_its_jobs(HydraConfig.get().sweeper.get("_target_"))
 
 
 def _cell_logs(cell_dirs: list[Path]):

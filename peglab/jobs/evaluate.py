@@ -140,7 +140,7 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
     cell = cell_threads(threads, width=width, eval_trajectories=n)
     if dev.type == "cpu":  # the cost model is one CPU core's
         LOG.info(f"evaluating {files.root.name} at episode {episodes}: {n} test trajectories x {horizon} steps "
-                 f"({'compiled' if compiled else 'eager'}, {cell.rollout} thread{'s' * (cell.rollout != 1)}) and "
+                 f"({'compiled' if compiled else 'eager'}, {cell.rollouts} thread{'s' * (cell.rollouts != 1)}) and "
                  f"{cfg.audit.samples} audit draws, expected ~"
                  f"{duration(evaluation_seconds(width, n, horizon, cfg.audit.samples, compiled))} on an idle core "
                  "(peglab.costs)")
