@@ -161,6 +161,13 @@ class Cell:
         return audit_cell(self.path, mark=mark, samples=samples, distributions=[distribution], device=device)[
             distribution]
 
+    def reaudit(self, *, device: str = "cpu") -> dict[str, int]:
+        """Today's stability audit and per-trajectory predictions at the marks this done cell was evaluated at,
+        written into its own tables (its rollouts' numbers kept; peglab.jobs.reaudit). Returns the counts redone."""
+        from peglab.jobs.reaudit import reaudit_cell
+
+        return reaudit_cell(self.path, device=device)
+
     def evaluations(self) -> list[dict[str, Any]]:
         """The summaries of the evaluations written under `<cell>/evaluations/` so far, each with `path`: the folder
         of its rows (eval.csv, audit.csv)."""

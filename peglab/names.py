@@ -65,14 +65,30 @@ EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
 FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures classifies a failing trajectory's tail
 FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
 # that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
-EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS)
+# the audit's prediction of the same trajectory from its (mu, goal) alone (peglab.stability.equilibrium): the closed
+# loop's equilibrium near the goal, its kind (stable | windup | oscillating | drifting | none), the spectral radius
+# of the closed loop there, and the final error it predicts (||e|| there where it settles, inf otherwise)
+PRED_ERROR = "predicted_error"
+PRED_KIND = "predicted_equilibrium"
+PRED_RHO = "predicted_rho"
+PREDICTION_COLUMNS = (PRED_ERROR, PRED_KIND, PRED_RHO)
+FINAL_X, FINAL_Z = "final_x", "final_z"  # the position at the last step: where a failure ended (a box edge?)
+FINAL_POSITION = (FINAL_X, FINAL_Z)
+ADDED_EVAL_COLUMNS = (*FINAL_POSITION, *PREDICTION_COLUMNS)  # an eval.csv written before them reads them empty
+EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS,
+                *ADDED_EVAL_COLUMNS)
 
 # ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
 # what each audit fraction counts, in one line (docs/protocol.md, "The stability audit", says why each is computed)
 AUDIT_MEANINGS = {
-    "eq_missing": "draws where no integral state makes the policy command the goal's input: a steady error or "
-                  "drift is certain",
+    "pred_gt_0.2": "draws whose predicted final error exceeds 0.2: the error at the closed loop's own equilibrium "
+                   "near the goal where it settles; unstable or none found counts as a failure",
+    "pred_gt_0.4": "the same above 0.4",
+    "eq_windup": "draws with no equilibrium: the integral winds up and the loop settles where the policy's command "
+                 "comes closest to the goal's (its error is the prediction)",
+    "eq_missing": "draws where no integral state makes the policy command the goal's input: no equilibrium at "
+                  "the goal itself (a steady error, however small, or a drift)",
     "eq_unstable": "draws whose goal equilibrium is unstable (spectral radius > 1): a trajectory cannot settle there",
     "eq_unstable_osc": "of eq_unstable, the leading eigenvalue negative or complex: an oscillation",
     "eq_unstable_drift": "of eq_unstable, the leading eigenvalue real and > 1: a drift",
@@ -83,7 +99,8 @@ AUDIT_MEANINGS = {
     "not_certified": "draws whose policy Jacobian leaves C-PPO's certified set: 100% for any unconstrained network "
                      "by its structure, 0% for C-PPO by construction",
 }
-AUDIT_SHOWN = ("eq_missing", "eq_unstable", "not_certified")  # the audit's fractions a cell's summary prints
+# the audit's fractions a cell's summary prints (a cell audited before the predictions has no pred_gt_*)
+AUDIT_SHOWN = ("pred_gt_0.2", "pred_gt_0.4", "eq_missing", "eq_unstable", "not_certified")
 _NO_CONTACT = "n/a: no sampled state was in contact with no command clipped"
 AUDIT_NAN = {"frozen_unstable_contact": _NO_CONTACT, "jury_violation_x": _NO_CONTACT,
              "jury_violation_f": _NO_CONTACT}  # why a fraction has nothing to count (any other: no draws)

@@ -24,6 +24,8 @@ from peglab.rollout import rollout
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
+from peglab.stability.equilibrium import KINDS as EQUILIBRIUM_KINDS
+from peglab.stability.equilibrium import solve_equilibrium
 from peglab.store import CellFiles
 from peglab.threads import CellThreads, torch_threads
 
@@ -130,18 +132,42 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             first = runs[members[0]]
             per_seed = {name: torch.stack([runs[i][name] if i in runs else torch.zeros_like(v) for i in range(k)])
                         for name, v in first.items()}
+        start_pred = time.perf_counter()
+        for i in members:
+            per_seed |= _predictions(cfg, policies[i], per_seed, i, device)
+        predicted_s = time.perf_counter() - start_pred
         for i in members:
             cols = {name: v[i].cpu().tolist() for name, v in per_seed.items()}
             classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
             cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
+            cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
             files[i].eval.append([mark, dist, j, *(cols[c][j] for c in names.EVAL_COLUMNS[3:])] for j in range(n))
             err = per_seed[names.FINAL_ERROR][i]
             summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}
             for metric, thr in names.ERROR_THRESHOLDS.items():
                 summary[metric] = float((err > thr).float().mean())
             metrics[i] |= {f"{metric}/{dist}": value for metric, value in summary.items()}
-        LOG.info(f"evaluating episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s")
+        LOG.info(f"evaluating episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s, of "
+                 f"which the audit of each test trajectory {predicted_s:.1f} s")
     return metrics
+
+
+def _predictions(cfg: RunConfig, policy: nn.Module, per_seed: dict[str, torch.Tensor], i: int,
+                 device: torch.device) -> dict[str, torch.Tensor]:
+    """The audit's prediction of seed i's test trajectories from their own (mu, goal) draws (the rollout's
+    outputs carry them), as [K, n] columns beside the rollout's (rows of the other seeds stay as they are)."""
+    traj = {name: per_seed[name][i].to(device) for name in (*names.PARAM_NAMES, *names.GOAL_NAMES)}
+    eq = solve_equilibrium(policy, cfg.env, traj, integral_input=cfg.algo.integral_input,
+                           iters=cfg.audit.newton_iters, rho_tol=cfg.audit.rho_tol)
+    out = {}
+    for name, value in ((names.PRED_ERROR, eq.predicted_error), (names.PRED_KIND, eq.kind), (names.PRED_RHO, eq.rho)):
+        column = per_seed.get(name)
+        if column is None:
+            column = torch.zeros(per_seed[names.FINAL_ERROR].shape, dtype=value.dtype, device=value.device)
+        column = column.clone()
+        column[i] = value.to(column.device)
+        out[name] = column
+    return out
 
 
 def _finite_or_none(v: float) -> float | None:
@@ -225,7 +251,8 @@ def format_summary(summary: dict) -> str:
                      f"{summary['eval_mark']}): {fr}")
     if summary.get("audit"):
         for dist in dict.fromkeys(k.split("/")[0] for k in summary["audit"]):
-            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in names.AUDIT_SHOWN)
+            fr = ", ".join(f"{m} {_percent(summary['audit'][f'{dist}/{m}'])}" for m in names.AUDIT_SHOWN
+                           if f"{dist}/{m}" in summary["audit"])  # an older cell's audit has no pred_gt_*
             lines.append(f"  stability audit ({dist} distribution): {fr}")
         lines.append(audit_legend())
     if note := smoke_note(summary):

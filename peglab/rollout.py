@@ -22,6 +22,8 @@ from peglab.names import (
     FINAL_E_F,
     FINAL_E_X,
     FINAL_ERROR,
+    FINAL_X,
+    FINAL_Z,
     GOAL_NAMES,
     INIT_NAMES,
     PARAM_NAMES,
@@ -103,7 +105,8 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
                 ex_sum += e[:, 0].abs()
                 ef_sum += e[:, 1].abs()
     out = {FINAL_ERROR: err_sum / final_window, FINAL_E_X: ex_sum / final_window,
-           FINAL_E_F: ef_sum / final_window, RETURN_TRAIN_HORIZON: ret_train, RETURN: ret}
+           FINAL_E_F: ef_sum / final_window, RETURN_TRAIN_HORIZON: ret_train, RETURN: ret,
+           FINAL_X: sim.state.x, FINAL_Z: sim.state.z}
     out.update({k: sim.traj[k] for k in (*PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)})
     if tail is not None:
         out[FAILURE_CLASS] = classify_tails(tail.tail())

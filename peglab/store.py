@@ -1,4 +1,5 @@
-"""A cell's files on disk: atomic writes, append-only tidy tables, provenance, checkpoints and the done marker.
+"""A cell's files on disk: atomic writes (peglab.atomic), append-only tidy tables (peglab.csvtable), provenance,
+checkpoints and the done marker.
 
 Every file that marks progress is written to a temporary name and renamed, so a crash never leaves a half-written
 file that a later run trusts. Tables are appended and flushed row by row, so a partial run still loads; on resume
@@ -8,22 +9,21 @@ they are cut back to the checkpoint they resume from. Torch is imported only whe
 from __future__ import annotations
 
 import contextlib
-import csv
 import datetime as _dt
 import fcntl
-import hashlib
 import io
 import json
 import os
 import platform
 import subprocess
-import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from peglab import names
+from peglab.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's files' home re-exports them)
+from peglab.csvtable import Table
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
@@ -31,33 +31,8 @@ RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir",
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
 def now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-
-
-def atomic_write(path: Path, data: str | bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's 0600 would hide results from the rest of a group
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def sha256_file(path: Path) -> str:
-    """The hex sha256 of a file: what a cell records for its tables and the aggregator verifies."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def git_state() -> dict[str, Any]:
@@ -113,70 +88,6 @@ def _diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [prefix.rstrip(".")]
 
 
-class Table:
-    """An append-only CSV table with a fixed header, flushed after every batch of rows."""
-
-    def __init__(self, path: Path, columns: Sequence[str]):
-        self.path, self.columns = path, tuple(columns)
-
-    def append(self, rows: Iterable[Sequence[Any]]) -> None:
-        new = not self.path.exists()
-        with open(self.path, "a", newline="") as f:
-            w = csv.writer(f)
-            if new:
-                w.writerow(self.columns)
-            w.writerows(rows)
-            f.flush()
-
-    def read(self) -> list[dict[str, str]]:
-        """The rows, checked against the header. A last line without its newline (a write cut short by a kill)
-        is dropped; any other damage is a ValueError naming the file and the line."""
-        if not self.path.exists():
-            return []
-        try:
-            text = self.path.read_text()
-        except UnicodeDecodeError as exc:
-            raise ValueError(f"{self.path} is corrupt (not text: {exc}); delete the cell folder to start over") \
-                from exc
-        if text and not text.endswith("\n"):
-            text = text[: text.rfind("\n") + 1]
-        reader = csv.reader(io.StringIO(text))
-        header = next(reader, None)
-        if header is None:
-            return []
-        if tuple(header) != self.columns:
-            raise ValueError(f"{self.path} has the columns {header}, expected {list(self.columns)} (corrupt, or "
-                             "written by an incompatible peglab); delete the cell folder to start over")
-        rows = []
-        for lineno, values in enumerate(reader, start=2):
-            if len(values) != len(self.columns):
-                raise ValueError(f"{self.path} line {lineno} is corrupt ({len(values)} fields, expected "
-                                 f"{len(self.columns)}); delete the cell folder to start over")
-            rows.append(dict(zip(self.columns, values, strict=True)))
-        return rows
-
-    def keep(self, predicate: Callable[[dict[str, str]], bool]) -> None:
-        """Rewrite the table atomically with only the rows `predicate` accepts (used when resuming)."""
-        if not self.path.exists():
-            return
-        rows = []
-        for r in self.read():
-            try:
-                if predicate(r):
-                    rows.append(r)
-            except ValueError as exc:
-                raise ValueError(f"{self.path} holds a corrupt row {r} ({exc}); delete the cell folder to start "
-                                 "over") from exc
-        buf = io.StringIO()
-        w = csv.writer(buf)
-        w.writerow(self.columns)
-        w.writerows([r[c] for c in self.columns] for r in rows)
-        atomic_write(self.path, buf.getvalue())
-
-    def checksum(self) -> str | None:
-        return sha256_file(self.path) if self.path.exists() else None
-
-
 def checkpoint_episodes(path: Path) -> int:
     """The training episodes a checkpoint file's name holds (`ep000016-it0000032.pt` -> 16)."""
     return int(path.name[2:8])
@@ -197,7 +108,7 @@ class CellFiles:
         self.done = self.root / names.DONE_FILE
         self.checkpoints = self.root / names.CHECKPOINT_DIR
         self.curve = Table(self.root / names.CURVE_FILE, names.CURVE_COLUMNS)
-        self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS)
+        self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS, added=len(names.ADDED_EVAL_COLUMNS))
         self.audit = Table(self.root / names.AUDIT_FILE, names.AUDIT_COLUMNS)
 
     def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS, *,
@@ -368,7 +279,6 @@ class CellFiles:
         return found[-1] if found else None
 
     def save_checkpoint(self, episodes: int, iteration: int, state: dict[str, Any]) -> Path:
-        import io
 
         import torch
 

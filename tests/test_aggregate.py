@@ -23,12 +23,13 @@ SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajector
 
 
 def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", actor=32, critic=32, dist="train",
-              duplicate_tail=None, audit=None, done=True, x_d=2.0):
+              duplicate_tail=None, audit=None, done=True, x_d=2.0, predicted=None, final_z=None, audit_extra=None):
     """A done cell written through the same CellFiles API the trainer uses (so checksums are real); done=False
     leaves it running, as a live sweep's cell is. Each trajectory's final |e_x| is its error / 10."""
     files = CellFiles(root)
+    box = {} if final_z is None else {"env": {"u_x_clip": [1.0, 3.0], "u_z_clip": [-3.0, 1.0]}}  # z's edges
     files.prepare({"algo": {"name": algo}, "net": {"actor": actor, "critic": critic}, "seed": seed,
-                   "scale": SCALE, "job": job})
+                   "scale": SCALE, "job": job, **box})
     files.start("cpu")
     rows = [(e, e * 100, e, names.TRAIN_RETURN, r) for e, r in enumerate(returns, start=1)]
     if duplicate_tail:  # a resumed run re-appends its last rows with the values it recomputed
@@ -38,12 +39,16 @@ def make_cell(root, algo, seed, *, returns, errors, classes=None, job="cell", ac
     for mark, errs in errors.items():
         for i, err in enumerate(errs):
             cls = (classes or {}).get((mark, i), "stuck")
+            pred = ["", "", ""] if predicted is None else [predicted[mark][i], "stable", 0.9]
+            z = "" if final_z is None else final_z.get((mark, i), 0.0)
             eval_rows.append([mark, dist, i, err, err / 10, err, -10.0 * (1 + err), -20.0, 0.04, 0.04, 1, 1, 15,
-                              x_d, -1.0, 2.0, 0.5, cls])
+                              x_d, -1.0, 2.0, 0.5, cls, "", z, *pred])
     files.eval.append(eval_rows)
     if audit:  # {(mark, distribution): (eq_unstable, eq_missing)} over 1000 draws
         files.audit.append((m, d, metric, v, 1000) for (m, d), pair in audit.items()
                            for metric, v in zip(("eq_unstable", "eq_missing"), pair, strict=True))
+    if audit_extra:  # {(mark, distribution, metric): value} over 1000 draws, e.g. the predicted pred_gt_*
+        files.audit.append((m, d, metric, v, 1000) for (m, d, metric), v in audit_extra.items())
     if done:
         files.mark_done({"episodes": len(returns)})
 
@@ -361,3 +366,46 @@ def test_the_audit_criterion_counts_both_sides_uncertainty():
     assert not audit_agrees(wilson(2000, 20000), wilson(250, 1000))  # 10% against 25%: apart, 2.5x
     assert audit_agrees(wilson(0, 20000), wilson(0, 8000))  # both zero: the intervals meet at 0
     assert not audit_agrees(wilson(0, 0), wilson(0, 10))  # no draws: nothing to agree with
+
+
+def test_the_audit_predicts_each_trajectory_confusion_matrix_by_hand(tmp_path):
+    """One cell of 100 test trajectories at mark 20 whose rows carry the audit's prediction, one older cell whose
+    rows and audit do not. Measured: 30 at 0.5 (the first 10 oscillating, the rest stuck; the last 5 of them end on
+    the box's lower z edge), 20 at 0.3, 50 at 0.05. Predicted: 0.6 for the first 25, 0.1 for the 5 at the edge,
+    0.25 for the 20, 0.45 for 5 of the 50, 0 for the rest. Above 0.2: TP 45, FP 5, FN 5 (the edge ones), TN 45;
+    above 0.4: TP 25, FP 5, FN 5, TN 65; every failure away from the edge was predicted (recall_local 1)."""
+    from peglab.aggregate.confusion import CONFUSION_CSV, confusion_table
+    from peglab.aggregate.tables import EQUILIBRIUM_RULE, GOAL_RULE, audit_table
+
+    sweep = tmp_path / "paper" / "tiny"
+    errors = [0.5] * 30 + [0.3] * 20 + [0.05] * 50
+    predicted = [0.6] * 25 + [0.1] * 5 + [0.25] * 20 + [0.45] * 5 + [0.0] * 45
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-100.0] * 20, errors={20: errors},
+              predicted={20: predicted}, classes={(20, i): "oscillating" for i in range(10)},
+              final_z={(20, i): -3.0 for i in range(25, 30)}, audit={(20, "train"): (0.0, 1.0)},
+              audit_extra={(20, "train", "pred_gt_0.2"): 0.48, (20, "train", "pred_gt_0.4"): 0.31})
+    make_cell(sweep / "ppo_tc-net32c32-seed1", "ppo_tc", 1, returns=[-100.0] * 20, errors={20: errors},
+              audit={(20, "train"): (0.0, 1.0)})
+    pool = load_pool(find_cells(sweep))
+    c = confusion_table(pool).set_index(["seed", "threshold"])
+    assert list(c.index) == [(0, 0.2), (0, 0.4)]  # the older cell's rows have no prediction: no point
+    at2, at4 = c.loc[(0, 0.2)], c.loc[(0, 0.4)]
+    assert (at2["tp"], at2["fp"], at2["fn"], at2["tn"]) == (45, 5, 5, 45)
+    assert (at2["precision"], at2["recall"], at2["recall_local"]) == (0.9, 0.9, 1.0)
+    assert (at2["box_edge_failures"], at2["box_edge_predicted"]) == (5, 0)
+    assert (at4["tp"], at4["fp"], at4["fn"], at4["tn"]) == (25, 5, 5, 65)
+    assert at4["precision"] == pytest.approx(25 / 30) and at4["recall_local"] == 1.0
+    assert (at4["oscillating_failures"], at4["oscillating_predicted"], at4["stuck_failures"],
+            at4["stuck_predicted"]) == (10, 10, 15, 15)
+    t = audit_table(pool).set_index("seed")
+    assert t.loc[0, "rule"] == EQUILIBRIUM_RULE and t.loc[1, "rule"] == GOAL_RULE
+    # 48% of 1000 draws against 50 of 100, 31% against 30 of 100: the intervals overlap at both thresholds
+    assert t.loc[0, "predicted"] == 0.48 and t.loc[0, "predicted_gt_0.4"] == 0.31
+    assert t.loc[0, "agree_0.2"] and t.loc[0, "agree_0.4"] and t.loc[0, "agree"]
+    # the older audit: eq_unstable + eq_missing = 100% against 50%: a factor 2 exactly, agree at 0.2 (only)
+    assert t.loc[1, "predicted"] == 1.0 and t.loc[1, "agree"] and t.loc[1, "agree_0.4"] != t.loc[1, "agree_0.4"]
+    assert aggregate_main([str(sweep)]) == 0
+    written = pd.read_csv(sweep / "report" / CONFUSION_CSV)
+    assert len(written) == 2 and set(written["seed"]) == {0}
+    report = (sweep / "report" / "report.md").read_text()
+    assert "### Trajectory by trajectory" in report and "| 45 | 5 | 5 | 45 | 90% | 90% | 100% |" in report

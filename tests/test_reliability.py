@@ -243,6 +243,27 @@ def test_a_torn_last_row_is_dropped_not_trusted(tiny_cfg, tmp_path):
     pd.testing.assert_frame_equal(pd.read_csv(cell.curve.path), straight)
 
 
+def test_an_eval_table_written_before_its_added_columns_reads_and_grows_in_place(tmp_path):
+    """eval.csv gained columns at its end (the final position, the audit's prediction): a cell written before them
+    reads with those fields empty, and a newer peglab resuming it rewrites the header (its rows kept) before it
+    appends; a header that is not the table's own, older or not, is still refused."""
+    from peglab.store import Table
+
+    old = names.EVAL_COLUMNS[:-len(names.ADDED_EVAL_COLUMNS)]
+    path = tmp_path / names.EVAL_FILE
+    Table(path, old).append([[str(i) for i in range(len(old))]])
+    table = Table(path, names.EVAL_COLUMNS, added=len(names.ADDED_EVAL_COLUMNS))
+    (row,) = table.read()
+    assert row[names.TRAJ] == "2" and all(row[c] == "" for c in names.ADDED_EVAL_COLUMNS)
+    table.append([[f"n{i}" for i in range(len(names.EVAL_COLUMNS))]])
+    frame = pd.read_csv(path, keep_default_na=False)
+    assert tuple(frame.columns) == names.EVAL_COLUMNS and len(frame) == 2
+    assert frame[names.PRED_ERROR].tolist() == ["", f"n{len(names.EVAL_COLUMNS) - 3}"]
+    path.write_text(",".join(old[:-1]) + "\n")  # lacks a column the older header had: not an older header
+    with pytest.raises(ValueError, match="has the columns"):
+        table.read()
+
+
 def test_corrupted_config_and_changed_config_are_refused(tiny_cfg, tmp_path):
     cfg = tiny_cfg()
     cell = interrupted_cell(cfg, tmp_path / "cell")

@@ -30,6 +30,7 @@ import pandas as pd
 
 from peglab import budget, names
 from peglab.aggregate.cells import Cell
+from peglab.aggregate.confusion import CONFUSION_CSV, confusion_summary, confusion_table
 from peglab.aggregate.data import Pool, _is_general, _trained, arm_words, common_overrides, swept_keys
 from peglab.aggregate.markdown import md_table
 from peglab.aggregate.metrics import evaluate
@@ -221,7 +222,7 @@ def arm_scale(pool: Pool, a: ArmCells) -> Pool:
 
 
 def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], shared: dict, swept: list[str],
-                  table: pd.DataFrame) -> Path:
+                  table: pd.DataFrame, confusion: pd.DataFrame) -> Path:
     from peglab.store import atomic_write
 
     training, marks = md_rows(table)
@@ -252,11 +253,16 @@ def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], sha
              "training return is the mean over a cell's last 10% of episodes; the rest is measured at the arm's "
              "last evaluation mark: the deterministic policy's return over the first train_horizon steps, the "
              "fractions of test trajectories with final error above 0.4 and 0.2, and the stability audit's "
-             "fractions of (mu, goal) draws (`eq_missing`, `eq_unstable`) and of sampled states (`not_certified`). "
+             "fractions of (mu, goal) draws (`pred_gt_0.2` / `_0.4`: predicted final error above 0.2 / 0.4; "
+             "`eq_missing`, `eq_unstable`) and of sampled states (`not_certified`). "
              "Only done, verified cells are in the numbers (with `--partial` also the unfinished ones).\n",
              "## Training", md_table(training),
              "## At each arm's last mark", md_table(marks),
              *(["## PI baseline (algo=pi, no learning)", md_table(pi_rows(pool))] if not pool.pi_eval.empty else []),
+             "## The audit, trajectory by trajectory",
+             f"Each test trajectory's predicted final error (from its own (mu, goal), no rollout) against its "
+             f"measured one, pooled over seeds and marks (per point in `{CONFUSION_CSV}`; report.md's section of "
+             f"the same name says how to read it).\n", md_table(confusion_summary(confusion)),
              "## Cells", md_table(cells)]
     path = out / ARMS_MD
     atomic_write(path, "\n".join(p.strip("\n") + "\n" for p in parts))
@@ -374,6 +380,8 @@ def write_arms(pool: Pool, out: Path, split: Split) -> list[Path]:
     table = arms_table(seeds, arms)
     seeds.to_csv(out / ARMS_SEEDS_CSV, index=False)
     table.to_csv(out / ARMS_CSV, index=False)
-    return [out / ARMS_CSV, out / ARMS_SEEDS_CSV, *arms_figure(pool, out, arms, seeds),
-            write_arms_md(pool, out, split, arms, shared, swept, table)]
+    confusion = confusion_table(pool)
+    confusion.to_csv(out / CONFUSION_CSV, index=False)
+    return [out / ARMS_CSV, out / ARMS_SEEDS_CSV, out / CONFUSION_CSV, *arms_figure(pool, out, arms, seeds),
+            write_arms_md(pool, out, split, arms, shared, swept, table, confusion)]
 

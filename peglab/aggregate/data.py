@@ -16,8 +16,10 @@ import pandas as pd
 
 from peglab import budget, names
 from peglab.aggregate.cells import Cell
+from peglab.aggregate.outcomes import DEFAULT_BOX
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS
+from peglab.confusion import BOX_EDGE, box_edge
 from peglab.identity import flatten, format_value, label
 from peglab.presets import Arm, selected_arms
 
@@ -238,6 +240,9 @@ def load_pool(cells: list[Cell], partial: bool = False, mixed_scale: bool = Fals
                "cell": str(c.root)}
         read = _read if c.status == names.DONE else _read_unfinished
         ev = read(c.root / names.EVAL_FILE)
+        if len(ev):  # where each failure ended: on the command box's edge? (peglab.aggregate.confusion)
+            env = c.config.get("env") or {}
+            ev = ev.assign(**{BOX_EDGE: box_edge(ev, env.get("u_x_clip") or DEFAULT_BOX, env.get("u_z_clip"))})
         ev = dedupe_rows(ev.assign(**ids), [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ]) if len(ev) else None
         source = PI_SOURCE if not trained else "generalization" if _is_general(c) else "training"
         if (c.root / names.AUDIT_FILE).exists():

@@ -17,8 +17,9 @@ from __future__ import annotations
 import pandas as pd
 
 from peglab import names
+from peglab.confusion import EDGE_TOL, box_edge
 
-FAIL_THRESHOLD, FAIL_SHARE, EDGE_SHARE, EDGE_TOL = 0.4, 0.5, 0.5, 0.02
+FAIL_THRESHOLD, FAIL_SHARE, EDGE_SHARE = 0.4, 0.5, 0.5
 REACHED, EDGE, ELSEWHERE = "reached the goal", "stopped at a box edge", "failed elsewhere"
 OUTCOMES = (REACHED, EDGE, ELSEWHERE)
 CRITERION = (f"at the seed's last mark (train distribution): final error > {FAIL_THRESHOLD} on <= {FAIL_SHARE:.0%} "
@@ -35,9 +36,7 @@ def _box(config: dict) -> tuple[float, float]:
 
 def at_edge(rows: pd.DataFrame, box: tuple[float, float]) -> pd.Series:
     """Per trajectory: does its x end at an edge of the box (from x_d and the final |e_x|)?"""
-    lo, hi = box
-    ex = rows[names.FINAL_E_X]
-    return ((ex - (rows["x_d"] - lo)).abs() < EDGE_TOL) | ((ex - (hi - rows["x_d"])).abs() < EDGE_TOL)
+    return box_edge(rows, box)
 
 
 def classify(rows: pd.DataFrame, box: tuple[float, float]) -> tuple[str, float, float]:

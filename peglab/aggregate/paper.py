@@ -19,6 +19,7 @@ import pandas as pd
 
 from peglab import budget, names
 from peglab.aggregate.claims import NO_DATA, Claim, Claims
+from peglab.aggregate.confusion import CONFUSION_CSV, confusion_summary, confusion_table
 from peglab.aggregate.criteria import NOT_REPRODUCED, REPRODUCED
 from peglab.aggregate.data import PARTIAL_STATUSES, Arm, Pool
 from peglab.aggregate.experiments import EXPERIMENTS
@@ -188,13 +189,22 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
              md_table(outcome_rows(pool)),
              "## The stability audit against the rollouts",
              "Figure `audit.png` / `.pdf`, data `" + AUDIT_CSV + "` (one row per cell, mark and distribution). "
-             "The audit (docs/protocol.md in the peglab repository) predicts from the policy's Jacobians alone "
-             "the fraction of (mu, goal) draws "
-             "whose goal equilibrium is unstable (`eq_unstable`) or missing (`eq_missing`); the rollouts measure "
-             "the fraction of test trajectories with final error > 0.2 on other draws "
-             "of the same distribution. "
+             "The audit (docs/protocol.md in the peglab repository) predicts without a rollout, per (mu, goal) "
+             "draw, the closed loop's own equilibrium near the goal, its error where it settles (or a failure "
+             "where it is unstable or none is found), and so the fractions of draws whose final error exceeds 0.2 "
+             "and 0.4 (`pred_gt_*`); the rollouts measure those fractions on their test trajectories (other "
+             "draws of the same distribution). `eq_unstable` / `eq_missing` (the goal itself unstable or not an "
+             "equilibrium) are diagnostics. "
              f"Criterion: {AUDIT_CRITERION}.\n",
              md_table(audit_summary(audit_table(pool))),
+             "### Trajectory by trajectory",
+             "Each test trajectory's prediction (from its own (mu, goal)) against its measured final error, "
+             "pooled over seeds and marks (per point in `" + CONFUSION_CSV + "`): positive = error above the "
+             "threshold. Recall per kind counts the measured failures of each tail class that were predicted; a "
+             "failure that ended on the command box's edge failed for a global reason (pinned against the box "
+             "far from the goal) that an analysis of the goal's neighbourhood cannot see: it is counted apart, "
+             "and `recall, local failures` leaves it out.\n",
+             md_table(confusion_summary(confusion_table(pool))),
              *[part for exp in EXPERIMENTS.values() if hasattr(exp, "report") for part in exp.report(pool)],
              "## Metrics at each arm's last mark",
              f"Median over seeds [their range], per trained arm and distribution: {metrics_doc()} "

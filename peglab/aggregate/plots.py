@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from peglab import names
+from peglab.aggregate.confusion import CONFUSION_CSV, confusion_table
 from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.tables import (
     AUDIT_CSV,
@@ -339,14 +340,18 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
             scale("symlog", linthresh=1e-3)
         ax.set_xlim(-1e-4, 1.05)
         ax.set_ylim(-1e-4, 1.05)
-        agree = f"{t['agree'].mean():.0%} of {_count(len(t), 'point')} agree" if len(t) else "no points"
+        agree = (f"{t['agree_0.2'].mean():.0%} of {_count(len(t), 'point')} agree at 0.2, "
+                 f"{t['agree'].mean():.0%} at 0.2 and 0.4") if len(t) else "no points"
         ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
-        ax.set_xlabel("audit: eq_unstable + eq_missing (fraction of draws)")
+        ax.set_xlabel("audit: predicted fraction > 0.2 (pred_gt_0.2 of its draws; an older audit: eq_unstable + "
+                      "eq_missing)", fontsize=8)
         ax.legend(fontsize=6, loc="upper left")
     axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
-    _title(fig, "The stability audit (Jacobians only) against the test rollouts, one point per seed and mark "
+    _title(fig, "The stability audit (equilibria and Jacobians, no rollout) against the test rollouts, one point "
+                "per seed and mark "
                 "(symlog axes, linear below 0.1%)", width=60 * len(dists))
     table.to_csv(out / AUDIT_CSV, index=False)
+    confusion_table(pool).to_csv(out / CONFUSION_CSV, index=False)  # the same audit, trajectory by trajectory
     return _save(fig, out, "audit"), table
 
 

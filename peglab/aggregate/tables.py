@@ -166,15 +166,20 @@ def stability_table(pool: Pool, arms: list[Arm]) -> pd.DataFrame:
 
 
 # ------------------------------------------------------------------------------------------------ the audit
-AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "eq_unstable",
-                       "eq_missing", "predicted", "predicted_lo", "predicted_hi", "audit_n", "frac_gt_0.2",
-                       "frac_gt_0.2_lo", "frac_gt_0.2_hi", "frac_gt_0.4", "trajectories", "agree"]
+AUDIT_TABLE_COLUMNS = ["source", "arm", "algo", "actor", "critic", "seed", "mark", "distribution", "rule",
+                       "eq_unstable", "eq_missing", "predicted", "predicted_lo", "predicted_hi", "predicted_gt_0.4",
+                       "predicted_gt_0.4_lo", "predicted_gt_0.4_hi", "audit_n", "frac_gt_0.2", "frac_gt_0.2_lo",
+                       "frac_gt_0.2_hi", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "trajectories",
+                       "agree_0.2", "agree_0.4", "agree"]
 AUDIT_FACTOR, AUDIT_SHARE = 2.0, 0.8
 AUDIT_CSV = "audit_vs_rollouts.csv"  # in the report folder (a cell's own audit.csv is what it is built from)
-AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: the 95% Wilson intervals "
-                   f"of the rollouts' fraction with error > 0.2 (over its test trajectories) and of the audit's "
-                   f"eq_unstable + eq_missing (over its draws) overlap, or the two fractions lie within a factor "
-                   f"{AUDIT_FACTOR:g}")
+EQUILIBRIUM_RULE, GOAL_RULE = "equilibrium", "goal"  # what the audit predicted from (`audit_table`'s `rule`)
+AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) points agree: at each threshold (0.2 "
+                   f"and 0.4) the 95% Wilson intervals of the rollouts' fraction above it (over its test "
+                   f"trajectories) and of the audit's predicted fraction above it (pred_gt_*, over its draws: the "
+                   f"closed loop's own equilibrium per draw) overlap, or the two fractions lie within a factor "
+                   f"{AUDIT_FACTOR:g}; an audit written before the equilibrium predictions (rule `goal`) sets "
+                   f"eq_unstable + eq_missing beside the fraction above 0.2 only")
 
 
 def audit_agrees(predicted: Estimate, measured: Estimate) -> bool:
@@ -192,10 +197,11 @@ def audit_agrees(predicted: Estimate, measured: Estimate) -> bool:
 
 
 def audit_table(pool: Pool) -> pd.DataFrame:
-    """Per cell, mark and distribution that has both: the audit's predicted unstable fraction (eq_unstable +
-    eq_missing over audit.samples draws) beside the rollouts' failure fractions on the same distribution (other
-    draws of it: fractions compare, trajectories do not), each with its Wilson interval, and whether they agree
-    (`audit_agrees`)."""
+    """Per cell, mark and distribution that has both: the audit's predicted fractions above 0.2 and 0.4
+    (pred_gt_*, over audit.samples draws; an older audit's eq_unstable + eq_missing, rule `goal`) beside the
+    rollouts' fractions on the same distribution (other draws of it: fractions compare, trajectories do not,
+    peglab.aggregate.confusion compares them trajectory by trajectory), each with its Wilson interval, and whether
+    they agree at each threshold (`audit_agrees`) and at both (`agree`)."""
     if pool.audit.empty:
         return pd.DataFrame(columns=AUDIT_TABLE_COLUMNS)
     rollouts = {"training": pool.eval, "generalization": pool.general, names.PI_SOURCE: pool.pi_eval}
@@ -212,33 +218,48 @@ def audit_table(pool: Pool) -> pd.DataFrame:
                 continue
             algo, actor, critic, variant, seed, mark, dist = key
             a = wide.loc[key]
-            w = wilson(int((g[names.FINAL_ERROR] > 0.2).sum()), len(g))
-            pred = float(a["eq_unstable"]) + float(a["eq_missing"])
             draws = int(counts.loc[key])
-            pw = wilson(round(pred * draws), draws)  # both fractions count over the same draws
+            err = g[names.FINAL_ERROR]
+            measured = {thr: wilson(int((err > thr).sum()), len(g)) for thr in (0.2, 0.4)}
+            new = "pred_gt_0.2" in a and a["pred_gt_0.2"] == a["pred_gt_0.2"]
+            pred = {0.2: float(a["pred_gt_0.2"]), 0.4: float(a["pred_gt_0.4"])} if new else \
+                {0.2: float(a["eq_unstable"]) + float(a["eq_missing"])}
+            pw = {thr: wilson(round(p * draws), draws) for thr, p in pred.items()}  # over the same draws
+            agree = {thr: audit_agrees(pw[thr], measured[thr]) for thr in pw}
             arm = Arm(algo, int(actor), int(critic), variant)
+            nan = float("nan")
             rows.append({"source": source, "arm": names.PI_SOURCE if source == names.PI_SOURCE else arm.label,
                          "algo": algo, "actor": int(actor), "critic": int(critic), "seed": seed, "mark": int(mark),
-                         "distribution": dist, "eq_unstable": float(a["eq_unstable"]),
-                         "eq_missing": float(a["eq_missing"]), "predicted": pred, "predicted_lo": pw.lo,
-                         "predicted_hi": pw.hi, "audit_n": draws,
-                         "frac_gt_0.2": w.value, "frac_gt_0.2_lo": w.lo, "frac_gt_0.2_hi": w.hi,
-                         "frac_gt_0.4": float((g[names.FINAL_ERROR] > 0.4).mean()), "trajectories": len(g),
-                         "agree": audit_agrees(pw, w)})
+                         "distribution": dist, "rule": EQUILIBRIUM_RULE if new else GOAL_RULE,
+                         "eq_unstable": float(a["eq_unstable"]), "eq_missing": float(a["eq_missing"]),
+                         "predicted": pred[0.2], "predicted_lo": pw[0.2].lo, "predicted_hi": pw[0.2].hi,
+                         "predicted_gt_0.4": pred.get(0.4, nan),
+                         "predicted_gt_0.4_lo": pw[0.4].lo if new else nan,
+                         "predicted_gt_0.4_hi": pw[0.4].hi if new else nan, "audit_n": draws,
+                         **{f"frac_gt_{thr}{end}": getattr(measured[thr], part)
+                            for thr in (0.2, 0.4) for end, part in (("", "value"), ("_lo", "lo"), ("_hi", "hi"))},
+                         "trajectories": len(g), "agree_0.2": agree[0.2], "agree_0.4": agree.get(0.4, nan),
+                         "agree": all(agree.values())})
     return pd.DataFrame(rows, columns=AUDIT_TABLE_COLUMNS)
 
 
 def audit_summary(table: pd.DataFrame) -> list[dict]:
-    """The audit table per (source, arm, distribution): points, share agreeing, mean predicted and measured."""
+    """The audit table per (source, arm, distribution): points, share agreeing (at both thresholds and at each),
+    mean predicted and measured."""
     rows = []
     for (source, arm, dist), g in (table.groupby(["source", "arm", "distribution"], sort=False)
                                    if not table.empty else []):
-        rows.append({"rollouts from": source, "arm": arm, "distribution": dist,
+        rule = ", ".join(sorted(g["rule"].unique()))
+        a04 = g["agree_0.4"].dropna()
+        rows.append({"rollouts from": source, "arm": arm, "distribution": dist, "rule": rule,
                      "points (seed x mark)": len(g), "agree": f"{g['agree'].mean():.0%}",
-                     "predicted: eq_unstable + eq_missing": f"{pct(g['eq_unstable'].mean())} + "
-                                                           f"{pct(g['eq_missing'].mean())}",
-                     "measured: error > 0.2": pct(g["frac_gt_0.2"].mean()),
-                     "error > 0.4": pct(g["frac_gt_0.4"].mean()),
+                     "agree > 0.2": f"{g['agree_0.2'].mean():.0%}",
+                     "agree > 0.4": f"{a04.astype(float).mean():.0%}" if len(a04) else "n/a",
+                     "predicted > 0.2 / > 0.4": f"{pct(g['predicted'].mean())} / "
+                                               f"{pct(g['predicted_gt_0.4'].mean())}",
+                     "measured > 0.2 / > 0.4": f"{pct(g['frac_gt_0.2'].mean())} / {pct(g['frac_gt_0.4'].mean())}",
+                     "diagnostics: eq_unstable, eq_missing": f"{pct(g['eq_unstable'].mean())}, "
+                                                            f"{pct(g['eq_missing'].mean())}",
                      "marks": ", ".join(str(m) for m in sorted(g["mark"].unique()))})
     return rows
 

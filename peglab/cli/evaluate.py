@@ -25,12 +25,21 @@ def format_evaluation(ev) -> str:
              f"  deterministic return (first train_horizon steps, mean): {ev.metrics[names.EVAL_RETURN]:.1f}",
              "  final error " + ", ".join(f"> {thr}: {100 * ev.metrics[m]:.2f}%"
                                           for m, thr in names.ERROR_THRESHOLDS.items())]
+    from peglab.confusion import COUNTS
     from peglab.protocol import audit_legend
+
+    BOX = "box_edge_failures"
 
     lines.append("  stability audit: " + ", ".join(
         f"{m} {'n/a' if ev.audit.get(m) != ev.audit.get(m) else f'{100 * ev.audit[m]:.2f}%'}"
         for m in names.AUDIT_SHOWN))
     lines.append(audit_legend())
+    for c in ev.confusion.to_dict("records"):  # the same audit, trajectory by trajectory
+        c = {k: v if k == "threshold" else int(v) for k, v in c.items() if k in ("threshold", *COUNTS, BOX)}
+        rate = lambda a, b: "n/a" if a + b == 0 else f"{100 * a / (a + b):.1f}%"  # noqa: E731
+        lines.append(f"  predicted against measured, error > {c['threshold']:g}: TP {c['tp']}, FP {c['fp']}, "
+                     f"FN {c['fn']}, TN {c['tn']} (precision {rate(c['tp'], c['fp'])}, recall "
+                     f"{rate(c['tp'], c['fn'])}; {c[BOX]} failures at the box edge)")
     lines.append(f"  rows: {ev.path}/ ({names.EVAL_FILE}, {names.AUDIT_FILE}, {names.SUMMARY_FILE})")
     return "\n".join(lines)
 

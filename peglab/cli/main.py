@@ -122,6 +122,8 @@ SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit st
     "evaluate": ("peglab.cli.evaluate", "main", "the evaluation protocol on a cell's checkpoint (any distribution, "
                  "any size); rows beside the cell's"),
     "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
+    "reaudit": ("peglab.cli.reaudit", "main", "today's audit and per-trajectory predictions on done cells' own "
+                "marks, in place (no rollout)"),
     "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
     "policies": ("peglab.cli.policies", "main", "every trained cell's policy weights at its marks (weights only), "
                  "as cell folders evaluate and audit read"),

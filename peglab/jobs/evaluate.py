@@ -56,6 +56,16 @@ class Evaluation:
 
         return pd.read_csv(self.path / names.EVAL_FILE)
 
+    @property
+    def confusion(self):
+        """The audit's per-trajectory predictions against the measured final errors, one row per threshold (0.2,
+        0.4): TP, FP, FN, TN, precision, recall, the recall over failures not at the box edge and per failure kind
+        (peglab.confusion); no rows for an evaluation written before the predictions."""
+        from peglab.confusion import confusions
+
+        env = cell_config(CellFiles(self.path.parent.parent)).env
+        return confusions(self.rows, list(env.u_x_clip), list(env.u_z_clip))
+
 
 def _check_distribution(distribution: str) -> None:
     if distribution not in DISTRIBUTIONS:

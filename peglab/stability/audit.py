@@ -1,9 +1,14 @@
-"""The stability audit of any policy with a mean action (design §7): no rollouts, only Jacobians.
+"""The stability audit of any policy with a mean action (design §7): no rollouts, only Jacobians and equilibria.
 
 From (mu, goal) draws of the training or the shifted distribution and states around them, it computes the policy
 Jacobian dpi/ds with `vmap(jacrev(...))`, the exact 4x4 closed-loop Jacobian, and the goal equilibrium
 (pi(0, sigma*) = u* = [x_d, g(x_d) + f_d / K_sur], by damped Newton on sigma). It reports the fractions
 
+- pred_gt_0.2 / pred_gt_0.4: draws whose predicted final error exceeds 0.2 / 0.4: the closed loop's own
+  equilibrium near the goal (peglab.stability.equilibrium), its error where it settles, a failure where it is
+  unstable or none is found; what the audit sets beside the rollouts' fractions above the same thresholds;
+- eq_windup: draws with no equilibrium whose integral winds up while the loop settles where the policy's command
+  comes closest to the goal's (its error is the predicted one);
 - eq_missing: no sigma* reaches u* (a steady error or drift is certain);
 - eq_unstable (= eq_unstable_osc + eq_unstable_drift): rho(J*) > 1 at the goal: the trajectory cannot settle
   there; oscillation if the leading eigenvalue is negative or complex, drift if it is real and > 1;
@@ -22,17 +27,18 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.func import jacrev, vmap
 
 from peglab.config import AuditConfig, EnvConfig
 from peglab.names import AUDIT_MEANINGS
 from peglab.sim import sample_trajectories, surface, surface_slope
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
+from peglab.stability.equilibrium import KINDS, WINDUP, policy_jacobian, solve_equilibrium, solve_goal_equilibrium
 from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
 
-METRICS = tuple(AUDIT_MEANINGS)  # eq_missing, eq_unstable (_osc, _drift), frozen_unstable_contact, jury_violation_x
-# / _f, not_certified
+METRICS = tuple(AUDIT_MEANINGS)  # pred_gt_0.2 / _0.4, eq_windup, eq_missing, eq_unstable (_osc, _drift),
+# frozen_unstable_contact, jury_violation_x / _f, not_certified
+PREDICTED = {"pred_gt_0.2": 0.2, "pred_gt_0.4": 0.4}  # the predicted fractions and their thresholds
 
 
 @dataclass
@@ -49,54 +55,10 @@ def _as_state_fn(policy: nn.Module, integral_input: bool):
     return lambda s: policy(s[..., :2])
 
 
-def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
-    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
-    jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
-    return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
-
-
 def _clip_mask(u: torch.Tensor, env: EnvConfig) -> torch.Tensor:
     lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=u.dtype, device=u.device)
     hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=u.dtype, device=u.device)
     return ((u > lo) & (u < hi)).to(u.dtype)  # 1 where the command passes unclipped
-
-
-def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
-
-    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
-    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
-    """
-    n = u_star.shape[0]
-    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
-
-    def residual(sig, target):
-        return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
-
-    R = residual(sigma, u_star)
-    active = torch.nonzero(R.norm(dim=-1) > tol).squeeze(-1)
-    for _ in range(iters):
-        if active.numel() == 0:
-            break
-        sa, Ra, ua = sigma[active], R[active], u_star[active]
-        Js = policy_jacobian(fn, torch.cat([torch.zeros_like(sa), sa], -1))[..., 2:].to(torch.float64)
-        step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
-        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
-        t = 1.0
-        for _ in range(halvings):
-            pend = torch.nonzero(~improved).squeeze(-1)
-            cand = sa[pend] + t * step[pend]
-            Rc = residual(cand, ua[pend])
-            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
-            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
-            improved[pend[ok]] = True
-            if bool(improved.all()):
-                break
-            t /= 2
-        sigma[active], R[active] = sa, Ra
-        active = active[improved & (Ra.norm(dim=-1) > tol)]
-    return sigma, R.norm(dim=-1) <= tol
 
 
 def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integral_input: bool,
@@ -169,16 +131,22 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         bounds_ok = (p_diag >= lo * (1 - cfg.cert_rtol)) & (p_diag <= hi * (1 + cfg.cert_rtol))
         certified = (structure_ok & bounds_ok).all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
 
+    eq = solve_equilibrium(policy, env, t, integral_input=integral_input, iters=cfg.newton_iters,
+                           rho_tol=cfg.rho_tol)
+
     def frac(mask: torch.Tensor, among: torch.Tensor | None = None) -> tuple[float, int]:
         among = torch.ones_like(mask) if among is None else among
         m = int(among.sum())
         return (float((mask & among).sum()) / m if m else float("nan")), m
 
     values = {
+        **{name: frac(eq.predicted_error > thr) for name, thr in PREDICTED.items()},
+        "eq_windup": frac(eq.kind == KINDS.index(WINDUP)),
         "eq_missing": frac(~found), "eq_unstable": frac(unstable), "eq_unstable_osc": frac(osc),
         "eq_unstable_drift": frac(drift), "frozen_unstable_contact": frac(rho >= 1, c),
         "jury_violation_x": frac(~jury_x, c), "jury_violation_f": frac(~jury_f, c),
         "not_certified": frac(~certified),
     }
     return AuditResult(fractions={k: v[0] for k, v in values.items()}, n={k: v[1] for k, v in values.items()},
-                       per_sample={"K_sur": K, "eq_found": found, "rho_star": rho_star, "eq_unstable": unstable})
+                       per_sample={"K_sur": K, "eq_found": found, "rho_star": rho_star, "eq_unstable": unstable,
+                                   "predicted_error": eq.predicted_error, "equilibrium": eq.kind})

@@ -1,0 +1,289 @@
+"""The closed loop's own equilibrium near the goal: where a trajectory settles, the error it keeps there, and
+whether it can settle there at all.
+
+The loop state is xi = (x, z, sigma_x,k-1, sigma_f,k-1) for a policy that reads the integral of the error and
+xi = (x, z) for one that does not (its integral state feeds nothing back, and sigma_k = sigma_k-1 + dt e_k has no
+fixed point unless e = 0). The closed-loop map F is `jacobian.closed_loop_step` (the policy composed with
+`peglab.sim.advance`, clip and contact included), so the solver needs no derivation for the task: it solves
+F(xi) = xi by damped Newton with the Jacobian by autograd, in float64 (a float32 network cannot resolve a
+residual below ~1e-6 of its output, and a missed equilibrium is a predicted failure).
+
+Starting points are the audit's own, never the rollout's: the goal itself (e = 0, the integral state where the
+policy commands the goal's input, `audit.solve_goal_equilibrium`) and, for what that misses, the position the
+policy commands at the goal's error. The equilibrium is stable when the spectral radius of dF/dxi is <= 1 +
+rho_tol; otherwise it oscillates (the leading eigenvalue negative or complex) or drifts (real and > 1). The
+predicted final error is ||e|| at a stable equilibrium, in the units the rollouts are thresholded in, and
+infinite where the equilibrium is unstable or none is found (a predicted failure at every threshold).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.func import jacrev, vmap
+
+from peglab.config import EnvConfig
+from peglab.sim import Plant, SimState, advance, surface, tracking_error
+from peglab.stability.jacobian import closed_loop_step, spectral_radius
+
+STABLE, WINDUP, OSCILLATING, DRIFTING, NONE = "stable", "windup", "oscillating", "drifting", "none"
+KINDS = (STABLE, WINDUP, OSCILLATING, DRIFTING, NONE)  # the index of each is what `Equilibrium.kind` holds
+SETTLES = (STABLE, WINDUP)  # the kinds whose error is the predicted final error
+HOLD = "sigma_hold"  # the held integral state, beside the trajectories' parameters
+
+
+@dataclass
+class Equilibrium:
+    """Per trajectory [N]: the loop state found (xi [N, d]), whether Newton converged, the error there (e [N, 2]
+    and its norm), the spectral radius of the closed loop's Jacobian there, its kind (index in KINDS) and the
+    predicted final error (||e|| where stable, inf otherwise)."""
+
+    state: torch.Tensor
+    found: torch.Tensor
+    e: torch.Tensor
+    error: torch.Tensor
+    rho: torch.Tensor
+    kind: torch.Tensor
+    predicted_error: torch.Tensor
+
+    def kinds(self) -> list[str]:
+        return [KINDS[i] for i in self.kind.tolist()]
+
+
+def plant_of(env: EnvConfig, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Plant:
+    """The step's constants for `env` in `dtype` (the solver works in float64)."""
+    lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=dtype, device=device)
+    hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=dtype, device=device)
+    return Plant(float(env.dt), lo, hi, env.w_du, env.du_penalty, env.action_mode)
+
+
+def as_float64(policy: nn.Module) -> nn.Module:
+    """A float64 copy of a mean-action module (the original, and its training, stay as they are)."""
+    return copy.deepcopy(policy).double()
+
+
+class ClosedLoop:
+    """F(xi) for N trajectories of `traj` ([N] tensors): one step of policy + physics on the loop state.
+
+    `hold` [N, 2]: the policy reads this integral state whatever the error (the loop state is (x, z)): the fast
+    part of a loop whose integral winds up, at one value of it."""
+
+    def __init__(self, policy: nn.Module, integral_input: bool, traj: dict[str, torch.Tensor], plant: Plant,
+                 hold: torch.Tensor | None = None):
+        self.policy, self.integral_input, self.plant = policy, integral_input, plant
+        self.traj = dict(traj) if hold is None else {**traj, HOLD: hold}
+        self.dim = 4 if integral_input and hold is None else 2
+        self.keys = sorted(self.traj)
+        self._jac = torch.vmap(jacrev(self._one))
+
+    def _one(self, xi: torch.Tensor, *values: torch.Tensor) -> torch.Tensor:
+        t = dict(zip(self.keys, values, strict=True))
+        if HOLD in t:  # the policy at the held integral state; the physics as ever
+            e = tracking_error(xi[0], xi[1], t)
+            u = self.policy(e[None], t[HOLD][None])[0]
+            state = SimState(x=xi[0], z=xi[1], error=e, error_integral=t[HOLD], u_prev=u,
+                             step=torch.zeros((), dtype=torch.long))
+            nxt, _ = advance(state, t, u, self.plant)
+            return torch.stack([nxt.x, nxt.z])
+        full = xi if self.dim == 4 else torch.cat([xi, xi.new_zeros(2)])
+        return closed_loop_step(self.policy, self.integral_input, full, t, self.plant)[:self.dim]
+
+    def _values(self, rows: torch.Tensor) -> list[torch.Tensor]:
+        return [self.traj[k][rows] for k in self.keys]
+
+    def step(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """F(xi) [n, d] for the trajectories `rows` (indices into traj): the step of `_one` on the whole batch at
+        once (the policy and `advance` are batched; vmap is for the Jacobian)."""
+        t = {k: v[rows] for k, v in self.traj.items()}
+        x, z = xi[:, 0], xi[:, 1]
+        e = tracking_error(x, z, t)
+        if HOLD in t:
+            sigma = t[HOLD]
+        elif self.dim == 4:
+            sigma = xi[:, 2:] + self.plant.dt * e
+        else:
+            sigma = torch.zeros_like(e)
+        u = self.policy(e, sigma) if self.integral_input else self.policy(e)
+        state = SimState(x=x, z=z, error=e, error_integral=sigma, u_prev=u,
+                         step=torch.zeros(len(x), dtype=torch.long, device=x.device))
+        nxt, _ = advance(state, t, u, self.plant)
+        y = torch.stack([nxt.x, nxt.z], -1)
+        return torch.cat([y, sigma], -1) if self.dim == 4 else y
+
+    def jacobian(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """dF/dxi [n, d, d] by autograd: the rows are independent, so d(sum_n F_n,i)/d xi_n is row i of each
+        J_n, one backward pass of the batched step per output (d of them; `jacobian_vmap` is the same by
+        jacrev under vmap, ~3x slower here)."""
+        if not len(rows):
+            return xi.new_zeros(0, self.dim, self.dim)
+        with torch.enable_grad():
+            x1 = xi.detach().requires_grad_(True)
+            out = self.step(x1, rows)
+            grads = [torch.autograd.grad(out[:, i].sum(), x1, retain_graph=i < self.dim - 1)[0]
+                     for i in range(self.dim)]
+        return torch.stack(grads, -2)
+
+    def jacobian_vmap(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """dF/dxi [n, d, d] by jacrev of the one-trajectory step under vmap (the oracle of `jacobian`)."""
+        return self._jac(xi, *self._values(rows)) if len(rows) else xi.new_zeros(0, self.dim, self.dim)
+
+    def scaled_residual(self, xi: torch.Tensor, Fxi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """(F(xi) - xi) in natural units: the commanded position's gap (divided by dt / tau) and, with the integral
+        state, the error (divided by dt), so one tolerance reads the same in every row."""
+        rate = self.plant.dt / torch.stack([self.traj["tau_x"][rows], self.traj["tau_z"][rows]], -1)
+        scale = rate if self.dim == 2 else torch.cat([rate, torch.full_like(rate, self.plant.dt)], -1)
+        return (Fxi - xi) / scale
+
+
+def _newton(loop: ClosedLoop, xi: torch.Tensor, iters: int, tol: float, halvings: int = 12
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton on F(xi) = xi per row from xi [N, d]; returns (xi, converged). A step is halved until the
+    scaled residual falls; a row whose residual cannot fall leaves the iteration unconverged."""
+    n = xi.shape[0]
+    rows_all = torch.arange(n, device=xi.device)
+    xi = xi.clone()
+    R = loop.scaled_residual(xi, loop.step(xi, rows_all), rows_all).norm(dim=-1)
+    active = rows_all[R > tol]
+    eye = torch.eye(loop.dim, dtype=xi.dtype, device=xi.device)
+    for _ in range(iters):
+        if active.numel() == 0:
+            break
+        xa = xi[active]
+        G = loop.step(xa, active) - xa
+        step = -(torch.linalg.pinv(loop.jacobian(xa, active) - eye) @ G.unsqueeze(-1)).squeeze(-1)
+        done = torch.zeros(len(active), dtype=torch.bool, device=xi.device)
+        t = 1.0
+        for _ in range(halvings):
+            pend = torch.nonzero(~done).squeeze(-1)
+            cand = xa[pend] + t * step[pend]
+            rc = loop.scaled_residual(cand, loop.step(cand, active[pend]), active[pend]).norm(dim=-1)
+            ok = rc < R[active[pend]]
+            xi[active[pend[ok]]] = cand[ok]
+            R[active[pend[ok]]] = rc[ok]
+            done[pend[ok]] = True
+            if bool(done.all()):
+                break
+            t /= 2
+        active = active[done & (R[active] > tol)]
+    return xi, R <= tol
+
+
+def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
+    jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
+    return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
+
+
+def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+
+    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
+    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
+    """
+    n = u_star.shape[0]
+    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
+
+    def residual(sig, target):
+        return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
+
+    R = residual(sigma, u_star)
+    active = torch.nonzero(R.norm(dim=-1) > tol).squeeze(-1)
+    for _ in range(iters):
+        if active.numel() == 0:
+            break
+        sa, Ra, ua = sigma[active], R[active], u_star[active]
+        Js = policy_jacobian(fn, torch.cat([torch.zeros_like(sa), sa], -1))[..., 2:].to(torch.float64)
+        step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
+        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
+        t = 1.0
+        for _ in range(halvings):
+            pend = torch.nonzero(~improved).squeeze(-1)
+            cand = sa[pend] + t * step[pend]
+            Rc = residual(cand, ua[pend])
+            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
+            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
+            improved[pend[ok]] = True
+            if bool(improved.all()):
+                break
+            t /= 2
+        sigma[active], R[active] = sa, Ra
+        active = active[improved & (Ra.norm(dim=-1) > tol)]
+    return sigma, R.norm(dim=-1) <= tol
+
+
+def goal_states(env: EnvConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(x, z) [N, 2] of the goal: x = x_d, in contact with force f_d (e = 0)."""
+    x = traj["x_d"]
+    return torch.stack([x, surface(x, traj["K1"], traj["K2"]) + traj["f_d"] / traj["K_sur"]], -1)
+
+
+def _kinds(found: torch.Tensor, rho: torch.Tensor, lead: torch.Tensor, rho_tol: float, settled: int
+           ) -> torch.Tensor:
+    """KINDS index per row: `settled` where found and rho <= 1 + rho_tol, oscillating / drifting where unstable."""
+    unstable = found & (rho > 1 + rho_tol)
+    drift = unstable & (lead.imag.abs() <= 1e-12) & (lead.real > 0)
+    kind = torch.full(found.shape, settled, dtype=torch.long, device=found.device)
+    kind[unstable & ~drift] = KINDS.index(OSCILLATING)
+    kind[drift] = KINDS.index(DRIFTING)
+    kind[~found] = KINDS.index(NONE)
+    return kind
+
+
+def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
+                      iters: int = 50, tol: float = 1e-9, rho_tol: float = 1e-9) -> Equilibrium:
+    """The closed loop's equilibrium near the goal for each trajectory of `traj` (parameters and goals, [N]
+    tensors), with `policy` the mean action (any dtype: it is solved on a float64 copy).
+
+    With the integral input, an equilibrium has e = 0 (sigma_k = sigma_k-1 + dt e_k); where none is found, the
+    integral winds up and the loop's fast part settles where the policy's command comes closest to the goal's:
+    the integral state held at the best point of pi(0, sigma) = u* (damped Newton on sigma, stalled), the (x, z)
+    equilibrium there is the `windup` kind, its error the predicted one (the command saturates: a bounded network
+    output, or the clip box)."""
+    device = traj["x_d"].device
+    p64 = as_float64(policy)
+    t64 = {k: v.to(torch.float64) for k, v in traj.items()}
+    plant = plant_of(env, torch.float64, device)
+    n = len(t64["x_d"])
+    goal = goal_states(env, t64)
+    rows = torch.arange(n, device=device)
+    zeros = torch.zeros(n, 2, dtype=torch.float64, device=device)
+    with torch.no_grad():
+        if integral_input:  # the first start: the goal, at the integral state where the policy commands it
+            u_star = torch.maximum(torch.minimum(goal, plant.u_hi), plant.u_lo)
+            sigma, _ = solve_goal_equilibrium(lambda s: p64(s[..., :2], s[..., 2:]), u_star, iters, tol)
+            first = torch.cat([goal, sigma], -1)
+        else:
+            sigma, first = zeros, goal
+        # the second start: the position the policy commands at the goal's error (and that integral state)
+        u0 = p64(zeros, sigma) if integral_input else p64(zeros)
+        u0 = torch.maximum(torch.minimum(u0, plant.u_hi), plant.u_lo)
+        second = torch.cat([u0, sigma], -1) if integral_input else u0
+        loop = ClosedLoop(p64, integral_input, t64, plant)
+        xi, found = _newton(loop, first, iters, tol)
+        todo = torch.nonzero(~found).squeeze(-1)
+        if todo.numel():  # what the goal's start misses, from the second
+            sub = ClosedLoop(p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant)
+            x_s, ok = _newton(sub, second[todo], iters, tol)
+            xi[todo[ok]], found[todo[ok]] = x_s[ok], True
+        rho, lead = spectral_radius(loop.jacobian(xi, rows))
+        kind = _kinds(found, rho, lead, rho_tol, KINDS.index(STABLE))
+        todo = torch.nonzero(~found).squeeze(-1) if integral_input else todo[:0]
+        if todo.numel():  # no equilibrium: the fast part at the held integral state
+            held = ClosedLoop(p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant, hold=sigma[todo])
+            y, ok = _newton(held, first[todo, :2], iters, tol)
+            miss = ~ok
+            if bool(miss.any()):
+                y2, ok2 = _newton(held, second[todo, :2], iters, tol)
+                y[miss & ok2], ok = y2[miss & ok2], ok | ok2
+            r2, l2 = spectral_radius(held.jacobian(y, torch.arange(len(todo), device=device)))
+            xi[todo] = torch.cat([y, sigma[todo]], -1)
+            rho[todo], kind[todo] = r2, _kinds(ok, r2, l2, rho_tol, KINDS.index(WINDUP))
+        e = tracking_error(xi[:, 0], xi[:, 1], t64)
+    error = e.norm(dim=-1)
+    settles = torch.isin(kind, torch.tensor([KINDS.index(k) for k in SETTLES], device=device))
+    predicted = torch.where(settles, error, torch.full_like(error, float("inf")))
+    return Equilibrium(state=xi, found=found, e=e, error=error, rho=rho, kind=kind, predicted_error=predicted)

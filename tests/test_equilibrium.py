@@ -1,0 +1,156 @@
+"""The closed loop's own equilibrium (peglab.stability.equilibrium) on policies whose answer is known by hand, and
+against the rollouts of the same trajectories."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from conftest import defaults
+
+from peglab.algos.pi_mean import PIController
+from peglab.rollout import rollout
+from peglab.sim import sample_trajectories, surface
+from peglab.stability.equilibrium import KINDS, ClosedLoop, as_float64, plant_of, solve_equilibrium
+
+
+class Affine(torch.nn.Module):
+    """u = u0 + diag(p) e: a proportional policy without the integral input."""
+
+    def __init__(self, u0, p):
+        super().__init__()
+        self.u0 = torch.nn.Parameter(torch.tensor(u0))
+        self.p = torch.nn.Parameter(torch.tensor(p))
+
+    def forward(self, e):
+        return self.u0 + self.p * e
+
+
+def _trajectories(n, seed=0, distribution="train"):
+    env = defaults("env")
+    return env, sample_trajectories(env, n, torch.Generator().manual_seed(seed), distribution, torch.device("cpu"))
+
+
+def test_a_proportional_policy_settles_at_the_equilibrium_worked_out_by_hand():
+    """u = u0 + P e without the integral: x* = (u0_x + p_x x_d) / (1 + p_x), z* from z = u0_z + p_f (f_d - K (z -
+    g(x*))) in contact; the steady errors e_x = (x_d - u0_x) / (1 + p_x), e_f = (f_d - K (u0_z - g(x*))) / (1 + p_f
+    K);
+    the closed loop's eigenvalues 1 - a_x (1 + p_x) and 1 - a_z (1 + p_f K). The rollouts of the same
+    trajectories end there."""
+    env, t = _trajectories(200)
+    u0, p = (2.0, -0.3), (0.5, 0.05)
+    policy = Affine(u0, p)
+    eq = solve_equilibrium(policy, env, t, integral_input=False)
+    T = {k: v.double() for k, v in t.items()}
+    e_x = (T["x_d"] - u0[0]) / (1 + p[0])
+    g = surface(T["x_d"] - e_x, T["K1"], T["K2"])  # the surface under x*, not under x_d
+    K = T["K_sur"]
+    e_f = (T["f_d"] - K * (u0[1] - g)) / (1 + p[1] * K)
+    contact = K * (u0[1] + p[1] * e_f - g) < 0  # the equilibrium's z is below the surface
+    assert contact.all()  # (u0_z = -0.3 is below every surface of the training distribution)
+    assert eq.found.all() and torch.allclose(eq.e[:, 0], e_x, atol=1e-9)
+    assert torch.allclose(eq.e[:, 1], e_f, atol=1e-9)
+    a_x, a_z = env.dt / T["tau_x"], env.dt / T["tau_z"]
+    rho = torch.maximum((1 - a_x * (1 + p[0])).abs(), (1 - a_z * (1 + p[1] * K)).abs())
+    assert torch.allclose(eq.rho, rho, atol=1e-9)
+    assert set(eq.kinds()) == {"stable"}
+    assert torch.allclose(eq.predicted_error, torch.hypot(e_x, e_f), atol=1e-9)
+    out = rollout(policy, env, n=200, horizon=8000, seed=0, distribution="train", integral_input=False,
+                  trajectories=t)
+    assert torch.allclose(out["final_error"].double(), eq.predicted_error, atol=1e-4)
+
+
+def test_a_PI_policy_is_stable_at_the_goal_below_its_critical_stiffness_and_oscillates_above():
+    """The audit's known example (test_stability): K_sur (p + dt q / 2) = 9 at K_c = 21; the equilibrium is the goal
+    (e = 0) for every draw, stable below K_c and oscillating above, the prediction 0 and a failure."""
+    env, t = _trajectories(400, seed=7)
+    K_c, p_f = 21.0, 0.2
+    pi = PIController(kp=[10.0, p_f], ki=[239.8, 2 * (9 / K_c - p_f) / env.dt], bias=[2.0, 0.0])
+    eq = solve_equilibrium(pi, env, t, integral_input=True)
+    K = t["K_sur"]
+    assert eq.found.all() and float(eq.error.max()) < 1e-9
+    kinds = eq.kinds()
+    assert all(k == "stable" for k, k_sur in zip(kinds, K.tolist(), strict=True) if k_sur < K_c - 0.01)
+    assert all(k == "oscillating" for k, k_sur in zip(kinds, K.tolist(), strict=True) if k_sur > K_c + 0.01)
+    stable = eq.kind == KINDS.index("stable")
+    assert float(eq.predicted_error[stable].max()) < 1e-9 and torch.isinf(eq.predicted_error[~stable]).all()
+
+
+def test_a_goal_outside_the_box_winds_the_integral_up_and_the_rollout_ends_at_the_predicted_error():
+    """Stiffness 0.5 and f_d = -2 put the goal's height at g - 4, below the box (u_z >= -3): no equilibrium exists,
+    the force integral winds up, the height command sits clipped at -3, and the loop settles with e_x = 0 and
+    e_f = f_d - K (-3 - g) (about -0.5): the `windup` kind, whose error the 16-second rollout ends at."""
+    env, t = _trajectories(50, seed=3)
+    t["K_sur"] = torch.full_like(t["K_sur"], 0.5)
+    t["f_d"] = torch.full_like(t["f_d"], -2.0)
+    pi = PIController(kp=[10.0, 0.2], ki=[239.8, 20.0], bias=[2.0, 0.0])
+    eq = solve_equilibrium(pi, env, t, integral_input=True)
+    g = surface(t["x_d"], t["K1"], t["K2"]).double()
+    e_f = -2.0 - 0.5 * (-3.0 - g)
+    assert not eq.found.any() and set(eq.kinds()) == {"windup"}
+    assert torch.allclose(eq.e[:, 1], e_f, atol=1e-6) and float(eq.e[:, 0].abs().max()) < 1e-6
+    out = rollout(pi, env, n=50, horizon=8000, seed=3, distribution="train", integral_input=True, trajectories=t)
+    assert torch.allclose(out["final_error"].double(), eq.predicted_error, atol=1e-4)
+    assert torch.allclose(out["final_z"].double(), torch.full((50,), -3.0, dtype=torch.float64), atol=1e-6)
+
+
+def test_the_batched_jacobian_equals_jacrev_under_vmap():
+    """ClosedLoop.jacobian (one backward pass per output of the batched step) against jacrev of the one-trajectory
+    step under vmap, with and without the integral state, and with it held."""
+    env, t = _trajectories(64, seed=5)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 2))
+    T = {k: v.double() for k, v in t.items()}
+    plant = plant_of(env, torch.float64)
+    rows = torch.arange(64)
+    for integral, hold, d in ((True, None, 4), (False, None, 2), (True, torch.randn(64, 2, dtype=torch.float64), 2)):
+        policy = as_float64(net) if integral else as_float64(torch.nn.Sequential(torch.nn.Linear(2, 2)))
+        fn = (lambda e, s, p=policy: p(torch.cat([e, s], -1))) if integral else policy
+        loop = ClosedLoop(fn, integral, T, plant, hold=hold)
+        xi = torch.cat([T["x_d"][:, None] + 0.1 * torch.randn(64, 1, dtype=torch.float64),
+                        -0.01 * torch.rand(64, 1, dtype=torch.float64),
+                        0.1 * torch.randn(64, 2, dtype=torch.float64)], -1)[:, :d]
+        a, b = loop.jacobian(xi, rows), loop.jacobian_vmap(xi, rows)
+        assert a.shape == (64, d, d) and torch.allclose(a, b, atol=1e-12), (integral, hold is None)
+        assert math.isfinite(float(a.abs().max()))
+
+
+def test_reaudit_gives_an_older_cell_the_audit_and_predictions_a_new_run_writes(tiny_cfg, tmp_path):
+    """A tiny cell, then the same cell as an older peglab left it (eval.csv without its five added columns, audit.csv
+    without pred_gt_* / eq_windup, checksums renewed): `peglab reaudit` gives it back the very predictions and audit
+    rows the run wrote, keeps every measured number, leaves final_x / final_z empty (the rollout did not keep them),
+    records itself, and the aggregator still verifies the cell."""
+    import json
+
+    import pandas as pd
+
+    from peglab import names
+    from peglab.aggregate.__main__ import main as aggregate_main
+    from peglab.cli.reaudit import main as reaudit_main
+    from peglab.jobs import run_cell
+    from peglab.store import CellFiles
+
+    cfg = tiny_cfg()
+    run_cell(cfg, tmp_path / "sweep" / "cell")
+    files = CellFiles(tmp_path / "sweep" / "cell")
+    new_eval = pd.read_csv(files.eval.path, keep_default_na=False)
+    new_audit = pd.read_csv(files.audit.path, keep_default_na=False)
+    added = list(names.ADDED_EVAL_COLUMNS)
+    new_eval.drop(columns=added).to_csv(files.eval.path, index=False)
+    new_audit[~new_audit["metric"].isin(["pred_gt_0.2", "pred_gt_0.4", "eq_windup"])].to_csv(files.audit.path,
+                                                                                             index=False)
+    files.write_provenance(checksums=files.checksums())
+    assert reaudit_main([str(tmp_path / "sweep")]) == 0
+    again = pd.read_csv(files.eval.path, keep_default_na=False)
+    assert tuple(again.columns) == names.EVAL_COLUMNS
+    pd.testing.assert_frame_equal(again.drop(columns=added), new_eval.drop(columns=added))
+    for c in names.PREDICTION_COLUMNS:
+        assert again[c].astype(str).tolist() == new_eval[c].astype(str).tolist(), c
+    assert (again[names.FINAL_X] == "").all() and (again[names.FINAL_Z] == "").all()
+    audit = pd.read_csv(files.audit.path, keep_default_na=False)
+    pd.testing.assert_frame_equal(audit.sort_values(["mark", "distribution", "metric"]).reset_index(drop=True),
+                                  new_audit.sort_values(["mark", "distribution", "metric"]).reset_index(drop=True))
+    prov = json.loads(files.provenance.read_text())
+    assert len(prov["reaudits"]) == 1 and prov["checksums"] == files.checksums()
+    assert aggregate_main([str(tmp_path / "sweep")]) == 0  # its checksums verify
+    assert reaudit_main([str(tmp_path / "nothing")]) == 2
