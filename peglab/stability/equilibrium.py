@@ -177,6 +177,16 @@ def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
     return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
 
 
+def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
+    """dpi/dsigma [n, 2, 2] of pi(0, sigma) by one backward pass per output of the batch (rows are independent;
+    as ClosedLoop.jacobian)."""
+    with torch.enable_grad():
+        s = sigma.detach().requires_grad_(True)
+        u = fn(torch.cat([torch.zeros_like(s), s], -1))
+        rows = [torch.autograd.grad(u[:, i].sum(), s, retain_graph=i == 0)[0] for i in range(2)]
+    return torch.stack(rows, -2)
+
+
 def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
                            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
@@ -196,7 +206,7 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
         if active.numel() == 0:
             break
         sa, Ra, ua = sigma[active], R[active], u_star[active]
-        Js = policy_jacobian(fn, torch.cat([torch.zeros_like(sa), sa], -1))[..., 2:].to(torch.float64)
+        Js = _sigma_jacobian(fn, sa).to(torch.float64)
         step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
         improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
         t = 1.0
@@ -254,7 +264,8 @@ def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.T
     with torch.no_grad():
         if integral_input:  # the first start: the goal, at the integral state where the policy commands it
             u_star = torch.maximum(torch.minimum(goal, plant.u_hi), plant.u_lo)
-            sigma, _ = solve_goal_equilibrium(lambda s: p64(s[..., :2], s[..., 2:]), u_star, iters, tol)
+            sigma, sigma_ok = solve_goal_equilibrium(lambda s: p64(s[..., :2], s[..., 2:]), u_star, iters, tol)
+            sigma_ok &= (u_star == goal).all(-1)  # a goal outside the command box is no equilibrium
             first = torch.cat([goal, sigma], -1)
         else:
             sigma, first = zeros, goal
@@ -263,8 +274,14 @@ def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.T
         u0 = torch.maximum(torch.minimum(u0, plant.u_hi), plant.u_lo)
         second = torch.cat([u0, sigma], -1) if integral_input else u0
         loop = ClosedLoop(p64, integral_input, t64, plant)
-        xi, found = _newton(loop, first, iters, tol)
-        todo = torch.nonzero(~found).squeeze(-1)
+        xi, found = first.clone(), torch.zeros(n, dtype=torch.bool, device=device)
+        # with the integral input an equilibrium has e = 0, so where no integral state commands the goal's input
+        # there is none to find: those rows go straight to the wind-up below
+        tried = torch.nonzero(sigma_ok).squeeze(-1) if integral_input else rows
+        if tried.numel():
+            sub = ClosedLoop(p64, integral_input, {k: v[tried] for k, v in t64.items()}, plant)
+            xi[tried], found[tried] = _newton(sub, first[tried], iters, tol)
+        todo = tried[~found[tried]]
         if todo.numel():  # what the goal's start misses, from the second
             sub = ClosedLoop(p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant)
             x_s, ok = _newton(sub, second[todo], iters, tol)
