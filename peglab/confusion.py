@@ -6,8 +6,9 @@ true and false positives and negatives ("positive": error above the threshold), 
 recall per kind of measured failure (its tail's class: oscillating, drifting, stuck). A failure that ended on the
 command box's edge (`box_edge`) failed for a global reason, the trajectory pinned against the box far from the goal,
 which a local analysis of the goal's neighbourhood cannot see: those are counted apart, and `recall_local` is the
-recall over the other failures. Pandas only: `peglab evaluate` and the aggregator (peglab.aggregate.confusion)
-both count with it.
+recall over the other failures; `fp_oscillating` counts the false positives whose own tail oscillates (they did not
+settle: an oscillation whose final window sits under the threshold). Pandas only: `peglab evaluate` and the
+aggregator (peglab.aggregate.confusion) both count with it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from peglab import names
 
 THRESHOLDS = (0.2, 0.4)
 COUNTS = ["tp", "fp", "fn", "tn"]
-COLUMNS = ["threshold", *COUNTS, "precision", "recall", "recall_local", "box_edge_failures", "box_edge_predicted",
+COLUMNS = ["threshold", *COUNTS, "fp_oscillating", "precision", "recall", "recall_local", "box_edge_failures",
+           "box_edge_predicted",
            *(f"{cls}_{what}" for cls in names.FAILURE_CLASSES for what in ("failures", "predicted"))]
 BOX_EDGE = "box_edge"  # the eval rows' derived column: the trajectory ended on an edge of the command box
 EDGE_TOL = 0.02  # how near an edge counts as on it (a pinned position sits on its bound to ~1e-7)
@@ -55,7 +57,10 @@ def confusion(g: pd.DataFrame, threshold: float) -> dict:
     tp, fp = int((predicted & measured).sum()), int((predicted & ~measured).sum())
     fn, tn = int((~predicted & measured).sum()), int((~predicted & ~measured).sum())
     local = measured & ~edge
-    row = {"threshold": threshold, "tp": tp, "fp": fp, "fn": fn, "tn": tn,
+    # a false positive whose own tail oscillates did not settle: an oscillation whose final window sits under the
+    # threshold (a limit cycle's size is not what the local analysis says; that it does not settle is)
+    fp_osc = int((predicted & ~measured & (g[names.FAILURE_CLASS] == names.FAILURE_CLASSES[0])).sum())
+    row = {"threshold": threshold, "tp": tp, "fp": fp, "fn": fn, "tn": tn, "fp_oscillating": fp_osc,
            "precision": tp / (tp + fp) if tp + fp else float("nan"),
            "recall": tp / (tp + fn) if tp + fn else float("nan"),
            "recall_local": float((predicted & local).sum()) / int(local.sum()) if local.any() else float("nan"),

@@ -393,7 +393,7 @@ def test_the_audit_predicts_each_trajectory_confusion_matrix_by_hand(tmp_path):
     assert (at2["tp"], at2["fp"], at2["fn"], at2["tn"]) == (45, 5, 5, 45)
     assert (at2["precision"], at2["recall"], at2["recall_local"]) == (0.9, 0.9, 1.0)
     assert (at2["box_edge_failures"], at2["box_edge_predicted"]) == (5, 0)
-    assert (at4["tp"], at4["fp"], at4["fn"], at4["tn"]) == (25, 5, 5, 65)
+    assert (at4["tp"], at4["fp"], at4["fn"], at4["tn"]) == (25, 5, 5, 65) and at4["fp_oscillating"] == 0
     assert at4["precision"] == pytest.approx(25 / 30) and at4["recall_local"] == 1.0
     assert (at4["oscillating_failures"], at4["oscillating_predicted"], at4["stuck_failures"],
             at4["stuck_predicted"]) == (10, 10, 15, 15)
@@ -408,4 +408,4 @@ def test_the_audit_predicts_each_trajectory_confusion_matrix_by_hand(tmp_path):
     written = pd.read_csv(sweep / "report" / CONFUSION_CSV)
     assert len(written) == 2 and set(written["seed"]) == {0}
     report = (sweep / "report" / "report.md").read_text()
-    assert "### Trajectory by trajectory" in report and "| 45 | 5 | 5 | 45 | 90% | 90% | 100% |" in report
+    assert "### Trajectory by trajectory" in report and "| 45 | 5 | 5 | 45 | 0 | 90% | 90% | 100% |" in report

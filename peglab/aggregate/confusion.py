@@ -44,6 +44,7 @@ def confusion_summary(table: pd.DataFrame) -> list[dict]:
         local_hit = sum(int(g[f"{cls}_predicted"].sum()) for cls in names.FAILURE_CLASSES)
         rows.append({"rollouts from": source, "arm": arm, "distribution": dist, "error >": thr,
                      "points": len(g), "TP": tp, "FP": fp, "FN": fn, "TN": int(s["tn"]),
+                     "FP whose rollout oscillates": int(g["fp_oscillating"].sum()),
                      "precision": pct(tp / (tp + fp)) if tp + fp else "n/a",
                      "recall": pct(tp / (tp + fn)) if tp + fn else "n/a",
                      "recall, local failures": pct(local_hit / local) if local else "n/a",

@@ -200,7 +200,9 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
              "### Trajectory by trajectory",
              "Each test trajectory's prediction (from its own (mu, goal)) against its measured final error, "
              "pooled over seeds and marks (per point in `" + CONFUSION_CSV + "`): positive = error above the "
-             "threshold. Recall per kind counts the measured failures of each tail class that were predicted; a "
+             "threshold; a false positive whose own tail oscillates did not settle (an oscillation whose last 5 "
+             "steps sit under the threshold). Recall per kind counts the measured failures of each tail class "
+             "that were predicted; a "
              "failure that ended on the command box's edge failed for a global reason (pinned against the box "
              "far from the goal) that an analysis of the goal's neighbourhood cannot see: it is counted apart, "
              "and `recall, local failures` leaves it out.\n",
