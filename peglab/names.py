@@ -66,8 +66,9 @@ FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures classi
 FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
 # that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
 # the audit's prediction of the same trajectory from its (mu, goal) alone (peglab.stability.equilibrium): the closed
-# loop's equilibrium near the goal, its kind (stable | windup | oscillating | drifting | none), the spectral radius
-# of the closed loop there, and the final error it predicts (||e|| there where it settles, inf otherwise)
+# loop's equilibrium near the goal, its kind (stable | windup | cycle | oscillating | drifting | none), the spectral
+# radius of the closed loop there, and the final error it predicts (||e|| where it settles, a period-2 cycle's mean
+# ||e||, inf otherwise)
 PRED_ERROR = "predicted_error"
 PRED_KIND = "predicted_equilibrium"
 PRED_RHO = "predicted_rho"
@@ -83,7 +84,8 @@ AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
 # what each audit fraction counts, in one line (docs/protocol.md, "The stability audit", says why each is computed)
 AUDIT_MEANINGS = {
     "pred_gt_0.2": "draws whose predicted final error exceeds 0.2: the error at the closed loop's own equilibrium "
-                   "near the goal where it settles; unstable or none found counts as a failure",
+                   "near the goal where it settles (or its period-2 cycle's); unstable or none found counts as a "
+                   "failure",
     "pred_gt_0.4": "the same above 0.4",
     "eq_windup": "draws with no equilibrium: the integral winds up and the loop settles where the policy's command "
                  "comes closest to the goal's (its error is the prediction)",

@@ -39,7 +39,8 @@ def test_tiny_cell_writes_its_files(tiny_cfg, tmp_path):
     assert tuple(evals.columns) == names.EVAL_COLUMNS
     # every trajectory's prediction and where it ended are written (the untrained policy's: a kind each, finite rho)
     kinds = set(evals[names.PRED_KIND])
-    assert kinds <= {"stable", "windup", "oscillating", "drifting", "none"} and evals[names.PRED_RHO].notna().all()
+    assert kinds <= {"stable", "windup", "cycle", "oscillating", "drifting", "none"}
+    assert evals[names.PRED_RHO].notna().all()
     assert evals[names.PRED_ERROR].notna().all() and evals[names.FINAL_X].between(1.0, 3.0).all()
     # 32 episodes of 256 steps = 4 batches of 16 envs x 128 steps
     returns = curve[curve.metric == names.TRAIN_RETURN]

@@ -154,3 +154,28 @@ def test_reaudit_gives_an_older_cell_the_audit_and_predictions_a_new_run_writes(
     assert len(prov["reaudits"]) == 1 and prov["checksums"] == files.checksums()
     assert aggregate_main([str(tmp_path / "sweep")]) == 0  # its checksums verify
     assert reaudit_main([str(tmp_path / "nothing")]) == 2
+
+
+def test_a_force_gain_past_the_flip_boundary_settles_onto_the_period_two_cycle_the_audit_finds():
+    """u_z = u0_z + p_f e_f alone in the force loop: its eigenvalue 1 - a_z (1 + p_f K) passes -1 at K = (2 / a_z -
+    1) / p_f (25.71 for p_f = 0.35, a_z = 0.2): stable below, a flip above. Above, the audit searches the period-2
+    cycle (contact lost every other step bounds it); where it finds a stable one, the rollout oscillates and its
+    final error, a 5-step mean over a cycle of errors a, b, lies between (3a + 2b) / 5 and (2a + 3b) / 5."""
+    env, t = _trajectories(300, seed=2)
+    p_f = 0.35
+    policy = Affine((2.0, -0.3), (0.5, p_f))
+    eq = solve_equilibrium(policy, env, t, integral_input=False)
+    K = t["K_sur"].double()
+    k_flip = (2 / (env.dt / env.tau_z) - 1) / p_f
+    kinds = eq.kinds()
+    assert all((k == "stable") == (k_sur < k_flip) for k, k_sur in zip(kinds, K.tolist(), strict=True))
+    cyc = torch.tensor([k == "cycle" for k in kinds])
+    assert int(cyc.sum()) >= 10
+    out = rollout(policy, env, n=300, horizon=8000, seed=2, distribution="train", integral_input=False,
+                  trajectories=t, tail_window=1000)
+    assert (out["failure_class"][cyc] == 0).all()  # peglab.failures: oscillating
+    a, b = eq.cycle[cyc, 0], eq.cycle[cyc, 1]
+    lo, hi = torch.minimum(3 * a + 2 * b, 2 * a + 3 * b) / 5, torch.maximum(3 * a + 2 * b, 2 * a + 3 * b) / 5
+    measured = out["final_error"][cyc].double()
+    assert ((measured >= lo - 1e-3) & (measured <= hi + 1e-3)).all()
+    assert torch.allclose(eq.predicted_error[cyc], (a + b) / 2)

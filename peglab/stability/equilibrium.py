@@ -11,9 +11,12 @@ residual below ~1e-6 of its output, and a missed equilibrium is a predicted fail
 Starting points are the audit's own, never the rollout's: the goal itself (e = 0, the integral state where the
 policy commands the goal's input, `audit.solve_goal_equilibrium`) and, for what that misses, the position the
 policy commands at the goal's error. The equilibrium is stable when the spectral radius of dF/dxi is <= 1 +
-rho_tol; otherwise it oscillates (the leading eigenvalue negative or complex) or drifts (real and > 1). The
-predicted final error is ||e|| at a stable equilibrium, in the units the rollouts are thresholded in, and
-infinite where the equilibrium is unstable or none is found (a predicted failure at every threshold).
+rho_tol; otherwise it oscillates (the leading eigenvalue negative or complex) or drifts (real and > 1). An
+equilibrium that flips (its leading eigenvalue real and < -1) may hand the loop to a stable period-2 cycle, which
+contact loss and the clip bound: the `cycle` kind, found by the same Newton on F(F(xi)) = xi. The predicted final
+error is ||e|| at a stable equilibrium (or a wound-up one), the mean of ||e|| over a cycle, in the units the
+rollouts are thresholded in, and infinite where the loop neither settles nor cycles, or no equilibrium is found (a
+predicted failure at every threshold).
 """
 
 from __future__ import annotations
@@ -29,9 +32,11 @@ from peglab.config import EnvConfig
 from peglab.sim import Plant, SimState, advance, surface, tracking_error
 from peglab.stability.jacobian import closed_loop_step, spectral_radius
 
-STABLE, WINDUP, OSCILLATING, DRIFTING, NONE = "stable", "windup", "oscillating", "drifting", "none"
-KINDS = (STABLE, WINDUP, OSCILLATING, DRIFTING, NONE)  # the index of each is what `Equilibrium.kind` holds
-SETTLES = (STABLE, WINDUP)  # the kinds whose error is the predicted final error
+STABLE, WINDUP, CYCLE, OSCILLATING, DRIFTING, NONE = "stable", "windup", "cycle", "oscillating", "drifting", "none"
+KINDS = (STABLE, WINDUP, CYCLE, OSCILLATING, DRIFTING, NONE)  # the index of each is what `Equilibrium.kind` holds
+SETTLES = (STABLE, WINDUP, CYCLE)  # the kinds whose error is the predicted final error
+CYCLE_STARTS = (0.02, 0.1, 0.4)  # how far from an unstable equilibrium, along its flip eigenvector, the search for
+# a period-2 cycle starts (state units: m for the positions); the first that converges away from the equilibrium
 HOLD = "sigma_hold"  # the held integral state, beside the trajectories' parameters
 
 
@@ -39,7 +44,9 @@ HOLD = "sigma_hold"  # the held integral state, beside the trajectories' paramet
 class Equilibrium:
     """Per trajectory [N]: the loop state found (xi [N, d]), whether Newton converged, the error there (e [N, 2]
     and its norm), the spectral radius of the closed loop's Jacobian there, its kind (index in KINDS) and the
-    predicted final error (||e|| where stable, inf otherwise)."""
+    predicted final error (||e|| where stable or wound up; for a period-2 cycle the mean of ||e|| over its two
+    states, a final window of odd length w lying between ((w+1) a + (w-1) b) / 2w and the same with a, b swapped;
+    inf otherwise)."""
 
     state: torch.Tensor
     found: torch.Tensor
@@ -48,6 +55,7 @@ class Equilibrium:
     rho: torch.Tensor
     kind: torch.Tensor
     predicted_error: torch.Tensor
+    cycle: torch.Tensor  # [N, 2]: ||e|| at the two states of a period-2 cycle (NaN where the kind is not `cycle`)
 
     def kinds(self) -> list[str]:
         return [KINDS[i] for i in self.kind.tolist()]
@@ -136,6 +144,43 @@ class ClosedLoop:
         rate = self.plant.dt / torch.stack([self.traj["tau_x"][rows], self.traj["tau_z"][rows]], -1)
         scale = rate if self.dim == 2 else torch.cat([rate, torch.full_like(rate, self.plant.dt)], -1)
         return (Fxi - xi) / scale
+
+
+class TwoSteps(ClosedLoop):
+    """F(F(xi)): its fixed points away from F's are the period-2 cycles."""
+
+    def step(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        return super().step(super().step(xi, rows), rows)
+
+
+def _period_two(p64: nn.Module, integral_input: bool, t: dict[str, torch.Tensor], plant: Plant, xi: torch.Tensor,
+                J: torch.Tensor, iters: int, tol: float, rho_tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """For equilibria xi [n, d] whose leading eigenvalue (of J [n, d, d]) is real and negative (a flip): the
+    stable period-2 cycle the loop settles onto, searched by Newton on F(F(xi)) = xi from xi + delta v (v the flip
+    eigenvector, delta in CYCLE_STARTS). Returns (found [n], ||e|| at the cycle's two states [n, 2])."""
+    n = len(xi)
+    vals, vecs = torch.linalg.eig(J)
+    lead = vals.abs().argmax(-1)
+    v = vecs.gather(-1, lead[:, None, None].expand(n, J.shape[-1], 1)).squeeze(-1).real
+    v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    found = torch.zeros(n, dtype=torch.bool, device=xi.device)
+    errors = torch.full((n, 2), float("nan"), dtype=xi.dtype, device=xi.device)
+    for delta in CYCLE_STARTS:
+        todo = torch.nonzero(~found).squeeze(-1)
+        if todo.numel() == 0:
+            break
+        sub = TwoSteps(p64, integral_input, {k: w[todo] for k, w in t.items()}, plant)
+        c, ok = _newton(sub, xi[todo] + delta * v[todo], iters, tol)
+        r = torch.arange(len(todo), device=xi.device)
+        away = ClosedLoop.scaled_residual(sub, c, ClosedLoop.step(sub, c, r), r).norm(dim=-1) > 1e3 * tol
+        rho2, _ = spectral_radius(sub.jacobian(c, r))
+        ok = ok & away & (rho2 <= 1 + rho_tol)
+        e1 = tracking_error(c[:, 0], c[:, 1], {k: w[todo] for k, w in t.items()}).norm(dim=-1)
+        c2 = ClosedLoop.step(sub, c, r)
+        e2 = tracking_error(c2[:, 0], c2[:, 1], {k: w[todo] for k, w in t.items()}).norm(dim=-1)
+        errors[todo[ok]] = torch.stack([e1, e2], -1)[ok]
+        found[todo[ok]] = True
+    return found, errors
 
 
 def _newton(loop: ClosedLoop, xi: torch.Tensor, iters: int, tol: float, halvings: int = 12
@@ -300,7 +345,15 @@ def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.T
             xi[todo] = torch.cat([y, sigma[todo]], -1)
             rho[todo], kind[todo] = r2, _kinds(ok, r2, l2, rho_tol, KINDS.index(WINDUP))
         e = tracking_error(xi[:, 0], xi[:, 1], t64)
-    error = e.norm(dim=-1)
+        error = e.norm(dim=-1)
+        predicted = error.clone()
+        cycle = torch.full((n, 2), float("nan"), dtype=torch.float64, device=device)
+        flip = torch.nonzero(found & (kind == KINDS.index(OSCILLATING)) & (lead.imag.abs() <= 1e-12)).squeeze(-1)
+        if flip.numel():  # a flip: the loop may settle onto a period-2 cycle whose error is the prediction
+            ok, two = _period_two(p64, integral_input, {k: v[flip] for k, v in t64.items()}, plant, xi[flip],
+                                  loop.jacobian(xi[flip], flip), iters, tol, rho_tol)
+            kind[flip[ok]], predicted[flip[ok]], cycle[flip[ok]] = KINDS.index(CYCLE), two[ok].mean(-1), two[ok]
     settles = torch.isin(kind, torch.tensor([KINDS.index(k) for k in SETTLES], device=device))
-    predicted = torch.where(settles, error, torch.full_like(error, float("inf")))
-    return Equilibrium(state=xi, found=found, e=e, error=error, rho=rho, kind=kind, predicted_error=predicted)
+    predicted = torch.where(settles, predicted, torch.full_like(error, float("inf")))
+    return Equilibrium(state=xi, found=found, e=e, error=error, rho=rho, kind=kind, predicted_error=predicted,
+                       cycle=cycle)
