@@ -57,12 +57,18 @@ def audit_claims(pool: Pool) -> list[Claim]:
         n = len(t)
         share = float(t["agree"].mean()) if n else math.nan
         pick = t[~t["agree"].astype(bool)] if n and not t["agree"].all() else t  # the worst of those that disagree
-        worst = pick.loc[(pick["frac_gt_0.2"] - pick["predicted"]).abs().idxmax()] if n else None
+        gap = pd.concat([(pick["frac_gt_0.2"] - pick["predicted"]).abs(),
+                         (pick["frac_gt_0.4"] - pick["predicted_gt_0.4"]).abs().fillna(0)], axis=1).max(axis=1)
+        worst = pick.loc[gap.idxmax()] if n else None
         which = " of those that do not" if len(pick) < n else ""
+        both = n and worst["predicted_gt_0.4"] == worst["predicted_gt_0.4"]  # a threshold of 0.4 compared too
         ours = (f"{share:.0%} of {n} points agree (train {int((t['distribution'] == 'train').sum())}, shifted "
                 f"{int((t['distribution'] == 'shifted').sum())}); largest gap{which}: {worst['arm']} seed "
                 f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted "
-                f"{pct(worst['predicted'])}, measured {pct(worst['frac_gt_0.2'])}" if n else "no audited evaluation")
+                f"{pct(worst['predicted'])}" + (f" / {pct(worst['predicted_gt_0.4'])}" if both else "")
+                + f", measured {pct(worst['frac_gt_0.2'])}" + (f" / {pct(worst['frac_gt_0.4'])} (> 0.2 / > 0.4)"
+                                                              if both else " (> 0.2)")
+                if n else "no audited evaluation")
         verdict = NO_DATA if not n else REPRODUCED if share >= AUDIT_SHARE else NOT_REPRODUCED
         out.append(Claim("audit", f"the audit predicts the rollouts' failures ({text})",
                          "no claim of the paper (peglab's audit); checked on a C-PPO-form actor at its largest "

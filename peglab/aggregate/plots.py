@@ -343,12 +343,11 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
         agree = (f"{t['agree_0.2'].mean():.0%} of {_count(len(t), 'point')} agree at 0.2, "
                  f"{t['agree'].mean():.0%} at 0.2 and 0.4") if len(t) else "no points"
         ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
-        ax.set_xlabel("audit: predicted fraction > 0.2 (pred_gt_0.2 of its draws; an older audit: eq_unstable + "
-                      "eq_missing)", fontsize=8)
+        ax.set_xlabel("audit: predicted fraction > 0.2 of its draws (pred_gt_0.2)", fontsize=8)
         ax.legend(fontsize=6, loc="upper left")
     axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
     _title(fig, "The stability audit (equilibria and Jacobians, no rollout) against the test rollouts, one point "
-                "per seed and mark "
+                "per seed and mark (an audit written before pred_gt_*: eq_unstable + eq_missing) "
                 "(symlog axes, linear below 0.1%)", width=60 * len(dists))
     table.to_csv(out / AUDIT_CSV, index=False)
     confusion_table(pool).to_csv(out / CONFUSION_CSV, index=False)  # the same audit, trajectory by trajectory
