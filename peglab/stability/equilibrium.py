@@ -29,6 +29,7 @@ from torch import nn
 from torch.func import jacrev, vmap
 
 from peglab.config import EnvConfig
+from peglab.frozen import frozen_weights
 from peglab.sim import Plant, SimState, advance, surface, tracking_error
 from peglab.stability.jacobian import closed_loop_step, spectral_radius
 
@@ -69,8 +70,12 @@ def plant_of(env: EnvConfig, dtype: torch.dtype = torch.float32, device: torch.d
 
 
 def as_float64(policy: nn.Module) -> nn.Module:
-    """A float64 copy of a mean-action module (the original, and its training, stay as they are)."""
-    return copy.deepcopy(policy).double()
+    """A float64 copy of a mean-action module (the original, and its training, stay as they are), its weights
+    fixed (no gradient: the solver differentiates with respect to the state only)."""
+    copied = copy.deepcopy(policy).double()
+    for p in copied.parameters():
+        p.requires_grad_(False)
+    return copied
 
 
 class ClosedLoop:
@@ -306,7 +311,8 @@ def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.T
     goal = goal_states(env, t64)
     rows = torch.arange(n, device=device)
     zeros = torch.zeros(n, 2, dtype=torch.float64, device=device)
-    with torch.no_grad():
+    # the copy's weights are fixed for the whole solve: a module may keep what it derives from them (peglab.frozen)
+    with torch.no_grad(), frozen_weights():
         if integral_input:  # the first start: the goal, at the integral state where the policy commands it
             u_star = torch.maximum(torch.minimum(goal, plant.u_hi), plant.u_lo)
             sigma, sigma_ok = solve_goal_equilibrium(lambda s: p64(s[..., :2], s[..., 2:]), u_star, iters, tol)
