@@ -124,3 +124,28 @@ def test_the_overfitting_claims_count_the_seeds_that_do_what_the_paper_says(tmp_
     assert [p.name for p in paths] == ["overfitting.png", "overfitting.pdf"]
     seeds = pd.read_csv(tmp_path / "overfitting_seeds.csv")
     assert len(seeds) == 12 and seeds[seeds.arm == "ppo_tc 3x256"]["collapsed"].tolist() == [True, True, False]
+
+
+def test_an_arm_done_while_others_run_is_judged_on_its_own_cells():
+    """A partial pool (--partial): ppo_tc 3x256's three seeds reached the scale's 3000 episodes, C-PPO 3x512/3x32's
+    only 300. The pool as a whole has reached 300, but the PPO claim rests on its own cells: judged (not `not
+    reached yet`), at episode 3000; C-PPO's waits."""
+    from peglab import names
+    from peglab.aggregate.claims import NOT_YET, Claims
+    from peglab.aggregate.criteria import NOT_REPRODUCED
+    from peglab.aggregate.data import Pool
+    from peglab.aggregate.experiments import overfitting
+
+    curves = [rows(learn, seed=s).assign(algo="ppo_tc", actor=256, critic=256, seed=s, variant="",
+                                         metric=names.TRAIN_RETURN) for s in range(3)]
+    curves += [rows(learn, seed=s, episodes=300).assign(algo="cppo", actor=512, critic=32, seed=s, variant="",
+                                                        metric=names.TRAIN_RETURN) for s in range(2)]
+    pool = Pool(scale={"episodes": 3000, "presets": ["overfitting"], "seeds": [0, 1, 2]}, curve=pd.concat(curves),
+                partial={"cppo-a": 300, "cppo-b": 300}, reached=300)
+    c = Claims(pool)
+    overfitting.claims(pool, c)
+    by = {r.claim: r for r in c.rows}
+    ppo = by["PPO 3x256 collapses (after rising to ~-100)"]
+    assert (ppo.verdict, ppo.episode) == (NOT_REPRODUCED, 3000) and ppo.ours.startswith("0 of 3 seeds:")
+    cppo = by["C-PPO 3x512/3x32 learns (no collapse)"]
+    assert (cppo.verdict, cppo.episode) == (NOT_YET, 300)

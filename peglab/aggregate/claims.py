@@ -70,13 +70,15 @@ class Claims:
 
     def add(self, experiment: str, claim: str, *, paper: str, ours: Estimate | str, ok: bool | str | None,
             needs: int, criterion: str, episode: int, n: int | None = None, percent: bool = False,
-            seeds: pd.Series | None = None) -> None:
+            seeds: pd.Series | None = None, reached: int | None = None) -> None:
         """`ours`: an Estimate (its numbers go to the value/lo/hi/n columns too) or a text; `ok`: the criterion's
         verdict; `needs`: the training episodes the paper's claim is made at; `n`: what the verdict rests on
         (an Estimate's own n by default); `seeds`: the per-seed values behind ours; `episode`: where ours was
-        measured."""
+        measured; `reached`: the episodes the claim's own cells reached, where they are not the whole pool's (an arm
+        of a partial sweep done while others run)."""
         n = ours.n if n is None and isinstance(ours, Estimate) else int(n or 0)
-        v = verdict(ok, needs, self.episodes, n, int(self.pool.scale.get("episodes", 0)))
+        v = verdict(ok, needs, self.episodes if reached is None else reached, n,
+                    int(self.pool.scale.get("episodes", 0)))
         per_seed = per_seed_text(seeds) if seeds is not None and len(seeds) else ""
         if isinstance(ours, Estimate):
             self.rows.append(Claim(experiment, claim, paper, ours.format(percent=percent), v, criterion,

@@ -148,9 +148,19 @@ def claims(pool: Pool, c: Claims) -> None:
             ours = "preset not run at this scale (scale.presets)"
         else:
             ours = "n/a"
+        reached = arm_reached(pool, arm)
         c.add(NAME, text, paper=expect, ours=ours, ok=over_seeds(met), needs=NEEDS, n=len(results),
               criterion=f"per seed: {EXPECT_RULE[expect]}; over seeds: all (reproduced), none (not), else "
-                        "inconclusive", episode=c.episodes)
+                        "inconclusive", episode=reached, reached=reached)
+
+
+def arm_reached(pool: Pool, arm: Arm) -> int:
+    """The episodes every seed of the arm read has reached (at most the scale's; the pool's where it has none):
+    an arm done while others still run is judged on its own cells."""
+    curve = arm_rows(pool.curve, arm) if not pool.curve.empty else pool.curve
+    if curve.empty:
+        return pool.episodes
+    return min(int(pool.scale.get("episodes", 0)), int(curve.groupby("seed")["episodes"].max().min()))
 
 
 # ------------------------------------------------------------------------------------------------ the figure
