@@ -23,6 +23,7 @@ from peglab.aggregate.tables import (
     AUDIT_CSV,
     AUDIT_FACTOR,
     CURVE_COLUMNS,
+    EQUILIBRIUM_RULE,
     FAILURE_CLASSES,
     FORCE_TOL,
     KNOBS_CSV,
@@ -340,14 +341,19 @@ def audit_figure(pool: Pool, out: Path) -> tuple[list[Path], pd.DataFrame]:
             scale("symlog", linthresh=1e-3)
         ax.set_xlim(-1e-4, 1.05)
         ax.set_ylim(-1e-4, 1.05)
-        agree = (f"{t['agree_0.2'].mean():.0%} of {_count(len(t), 'point')} agree at 0.2, "
-                 f"{t['agree'].mean():.0%} at 0.2 and 0.4") if len(t) else "no points"
+        new = t[t["rule"] == EQUILIBRIUM_RULE] if len(t) else t  # the rows compared at 0.4 too
+        agree = (f"{t['agree_0.2'].mean():.0%} of {_count(len(t), 'point')} agree at 0.2"
+                 + (f", {new['agree'].mean():.0%} of {len(new)} at 0.2 and 0.4" if len(new) else "")
+                 ) if len(t) else "no points"
         ax.set_title(f"{dist} distribution: {agree}", fontsize=9)
-        ax.set_xlabel("audit: predicted fraction > 0.2 of its draws (pred_gt_0.2)", fontsize=8)
+        older = len(t) and not len(new)  # only audits written before pred_gt_*
+        ax.set_xlabel("audit: eq_unstable + eq_missing of its draws (audits before pred_gt_*)" if older
+                      else "audit: predicted fraction > 0.2 of its draws (pred_gt_0.2" + (
+                          "; eq_unstable + eq_missing for an older audit)" if len(new) < len(t) else ")"), fontsize=8)
         ax.legend(fontsize=6, loc="upper left")
     axes[0].set_ylabel("rollouts: fraction with final error > 0.2")
     _title(fig, "The stability audit (equilibria and Jacobians, no rollout) against the test rollouts, one point "
-                "per seed and mark (an audit written before pred_gt_*: eq_unstable + eq_missing) "
+                "per seed and mark "
                 "(symlog axes, linear below 0.1%)", width=60 * len(dists))
     table.to_csv(out / AUDIT_CSV, index=False)
     confusion_table(pool).to_csv(out / CONFUSION_CSV, index=False)  # the same audit, trajectory by trajectory
