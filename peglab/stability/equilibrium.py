@@ -174,15 +174,16 @@ def _period_two(p64: nn.Module, integral_input: bool, t: dict[str, torch.Tensor]
         todo = torch.nonzero(~found).squeeze(-1)
         if todo.numel() == 0:
             break
-        sub = TwoSteps(p64, integral_input, {k: w[todo] for k, w in t.items()}, plant)
+        t_todo = {k: w[todo] for k, w in t.items()}
+        sub = TwoSteps(p64, integral_input, t_todo, plant)
         c, ok = _newton(sub, xi[todo] + delta * v[todo], iters, tol)
         r = torch.arange(len(todo), device=xi.device)
-        away = ClosedLoop.scaled_residual(sub, c, ClosedLoop.step(sub, c, r), r).norm(dim=-1) > 1e3 * tol
+        c2 = ClosedLoop.step(sub, c, r)  # the cycle's other state (one step of F)
+        away = ClosedLoop.scaled_residual(sub, c, c2, r).norm(dim=-1) > 1e3 * tol
         rho2, _ = spectral_radius(sub.jacobian(c, r))
         ok = ok & away & (rho2 <= 1 + rho_tol)
-        e1 = tracking_error(c[:, 0], c[:, 1], {k: w[todo] for k, w in t.items()}).norm(dim=-1)
-        c2 = ClosedLoop.step(sub, c, r)
-        e2 = tracking_error(c2[:, 0], c2[:, 1], {k: w[todo] for k, w in t.items()}).norm(dim=-1)
+        e1 = tracking_error(c[:, 0], c[:, 1], t_todo).norm(dim=-1)
+        e2 = tracking_error(c2[:, 0], c2[:, 1], t_todo).norm(dim=-1)
         errors[todo[ok]] = torch.stack([e1, e2], -1)[ok]
         found[todo[ok]] = True
     return found, errors
