@@ -40,7 +40,7 @@ audit:  # the stability audit at every evaluation mark (docs/protocol.md; peglab
   x_spread: 0.05  # sampled positions x = x_d + U[-x_spread, x_spread]
   force_min: -3.0  # in-contact states have a contact force uniform in [force_min, 0)
   sigma_spread: [0.001, 0.0005]  # sampled sigma = sigma* (the goal equilibrium's) + U[-spread, spread] per channel
-  newton_iters: 50  # damped-Newton iterations for pi(0, sigma*) = u*
+  newton_iters: 50  # damped-Newton iterations: pi(0, sigma*) = u*, and the closed loop's equilibrium per draw
   newton_tol: 1.0e-4  # ||pi(0, sigma*) - u*|| below this counts as an equilibrium
   rho_tol: 1.0e-9  # rho(J*) > 1 + rho_tol counts as unstable
   cert_rtol: 1.0e-4  # relative tolerance of the certified-set checks (float32 Jacobians)

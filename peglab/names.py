@@ -87,8 +87,8 @@ AUDIT_MEANINGS = {
                    "near the goal where it settles (or its period-2 cycle's); unstable or none found counts as a "
                    "failure",
     "pred_gt_0.4": "the same above 0.4",
-    "eq_windup": "draws with no equilibrium: the integral winds up and the loop settles where the policy's command "
-                 "comes closest to the goal's (its error is the prediction)",
+    "eq_windup": "draws with no equilibrium: the integral winds up and the loop's fast part follows it (its error "
+                 "where the wind-up has brought it by the test's end is the prediction)",
     "eq_missing": "draws where no integral state makes the policy command the goal's input: no equilibrium at "
                   "the goal itself (a steady error, however small, or a drift)",
     "eq_unstable": "draws whose goal equilibrium is unstable (spectral radius > 1): a trajectory cannot settle there",

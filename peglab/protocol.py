@@ -25,7 +25,7 @@ from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS as EQUILIBRIUM_KINDS
-from peglab.stability.equilibrium import solve_equilibrium
+from peglab.stability.equilibrium import Equilibrium, solve_equilibrium
 from peglab.store import CellFiles
 from peglab.threads import CellThreads, torch_threads
 
@@ -152,13 +152,19 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
     return metrics
 
 
+def predict(cfg: RunConfig, policy: nn.Module, traj: dict[str, torch.Tensor]) -> Equilibrium:
+    """The audit's prediction of the test trajectories `traj` ([N] parameters and goals) under the mean action
+    `policy`: the closed loop's own equilibrium of each, with the cell's audit settings (the evaluation's and a
+    re-audit's, alike)."""
+    return solve_equilibrium(policy, cfg.env, traj, integral_input=cfg.algo.integral_input,
+                             iters=cfg.audit.newton_iters, rho_tol=cfg.audit.rho_tol)
+
+
 def _predictions(cfg: RunConfig, policy: nn.Module, per_seed: dict[str, torch.Tensor], i: int,
                  device: torch.device) -> dict[str, torch.Tensor]:
     """The audit's prediction of seed i's test trajectories from their own (mu, goal) draws (the rollout's
     outputs carry them), as [K, n] columns beside the rollout's (rows of the other seeds stay as they are)."""
-    traj = {name: per_seed[name][i].to(device) for name in (*names.PARAM_NAMES, *names.GOAL_NAMES)}
-    eq = solve_equilibrium(policy, cfg.env, traj, integral_input=cfg.algo.integral_input,
-                           iters=cfg.audit.newton_iters, rho_tol=cfg.audit.rho_tol)
+    eq = predict(cfg, policy, {name: per_seed[name][i].to(device) for name in (*names.PARAM_NAMES, *names.GOAL_NAMES)})
     out = {}
     for name, value in ((names.PRED_ERROR, eq.predicted_error), (names.PRED_KIND, eq.kind), (names.PRED_RHO, eq.rho)):
         column = per_seed.get(name)

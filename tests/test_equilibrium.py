@@ -94,6 +94,28 @@ def test_a_goal_outside_the_box_winds_the_integral_up_and_the_rollout_ends_at_th
     assert torch.allclose(out["final_z"].double(), torch.full((50,), -3.0, dtype=torch.float64), atol=1e-6)
 
 
+def test_a_slowly_winding_integral_is_followed_to_where_it_has_brought_the_loop_by_the_tests_end():
+    """The goal below the box as above, but a force integral gain of 0.05 winds up over minutes, not seconds: at a
+    held sigma the height command is u_z = p e_f + q sigma (unclipped: it reaches -3 only after the test), so the
+    fast part's error is e*(sigma) = (f_d - K (q sigma - g)) / (1 + K p), and d sigma / dt = e* gives e*(0)
+    exp(a t) with a = -K q / (1 + K p). The prediction is that error at t = 16 s (1.27, not the 0.5 the box
+    allows at the end of the wind-up), and the rollout ends there."""
+    env, t = _trajectories(50, seed=3)
+    K, f_d, p, q = 0.5, -2.0, 0.2, 0.05
+    t["K_sur"], t["f_d"] = torch.full_like(t["K_sur"], K), torch.full_like(t["f_d"], f_d)
+    pi = PIController(kp=[10.0, p], ki=[239.8, q], bias=[2.0, 0.0])
+    eq = solve_equilibrium(pi, env, t, integral_input=True)
+    g = surface(t["x_d"], t["K1"], t["K2"]).double()
+    a, T = -K * q / (1 + K * p), env.test_horizon * env.dt
+    e_f = (f_d + K * g) / (1 + K * p) * math.exp(a * T)
+    assert set(eq.kinds()) == {"windup"} and float(eq.e[:, 0].abs().max()) < 1e-6
+    assert torch.allclose(eq.e[:, 1], e_f, rtol=1e-3) and float(eq.e[:, 1].abs().min()) > 1.2
+    assert float(eq.state[:, 1].min()) > -3 + 1  # the command never reached the box
+    out = rollout(pi, env, n=50, horizon=env.test_horizon, seed=3, distribution="train", integral_input=True,
+                  trajectories=t)
+    assert torch.allclose(out["final_error"].double(), eq.predicted_error, rtol=2e-3)
+
+
 def test_the_batched_jacobian_equals_jacrev_under_vmap():
     """ClosedLoop.jacobian (one backward pass per output of the batched step) against jacrev of the one-trajectory
     step under vmap, with and without the integral state, and with it held."""

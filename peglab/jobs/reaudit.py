@@ -25,10 +25,10 @@ from peglab.config import RunConfig
 from peglab.device import resolve_device
 from peglab.logs import LOG
 from peglab.policy import mean_module
-from peglab.protocol import audit_bounds, audit_seed
+from peglab.protocol import audit_bounds, audit_seed, predict
 from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
-from peglab.stability.equilibrium import KINDS, solve_equilibrium
+from peglab.stability.equilibrium import KINDS
 from peglab.store import CellFiles, git_state, now, sha256_file
 
 
@@ -49,10 +49,8 @@ def _checkpoint(files: CellFiles, cfg: RunConfig, mark: int) -> Path | None:
 
 def _predict(cfg: RunConfig, policy: torch.nn.Module, rows: list[dict[str, str]], device: torch.device) -> None:
     """Fill the prediction columns of these eval rows (one mark and distribution) from their own (mu, goal)."""
-    traj = {k: torch.tensor([float(r[k]) for r in rows], device=device)
-            for k in (*names.PARAM_NAMES, *names.GOAL_NAMES)}
-    eq = solve_equilibrium(policy, cfg.env, traj, integral_input=cfg.algo.integral_input,
-                           iters=cfg.audit.newton_iters, rho_tol=cfg.audit.rho_tol)
+    eq = predict(cfg, policy, {k: torch.tensor([float(r[k]) for r in rows], device=device)
+                               for k in (*names.PARAM_NAMES, *names.GOAL_NAMES)})
     for r, err, kind, rho in zip(rows, eq.predicted_error.tolist(), eq.kind.tolist(), eq.rho.tolist(), strict=True):
         r[names.PRED_ERROR], r[names.PRED_KIND], r[names.PRED_RHO] = repr(err), KINDS[kind], repr(rho)
 

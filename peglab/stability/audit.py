@@ -1,14 +1,16 @@
 """The stability audit of any policy with a mean action (design §7): no rollouts, only Jacobians and equilibria.
 
 From (mu, goal) draws of the training or the shifted distribution and states around them, it computes the policy
-Jacobian dpi/ds with `vmap(jacrev(...))`, the exact 4x4 closed-loop Jacobian, and the goal equilibrium
-(pi(0, sigma*) = u* = [x_d, g(x_d) + f_d / K_sur], by damped Newton on sigma). It reports the fractions
+Jacobian dpi/ds with `vmap(jacrev(...))`, the 4x4 closed-loop Jacobian by autograd through the policy composed
+with the physics (`jacobian.autograd_closed_loop_jacobian`, on a float64 copy of the policy; the peg's formula
+derived by hand, `jacobian.closed_loop_jacobian`, is the tests' oracle), and the goal equilibrium (pi(0, sigma*)
+= u* = [x_d, g(x_d) + f_d / K_sur], by damped Newton on sigma). It reports the fractions
 
 - pred_gt_0.2 / pred_gt_0.4: draws whose predicted final error exceeds 0.2 / 0.4: the closed loop's own
   equilibrium near the goal (peglab.stability.equilibrium), its error where it settles, a failure where it is
   unstable or none is found; what the audit sets beside the rollouts' fractions above the same thresholds;
-- eq_windup: draws with no equilibrium whose integral winds up while the loop settles where the policy's command
-  comes closest to the goal's (its error is the predicted one);
+- eq_windup: draws with no equilibrium whose integral winds up, the loop's fast part following it (its error at
+  the test's end is the predicted one);
 - eq_missing: no sigma* reaches u* (a steady error or drift is certain);
 - eq_unstable (= eq_unstable_osc + eq_unstable_drift): rho(J*) > 1 at the goal: the trajectory cannot settle
   there; oscillation if the leading eigenvalue is negative or complex, drift if it is real and > 1;
@@ -30,11 +32,12 @@ from torch import nn
 
 from peglab.config import AuditConfig, EnvConfig
 from peglab.names import AUDIT_MEANINGS
-from peglab.sim import sample_trajectories, surface, surface_slope
+from peglab.sim import sample_trajectories, surface
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
-from peglab.stability.equilibrium import KINDS, WINDUP, policy_jacobian, solve_equilibrium, solve_goal_equilibrium
-from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
+from peglab.stability.equilibrium import KINDS, WINDUP, as_float64, plant_of, solve_equilibrium
+from peglab.stability.goal import policy_jacobian, solve_goal_equilibrium
+from peglab.stability.jacobian import autograd_closed_loop_jacobian, spectral_radius
 
 METRICS = tuple(AUDIT_MEANINGS)  # pred_gt_0.2 / _0.4, eq_windup, eq_missing, eq_unstable (_osc, _drift),
 # frozen_unstable_contact, jury_violation_x / _f, not_certified
@@ -81,11 +84,11 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         inside = (_clip_mask(u_star, env) == 1).all(-1)
         sigma_star, found = solve_goal_equilibrium(fn, u_star, cfg.newton_iters, cfg.newton_tol)
         found = found & inside
-        s_star = torch.cat([torch.zeros_like(sigma_star), sigma_star], -1)
-        Jp_star = policy_jacobian(fn, s_star).to(torch.float64)
-        gp_star = surface_slope(t["x_d"], t["K1"], t["K2"])
-        J_star = closed_loop_jacobian(Jp_star[..., :2], Jp_star[..., 2:], K.double(), gp_star.double(),
-                                      a_x.double(), a_z.double(), dt, env.action_mode)
+        # the closed loop's Jacobians by autograd through the policy (a float64 copy) composed with the physics
+        p64, plant = as_float64(policy), plant_of(env, torch.float64, device)
+        t64 = {k: v.double() for k, v in t.items()}
+        xi_star = torch.cat([u_star, sigma_star], -1).double()  # at the goal e = 0, so sigma_k-1 = sigma*
+        J_star = autograd_closed_loop_jacobian(p64, integral_input, xi_star, t64, plant)
         rho_star, lead = spectral_radius(J_star)
         unstable = found & (rho_star > 1 + cfg.rho_tol)
         drift = unstable & (lead.imag.abs() <= 1e-12) & (lead.real > 0)
@@ -109,10 +112,8 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         Jp_net = policy_jacobian(fn, S).to(torch.float64)  # the network's own Jacobian
         Jp = Jp_net * unclipped.double().unsqueeze(-1)  # the closed loop's: a clipped channel is flat
         Pe, Ps = Jp[..., :2], Jp[..., 2:]
-        kappa = torch.where(contact, K, torch.zeros_like(K)).double()
-        gp = surface_slope(x, t["K1"], t["K2"]).double()
-        J = closed_loop_jacobian(Pe, Ps, kappa, gp, a_x.double(), a_z.double(), dt, env.action_mode)
-        rho, _ = spectral_radius(J)
+        xi = torch.stack([x, z, sig[:, 0] - dt * e[:, 0], sig[:, 1] - dt * e[:, 1]], -1).double()
+        rho, _ = spectral_radius(autograd_closed_loop_jacobian(p64, integral_input, xi, t64, plant))
         c = contact & (unclipped == 1).all(-1)  # local-loop metrics: in contact, both commands unclipped
         jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
         jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)

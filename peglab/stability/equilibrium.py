@@ -9,14 +9,14 @@ F(xi) = xi by damped Newton with the Jacobian by autograd, in float64 (a float32
 residual below ~1e-6 of its output, and a missed equilibrium is a predicted failure).
 
 Starting points are the audit's own, never the rollout's: the goal itself (e = 0, the integral state where the
-policy commands the goal's input, `audit.solve_goal_equilibrium`) and, for what that misses, the position the
+policy commands the goal's input, `goal.solve_goal_equilibrium`) and, for what that misses, the position the
 policy commands at the goal's error. The equilibrium is stable when the spectral radius of dF/dxi is <= 1 +
 rho_tol; otherwise it oscillates (the leading eigenvalue negative or complex) or drifts (real and > 1). An
 equilibrium that flips (its leading eigenvalue real and < -1) may hand the loop to a stable period-2 cycle, which
 contact loss and the clip bound: the `cycle` kind, found by the same Newton on F(F(xi)) = xi. The predicted final
-error is ||e|| at a stable equilibrium (or a wound-up one), the mean of ||e|| over a cycle, in the units the
-rollouts are thresholded in, and infinite where the loop neither settles nor cycles, or no equilibrium is found (a
-predicted failure at every threshold).
+error is ||e|| at a stable equilibrium (or where a wound-up integral has brought the loop by the test's end:
+`_wound_up`), the mean of ||e|| over a cycle, in the units the rollouts are thresholded in, and infinite where the
+loop neither settles nor cycles, or no equilibrium is found (a predicted failure at every threshold).
 """
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.func import jacrev, vmap
+from torch.func import jacrev
 
 from peglab.config import EnvConfig
 from peglab.frozen import frozen_weights
-from peglab.sim import Plant, SimState, advance, surface, tracking_error
+from peglab.sim import Plant, SimState, advance, tracking_error
+from peglab.stability.goal import goal_states, solve_goal_equilibrium
 from peglab.stability.jacobian import closed_loop_step, spectral_radius
 
 STABLE, WINDUP, CYCLE, OSCILLATING, DRIFTING, NONE = "stable", "windup", "cycle", "oscillating", "drifting", "none"
@@ -39,6 +40,7 @@ SETTLES = (STABLE, WINDUP, CYCLE)  # the kinds whose error is the predicted fina
 CYCLE_STARTS = (0.02, 0.1, 0.4)  # how far from an unstable equilibrium, along its flip eigenvector, the search for
 # a period-2 cycle starts (state units: m for the positions); the first that converges away from the equilibrium
 HOLD = "sigma_hold"  # the held integral state, beside the trajectories' parameters
+SLOW_FLOW_STEPS = 40  # steps of the exponential Euler rule over a test for a wound-up integral (`_wound_up`)
 
 
 @dataclass
@@ -222,64 +224,57 @@ def _newton(loop: ClosedLoop, xi: torch.Tensor, iters: int, tol: float, halvings
     return xi, R <= tol
 
 
-def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
-    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
-    jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
-    return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
-
-
-def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
-    """dpi/dsigma [n, 2, 2] of pi(0, sigma) by one backward pass per output of the batch (rows are independent;
-    as ClosedLoop.jacobian)."""
+def _slow_rate(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, y: torch.Tensor, sigma: torch.Tensor
+               ) -> torch.Tensor:
+    """A = d e* / d sigma [n, 2, 2] at a fast equilibrium y of the loop held at sigma: by the implicit function
+    theorem, de/dy (I - dF/dy)^-1 dF/dsigma, each part by autograd (one backward pass per output, as
+    ClosedLoop.jacobian)."""
+    rows = torch.arange(len(y), device=y.device)
     with torch.enable_grad():
-        s = sigma.detach().requires_grad_(True)
-        u = fn(torch.cat([torch.zeros_like(s), s], -1))
-        rows = [torch.autograd.grad(u[:, i].sum(), s, retain_graph=i == 0)[0] for i in range(2)]
-    return torch.stack(rows, -2)
+        yy, ss = y.detach().requires_grad_(True), sigma.detach().requires_grad_(True)
+        out = ClosedLoop(p64, True, t, plant, hold=ss).step(yy, rows)
+        e = tracking_error(yy[:, 0], yy[:, 1], t)
+        grads = [torch.autograd.grad(v[:, i].sum(), (yy, ss), retain_graph=True, allow_unused=True)
+                 for v in (out, e) for i in range(2)]
+    J_y, J_s, E_y = (torch.stack([g[j] for g in part], -2) for part, j in ((grads[:2], 0), (grads[:2], 1),
+                                                                            (grads[2:], 0)))
+    eye = torch.eye(2, dtype=y.dtype, device=y.device)
+    return E_y @ torch.linalg.solve(eye - J_y, J_s)
 
 
-def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: tuple[torch.Tensor, ...],
+              horizon: int, iters: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The loop's state after `horizon` steps for rows with no equilibrium, on the slow flow of their integral.
 
-    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
-    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
-    """
-    n = u_star.shape[0]
-    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
+    The fast part (x, z) settles within tens of steps at a held integral state sigma, while sigma_k = sigma_k-1 +
+    dt e_k moves on its own time scale, so the loop follows d sigma / dt = e*(sigma), e* the error at the fast
+    part's equilibrium at sigma, from the test's start (sigma = 0; its initial transient is left out). The flow is
+    integrated by the exponential Euler rule in SLOW_FLOW_STEPS steps, exact where e* is affine in sigma and stable
+    however fast a channel's integral settles (a PI's position channel does within a step of the rule), each fast
+    equilibrium by Newton from the last (the first from `starts`, the first that converges). Returns (y [n, 2],
+    sigma [n, 2] at the end, converged at every point of the path)."""
+    n = len(starts[0])
 
-    def residual(sig, target):
-        return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
+    def fast(sigma: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        y, ok = _newton(ClosedLoop(p64, True, t, plant, hold=sigma), y, iters, tol)
+        return y, ok, tracking_error(y[:, 0], y[:, 1], t)
 
-    R = residual(sigma, u_star)
-    active = torch.nonzero(R.norm(dim=-1) > tol).squeeze(-1)
-    for _ in range(iters):
-        if active.numel() == 0:
-            break
-        sa, Ra, ua = sigma[active], R[active], u_star[active]
-        Js = _sigma_jacobian(fn, sa).to(torch.float64)
-        step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
-        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
-        t = 1.0
-        for _ in range(halvings):
-            pend = torch.nonzero(~improved).squeeze(-1)
-            cand = sa[pend] + t * step[pend]
-            Rc = residual(cand, ua[pend])
-            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
-            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
-            improved[pend[ok]] = True
-            if bool(improved.all()):
-                break
-            t /= 2
-        sigma[active], R[active] = sa, Ra
-        active = active[improved & (Ra.norm(dim=-1) > tol)]
-    return sigma, R.norm(dim=-1) <= tol
-
-
-def goal_states(env: EnvConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
-    """(x, z) [N, 2] of the goal: x = x_d, in contact with force f_d (e = 0)."""
-    x = traj["x_d"]
-    return torch.stack([x, surface(x, traj["K1"], traj["K2"]) + traj["f_d"] / traj["K_sur"]], -1)
+    sigma = starts[0].new_zeros(n, 2)
+    y, ok, e = fast(sigma, starts[0])
+    for start in starts[1:]:  # a converged row stays where it is (its residual is already below tol)
+        if not bool(ok.all()):
+            y, ok_s, e = fast(sigma, torch.where(ok[:, None], y, start))
+            ok |= ok_s
+    h = horizon * plant.dt / SLOW_FLOW_STEPS
+    block = sigma.new_zeros(n, 4, 4)
+    block[:, :2, 2:] = torch.eye(2, dtype=sigma.dtype, device=sigma.device)
+    for _ in range(SLOW_FLOW_STEPS):
+        block[:, :2, :2] = h * _slow_rate(p64, t, plant, y, sigma)
+        phi = torch.linalg.matrix_exp(block)[:, :2, 2:]  # phi_1(hA) = (hA)^-1 (exp(hA) - I), A singular or not
+        sigma = sigma + h * (phi @ e.unsqueeze(-1)).squeeze(-1)
+        y, ok_k, e = fast(sigma, y)
+        ok &= ok_k
+    return y, sigma, ok
 
 
 def _kinds(found: torch.Tensor, rho: torch.Tensor, lead: torch.Tensor, rho_tol: float, settled: int
@@ -295,16 +290,18 @@ def _kinds(found: torch.Tensor, rho: torch.Tensor, lead: torch.Tensor, rho_tol: 
 
 
 def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
-                      iters: int = 50, tol: float = 1e-9, rho_tol: float = 1e-9) -> Equilibrium:
+                      iters: int = 50, tol: float = 1e-9, rho_tol: float = 1e-9, horizon: int | None = None
+                      ) -> Equilibrium:
     """The closed loop's equilibrium near the goal for each trajectory of `traj` (parameters and goals, [N]
     tensors), with `policy` the mean action (any dtype: it is solved on a float64 copy).
 
     With the integral input, an equilibrium has e = 0 (sigma_k = sigma_k-1 + dt e_k); where none is found, the
-    integral winds up and the loop's fast part settles where the policy's command comes closest to the goal's:
-    the integral state held at the best point of pi(0, sigma) = u* (damped Newton on sigma, stalled), the (x, z)
-    equilibrium there is the `windup` kind, its error the predicted one (the command saturates: a bounded network
-    output, or the clip box)."""
+    integral winds up and the loop's fast part follows it: the `windup` kind, its state and error where the
+    integral has wound up to at the end of a test of `horizon` steps (None: env.test_horizon), `_wound_up`. Its
+    error is the predicted one (the command saturates, a bounded network output or the clip box, and the error
+    stops changing; or the test ends while it still falls)."""
     device = traj["x_d"].device
+    horizon = env.test_horizon if horizon is None else horizon
     p64 = as_float64(policy)
     t64 = {k: v.to(torch.float64) for k, v in traj.items()}
     plant = plant_of(env, torch.float64, device)
@@ -341,15 +338,13 @@ def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.T
         rho, lead = spectral_radius(loop.jacobian(xi, rows))
         kind = _kinds(found, rho, lead, rho_tol, KINDS.index(STABLE))
         todo = torch.nonzero(~found).squeeze(-1) if integral_input else todo[:0]
-        if todo.numel():  # no equilibrium: the fast part at the held integral state
-            held = ClosedLoop(p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant, hold=sigma[todo])
-            y, ok = _newton(held, first[todo, :2], iters, tol)
-            miss = ~ok
-            if bool(miss.any()):
-                y2, ok2 = _newton(held, second[todo, :2], iters, tol)
-                y[miss & ok2], ok = y2[miss & ok2], ok | ok2
+        if todo.numel():  # no equilibrium: the fast part where the integral has wound up to by the test's end
+            sub = {k: v[todo] for k, v in t64.items()}
+            u00 = torch.maximum(torch.minimum(p64(zeros[todo], zeros[todo]), plant.u_hi), plant.u_lo)
+            y, s_end, ok = _wound_up(p64, sub, plant, (first[todo, :2], u00), horizon, iters, tol)
+            held = ClosedLoop(p64, integral_input, sub, plant, hold=s_end)
             r2, l2 = spectral_radius(held.jacobian(y, torch.arange(len(todo), device=device)))
-            xi[todo] = torch.cat([y, sigma[todo]], -1)
+            xi[todo] = torch.cat([y, s_end], -1)
             rho[todo], kind[todo] = r2, _kinds(ok, r2, l2, rho_tol, KINDS.index(WINDUP))
         e = tracking_error(xi[:, 0], xi[:, 1], t64)
         error = e.norm(dim=-1)

@@ -6,10 +6,10 @@ A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]
     J = [[I - A + A (Pi_e + dt Pi_s) E,  A Pi_s],      (incremental commands: drop the "- A")
          [dt E,                          I     ]]
 
-`closed_loop_jacobian` is that formula (the peg's, derived by hand); `autograd_closed_loop_jacobian` is the same
-derivative taken by autograd through `closed_loop_step`, the policy composed with `peglab.sim.advance`, so any
-differentiable step has one. tests/test_stability.py holds each to the other on random states of both
-distributions.
+`closed_loop_jacobian` is that formula (the peg's, derived by hand: the tests' oracle); `autograd_closed_loop_jacobian`
+(what the audit uses) is the same derivative taken by autograd through `closed_loop_step`, the policy composed with
+`peglab.sim.advance`, so any differentiable step has one. tests/test_stability.py holds each to the other on random
+states of both distributions.
 """
 
 from __future__ import annotations

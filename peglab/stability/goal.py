@@ -1,0 +1,71 @@
+"""The goal as the closed loop's equilibrium: its state, and the integral state at which a policy that reads the
+integral of the error commands the goal's input (pi(0, sigma) = u*, damped Newton on sigma), with the policy's
+Jacobian by autograd."""
+
+from __future__ import annotations
+
+import torch
+from torch.func import jacrev, vmap
+
+from peglab.config import EnvConfig
+from peglab.sim import surface
+
+
+def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
+    jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
+    return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
+
+
+def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
+    """dpi/dsigma [n, 2, 2] of pi(0, sigma) by one backward pass per output of the batch (rows are independent;
+    as ClosedLoop.jacobian)."""
+    with torch.enable_grad():
+        s = sigma.detach().requires_grad_(True)
+        u = fn(torch.cat([torch.zeros_like(s), s], -1))
+        rows = [torch.autograd.grad(u[:, i].sum(), s, retain_graph=i == 0)[0] for i in range(2)]
+    return torch.stack(rows, -2)
+
+
+def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+
+    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
+    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
+    """
+    n = u_star.shape[0]
+    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
+
+    def residual(sig, target):
+        return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
+
+    R = residual(sigma, u_star)
+    active = torch.nonzero(R.norm(dim=-1) > tol).squeeze(-1)
+    for _ in range(iters):
+        if active.numel() == 0:
+            break
+        sa, Ra, ua = sigma[active], R[active], u_star[active]
+        Js = _sigma_jacobian(fn, sa).to(torch.float64)
+        step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
+        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
+        t = 1.0
+        for _ in range(halvings):
+            pend = torch.nonzero(~improved).squeeze(-1)
+            cand = sa[pend] + t * step[pend]
+            Rc = residual(cand, ua[pend])
+            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
+            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
+            improved[pend[ok]] = True
+            if bool(improved.all()):
+                break
+            t /= 2
+        sigma[active], R[active] = sa, Ra
+        active = active[improved & (Ra.norm(dim=-1) > tol)]
+    return sigma, R.norm(dim=-1) <= tol
+
+
+def goal_states(env: EnvConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(x, z) [N, 2] of the goal: x = x_d, in contact with force f_d (e = 0)."""
+    x = traj["x_d"]
+    return torch.stack([x, surface(x, traj["K1"], traj["K2"]) + traj["f_d"] / traj["K_sur"]], -1)
