@@ -40,7 +40,8 @@ SETTLES = (STABLE, WINDUP, CYCLE)  # the kinds whose error is the predicted fina
 CYCLE_STARTS = (0.02, 0.1, 0.4)  # how far from an unstable equilibrium, along its flip eigenvector, the search for
 # a period-2 cycle starts (state units: m for the positions); the first that converges away from the equilibrium
 HOLD = "sigma_hold"  # the held integral state, beside the trajectories' parameters
-SLOW_FLOW_STEPS = 40  # steps of the exponential Euler rule over a test for a wound-up integral (`_wound_up`)
+SLOW_FLOW_STEPS = 20  # steps of the exponential Euler rule over a test for a wound-up integral (`_wound_up`)
+FLAT_FLOW = 1e-5  # a row leaves the flow when ||d e*/d sigma|| times the time left is below this: its error is final
 
 
 @dataclass
@@ -225,21 +226,21 @@ def _newton(loop: ClosedLoop, xi: torch.Tensor, iters: int, tol: float, halvings
 
 
 def _slow_rate(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, y: torch.Tensor, sigma: torch.Tensor
-               ) -> torch.Tensor:
-    """A = d e* / d sigma [n, 2, 2] at a fast equilibrium y of the loop held at sigma: by the implicit function
-    theorem, de/dy (I - dF/dy)^-1 dF/dsigma, each part by autograd (one backward pass per output, as
-    ClosedLoop.jacobian)."""
-    rows = torch.arange(len(y), device=y.device)
-    with torch.enable_grad():
-        yy, ss = y.detach().requires_grad_(True), sigma.detach().requires_grad_(True)
-        out = ClosedLoop(p64, True, t, plant, hold=ss).step(yy, rows)
-        e = tracking_error(yy[:, 0], yy[:, 1], t)
-        grads = [torch.autograd.grad(v[:, i].sum(), (yy, ss), retain_graph=True, allow_unused=True)
-                 for v in (out, e) for i in range(2)]
-    J_y, J_s, E_y = (torch.stack([g[j] for g in part], -2) for part, j in ((grads[:2], 0), (grads[:2], 1),
-                                                                            (grads[2:], 0)))
-    eye = torch.eye(2, dtype=y.dtype, device=y.device)
-    return E_y @ torch.linalg.solve(eye - J_y, J_s)
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(A = d e* / d sigma, d y* / d sigma, dF/dy) [n, 2, 2] at a fast equilibrium y of the loop held at sigma: by
+    the implicit function theorem d y* / d sigma = (I - dF/dy)^-1 dF/dsigma, and A = de/dy of that, each part by
+    autograd."""
+    n = len(y)
+    with torch.enable_grad():  # four copies of the batch, copy i's output i summed: one backward pass for all rows
+        yy, ss = y.detach().repeat(4, 1).requires_grad_(True), sigma.detach().repeat(4, 1).requires_grad_(True)
+        t4 = {k: v.repeat(4) for k, v in t.items()}
+        out = torch.cat([ClosedLoop(p64, True, t4, plant, hold=ss).step(yy, torch.arange(4 * n, device=y.device)),
+                         tracking_error(yy[:, 0], yy[:, 1], t4)], -1)
+        g_y, g_s = torch.autograd.grad(out.view(4, n, 4).diagonal(dim1=0, dim2=2).sum(), (yy, ss))
+    g_y, g_s = g_y.view(4, n, 2).transpose(0, 1), g_s.view(4, n, 2).transpose(0, 1)  # [n, output, input]
+    J_y, J_s, E_y = g_y[:, :2], g_s[:, :2], g_y[:, 2:]
+    dy = torch.linalg.solve(torch.eye(2, dtype=y.dtype, device=y.device) - J_y, J_s)
+    return E_y @ dy, dy, J_y
 
 
 def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: tuple[torch.Tensor, ...],
@@ -250,30 +251,59 @@ def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: 
     dt e_k moves on its own time scale, so the loop follows d sigma / dt = e*(sigma), e* the error at the fast
     part's equilibrium at sigma, from the test's start (sigma = 0; its initial transient is left out). The flow is
     integrated by the exponential Euler rule in SLOW_FLOW_STEPS steps, exact where e* is affine in sigma and stable
-    however fast a channel's integral settles (a PI's position channel does within a step of the rule), each fast
-    equilibrium by Newton from the last (the first from `starts`, the first that converges). Returns (y [n, 2],
-    sigma [n, 2] at the end, converged at every point of the path)."""
+    however fast a channel's integral settles (a PI's position channel does within a step of the rule). The fast
+    equilibrium: from `starts` by Newton at the start (the first that converges), then along the way its tangent's
+    prediction and one chord step (the Jacobians of the rate), and by Newton again at the end. A row whose e* can
+    no longer move (||d e* / d sigma|| times the time left below FLAT_FLOW: its outputs saturated, the box-edge
+    seeds) leaves the flow with its error final; one whose step leaves the finite numbers leaves it unconverged.
+    Returns (y [n, 2], sigma [n, 2] at the end, converged at the start and the end)."""
     n = len(starts[0])
 
-    def fast(sigma: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        y, ok = _newton(ClosedLoop(p64, True, t, plant, hold=sigma), y, iters, tol)
-        return y, ok, tracking_error(y[:, 0], y[:, 1], t)
+    def fast(rows: torch.Tensor, sigma: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sub = {k: v[rows] for k, v in t.items()}
+        y, ok = _newton(ClosedLoop(p64, True, sub, plant, hold=sigma), y, iters, tol)
+        return y, ok & torch.isfinite(y).all(-1)
 
+    everyone = torch.arange(n, device=starts[0].device)
     sigma = starts[0].new_zeros(n, 2)
-    y, ok, e = fast(sigma, starts[0])
+    y, ok = fast(everyone, sigma, starts[0])
     for start in starts[1:]:  # a converged row stays where it is (its residual is already below tol)
         if not bool(ok.all()):
-            y, ok_s, e = fast(sigma, torch.where(ok[:, None], y, start))
+            y, ok_s = fast(everyone, sigma, torch.where(ok[:, None], y, start))
             ok |= ok_s
     h = horizon * plant.dt / SLOW_FLOW_STEPS
-    block = sigma.new_zeros(n, 4, 4)
-    block[:, :2, 2:] = torch.eye(2, dtype=sigma.dtype, device=sigma.device)
-    for _ in range(SLOW_FLOW_STEPS):
-        block[:, :2, :2] = h * _slow_rate(p64, t, plant, y, sigma)
+    eye = torch.eye(2, dtype=sigma.dtype, device=sigma.device)
+    flowing = ok.clone()
+    for i in range(SLOW_FLOW_STEPS):
+        live = torch.nonzero(flowing).squeeze(-1)
+        if not live.numel():
+            break
+        sub = {k: v[live] for k, v in t.items()}
+        y_l, s_l = y[live], sigma[live]
+        A, dy, J_y = _slow_rate(p64, sub, plant, y_l, s_l)
+        left = (SLOW_FLOW_STEPS - i) * h
+        flat = torch.linalg.matrix_norm(A, ord=2) * left <= FLAT_FLOW  # e* no longer moves: the row's flow is done
+        if bool(flat.any()):
+            e_l = tracking_error(y_l[:, 0], y_l[:, 1], sub)
+            sigma[live[flat]] = s_l[flat] + left * e_l[flat]
+            flowing[live[flat]] = False
+            keep = ~flat
+            live, sub = live[keep], {k: v[keep] for k, v in sub.items()}
+            y_l, s_l, A, dy, J_y = y_l[keep], s_l[keep], A[keep], dy[keep], J_y[keep]
+            if not live.numel():
+                break
+        block = torch.cat([torch.cat([h * A, eye.expand(len(live), 2, 2)], -1), A.new_zeros(len(live), 2, 4)], -2)
         phi = torch.linalg.matrix_exp(block)[:, :2, 2:]  # phi_1(hA) = (hA)^-1 (exp(hA) - I), A singular or not
-        sigma = sigma + h * (phi @ e.unsqueeze(-1)).squeeze(-1)
-        y, ok_k, e = fast(sigma, y)
-        ok &= ok_k
+        s_n = s_l + h * (phi @ tracking_error(y_l[:, 0], y_l[:, 1], sub).unsqueeze(-1)).squeeze(-1)
+        y_p = y_l + (dy @ (s_n - s_l).unsqueeze(-1)).squeeze(-1)  # the tangent's prediction, then one chord step
+        G = ClosedLoop(p64, True, sub, plant, hold=s_n).step(y_p, torch.arange(len(live), device=y.device)) - y_p
+        y_n = y_p - torch.linalg.solve(J_y - eye, G.unsqueeze(-1)).squeeze(-1)
+        moved = torch.isfinite(s_n).all(-1) & torch.isfinite(y_n).all(-1)
+        y[live[moved]], sigma[live[moved]] = y_n[moved], s_n[moved]
+        ok[live[~moved]], flowing[live[~moved]] = False, False
+    live = torch.nonzero(ok).squeeze(-1)
+    if live.numel():  # the end point, to the full tolerance
+        y[live], ok[live] = fast(live, sigma[live], y[live])
     return y, sigma, ok
 
 
