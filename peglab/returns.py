@@ -15,6 +15,7 @@ from torch import nn
 
 from peglab.config import EnvConfig
 from peglab.frozen import frozen_weights
+from peglab.names import GOAL_NAMES
 from peglab.sim import PegSim, advance
 
 PARTS = ("error_transient", "error_steady", "du_transient", "du_steady")  # the four parts of the return (<= 0)
@@ -31,8 +32,8 @@ def decompose(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribut
     given ones) for `horizon` steps (None: env.train_horizon, the episode the return is reported over).
 
     Returns [n] tensors: PARTS (float64), `return` (their sum, as the evaluation's `return_train_horizon`),
-    `settle_0.2` / `settle_0.05` (seconds), and with `trace` [len(trace), horizon] tensors of TRACE for those
-    trajectories."""
+    `settle_0.2` / `settle_0.05` (seconds), the goals (x_d, f_d), and with `trace` [len(trace), horizon] tensors
+    of TRACE for those trajectories (`trace_x`, ...)."""
     horizon = env.train_horizon if horizon is None else horizon
     transient = round(1.0 / env.dt) if transient_steps is None else transient_steps
     sim = PegSim(env, n, seed=seed, distribution=distribution, device=device, trajectories=trajectories)
@@ -66,4 +67,5 @@ def decompose(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribut
         out[f"settle_{thr}"] = torch.where(last == horizon - 1, torch.full_like(settle, float("inf")), settle)
     if len(rows):
         out.update({f"trace_{name}": value for name, value in kept.items()})
+    out.update({name: sim.traj[name] for name in GOAL_NAMES})
     return out

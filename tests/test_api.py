@@ -270,3 +270,28 @@ def test_the_evaluation_cost_model_by_hand():
     assert costs.rollout_seconds(32, 8000, 8000, compiled=True) == pytest.approx(8000 * (0.13e-3 + 5.6e-3 / 1.69) + 8)
     assert costs.audit_seconds(512, 20000) == pytest.approx(0.5 * 16.0 / 0.7)  # a 3x512 net: as its rollout
     assert costs.rollout_seconds(48, 1, 1, False) == costs.rollout_seconds(64, 1, 1, False)  # the nearest width
+
+
+def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_path):
+    """`peglab returns` on the trained cell with its own number of test trajectories: per trajectory the parts sum
+    to the return, which is the evaluation's return over the training horizon of the same trajectory; the summary,
+    the report and the figure are written."""
+    import pandas as pd
+
+    from peglab.cli.returns import main as returns_main
+    from peglab.returns import PARTS
+
+    cell = trained[1][0]
+    assert returns_main([str(cell.path), str(tmp_path), "--trajectories", "64"]) == 0
+    rows = pd.read_csv(tmp_path / "returns.csv")
+    assert len(rows) == 64 and set(rows["mark"]) == {16} and set(rows["algo"]) == {"cppo"}
+    assert ((rows[list(PARTS)].sum(axis=1) - rows["return"]).abs() <= 3e-4 * rows["return"].abs()).all()
+    ev = cell.tables()["eval"].sort_values("traj")
+    gap = rows.sort_values("traj")["return"].to_numpy() - ev[names.RETURN_TRAIN_HORIZON].to_numpy()
+    assert abs(gap).max() <= 1e-4 * ev[names.RETURN_TRAIN_HORIZON].abs().max()  # the same draws, compiled or not
+    trace = pd.read_csv(tmp_path / "returns_trace.csv")
+    assert len(trace) == cell.config.env.train_horizon and trace["traj"].nunique() == 1
+    summary = pd.read_csv(tmp_path / "returns_summary.csv")
+    assert list(summary["seed"].astype(str)) == ["0", "all"]
+    assert (tmp_path / "returns.png").stat().st_size > 10_000 and "| cppo" in (tmp_path / "returns.md").read_text()
+    assert returns_main([str(cell.path), str(tmp_path), "--mark", "7"]) == 2  # no checkpoint there: named

@@ -124,6 +124,8 @@ SUBCOMMANDS = {  # name: (module, function taking argv and returning the exit st
     "audit": ("peglab.cli.audit", "main", "the stability audit of a cell or a checkpoint"),
     "reaudit": ("peglab.cli.reaudit", "main", "today's audit and per-trajectory predictions on done cells' own "
                 "marks, in place (no rollout)"),
+    "returns": ("peglab.cli.returns", "main", "each cell's return taken apart (error and action change, transient "
+                "and steady, settling times), with a figure"),
     "knobs": ("peglab.cli.knobs", "main", "each trained policy's gains and biases at every checkpoint mark"),
     "policies": ("peglab.cli.policies", "main", "every trained cell's policy weights at its marks (weights only), "
                  "as cell folders evaluate and audit read"),

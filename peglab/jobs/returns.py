@@ -1,0 +1,82 @@
+"""Every cell's return taken apart (`peglab returns`, issue 33): per test trajectory, the error and action-change
+parts of its return over the training horizon, in the first second and after, and its settling times
+(peglab.returns), and the whole of one typical trajectory per cell (the one whose return is the median), written as
+tidy files for the aggregator (peglab.aggregate.returns tabulates and draws them).
+
+The trajectories are the evaluation's draws (`eval_seed`), so every cell is taken apart on the same ones; with n
+equal to the cell's scale.eval_trajectories they are its eval.csv's (`traj` the same index).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+from peglab.algos import spec
+from peglab.api import load_cell
+from peglab.atomic import atomic_write
+from peglab.protocol import eval_seed
+from peglab.returns import PARTS, SETTLE, TRACE, decompose
+from peglab.threads import cell_threads, torch_threads
+
+RETURNS_FILE, TRACE_FILE = "returns.csv", "returns_trace.csv"
+KEYS = ("cell", "algo", "net_actor", "net_critic", "seed", "mark", "distribution")
+RETURN_COLUMNS = (*KEYS, "traj", *PARTS, "return", *(f"settle_{thr}" for thr in SETTLE))
+TRACE_COLUMNS = (*KEYS, "traj", "t", *TRACE, "x_d", "f_d")
+
+
+def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution: str = "train",
+                 device: str = "cpu", threads: int | str = "auto") -> tuple[list[tuple], list[tuple]]:
+    """(rows of RETURN_COLUMNS, rows of TRACE_COLUMNS) of one cell at `mark` (None: its last; an untrained
+    policy, PI: as built, mark 0) on n test trajectories of `distribution`, with `threads` torch threads (as the
+    config key: auto is one below 1000 trajectories, as the evaluation's rollout)."""
+    cell = load_cell(cell_dir)
+    cfg = cell.config
+    if not spec(cfg.algo.name).trained:
+        mark = 0
+    elif not cell.marks:
+        raise ValueError(f"{cell.path} has no checkpoint to take apart")
+    elif mark is None:
+        mark = max(cell.marks)
+    elif mark not in cell.marks:
+        raise ValueError(f"{cell.path} has no checkpoint at mark={mark}: its marks are {cell.marks}")
+    policy = cell.policy(mark or None, device=device)
+    kw = dict(n=n, seed=eval_seed(cfg, distribution), distribution=distribution,
+              integral_input=cfg.algo.integral_input, device=device)
+    width = max(cfg.net.actor, cfg.net.critic)
+    with torch_threads(cell_threads(threads, width=width, eval_trajectories=n).rollouts):
+        out = decompose(policy, cfg.env, **kw)
+        typical = int(out["return"].argsort()[n // 2])  # the median return's trajectory
+        traced = decompose(policy, cfg.env, **kw, trace=[typical])
+    key = (cell.path.name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, distribution)
+    cols = [out[c].tolist() for c in RETURN_COLUMNS[len(KEYS) + 1:]]
+    rows = [(*key, i, *values) for i, values in enumerate(zip(*cols, strict=True))]
+    goal = (float(out["x_d"][typical]), float(out["f_d"][typical]))
+    series = [traced[f"trace_{c}"][0].tolist() for c in TRACE]
+    trace = [(*key, typical, (k + 1) * cfg.env.dt, *values, *goal)
+             for k, values in enumerate(zip(*series, strict=True))]
+    return rows, trace
+
+
+def _write(path: Path, columns: tuple[str, ...], rows: list[tuple]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(columns)
+    w.writerows(rows)
+    atomic_write(path, buf.getvalue())
+
+
+def write_returns(cells: list[Path], out_dir: Path, *, mark: int | None, n: int, distribution: str = "train",
+                  device: str = "cpu", threads: int | str = "auto") -> tuple[Path, Path]:
+    """Take every cell apart into out_dir/RETURNS_FILE and out_dir/TRACE_FILE (each written anew, whole)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows, trace = [], []
+    for cell in cells:
+        r, t = cell_returns(cell, mark=mark, n=n, distribution=distribution, device=device, threads=threads)
+        rows += r
+        trace += t
+    paths = out_dir / RETURNS_FILE, out_dir / TRACE_FILE
+    _write(paths[0], RETURN_COLUMNS, rows)
+    _write(paths[1], TRACE_COLUMNS, trace)
+    return paths
