@@ -239,7 +239,8 @@ def _slow_rate(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, y: torc
         g_y, g_s = torch.autograd.grad(out.view(4, n, 4).diagonal(dim1=0, dim2=2).sum(), (yy, ss))
     g_y, g_s = g_y.view(4, n, 2).transpose(0, 1), g_s.view(4, n, 2).transpose(0, 1)  # [n, output, input]
     J_y, J_s, E_y = g_y[:, :2], g_s[:, :2], g_y[:, 2:]
-    dy = torch.linalg.solve(torch.eye(2, dtype=y.dtype, device=y.device) - J_y, J_s)
+    dy = torch.linalg.pinv(torch.eye(2, dtype=y.dtype, device=y.device) - J_y) @ J_s  # pinv: I - dF/dy may be
+    # singular (a saturated incremental command), as in _newton
     return E_y @ dy, dy, J_y
 
 
@@ -297,7 +298,7 @@ def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: 
         s_n = s_l + h * (phi @ tracking_error(y_l[:, 0], y_l[:, 1], sub).unsqueeze(-1)).squeeze(-1)
         y_p = y_l + (dy @ (s_n - s_l).unsqueeze(-1)).squeeze(-1)  # the tangent's prediction, then one chord step
         G = ClosedLoop(p64, True, sub, plant, hold=s_n).step(y_p, torch.arange(len(live), device=y.device)) - y_p
-        y_n = y_p - torch.linalg.solve(J_y - eye, G.unsqueeze(-1)).squeeze(-1)
+        y_n = y_p - (torch.linalg.pinv(J_y - eye) @ G.unsqueeze(-1)).squeeze(-1)
         moved = torch.isfinite(s_n).all(-1) & torch.isfinite(y_n).all(-1)
         y[live[moved]], sigma[live[moved]] = y_n[moved], s_n[moved]
         ok[live[~moved]], flowing[live[~moved]] = False, False
