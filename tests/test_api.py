@@ -279,6 +279,7 @@ def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_pa
     import pandas as pd
 
     from peglab.cli.returns import main as returns_main
+    from peglab.protocol import audit_bounds
     from peglab.returns import PARTS
 
     cell = trained[1][0]
@@ -294,4 +295,10 @@ def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_pa
     summary = pd.read_csv(tmp_path / "returns_summary.csv")
     assert list(summary["seed"].astype(str)) == ["0", "all"]
     assert (tmp_path / "returns.png").stat().st_size > 10_000 and "| cppo" in (tmp_path / "returns.md").read_text()
+    activity = pd.read_csv(tmp_path / "activity.csv")  # C-PPO certifies: where its slopes sit, at its one mark
+    assert sorted(activity["states"]) == ["test", "training"] and set(activity["mark"]) == {16}
+    bounds = audit_bounds(cell.config)
+    for c, name in enumerate(("x", "f")):  # inside its certified bounds by construction
+        assert activity[f"slope_{name}"].between(bounds.h_lo[c] * 0.999, bounds.h_hi[c] * 1.001).all()
+    assert "Where the certified slopes sit" in (tmp_path / "returns.md").read_text()
     assert returns_main([str(cell.path), str(tmp_path), "--mark", "7"]) == 2  # no checkpoint there: named

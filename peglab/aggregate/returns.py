@@ -2,7 +2,8 @@
 peglab.jobs.returns, a table of the return's parts (error and action change, the first second and after) and the
 settling times, per cell and per arm with the seeds' spread, and a figure of one typical trajectory per arm.
 
-Writes `returns_summary.csv` (one row per cell and one per arm: `seed` reads `all`), `returns.md` and `returns.png`.
+Writes `returns_summary.csv` (one row per cell and one per arm: `seed` reads `all`), `returns.md` and `returns.png`;
+with a certified arm (C-PPO), `returns.md` also tabulates where its slopes sit against their bounds (activity.csv).
 """
 
 from __future__ import annotations
@@ -64,6 +65,25 @@ def markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+ACTIVITY = ("at_h_lo_x", "at_h_lo_f", "at_h_hi_x", "at_h_hi_f", "slope_x", "slope_f")
+
+
+def activity_markdown(activity: pd.DataFrame) -> str:
+    """Per arm, mark and kind of state: the mean over seeds [min, max] of the fractions of states whose slope sits
+    at a bound (within 1%), per channel, and the median slopes."""
+    head = ["arm", "mark", "states", "seeds", "at h_lo, x", "at h_lo, f", "at h_hi, x", "at h_hi, f", "slope x",
+            "slope f"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys = ["algo", "net_actor", "net_critic", "mark", "states"]
+    for (algo, actor, critic, mark, states), g in activity.groupby(keys, sort=True):
+        cells = [f"{algo} {actor}/{critic}", str(mark), states, str(len(g))]
+        for c in ACTIVITY:
+            fmt = (lambda v: f"{100 * v:.1f}%") if c.startswith("at_") else (lambda v: f"{v:.3g}")
+            cells.append(f"{fmt(g[c].mean())} [{fmt(g[c].min())}, {fmt(g[c].max())}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def figure(trace: pd.DataFrame, path: Path) -> Path:
     """One typical trajectory per arm (its first seed's median-return one): position against x_d, contact
     force against f_d, and the two commands, over the training horizon."""
@@ -108,8 +128,16 @@ def returns_report(folder: Path | str) -> list[Path]:
     table = summary(rows)
     csv = folder / "returns_summary.csv"
     table.to_csv(csv, index=False)
+    text = ("# The return taken apart\n\nMean over each cell's test trajectories (the training horizon); per arm the "
+            "mean over seeds [min, max]. Parts are <= 0 and sum to the return.\n\n" + markdown(table))
+    path = folder / "activity.csv"
+    activity = pd.read_csv(path) if path.exists() and path.stat().st_size else pd.DataFrame()
+    if len(activity):
+        text += ("\n## Where the certified slopes sit\n\nThe slope du_c / de_c of each certified policy at every "
+                 "20th state of 200 trajectories: `test` the deterministic policy's on the evaluation's draws, "
+                 "`training` the mean plus its exploration noise at that mark on the training distribution; the "
+                 "fraction within 1% of its lower / upper bound, per channel, and the median slope; mean over "
+                 "seeds [min, max].\n\n" + activity_markdown(activity))
     md = folder / "returns.md"
-    md.write_text("# The return taken apart\n\nMean over each cell's test trajectories (the training horizon); "
-                  "per arm the mean over seeds [min, max]. Parts are <= 0 and sum to the return.\n\n"
-                  + markdown(table))
+    md.write_text(text)
     return [csv, md, figure(trace, folder / "returns.png")]

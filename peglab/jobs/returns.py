@@ -13,17 +13,22 @@ import csv
 import io
 from pathlib import Path
 
+from peglab.activity import CHANNELS, slope_activity, visited_states
 from peglab.algos import spec
 from peglab.api import load_cell
 from peglab.atomic import atomic_write
-from peglab.protocol import eval_seed
+from peglab.policy import gaussian_head
+from peglab.protocol import audit_bounds, eval_seed
 from peglab.returns import PARTS, SETTLE, TRACE, decompose
 from peglab.threads import cell_threads, torch_threads
 
-RETURNS_FILE, TRACE_FILE = "returns.csv", "returns_trace.csv"
+RETURNS_FILE, TRACE_FILE, ACTIVITY_FILE = "returns.csv", "returns_trace.csv", "activity.csv"
 KEYS = ("cell", "algo", "net_actor", "net_critic", "seed", "mark", "distribution")
 RETURN_COLUMNS = (*KEYS, "traj", *PARTS, "return", *(f"settle_{thr}" for thr in SETTLE))
 TRACE_COLUMNS = (*KEYS, "traj", "t", *TRACE, "x_d", "f_d")
+ACTIVITY = tuple(f"{m}_{c}" for c in CHANNELS for m in ("at_h_lo", "at_h_hi", "slope"))
+ACTIVITY_COLUMNS = (*KEYS, "states", "n_states", *ACTIVITY)
+ACTIVITY_TRAJECTORIES = 200  # trajectories per mark and kind of state (x 200 kept states each)
 
 
 def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution: str = "train",
@@ -59,6 +64,34 @@ def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution
     return rows, trace
 
 
+def cell_activity(cell_dir: Path | str, *, distribution: str = "train", device: str = "cpu",
+                  threads: int | str = "auto") -> list[tuple]:
+    """Rows of ACTIVITY_COLUMNS for a certified cell (C-PPO) at each of its marks: where its slopes sit against
+    its own bounds on the deterministic policy's test states (`states` = test, the evaluation's draws) and on the
+    stochastic policy's training states (`training`: the mean plus its exploration noise at that mark, on the
+    training distribution, drawn from the cell's seed); none for a cell whose algorithm certifies nothing."""
+    cell = load_cell(cell_dir)
+    cfg = cell.config
+    if not spec(cfg.algo.name).constrained:
+        return []
+    bounds, n = audit_bounds(cfg), ACTIVITY_TRAJECTORIES
+    width = max(cfg.net.actor, cfg.net.critic)
+    rows = []
+    with torch_threads(cell_threads(threads, width=width, eval_trajectories=n).rollouts):
+        for mark in cell.marks:
+            policy = cell.policy(mark, device=device)
+            std = gaussian_head(cell.policy(mark, deterministic=False, device=device)).log_std.detach().exp()
+            kinds = (("test", eval_seed(cfg, distribution), distribution, None),
+                     ("training", cfg.seed, "train", std))
+            for kind, seed, dist, noise in kinds:
+                S = visited_states(policy, cfg.env, n=n, seed=seed, distribution=dist,
+                                   integral_input=cfg.algo.integral_input, noise_std=noise, device=device)
+                act = slope_activity(policy, S, bounds, integral_input=cfg.algo.integral_input)
+                key = (cell.path.name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, dist)
+                rows.append((*key, kind, len(S), *(act[a] for a in ACTIVITY)))
+    return rows
+
+
 def _write(path: Path, columns: tuple[str, ...], rows: list[tuple]) -> None:
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -68,15 +101,18 @@ def _write(path: Path, columns: tuple[str, ...], rows: list[tuple]) -> None:
 
 
 def write_returns(cells: list[Path], out_dir: Path, *, mark: int | None, n: int, distribution: str = "train",
-                  device: str = "cpu", threads: int | str = "auto") -> tuple[Path, Path]:
-    """Take every cell apart into out_dir/RETURNS_FILE and out_dir/TRACE_FILE (each written anew, whole)."""
+                  device: str = "cpu", threads: int | str = "auto") -> tuple[Path, Path, Path]:
+    """Take every cell apart into out_dir/RETURNS_FILE and TRACE_FILE, and the certified ones' slope activity at
+    each of their marks into ACTIVITY_FILE (each written anew, whole)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows, trace = [], []
+    rows, trace, activity = [], [], []
     for cell in cells:
         r, t = cell_returns(cell, mark=mark, n=n, distribution=distribution, device=device, threads=threads)
         rows += r
         trace += t
-    paths = out_dir / RETURNS_FILE, out_dir / TRACE_FILE
+        activity += cell_activity(cell, distribution=distribution, device=device, threads=threads)
+    paths = out_dir / RETURNS_FILE, out_dir / TRACE_FILE, out_dir / ACTIVITY_FILE
     _write(paths[0], RETURN_COLUMNS, rows)
     _write(paths[1], TRACE_COLUMNS, trace)
+    _write(paths[2], ACTIVITY_COLUMNS, activity)
     return paths
