@@ -31,6 +31,12 @@ ACTIVITY_COLUMNS = (*KEYS, "states", "n_states", *ACTIVITY)
 ACTIVITY_TRAJECTORIES = 200  # trajectories per mark and kind of state (x 200 kept states each)
 
 
+def _key(cell, mark: int, distribution: str) -> tuple:
+    """The KEYS of one cell's rows."""
+    cfg = cell.config
+    return cell.path.name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, distribution
+
+
 def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution: str = "train",
                  device: str = "cpu", threads: int | str = "auto") -> tuple[list[tuple], list[tuple]]:
     """(rows of RETURN_COLUMNS, rows of TRACE_COLUMNS) of one cell at `mark` (None: its last; an untrained
@@ -54,7 +60,7 @@ def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution
         out = decompose(policy, cfg.env, **kw)
         typical = int(out["return"].argsort()[n // 2])  # the median return's trajectory
         traced = decompose(policy, cfg.env, **kw, trace=[typical])
-    key = (cell.path.name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, distribution)
+    key = _key(cell, mark, distribution)
     cols = [out[c].tolist() for c in RETURN_COLUMNS[len(KEYS) + 1:]]
     rows = [(*key, i, *values) for i, values in enumerate(zip(*cols, strict=True))]
     goal = (float(out["x_d"][typical]), float(out["f_d"][typical]))
@@ -87,8 +93,7 @@ def cell_activity(cell_dir: Path | str, *, distribution: str = "train", device: 
                 S = visited_states(policy, cfg.env, n=n, seed=seed, distribution=dist,
                                    integral_input=cfg.algo.integral_input, noise_std=noise, device=device)
                 act = slope_activity(policy, S, bounds, integral_input=cfg.algo.integral_input)
-                key = (cell.path.name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, dist)
-                rows.append((*key, kind, len(S), *(act[a] for a in ACTIVITY)))
+                rows.append((*_key(cell, mark, dist), kind, len(S), *(act[a] for a in ACTIVITY)))
     return rows
 
 
