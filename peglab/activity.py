@@ -16,6 +16,7 @@ from torch import nn
 from peglab.config import EnvConfig
 from peglab.frozen import frozen_weights
 from peglab.sim import PegSim, advance
+from peglab.stability.audit import as_state_fn
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.goal import policy_jacobian
 
@@ -51,8 +52,8 @@ def slope_activity(policy: nn.Module, states: torch.Tensor, bounds: CertifiedBou
                    rtol: float = RTOL) -> dict[str, float]:
     """Per channel c (x, f): `at_h_lo_c` / `at_h_hi_c`, the fractions of `states` whose slope du_c / de_c lies
     within rtol of h_lo / h_hi, and `slope_c`, its median; `states` [M, 4] = (e, sigma)."""
-    fn = (lambda s: policy(s[..., :2], s[..., 2:])) if integral_input else (lambda s: policy(s[..., :2]))
-    slopes = torch.diagonal(policy_jacobian(fn, states)[..., :2], dim1=-2, dim2=-1)  # [M, 2]
+    jac = policy_jacobian(as_state_fn(policy, integral_input), states)  # [M, 2, 4]
+    slopes = torch.diagonal(jac[..., :2], dim1=-2, dim2=-1)  # [M, 2]
     out = {}
     for c, name in enumerate(CHANNELS):
         p = slopes[:, c].double()

@@ -144,7 +144,7 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
     from peglab.cli import compose
     from peglab.policy import mean_module
     from peglab.sim import Plant, surface_slope, tracking_error
-    from peglab.stability.audit import _as_state_fn, _clip_mask
+    from peglab.stability.audit import _clip_mask, as_state_fn
     from peglab.stability.jacobian import autograd_closed_loop_jacobian
 
     torch.manual_seed(0)
@@ -163,7 +163,7 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
         e = tracking_error(x, z, t)
         xi = torch.cat([torch.stack([x, z], -1), sig - env.dt * e], -1)  # sigma_{k-1}; the policy reads sigma_k
         S = torch.cat([e, sig], -1)
-        fn = _as_state_fn(policy, cfg.algo.integral_input)
+        fn = as_state_fn(policy, cfg.algo.integral_input)
         Jp = policy_jacobian(fn, S).to(torch.float64)
         Jp = Jp * _clip_mask(fn(S), env).double().unsqueeze(-1)  # a clipped channel is flat
         kappa = torch.where(contact, t["K_sur"], torch.zeros_like(t["K_sur"])).double()
@@ -176,7 +176,7 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
         err = float(((J_auto.double() - J).abs().amax(dim=(-2, -1)) / scale).max())
         assert err <= tol, (dtype, err)
     S = torch.cat([tracking_error(x32, z32, t32), sig32], -1)
-    clipped = (_clip_mask(_as_state_fn(policy32, cfg.algo.integral_input)(S), env) == 0).any(-1)
+    clipped = (_clip_mask(as_state_fn(policy32, cfg.algo.integral_input)(S), env) == 0).any(-1)
     if algo == "pi":
         assert clipped.any()  # the comparison covered clipped commands (PI's large gains hit the box)
 

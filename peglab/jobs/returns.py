@@ -85,8 +85,8 @@ def cell_activity(cell_dir: Path | str, *, distribution: str = "train", device: 
     rows = []
     with torch_threads(cell_threads(threads, width=width, eval_trajectories=n).rollouts):
         for mark in cell.marks:
-            policy = cell.policy(mark, device=device)
-            std = gaussian_head(cell.policy(mark, deterministic=False, device=device)).log_std.detach().exp()
+            head = gaussian_head(cell.policy(mark, deterministic=False, device=device))  # one load: mean and std
+            policy, std = head.mean, head.log_std.detach().exp()
             kinds = (("test", eval_seed(cfg, distribution), distribution, None),
                      ("training", cfg.seed, "train", std))
             for kind, seed, dist, noise in kinds:

@@ -51,7 +51,7 @@ class AuditResult:
     per_sample: dict[str, torch.Tensor]  # per (mu, goal) draw: K_sur, eq_found, rho_star, eq_unstable, ...
 
 
-def _as_state_fn(policy: nn.Module, integral_input: bool):
+def as_state_fn(policy: nn.Module, integral_input: bool):
     """pi as a function of s = [e_x, e_f, sigma_x, sigma_f] (a policy without the integral input ignores sigma)."""
     if integral_input:
         return lambda s: policy(s[..., :2], s[..., 2:])
@@ -72,7 +72,7 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
     gen = torch.Generator(device=device).manual_seed(seed)
     n = cfg.samples
     t = sample_trajectories(env, n, gen, distribution, device)
-    fn = _as_state_fn(policy, integral_input)
+    fn = as_state_fn(policy, integral_input)
     dt = float(env.dt)
     a_x, a_z = dt / t["tau_x"], dt / t["tau_z"]
     K = t["K_sur"]
