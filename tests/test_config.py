@@ -57,7 +57,7 @@ def test_overrides_reach_the_typed_config():
     ("sede=1", "Could not override 'sede'; Key 'sede' not in 'RunConfig'"),
     ("env.num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer; full_key: env.num_envs"),
     ("algo.lr=fast", "Value 'fast' of type 'str' could not be converted to Float; full_key: algo.lr"),
-    ("algo=foo", "Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
+    ("algo=foo", "Could not find 'algo/foo'; available options: cppo, cppo_lam, cppo_robust, pi, ppo, ppo_tc"),
     ("net=33", "Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
     ("scale.presets=[overfit]", "'scale.presets[0]' = 'overfit' is invalid: allowed values are stability, "
      "terminal_constraint, overfitting, generalization"),
@@ -65,7 +65,7 @@ def test_overrides_reach_the_typed_config():
      "evaluates the checkpoints of cells a preset listed with it must train: list one of ['stability', "
      "'overfitting'] too"),
     ("algo.name=foo", "config key 'algo.name' = 'foo' is invalid: allowed values are ppo, ppo_tc, cppo, "
-     "cppo_robust, pi"),
+     "cppo_robust, cppo_lam, pi"),
 ])
 def test_composition_errors_name_the_key(override, words):
     """A typo'd key, a wrong type or an unknown option: one ValueError line, as the command line prints it."""

@@ -74,8 +74,8 @@ def max_rel_diff(a, b) -> float:
     return out
 
 
-@pytest.mark.parametrize("extra", [(), ("algo.max_grad_norm=0.05",), ("algo=cppo",)],
-                         ids=["default", "clipping", "cppo"])
+@pytest.mark.parametrize("extra", [(), ("algo.max_grad_norm=0.05",), ("algo=cppo",), ("algo=cppo_lam",)],
+                         ids=["default", "clipping", "cppo", "cppo_lam"])
 def test_a_seed_trains_the_same_alone_and_in_any_group(tmp_path, extra):
     alone = two_iterations(tmp_path / "a", [2], *extra)
     assert not alone[1].value.isna().any() and len(alone[1]) == 2 * len(STATS)
@@ -155,8 +155,13 @@ def test_stacked_modules_compute_each_solo_module():
     mlps = [ConcatMLP(4, 2, 8, 2, "tanh", "orthogonal", 0.01) for _ in range(3)]
     cppo = compose(["algo=cppo"])
     means = [constrained_mean(cppo) for _ in range(3)]
+    learned_lam = [constrained_mean(compose(["algo=cppo_lam"])) for _ in range(3)]
+    with torch.no_grad():
+        for k, m in enumerate(learned_lam):
+            m.lam_mix.add_(torch.tensor([-1.0, 2.0]) * k)  # a different integral ratio per seed
     x = torch.randn(3 * 5, 4)
-    for solos, kind in ((mlps, StackedMLP), (means, StackedConstrainedMean), (means, StackedModule)):
+    for solos, kind in ((mlps, StackedMLP), (means, StackedConstrainedMean), (means, StackedModule),
+                        (learned_lam, StackedConstrainedMean), (learned_lam, StackedModule)):
         group = stack(solos) if kind is not StackedModule else StackedModule(solos)
         assert type(group) is kind and group.k == 3
         args = (x,) if kind is StackedMLP else (x[:, :2], x[:, 2:])

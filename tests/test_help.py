@@ -37,7 +37,7 @@ def flat(text: str) -> str:
 def test_groups_list_their_options_in_natural_order_with_each_files_first_comment_line(help_text):
     lines = help_text.splitlines()
     assert "net: 16, 32, 64, 128, 256, 512, 512c32  (default: 32)" in lines
-    assert "algo: cppo, cppo_robust, pi, ppo, ppo_tc  (default: ppo_tc)" in lines
+    assert "algo: cppo, cppo_lam, cppo_robust, pi, ppo, ppo_tc  (default: ppo_tc)" in lines
     assert "scale: paper, paper5000, quick, tiny, workstation  (default: tiny)" in lines
     assert "env: peg  (default: peg)" in lines
     assert "experiment: generalization, landscape, overfitting, stability, terminal_constraint  (default: none)" \
@@ -119,7 +119,7 @@ def test_help_for_chosen_options_and_a_preset():
     bad = peglab("--help", "algo=nope")
     assert bad.returncode == 2
     assert bad.stderr.strip() == ("peglab: error: algo=nope is not an option of the algo group; allowed: cppo, "
-                                  "cppo_robust, pi, ppo, ppo_tc")
+                                  "cppo_lam, cppo_robust, pi, ppo, ppo_tc")
 
 
 def test_help_imports_no_torch_and_hydras_flags_still_work():

@@ -291,7 +291,8 @@ def test_an_unwritable_output_folder_is_refused(tiny_cfg, tmp_path):
      "'algo.constraint.h_lo'?; Could not override 'algo.constraint.h_loo'; Key 'h_loo' not in 'ConstraintConfig'; "
      "full_key: algo.constraint.h_loo"),
     ("zzzz=1", "peglab: error: Could not override 'zzzz'; Key 'zzzz' not in 'RunConfig'; full_key: zzzz"),
-    ("algo=foo", "peglab: error: Could not find 'algo/foo'; available options: cppo, cppo_robust, pi, ppo, ppo_tc"),
+    ("algo=foo", "peglab: error: Could not find 'algo/foo'; available options: cppo, cppo_lam, cppo_robust, pi, ppo, "
+     "ppo_tc"),
     ("net=33", "peglab: error: Could not find 'net/33'; available options: 16, 32, 64, 128, 256, 512, 512c32"),
     ("env.num_envs=abc", "peglab: error: Error merging override env.num_envs=abc; Value 'abc' of type 'str' could "
                          "not be converted to Integer; full_key: env.num_envs"),

@@ -33,6 +33,9 @@ class ConstraintConfig:
     in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])  # fixed input scale of N_x, N_f (leaves the
     # bound unchanged)
     bias: list[float] = field(default_factory=lambda: [2.0, 0.0])  # initial b_x, b_z (mid of the x range; surface)
+    lam_range: list[float] = field(default_factory=lambda: [1.0, 1.0])  # [lo, hi] factors of the nominal
+    # lam = 1/(tau - dt) a learned lam may take, both channels; [1, 1]: lam fixed at the nominal (C-PPO); otherwise
+    # certified by the LMI at validation (cppo_lam, docs/cppo-variants.md)
 
 
 def certified_set(env: Any, constraint: ConstraintConfig | None = None) -> CertifiedBounds:
@@ -52,7 +55,14 @@ def validate(algo: Any, env: Any) -> None:
         check_positive(f"algo.constraint.{key}", getattr(c, key))
     if not c.alpha0 < 1:
         fail("algo.constraint.alpha0", c.alpha0, "must lie in (0, 1)")
-    certified_set(env, c)  # raises if the bounds leave the certified region
+    bounds = certified_set(env, c)  # raises if the bounds leave the certified region
+    if bounds.learned_lam:  # a lam off the nominal loses the triangular form's proof: the LMI must hold instead
+        from peglab.stability.lmi import certify_lam_range
+
+        failed = certify_lam_range(bounds, env)
+        if failed:
+            fail("algo.constraint.lam_range", c.lam_range, "no common metric (rho < 1) certifies "
+                 + "; ".join(failed) + "; narrow the range or lower theta")
 
 
 def actor_nets(width: int, depth: int) -> list[list[tuple[int, int]]]:
@@ -67,3 +77,5 @@ CPPO = register(Algorithm("cppo", "C-PPO: PPO on a mean whose slopes are certifi
                           "distribution", **_COMMON), ConstraintConfig)
 CPPO_ROBUST = register(Algorithm("cppo_robust", "C-PPO certified for the shifted distribution too "
                                  "(algo.constraint.certify_for=shifted)", **_COMMON))
+CPPO_LAM = register(Algorithm("cppo_lam", "C-PPO with the integral ratio lam learned within an LMI-certified "
+                              "range (algo.constraint.lam_range)", **_COMMON))

@@ -3,8 +3,9 @@
 Per channel c: r_c = e_c + lam_c sigma_c and u_c = b_c + h_lo r_c + (h_hi - h_lo) m_c N_c(r_c), where N_c is a
 monotone MLP with 0 < N_c' <= 1 everywhere (non-negative weights, tanh, output divided by the path sum) and
 m_c = sigmoid(mix_c) in (0, 1). Hence du_c/de_c in [h_lo, h_hi], du_c/dsigma_c = lam_c du_c/de_c, and the cross
-terms are exactly zero, whatever the parameters: PPO's updates can never leave the certified set. Its group form
-is `StackedConstrainedMean` (`ConstrainedPegMean.stacked`, peglab.replicas).
+terms are exactly zero, whatever the parameters: PPO's updates can never leave the certified set. With a lam range
+(cppo_lam) lam_c = lam_lo + (lam_hi - lam_lo) sigmoid(lam_mix_c) is a parameter too, starting at the nominal lam.
+Its group form is `StackedConstrainedMean` (`ConstrainedPegMean.stacked`, peglab.replicas).
 """
 
 from __future__ import annotations
@@ -95,9 +96,19 @@ class ConstrainedPegMean(nn.Module):
         self.N = nn.ModuleList([MonotoneMLP1D(hidden, s, init_std) for s in in_scale])
         self.b = nn.Parameter(torch.tensor([float(v) for v in bias]))
         self.mix = nn.Parameter(torch.logit(torch.tensor([alpha0, alpha0])))  # the gain knob, in (0, 1)
+        if bounds.learned_lam:  # cppo_lam: lam in [lam_lo, lam_hi], from the nominal
+            lo, hi = torch.tensor(bounds.lam_lo), torch.tensor(bounds.lam_hi)
+            self.register_buffer("lam_lo", lo)
+            self.register_buffer("lam_span", hi - lo)
+            self.lam_mix = nn.Parameter(torch.logit((self.lam - lo) / (hi - lo)))
+
+    def integral_ratio(self) -> torch.Tensor:
+        """lam per channel: the nominal buffer, or the learned one within its certified range."""
+        return _ratio(self.lam, getattr(self, "lam_mix", None), getattr(self, "lam_lo", None),
+                      getattr(self, "lam_span", None))
 
     def forward(self, error: torch.Tensor, error_integral: torch.Tensor) -> torch.Tensor:
-        r = error + self.lam * error_integral
+        r = error + self.integral_ratio() * error_integral
         m = torch.sigmoid(self.mix)
         n = torch.stack([self.N[0](r[..., 0]), self.N[1](r[..., 1])], -1)
         return self.b + self.h_lo * r + self.h_span * m * n
@@ -105,7 +116,15 @@ class ConstrainedPegMean(nn.Module):
     def knobs(self) -> dict[str, float]:
         """Its gain knobs m_c = sigmoid(mix_c) in (0, 1), for `peglab knobs`: the slope is h_lo + (h_hi - h_lo) m N'."""
         m = torch.sigmoid(self.mix.detach())
-        return {"m_x": float(m[0]), "m_f": float(m[1])}
+        out = {"m_x": float(m[0]), "m_f": float(m[1])}
+        if hasattr(self, "lam_mix"):
+            rel = (self.integral_ratio().detach() / self.lam).tolist()
+            out |= {"lam_rel_x": rel[0], "lam_rel_f": rel[1]}  # the learned lam over the nominal
+        return out
+
+
+def _ratio(lam, lam_mix, lam_lo, lam_span) -> torch.Tensor:
+    return lam if lam_mix is None else lam_lo + lam_span * torch.sigmoid(lam_mix)
 
 
 class StackedConstrainedMean(Stacked):
@@ -120,8 +139,9 @@ class StackedConstrainedMean(Stacked):
                                         for n in names])
         self._index = {n: i for i, n in enumerate(names)}
         first = solos[0]
-        for name in ("lam", "h_lo", "h_span"):  # the certified set: the same for every seed of a cell
-            self.register_buffer(name, getattr(first, name).clone())
+        for name in ("lam", "h_lo", "h_span", "lam_lo", "lam_span"):  # the certified set: every seed's of a cell
+            if hasattr(first, name):
+                self.register_buffer(name, getattr(first, name).clone())
         self._depth = len(first.N[0].V)
         self._scales = [float(n.s) for n in first.N]
         self._weights = [WeightCache(), WeightCache()]  # per channel
@@ -133,6 +153,7 @@ class StackedConstrainedMean(Stacked):
                            [p(f"N.{c}.b.{j}") for j in range(self._depth)], p(f"N.{c}.v_out"), self._scales[c])
                           for c in range(2)]
         self._b, self._mix = p("b"), p("mix")
+        self._lam_mix = p("lam_mix") if "lam_mix" in self._index else None
 
     def _apply(self, fn, recurse=True):
         out = super()._apply(fn, recurse)
@@ -160,7 +181,9 @@ class StackedConstrainedMean(Stacked):
     def forward(self, error: torch.Tensor, error_integral: torch.Tensor) -> torch.Tensor:
         lead = error.shape[:-1]
         e, sig = blocks(error, self.k), blocks(error_integral, self.k)
-        r = e + self.lam * sig
+        lam = self.lam if self._lam_mix is None else _ratio(self.lam, self._lam_mix, self.lam_lo,
+                                                            self.lam_span).unsqueeze(1)  # [K, 1, 2]
+        r = e + lam * sig
         m = torch.sigmoid(self._mix).unsqueeze(1)
         n = torch.stack([self._monotone(r[..., c], *self._channels[c], self._weights[c]) for c in range(2)], -1)
         out = self._b.unsqueeze(1) + self.h_lo * r + self.h_span * m * n

@@ -17,7 +17,8 @@ derived by hand, `jacobian.closed_loop_jacobian`, is the tests' oracle), and the
 - frozen_unstable_contact: rho(J) >= 1 at sampled in-contact states where no command is clipped (neither
   necessary nor sufficient for failure);
 - jury_violation_x / jury_violation_f: the per-channel Jury conditions fail at those states;
-- not_certified: the network's Jacobian leaves the certified set (q = lam p, no cross terms, h_lo <= p <= h_hi);
+- not_certified: the network's Jacobian leaves the certified set (q = lam p, lam the nominal or within a learned
+  range, no cross terms, h_lo <= p <= h_hi);
   1.0 for any unconstrained MLP by structure, 0 for C-PPO by construction.
 
 A channel whose command is clipped has a zero Jacobian row (the clip is flat there).
@@ -120,7 +121,8 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
 
         # --- the certified set (design A): structure, no cross terms, slope bounds, checked on the network's own
         # Jacobian (a clipped command is flat, which is non-expansive and keeps q = lam p)
-        lam = torch.tensor(bounds.lam, dtype=torch.float64, device=device)
+        lam_lo = torch.tensor(bounds.lam_lo, dtype=torch.float64, device=device)  # = lam_hi = lam: fixed
+        lam_hi = torch.tensor(bounds.lam_hi, dtype=torch.float64, device=device)
         lo = torch.tensor(bounds.h_lo, dtype=torch.float64, device=device)
         hi = torch.tensor(bounds.h_hi, dtype=torch.float64, device=device)
         Pe_n, Ps_n = Jp_net[..., :2], Jp_net[..., 2:]
@@ -128,7 +130,8 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         q_diag = torch.diagonal(Ps_n, dim1=-2, dim2=-1)
         scale = 1 + p_diag.abs()
         cross = torch.stack([Pe_n[:, 0, 1], Pe_n[:, 1, 0], Ps_n[:, 0, 1], Ps_n[:, 1, 0]], -1).abs().amax(-1)
-        structure_ok = (q_diag - lam * p_diag).abs() <= cfg.cert_rtol * lam * scale
+        tol = cfg.cert_rtol * lam_hi * scale  # q = lam p, lam in its range (one point unless learned)
+        structure_ok = (q_diag >= lam_lo * p_diag - tol) & (q_diag <= lam_hi * p_diag + tol)
         bounds_ok = (p_diag >= lo * (1 - cfg.cert_rtol)) & (p_diag <= hi * (1 + cfg.cert_rtol))
         certified = (structure_ok & bounds_ok).all(-1) & (cross <= cfg.cert_rtol * scale.amax(-1))
 

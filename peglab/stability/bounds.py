@@ -9,6 +9,10 @@ this structure (q = lam p) the channel is Jury stable for the true plant (tau_t,
 so the largest certified slope over a set of plants is limit_c = min (2 tau_t/dt - 1) / (kappa_max (1 + dt lam/2)),
 taken at the smallest tau_t and the largest kappa. At the nominal plant this is 2 (tau - dt) / (dt kappa) (41.7 for
 position, 8/31 = 0.258 for force over K_sur <= 31). h_hi = theta * limit_c with a margin theta < 1.
+
+`cppo_lam` learns lam_c within lam_range x the nominal one (docs/cppo-variants.md): the frozen-Jury limit is then
+taken at the range's largest lam (where it is smallest), and a state-dependent slope at a lam off the nominal is
+certified by the LMI of `peglab.stability.lmi` (`certify_lam_range`), not by the triangular form.
 """
 
 from __future__ import annotations
@@ -39,16 +43,23 @@ class ConstraintLike(Protocol):
     certify_for: str
     theta: Sequence[float]
     h_lo: Sequence[float]
+    lam_range: Sequence[float]
 
 
 @dataclass(frozen=True)
 class ChannelBounds:
-    lam: float  # r = e + lam sigma
+    lam: float  # r = e + lam sigma: the nominal 1 / (tau - dt), where a learned lam starts
     h_lo: float
     h_hi: float
     limit: float  # the frozen-Jury limit h_hi is a fraction theta of
     tau_min: float  # the smallest true time constant certified for
     kappa_max: float  # the largest contact stiffness certified for
+    lam_lo: float  # the range a learned lam may take (cppo_lam); lam_lo = lam_hi = lam: fixed (C-PPO)
+    lam_hi: float
+
+    @property
+    def learned_lam(self) -> bool:
+        return self.lam_lo < self.lam_hi
 
 
 @dataclass(frozen=True)
@@ -69,6 +80,18 @@ class CertifiedBounds:
     def h_hi(self) -> tuple[float, float]:
         return self.x.h_hi, self.z.h_hi
 
+    @property
+    def lam_lo(self) -> tuple[float, float]:
+        return self.x.lam_lo, self.z.lam_lo
+
+    @property
+    def lam_hi(self) -> tuple[float, float]:
+        return self.x.lam_hi, self.z.lam_hi
+
+    @property
+    def learned_lam(self) -> bool:
+        return self.x.learned_lam or self.z.learned_lam
+
 
 def slope_limit(tau_min: float, kappa_max: float, lam: float, dt: float) -> float:
     return (2 * tau_min / dt - 1) / (kappa_max * (1 + dt * lam / 2))
@@ -80,14 +103,20 @@ def certified_bounds(env: EnvLike, constraint: ConstraintLike) -> CertifiedBound
         raise ValueError(f"config key 'algo.constraint.certify_for' = {str(constraint.certify_for)!r} is invalid: "
                          "allowed values are train, shifted")
     shifted = constraint.certify_for == "shifted"
+    lam_range = [float(v) for v in constraint.lam_range]
+    if lam_range != [1.0, 1.0] and not (len(lam_range) == 2 and 0 < lam_range[0] < 1 < lam_range[1]):
+        raise ValueError(f"config key 'algo.constraint.lam_range' = {list(constraint.lam_range)} is invalid: give "
+                         "[1, 1] (lam fixed at the nominal 1/(tau - dt), C-PPO) or [lo, hi] factors of it with "
+                         "0 < lo < 1 < hi (a learned lam starts at the nominal one, inside the range)")
     tau_rel = env.shift.tau_rel if shifted else 0.0
     k_max = env.K_sur_range[1] * (1 + env.shift.K_sur_rel) if shifted else env.K_sur_range[1]
     channels = []
     for i, (tau, kappa_max) in enumerate(((env.tau_x, 1.0), (env.tau_z, k_max))):
         key = "xz"[i]
         lam = 1.0 / (tau - env.dt)
+        lam_lo, lam_hi = lam * lam_range[0], lam * lam_range[1]
         tau_min = tau * (1 - tau_rel)
-        limit = slope_limit(tau_min, kappa_max, lam, env.dt)
+        limit = slope_limit(tau_min, kappa_max, lam_hi, env.dt)  # decreasing in lam: the range's largest
         theta, h_lo = constraint.theta[i], constraint.h_lo[i]
         if not 0 < theta < 1:
             raise ValueError(f"config key 'algo.constraint.theta' = {list(constraint.theta)} is invalid: the "
@@ -101,5 +130,5 @@ def certified_bounds(env: EnvLike, constraint: ConstraintLike) -> CertifiedBound
                              f"lower bound {h_lo} must lie in (0, h_hi = {h_hi:.4g}) (theta {theta} x certified "
                              f"limit {limit:.4g})")
         channels.append(ChannelBounds(lam=lam, h_lo=h_lo, h_hi=h_hi, limit=limit, tau_min=tau_min,
-                                      kappa_max=kappa_max))
+                                      kappa_max=kappa_max, lam_lo=lam_lo, lam_hi=lam_hi))
     return CertifiedBounds(x=channels[0], z=channels[1], certify_for=constraint.certify_for)

@@ -10,13 +10,20 @@ produce is therefore a convex combination of the 8 corner Jacobians. If one P > 
 J_i^T P J_i <= rho^2 P at all of them, every switching sequence contracts at rate rho in the metric P, which
 certifies the bounds for that interval. One metric for all K_sur is infeasible (design §8.2), so the K_sur range
 is split into geometric intervals, one metric each; rho* is found by bisection. Needs the `certify` extra (cvxpy).
+
+A learned lam (cppo_lam) adds lam as a fourth factor: J is multilinear in (a, kappa, p, lam) too, so one metric
+over the 16 corners of a (kappa, lam) cell certifies every lam inside it and every state-dependent slope. lam is a
+parameter, constant over a rollout, so each lam cell may have its own metric: `certify_lam_range` halves (in
+ratio) every cell that has none, down to MIN_LAM_RATIO (docs/cppo-variants.md).
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -44,11 +51,16 @@ class IntervalCertificate:
         return self.rho < 1
 
 
-def vertices(b: ChannelBounds, kappa: tuple[float, float], a: tuple[float, float], dt: float) -> list[np.ndarray]:
+MIN_LAM_RATIO = 1.02  # the narrowest lam cell certify_lam_range tries before it calls a range uncertified
+
+
+def vertices(b: ChannelBounds, kappa: tuple[float, float], a: tuple[float, float], dt: float,
+             lam: tuple[float, ...] | None = None) -> list[np.ndarray]:
+    """The corner Jacobians over a, kappa, p in [h_lo, h_hi] and lam (the nominal one unless given)."""
     lo, hi = b.h_lo, b.h_hi
     out = []
-    for aa, k, p in itertools.product(a, kappa, (lo, hi)):
-        out.append(np.array([[1 - aa - aa * k * p * (1 + dt * b.lam), aa * b.lam * p], [-dt * k, 1.0]]))
+    for aa, k, p, ll in itertools.product(a, kappa, (lo, hi), lam or (b.lam,)):
+        out.append(np.array([[1 - aa - aa * k * p * (1 + dt * ll), aa * ll * p], [-dt * k, 1.0]]))
     return out
 
 
@@ -71,8 +83,7 @@ def certify_channel(b: ChannelBounds, kappa_range: tuple[float, float], tau_rang
     """rho* per geometric kappa interval (for position pass kappa_range = (1, 1) and intervals = 1)."""
     if not have_cvxpy():
         raise ImportError(INSTALL_HINT)
-    k_lo, k_hi = kappa_range
-    edges = [k_lo * (k_hi / k_lo) ** (i / intervals) for i in range(intervals + 1)] if k_hi > k_lo else [k_lo] * 2
+    edges = _kappa_edges(kappa_range, intervals)
     a = (dt / tau_range[1], dt / tau_range[0])
     out = []
     for k0, k1 in zip(edges[:-1], edges[1:], strict=True):
@@ -88,14 +99,58 @@ def certify_channel(b: ChannelBounds, kappa_range: tuple[float, float], tau_rang
     return out
 
 
-def certify_bounds(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 12
-                   ) -> dict[str, list[IntervalCertificate]]:
-    """Certify both channels of `bounds` for the parameter range they claim (bounds.certify_for)."""
+def _kappa_edges(kappa_range: tuple[float, float], intervals: int) -> list[float]:
+    k_lo, k_hi = kappa_range
+    return [k_lo * (k_hi / k_lo) ** (i / intervals) for i in range(intervals + 1)] if k_hi > k_lo else [k_lo] * 2
+
+
+def _ranges(bounds: CertifiedBounds, env: EnvConfig, intervals: int):
+    """Per channel: (key, bounds, kappa range, tau range, kappa intervals) for the range `bounds` claim."""
     shifted = bounds.certify_for == "shifted"
     rel = env.shift.tau_rel if shifted else 0.0
-    out = {}
-    for key, b, tau, kappa_lo in (("x", bounds.x, env.tau_x, 1.0), ("z", bounds.z, env.tau_z, None)):
-        k_range = (1.0, 1.0) if kappa_lo else (env.shift.K_sur_min if shifted else env.K_sur_range[0], b.kappa_max)
-        out[key] = certify_channel(b, k_range, (tau * (1 - rel), tau * (1 + rel)), env.dt,
-                                   intervals=1 if kappa_lo else intervals)
-    return out
+    for key, b, tau in (("x", bounds.x, env.tau_x), ("z", bounds.z, env.tau_z)):
+        position = key == "x"
+        k_range = (1.0, 1.0) if position else (env.shift.K_sur_min if shifted else env.K_sur_range[0], b.kappa_max)
+        yield key, b, k_range, (tau * (1 - rel), tau * (1 + rel)), 1 if position else intervals
+
+
+def certify_lam_range(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 12) -> list[str]:
+    """Where a learned lam in [lam_lo, lam_hi] has no metric (empty: certified): per channel and kappa interval,
+    lam cells split in two (geometrically) until each has a metric at rho < 1, or is narrower than MIN_LAM_RATIO."""
+    if not have_cvxpy():
+        raise ImportError(INSTALL_HINT + " (a lam_range other than [1, 1] is certified by it)")
+    shift = env.shift
+    return list(_certify_lam_range(bounds, float(env.dt), float(env.tau_x), float(env.tau_z),
+                                   tuple(float(k) for k in env.K_sur_range), float(shift.tau_rel),
+                                   float(shift.K_sur_min), intervals))
+
+
+@functools.lru_cache(maxsize=16)  # every validation of the same config asks again (~1 s each)
+def _certify_lam_range(bounds: CertifiedBounds, dt: float, tau_x: float, tau_z: float,
+                       K_sur_range: tuple[float, ...], tau_rel: float, K_sur_min: float, intervals: int
+                       ) -> tuple[str, ...]:
+    env = SimpleNamespace(dt=dt, tau_x=tau_x, tau_z=tau_z, K_sur_range=K_sur_range,
+                          shift=SimpleNamespace(tau_rel=tau_rel, K_sur_min=K_sur_min))
+    failed = []
+    for key, b, k_range, tau_range, n in _ranges(bounds, env, intervals):
+        a = (env.dt / tau_range[1], env.dt / tau_range[0])
+        edges = _kappa_edges(k_range, n)
+        for k0, k1 in zip(edges[:-1], edges[1:], strict=True):
+            cells = [(b.lam_lo, b.lam_hi)]
+            while cells:
+                l0, l1 = cells.pop()
+                if _feasible(vertices(b, (k0, k1), a, env.dt, (l0, l1)), 1.0 - 1e-9):
+                    continue
+                if l1 / l0 <= MIN_LAM_RATIO:
+                    failed.append(f"{key}: K_sur [{k0:.3g}, {k1:.3g}], lam [{l0:.4g}, {l1:.4g}]")
+                    break
+                mid = math.sqrt(l0 * l1)
+                cells += [(l0, mid), (mid, l1)]
+    return tuple(failed)
+
+
+def certify_bounds(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 12
+                   ) -> dict[str, list[IntervalCertificate]]:
+    """Certify both channels of `bounds` (at the nominal lam) for the parameter range they claim (certify_for)."""
+    return {key: certify_channel(b, k_range, tau_range, env.dt, intervals=n)
+            for key, b, k_range, tau_range, n in _ranges(bounds, env, intervals)}
