@@ -121,3 +121,9 @@ CELLS_FILE = "cells.csv"  # one row per cell found under the aggregated folder, 
 NET_INITS = ("orthogonal", "torch_default")  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 KNOBS_FILE = "knobs.csv"  # in a sweep folder: `peglab knobs` writes it, the aggregator draws it
 PI_SOURCE = "pi"  # the PI baseline's label as an arm and as the source of audit rows
+
+# peglab returns (issue 33): the return's four parts (<= 0) and the settling thresholds (peglab.returns writes
+# them, peglab.aggregate.returns reads them)
+RETURN_PARTS = ("error_transient", "error_steady", "du_transient", "du_steady")
+SETTLE_THRESHOLDS = (0.2, 0.05)
+SETTLE_COLUMNS = tuple(f"settle_{thr}" for thr in SETTLE_THRESHOLDS)

@@ -15,11 +15,11 @@ from torch import nn
 
 from peglab.config import EnvConfig
 from peglab.frozen import frozen_weights
-from peglab.names import GOAL_NAMES
+from peglab.names import GOAL_NAMES, RETURN_PARTS, SETTLE_THRESHOLDS
 from peglab.sim import PegSim, advance
 
-PARTS = ("error_transient", "error_steady", "du_transient", "du_steady")  # the four parts of the return (<= 0)
-SETTLE = (0.2, 0.05)  # the thresholds of the settling times
+PARTS = RETURN_PARTS  # the four parts of the return (<= 0)
+SETTLE = SETTLE_THRESHOLDS  # the thresholds of the settling times
 TRACE = ("x", "z", "u_x", "u_z", "e_x", "e_f")  # what `trace` keeps per step
 
 

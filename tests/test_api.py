@@ -292,6 +292,10 @@ def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_pa
     assert abs(gap).max() <= 1e-4 * ev[names.RETURN_TRAIN_HORIZON].abs().max()  # the same draws, compiled or not
     trace = pd.read_csv(tmp_path / "returns_trace.csv")
     assert len(trace) == cell.config.env.train_horizon and trace["traj"].nunique() == 1
+    row = rows[rows.traj == trace["traj"].iloc[0]].iloc[0]  # the median trajectory, rolled again on its own
+    error = -(trace["e_x"] ** 2 + trace["e_f"] ** 2).pow(0.5).sum()
+    assert error == pytest.approx(row["error_transient"] + row["error_steady"], rel=1e-4)
+    assert row["return"] == sorted(rows["return"])[len(rows) // 2]
     summary = pd.read_csv(tmp_path / "returns_summary.csv")
     assert list(summary["seed"].astype(str)) == ["0", "all"]
     assert (tmp_path / "returns.png").stat().st_size > 10_000 and "| cppo" in (tmp_path / "returns.md").read_text()

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pandas as pd
 
-PARTS = ("error_transient", "error_steady", "du_transient", "du_steady")
-SETTLE = ("settle_0.2", "settle_0.05")
+from peglab.names import RETURN_PARTS as PARTS
+from peglab.names import SETTLE_COLUMNS as SETTLE
+
 ARM = ("algo", "net_actor", "net_critic", "mark", "distribution")
 
 

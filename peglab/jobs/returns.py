@@ -13,18 +13,22 @@ import csv
 import io
 from pathlib import Path
 
+import torch
+
 from peglab.activity import CHANNELS, slope_activity, visited_states
 from peglab.algos import spec
 from peglab.api import load_cell
 from peglab.atomic import atomic_write
+from peglab.names import SETTLE_COLUMNS
 from peglab.policy import gaussian_head
 from peglab.protocol import audit_bounds, eval_seed
-from peglab.returns import PARTS, SETTLE, TRACE, decompose
+from peglab.returns import PARTS, TRACE, decompose
+from peglab.sim import sample_trajectories
 from peglab.threads import cell_threads, torch_threads
 
 RETURNS_FILE, TRACE_FILE, ACTIVITY_FILE = "returns.csv", "returns_trace.csv", "activity.csv"
 KEYS = ("cell", "algo", "net_actor", "net_critic", "seed", "mark", "distribution")
-RETURN_COLUMNS = (*KEYS, "traj", *PARTS, "return", *(f"settle_{thr}" for thr in SETTLE))
+RETURN_COLUMNS = (*KEYS, "traj", *PARTS, "return", *SETTLE_COLUMNS)
 TRACE_COLUMNS = (*KEYS, "traj", "t", *TRACE, "x_d", "f_d")
 ACTIVITY = tuple(f"{m}_{c}" for c in CHANNELS for m in ("at_h_lo", "at_h_hi", "slope"))
 ACTIVITY_COLUMNS = (*KEYS, "states", "n_states", *ACTIVITY)
@@ -53,13 +57,15 @@ def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution
     elif mark not in cell.marks:
         raise ValueError(f"{cell.path} has no checkpoint at mark={mark}: its marks are {cell.marks}")
     policy = cell.policy(mark or None, device=device)
-    kw = dict(n=n, seed=eval_seed(cfg, distribution), distribution=distribution,
-              integral_input=cfg.algo.integral_input, device=device)
+    gen = torch.Generator(device=device).manual_seed(eval_seed(cfg, distribution))
+    draws = sample_trajectories(cfg.env, n, gen, distribution, torch.device(device))  # as PegSim draws them
+    kw = dict(seed=0, distribution=distribution, integral_input=cfg.algo.integral_input, device=device)
     width = max(cfg.net.actor, cfg.net.critic)
     with torch_threads(cell_threads(threads, width=width, eval_trajectories=n).rollouts):
-        out = decompose(policy, cfg.env, **kw)
-        typical = int(out["return"].argsort()[n // 2])  # the median return's trajectory
-        traced = decompose(policy, cfg.env, **kw, trace=[typical])
+        out = decompose(policy, cfg.env, n=n, trajectories=draws, **kw)
+        typical = int(out["return"].argsort()[n // 2])  # the median return's trajectory, rolled again alone
+        traced = decompose(policy, cfg.env, n=1, trajectories={k: v[typical:typical + 1] for k, v in draws.items()},
+                           trace=[0], **kw)
     key = _key(cell, mark, distribution)
     cols = [out[c].tolist() for c in RETURN_COLUMNS[len(KEYS) + 1:]]
     rows = [(*key, i, *values) for i, values in enumerate(zip(*cols, strict=True))]
