@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from conftest import defaults
 
@@ -201,3 +202,23 @@ def test_a_force_gain_past_the_flip_boundary_settles_onto_the_period_two_cycle_t
     measured = out["final_error"][cyc].double()
     assert ((measured >= lo - 1e-3) & (measured <= hi + 1e-3)).all()
     assert torch.allclose(eq.predicted_error[cyc], (a + b) / 2)
+
+
+def test_the_goal_integral_state_is_found_where_a_full_newton_step_overshoots():
+    """pi(0, sigma) = 3 tanh(4 (sigma - 0.5)) + 0.01 sigma per channel, u* = 0.5: the full Newton step from
+    sigma = 0 lands at 3.95 on the flat part, a little lower in residual than at 0 (2.54 against 3.39), where the
+    first-improving halving stalled (found by ppo_tc 3x32 seed 4 at paper5000: half its draws); the step scaled to
+    its smallest residual converges to the root (bisection)."""
+    from peglab.stability.goal import solve_goal_equilibrium
+
+    def fn(S):
+        s = S[..., 2:]
+        return 3 * torch.tanh(4 * (s - 0.5)) + 0.01 * s
+
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if 3 * math.tanh(4 * (mid - 0.5)) + 0.01 * mid < 0.5 else (lo, mid)
+    sigma, ok = solve_goal_equilibrium(fn, torch.full((1, 2), 0.5, dtype=torch.float64), 50, 1e-12)
+    assert ok.all()
+    assert sigma.tolist() == [pytest.approx([lo, lo], abs=1e-10)]

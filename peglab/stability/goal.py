@@ -31,8 +31,10 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
                            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
 
-    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) and halves it until the residual falls;
-    a row whose residual cannot fall has no reachable equilibrium from here and leaves the iteration.
+    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) scaled by the one of 1, 1/2, ...,
+    1/2^(halvings-1) whose residual is smallest (the first that lowers it at all overshot: a full step from sigma = 0
+    can land far out on a tanh network's flat part, a little lower than where it started, and stall there); a row
+    whose residual no scale lowers has no reachable equilibrium from here and leaves the iteration.
     """
     n = u_star.shape[0]
     sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
@@ -48,18 +50,13 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
         sa, Ra, ua = sigma[active], R[active], u_star[active]
         Js = _sigma_jacobian(fn, sa).to(torch.float64)
         step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
-        improved = torch.zeros(len(active), dtype=torch.bool, device=sa.device)
-        t = 1.0
-        for _ in range(halvings):
-            pend = torch.nonzero(~improved).squeeze(-1)
-            cand = sa[pend] + t * step[pend]
-            Rc = residual(cand, ua[pend])
-            ok = Rc.norm(dim=-1) < Ra[pend].norm(dim=-1)
-            sa[pend[ok]], Ra[pend[ok]] = cand[ok], Rc[ok]
-            improved[pend[ok]] = True
-            if bool(improved.all()):
-                break
-            t /= 2
+        scales = 0.5 ** torch.arange(halvings, dtype=sa.dtype, device=sa.device)  # [H]
+        cand = sa.unsqueeze(0) + scales[:, None, None] * step.unsqueeze(0)  # [H, n, 2]
+        Rc = residual(cand.reshape(-1, 2), ua.repeat(halvings, 1)).reshape(halvings, -1, 2)
+        best = Rc.norm(dim=-1).argmin(0)
+        pick = torch.arange(len(active), device=sa.device)
+        improved = Rc[best, pick].norm(dim=-1) < Ra.norm(dim=-1)
+        sa[improved], Ra[improved] = cand[best, pick][improved], Rc[best, pick][improved]
         sigma[active], R[active] = sa, Ra
         active = active[improved & (Ra.norm(dim=-1) > tol)]
     return sigma, R.norm(dim=-1) <= tol
