@@ -60,7 +60,7 @@ def test_mlp_knobs_are_the_jacobian_at_zero(tiny_cfg):
     assert "ki_x" not in no_sigma and "kp_x" in no_sigma
 
 
-def test_knobs_of_a_sweep_folder_reach_the_report(tiny_cfg, tmp_path):
+def test_knobs_of_a_sweep_folder_reach_the_report(tiny_cfg, tmp_path, capsys):
     """Trained cells -> knobs.csv (one row per checkpoint mark and knob) -> the aggregator's figure and table."""
     from peglab.aggregate.__main__ import main as aggregate_main
 
@@ -75,3 +75,8 @@ def test_knobs_of_a_sweep_folder_reach_the_report(tiny_cfg, tmp_path):
     report = (sweep / "report" / "report.md").read_text()
     assert "## The stability arms' policies, read as controllers" in report and "| cppo 3x32 | 32 |" in report
     assert (sweep / "report" / "knobs_stability.png").stat().st_size > 0
+    for ckpt in (sweep / "cppo-net32c32-seed0" / names.CHECKPOINT_DIR).glob("ep000016-*.pt"):
+        ckpt.unlink()  # as a resumed run keeps only its latest checkpoint: the other mark's rows stay
+    assert knobs.main([str(sweep)]) == 0
+    assert set(pd.read_csv(sweep / names.KNOBS_FILE)["episode"]) == {32}
+    assert "skipped mark 16" in capsys.readouterr().err

@@ -74,7 +74,11 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
     rows = []
     actor = build_actor(cfg, torch.device("cpu"))  # one module, each checkpoint's state loaded into it
     for mark in cfg.scale.checkpoint_marks:
-        path = files.checkpoint_at(mark, cfg.env.num_envs)
+        try:
+            path = files.checkpoint_at(mark, cfg.env.num_envs)
+        except ValueError as exc:  # a mark whose checkpoint is gone (a resumed run carries only its latest one)
+            print(f"peglab knobs: skipped mark {mark}: {exc}", file=sys.stderr)
+            continue
         load_weights(actor, path)
         rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, k, v)
                  for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
