@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -306,3 +307,11 @@ def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_pa
         assert activity[f"slope_{name}"].between(bounds.h_lo[c] * 0.999, bounds.h_hi[c] * 1.001).all()
     assert "Where the certified slopes sit" in (tmp_path / "returns.md").read_text()
     assert returns_main([str(cell.path), str(tmp_path), "--mark", "7"]) == 2  # no checkpoint there: named
+    sweep = tmp_path / "sweep"  # a generalization cell (no policy of its own) beside it is left out
+    shutil.copytree(cell.path, sweep / cell.path.name)
+    gen = sweep / "generalization" / cell.path.name
+    shutil.copytree(cell.path, gen, ignore=shutil.ignore_patterns(names.CHECKPOINT_DIR))
+    config = gen / names.CONFIG_FILE
+    config.write_text(config.read_text().replace("job: cell", "job: generalize"))
+    assert returns_main([str(sweep), str(tmp_path / "both"), "--trajectories", "8"]) == 0
+    assert set(pd.read_csv(tmp_path / "both" / "returns.csv")["cell"]) == {cell.path.name}

@@ -19,6 +19,7 @@ from peglab.activity import CHANNELS, slope_activity, visited_states
 from peglab.algos import spec
 from peglab.api import load_cell
 from peglab.atomic import atomic_write
+from peglab.config import Job
 from peglab.names import SETTLE_COLUMNS
 from peglab.policy import gaussian_head
 from peglab.protocol import audit_bounds, eval_seed
@@ -113,11 +114,14 @@ def _write(path: Path, columns: tuple[str, ...], rows: list[tuple]) -> None:
 
 def write_returns(cells: list[Path], out_dir: Path, *, mark: int | None, n: int, distribution: str = "train",
                   device: str = "cpu", threads: int | str = "auto") -> tuple[Path, Path, Path]:
-    """Take every cell apart into out_dir/RETURNS_FILE and TRACE_FILE, and the certified ones' slope activity at
-    each of their marks into ACTIVITY_FILE (each written anew, whole)."""
+    """Take every training cell (and PI) apart into out_dir/RETURNS_FILE and TRACE_FILE, and the certified ones'
+    slope activity at each of their marks into ACTIVITY_FILE (each written anew, whole); generalization cells,
+    which hold no policy of their own, are left out."""
     out_dir.mkdir(parents=True, exist_ok=True)
     rows, trace, activity = [], [], []
     for cell in cells:
+        if load_cell(cell).config.job != Job.cell:  # a generalization cell evaluates another cell's checkpoint
+            continue
         r, t = cell_returns(cell, mark=mark, n=n, distribution=distribution, device=device, threads=threads)
         rows += r
         trace += t
