@@ -53,7 +53,7 @@ def slope_activity(policy: nn.Module, states: torch.Tensor, bounds: CertifiedBou
     """Per channel c (x, f): `at_h_lo_c` / `at_h_hi_c`, the fractions of `states` whose slope du_c / de_c lies
     within rtol of h_lo / h_hi, and `slope_c`, its median; `states` [M, 4] = (e, sigma)."""
     jac = policy_jacobian(as_state_fn(policy, integral_input), states)  # [M, 2, 4]
-    slopes = torch.diagonal(jac[..., :2], dim1=-2, dim2=-1)  # [M, 2]
+    slopes = torch.diagonal(jac[..., :2], dim1=-2, dim2=-1).detach()  # [M, 2]; jacrev leaves it in the graph
     out = {}
     for c, name in enumerate(CHANNELS):
         p = slopes[:, c].double()
