@@ -35,3 +35,17 @@ def test_a_linear_policy_sits_at_the_bound_its_gain_is_at_and_nowhere_else():
     hi_x = [b.h_hi[0], (b.h_lo[1] + b.h_hi[1]) / 2]  # x at its upper bound, f halfway
     mixed = slope_activity(PIController(kp=hi_x, ki=[1.0, 1.0], bias=[2.0, 0.0]), S, b, integral_input=True)
     assert (mixed["at_h_hi_x"], mixed["at_h_lo_x"], mixed["at_h_lo_f"], mixed["at_h_hi_f"]) == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_a_learned_integral_ratio_is_read_on_the_states_visited():
+    """cppo_lam's lam is a parameter in the product with sigma: its slopes are read on visited_states' own
+    (inference-mode) states, and sit inside their bounds (float32: to 1e-6)."""
+    from peglab.algos.cppo_mean import build
+    from peglab.cli import compose
+
+    cfg = compose(["algo=cppo_lam", "net=16"])
+    mean = build(cfg)
+    S = visited_states(mean, cfg.env, n=4, seed=2, distribution="train", integral_input=True, horizon=60)
+    act = slope_activity(mean, S, mean.bounds, integral_input=True)
+    for c, name in enumerate(("x", "f")):
+        assert mean.bounds.h_lo[c] * (1 - 1e-6) <= act[f"slope_{name}"] <= mean.bounds.h_hi[c] * (1 + 1e-6)
