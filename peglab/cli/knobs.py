@@ -8,7 +8,7 @@ policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory
   largest off-diagonal |du_i/de_j| and |du_i/dsigma_j| (exactly 0 for C-PPO, by construction);
 - `std_x`, `std_z`: the exploration noise exp(log_std) the training return is earned with;
 - a mean's own `knobs()`: C-PPO's `m_x`, `m_f`, its gain knobs sigmoid(mix) in (0, 1) (algos/cppo_mean.py: the
-  slope is h_lo + (h_hi - h_lo) m N'(r)).
+  slope is h_lo + (h_hi - h_lo) m N'(r)); cppo_lam's `lam_rel_x`, `lam_rel_f`, its learned lam over the nominal.
 Writes FOLDER/knobs.csv (cell: the folder relative to FOLDER, algo, actor, critic, seed, episode: the checkpoint
 mark, as eval.csv names its marks, knob, value);
 `peglab aggregate` draws it (knobs_stability.png, a report section) when present. Reads checkpoints only: the
