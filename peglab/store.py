@@ -9,6 +9,7 @@ they are cut back to the checkpoint they resume from. Torch is imported only whe
 from __future__ import annotations
 
 import contextlib
+import copy
 import datetime as _dt
 import fcntl
 import io
@@ -28,6 +29,9 @@ from peglab.csvtable import Table
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
                 "scale.seeds", "scale.generalization_episode", "scale.arms")
+# keys the schema gained after cells were written, each with the value that is the old behaviour: an old
+# config.yaml without one reads as holding that value, so the cells it describes still resume and still match
+ADDED_KEYS: dict[str, Any] = {"algo.constraint.lam_range": [1.0, 1.0]}
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 
@@ -74,8 +78,23 @@ def _drop_keys(config: dict[str, Any], dotted: Sequence[str]) -> dict[str, Any]:
 
 
 def config_diff(old: dict[str, Any], new: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> list[str]:
-    """The semantic keys in which two cell configs differ (runtime keys ignored): [] means the same cell."""
+    """The semantic keys in which two cell configs differ (runtime keys ignored; a key of ADDED_KEYS that a config
+    lacks reads as its old value): [] means the same cell."""
+    old, new = _with_added(old), _with_added(new)
     return sorted(_diff_keys(_drop_keys(old, runtime_keys), _drop_keys(new, runtime_keys)))
+
+
+def _with_added(config: dict[str, Any]) -> dict[str, Any]:
+    """`config` with each ADDED_KEYS key it lacks set to its old value, where the key's section exists."""
+    out = copy.deepcopy(config)
+    for dotted, value in ADDED_KEYS.items():
+        *parents, leaf = dotted.split(".")
+        node = out
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf not in node:
+            node[leaf] = copy.deepcopy(value)
+    return out
 
 
 def _diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:

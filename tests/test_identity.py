@@ -146,3 +146,21 @@ def test_runtime_keys_never_split_a_cell_and_a_default_value_is_no_override():
     # a preset's job is a replicate group: its own folder holds the Hydra record, the cells sit beside it
     assert cell_dir(["experiment=generalization", "algo.lr=3e-4"]).parts[-3:] == \
         ("generalization", "groups", "ppo_tc-net32c32-seeds0_1-algo.lr=0.0003")
+
+
+def test_a_cell_written_before_a_key_was_added_still_matches_its_config():
+    """algo.constraint.lam_range (cppo_lam) came after C-PPO cells were written: an old config.yaml without it is
+    the same cell as today's config, whose value is the old behaviour (lam fixed); another value is a change."""
+    from peglab.algos.cppo import ConstraintConfig
+    from peglab.cli import compose
+    from peglab.config import to_dict
+    from peglab.store import ADDED_KEYS, config_diff
+
+    assert ADDED_KEYS["algo.constraint.lam_range"] == ConstraintConfig().lam_range
+    new = to_dict(compose(["algo=cppo"]))
+    old = to_dict(compose(["algo=cppo"]))
+    del old["algo"]["constraint"]["lam_range"]
+    assert config_diff(old, new) == [] and config_diff(new, old) == []
+    wider = to_dict(compose(["algo=cppo_lam"]))
+    assert "algo.constraint.lam_range" in config_diff(old, wider)
+    assert config_diff(to_dict(compose([])), to_dict(compose([]))) == []  # no constraint section: nothing added
