@@ -128,3 +128,12 @@ def test_the_audit_checks_the_ratio_against_the_learned_range():
         result = audit_policy(mean, cfg.env, cfg.audit, integral_input=True,
                               bounds=certified_set(cfg.env, constraint), distribution="train", seed=5)
         assert result.fractions["not_certified"] == expected
+
+
+def test_without_cvxpy_the_error_names_the_key_and_the_install(monkeypatch):
+    import peglab.stability.lmi as lmi
+
+    monkeypatch.setattr(lmi, "have_cvxpy", lambda: False)
+    with pytest.raises(ValueError, match=r"config key 'algo.constraint.lam_range' = \[0.1, 1.2\] is invalid: a "
+                       r"learned lam is certified by an LMI: .*pip install 'peglab\[certify\]'"):
+        compose(["algo=cppo_lam"])

@@ -59,7 +59,10 @@ def validate(algo: Any, env: Any) -> None:
     if bounds.learned_lam:  # a lam off the nominal loses the triangular form's proof: the LMI must hold instead
         from peglab.stability.lmi import certify_lam_range
 
-        failed = certify_lam_range(bounds, env)
+        try:
+            failed = certify_lam_range(bounds, env)
+        except ImportError as exc:
+            fail("algo.constraint.lam_range", c.lam_range, f"a learned lam is certified by an LMI: {exc}")
         if failed:
             fail("algo.constraint.lam_range", c.lam_range, "no common metric (rho < 1) certifies "
                  + "; ".join(failed) + "; narrow the range or lower theta")
