@@ -25,7 +25,8 @@ RTOL = 0.01  # a slope within 1% of a bound sits at it
 CHANNELS = ("x", "f")
 
 
-@torch.inference_mode()
+@torch.no_grad()  # not inference mode: slope_activity differentiates through these states (cppo_lam's learned lam
+# has autograd save sigma, which an inference tensor cannot be)
 def visited_states(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribution: str, integral_input: bool,
                    horizon: int | None = None, every: int = EVERY, noise_std: torch.Tensor | None = None,
                    device: torch.device | str = "cpu") -> torch.Tensor:
@@ -52,8 +53,6 @@ def slope_activity(policy: nn.Module, states: torch.Tensor, bounds: CertifiedBou
                    rtol: float = RTOL) -> dict[str, float]:
     """Per channel c (x, f): `at_h_lo_c` / `at_h_hi_c`, the fractions of `states` whose slope du_c / de_c lies
     within rtol of h_lo / h_hi, and `slope_c`, its median; `states` [M, 4] = (e, sigma)."""
-    if states.is_inference():  # visited_states' own: a policy with a learned parameter in the product with sigma
-        states = states.clone()  # (cppo_lam's lam) has autograd save sigma, which an inference tensor cannot be
     jac = policy_jacobian(as_state_fn(policy, integral_input), states)  # [M, 2, 4]
     slopes = torch.diagonal(jac[..., :2], dim1=-2, dim2=-1).detach()  # [M, 2]; jacrev leaves it in the graph
     out = {}

@@ -13,8 +13,6 @@ import csv
 import io
 from pathlib import Path
 
-import torch
-
 from peglab.activity import CHANNELS, slope_activity, visited_states
 from peglab.algos import spec
 from peglab.api import load_cell
@@ -24,7 +22,7 @@ from peglab.names import SETTLE_COLUMNS
 from peglab.policy import gaussian_head
 from peglab.protocol import audit_bounds, eval_seed
 from peglab.returns import PARTS, TRACE, decompose
-from peglab.sim import sample_trajectories
+from peglab.sim import PegSim
 from peglab.threads import cell_threads, torch_threads
 
 RETURNS_FILE, TRACE_FILE, ACTIVITY_FILE = "returns.csv", "returns_trace.csv", "activity.csv"
@@ -58,8 +56,7 @@ def cell_returns(cell_dir: Path | str, *, mark: int | None, n: int, distribution
     elif mark not in cell.marks:
         raise ValueError(f"{cell.path} has no checkpoint at mark={mark}: its marks are {cell.marks}")
     policy = cell.policy(mark or None, device=device)
-    gen = torch.Generator(device=device).manual_seed(eval_seed(cfg, distribution))
-    draws = sample_trajectories(cfg.env, n, gen, distribution, torch.device(device))  # as PegSim draws them
+    draws = PegSim(cfg.env, n, seed=eval_seed(cfg, distribution), distribution=distribution, device=device).traj
     kw = dict(seed=0, distribution=distribution, integral_input=cfg.algo.integral_input, device=device)
     width = max(cfg.net.actor, cfg.net.critic)
     with torch_threads(cell_threads(threads, width=width, eval_trajectories=n).rollouts):

@@ -19,11 +19,9 @@ ratio) every cell that has none, down to MIN_LAM_RATIO (docs/cppo-variants.md).
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -119,18 +117,17 @@ def certify_lam_range(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 
     lam cells split in two (geometrically) until each has a metric at rho < 1, or is narrower than MIN_LAM_RATIO."""
     if not have_cvxpy():
         raise ImportError(INSTALL_HINT + " (a lam_range other than [1, 1] is certified by it)")
-    shift = env.shift
-    return list(_certify_lam_range(bounds, float(env.dt), float(env.tau_x), float(env.tau_z),
-                                   tuple(float(k) for k in env.K_sur_range), float(shift.tau_rel),
-                                   float(shift.K_sur_min), intervals))
+    key = (bounds, float(env.dt), float(env.tau_x), float(env.tau_z), tuple(map(float, env.K_sur_range)),
+           float(env.shift.tau_rel), float(env.shift.K_sur_min), intervals)  # everything _ranges reads
+    if key not in _LAM_CERTIFICATES:  # every validation of the same config asks again (~1 s each)
+        _LAM_CERTIFICATES[key] = _uncertified_lam_cells(bounds, env, intervals)
+    return list(_LAM_CERTIFICATES[key])
 
 
-@functools.lru_cache(maxsize=16)  # every validation of the same config asks again (~1 s each)
-def _certify_lam_range(bounds: CertifiedBounds, dt: float, tau_x: float, tau_z: float,
-                       K_sur_range: tuple[float, ...], tau_rel: float, K_sur_min: float, intervals: int
-                       ) -> tuple[str, ...]:
-    env = SimpleNamespace(dt=dt, tau_x=tau_x, tau_z=tau_z, K_sur_range=K_sur_range,
-                          shift=SimpleNamespace(tau_rel=tau_rel, K_sur_min=K_sur_min))
+_LAM_CERTIFICATES: dict[tuple, tuple[str, ...]] = {}
+
+
+def _uncertified_lam_cells(bounds: CertifiedBounds, env: EnvConfig, intervals: int) -> tuple[str, ...]:
     failed = []
     for key, b, k_range, tau_range, n in _ranges(bounds, env, intervals):
         a = (env.dt / tau_range[1], env.dt / tau_range[0])

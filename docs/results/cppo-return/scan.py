@@ -24,7 +24,7 @@ from peglab.algos.pi_mean import PIController
 from peglab.cli import compose
 from peglab.protocol import eval_seed
 from peglab.returns import PARTS, decompose
-from peglab.sim import sample_trajectories
+from peglab.sim import PegSim
 
 N = 500
 COLUMNS = ("h_x", "lam_x_rel", "h_z", "lam_z_rel", "b_z")
@@ -62,8 +62,7 @@ def main(out: Path) -> None:
     torch.set_num_threads(1)
     cfg = compose(["algo=cppo"])
     env = cfg.env
-    gen = torch.Generator().manual_seed(eval_seed(cfg, "train"))  # as PegSim draws the evaluation's trajectories
-    draws = sample_trajectories(env, N, gen, "train", torch.device("cpu"))
+    draws = PegSim(env, N, seed=eval_seed(cfg, "train"), distribution="train").traj  # the evaluation's draws
     res = roll(controllers(GRID, env, N), GRID, env, draws)
     rows = []
     for i, g in enumerate(GRID):
