@@ -323,8 +323,8 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
                   tail_window: int = 0) -> dict[str, torch.Tensor]:
     """The evaluation protocol in plain eager torch: the same trajectories, physics, metrics and failure tails as
     `peglab.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
+    from peglab.envs.peg.sim import sample_trajectories
     from peglab.failures import classify_tails
-    from peglab.sim import sample_trajectories
 
     if env.action_mode != "absolute" or env.du_penalty != "norm":
         raise ValueError("eager_rollout implements absolute commands with the norm penalty (peglab's defaults)")

@@ -4,7 +4,7 @@ It implements, with nothing but torch (no TorchRL, no tensordict), the algorithm
 (`peglab/jobs/train.py`, `peglab/ppo.py`, `conf/algo/ppo_tc.yaml`), so that the benchmark can say how far
 peglab's training loop is from the eager-torch limit of the same work:
 
-- env: `peglab.sim.PegSim` itself, `env.num_envs` (16) trajectories stepped as one batch, truncated after
+- env: `peglab.envs.peg.sim.PegSim` itself, `env.num_envs` (16) trajectories stepped as one batch, truncated after
   `env.train_horizon` steps and restarted as TorchRL's collector does (`PegSim.reset(mask)`); input [e, sigma]
   (or [e] without `algo.integral_input`);
 - randomness: the global torch generator, consumed in peglab's order (network init; per step one normal draw for
@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from peglab.config import RunConfig
-from peglab.sim import PegSim
+from peglab.envs.peg.sim import PegSim
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -89,7 +89,7 @@ class ReferencePPO:
         seed = cfg.seed if seed is None else seed
         torch.manual_seed(seed)
         self.sim = PegSim(cfg.env, cfg.env.num_envs, seed=seed)
-        self.sim.reset()  # as in peglab, where PegEnv draws once when built and the Collector's first reset again
+        self.sim.reset()  # as in peglab, where TaskEnv draws once when built and the Collector's first reset again
         self.n_in = 4 if a.integral_input else 2
         if net.init not in ("orthogonal", "torch_default"):
             raise ValueError(f"net.init={net.init!r}: the reference knows orthogonal and torch_default")

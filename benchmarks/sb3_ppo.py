@@ -3,9 +3,9 @@
 `pip install -e '.[bench]'` installs stable-baselines3 and gymnasium; without them `AVAILABLE` is False and the
 benchmark skips this column. Not used by peglab.
 
-`PegGymEnv` is one peg trajectory with the dynamics of `peglab.sim.PegSim` (SPEC §1) written on Python floats,
+`PegGymEnv` is one peg trajectory with the dynamics of `peglab.envs.peg.sim.PegSim` (SPEC §1) written on Python floats,
 the fast way to step a single small env (a torch call per step would cost more than the physics). Trajectories are
-drawn with `peglab.sim.sample_trajectories`, observations are [e, sigma] (or [e]), and a trajectory is truncated
+drawn with `peglab.envs.peg.sim.sample_trajectories`; observations are [e, sigma] (or [e]); a trajectory is truncated
 after `env.train_horizon` steps (SB3 then bootstraps from its final observation, as peglab does). The test checks
 it step by step against PegSim.
 
@@ -27,8 +27,9 @@ import time
 import numpy as np
 import torch
 
-from peglab.config import EnvConfig, RunConfig
-from peglab.sim import sample_trajectories
+from peglab.config import RunConfig
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import sample_trajectories
 
 try:
     import gymnasium as gym
@@ -52,7 +53,7 @@ def _base():
 class PegGymEnv(_base()):
     """One peg-touching trajectory as a gymnasium.Env (absolute or incremental commands, as PegSim)."""
 
-    def __init__(self, cfg: EnvConfig, seed: int, integral_input: bool = True):
+    def __init__(self, cfg: PegConfig, seed: int, integral_input: bool = True):
         self.cfg, self.integral_input = cfg, integral_input
         self.gen = torch.Generator().manual_seed(seed)
         self.dt = float(cfg.dt)

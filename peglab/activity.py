@@ -13,9 +13,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from peglab.config import EnvConfig
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import PegSim, advance
 from peglab.frozen import frozen_weights
-from peglab.sim import PegSim, advance
 from peglab.stability.audit import as_state_fn
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.goal import policy_jacobian
@@ -27,7 +27,7 @@ CHANNELS = ("x", "f")
 
 @torch.no_grad()  # not inference mode: slope_activity differentiates through these states (cppo_lam's learned lam
 # has autograd save sigma, which an inference tensor cannot be)
-def visited_states(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribution: str, integral_input: bool,
+def visited_states(policy: nn.Module, env: PegConfig, *, n: int, seed: int, distribution: str, integral_input: bool,
                    horizon: int | None = None, every: int = EVERY, noise_std: torch.Tensor | None = None,
                    device: torch.device | str = "cpu") -> torch.Tensor:
     """States [n * ceil(horizon / every), 4] = (e, sigma) the policy reads, every `every`-th step of n trajectories

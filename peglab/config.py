@@ -23,55 +23,21 @@ from peglab import names
 from peglab.algos import SECTIONS
 from peglab.algos.ppo import PPOSettings
 from peglab.checks import fail, plain
+from peglab.envs import TaskConfig
 from peglab.presets import PRESETS
 
 # Choice keys are StrEnums: Hydra refuses a typo when it composes the config (`--cfg job` included), naming the
 # allowed values, and each member compares and formats as its string.
-ActionMode = StrEnum("ActionMode", ["absolute", "incremental"])
-DuPenalty = StrEnum("DuPenalty", ["norm", "squared"])
 Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
 ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
 Distribution = StrEnum("Distribution", ["train", "shifted"])
 Job = StrEnum("Job", ["cell", "landscape", "generalize"])
 Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", list(names.NET_INITS))  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
-EnvName = StrEnum("EnvName", ["peg"])
 
 DISTRIBUTIONS = tuple(m.value for m in Distribution)
 MAX_SEED = 10**9  # training generators use seeds below this; evaluation generators use seeds at or above it
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")  # `name`: one folder under out_dir
-
-
-@dataclass
-class ShiftConfig:
-    tau_rel: float = MISSING
-    K_rel: float = MISSING
-    K_sur_rel: float = MISSING
-    K_sur_min: float = MISSING
-
-
-@dataclass
-class EnvConfig:
-    name: EnvName = MISSING
-    dt: float = MISSING
-    tau_x: float = MISSING
-    tau_z: float = MISSING
-    K1_range: list[float] = MISSING
-    K2_range: list[float] = MISSING
-    K_sur_range: list[float] = MISSING
-    x_d_range: list[float] = MISSING
-    f_d_range: list[float] = MISSING
-    x0_range: list[float] = MISSING
-    z0_range: list[float] = MISSING
-    u_x_clip: list[float] = MISSING
-    u_z_clip: list[float] = MISSING
-    w_du: float = MISSING
-    du_penalty: DuPenalty = MISSING
-    action_mode: ActionMode = MISSING
-    train_horizon: int = MISSING
-    test_horizon: int = MISSING
-    num_envs: int = MISSING
-    shift: ShiftConfig = field(default_factory=ShiftConfig)
 
 
 def _algo_config() -> type:
@@ -153,7 +119,7 @@ class LandscapeConfig:
 
 @dataclass
 class RunConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
+    env: TaskConfig = field(default_factory=TaskConfig)  # the task's own section (peglab.envs), by env.name
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     net: NetConfig = field(default_factory=NetConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)

@@ -27,10 +27,7 @@ GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <s
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
 PENDING = "pending"  # no run has started in the folder (CellFiles.status; peglab status: no folder yet too)
 
-# ---- trajectory parameters, goals and initial states (columns of eval.csv)
-PARAM_NAMES = ("tau_x", "tau_z", "K1", "K2", "K_sur")
-GOAL_NAMES = ("x_d", "f_d")
-INIT_NAMES = ("x0", "z0")
+# ---- trajectory parameters, goals and initial states (columns of eval.csv): each task's (peglab.envs `Task`)
 
 # ---- curve.csv: columns and metric names
 CURVE_COLUMNS = ("iteration", "frames", "episodes", "metric", "value")
@@ -57,11 +54,21 @@ EVAL_MARK = "mark"  # training episodes at evaluation
 DISTRIBUTION = "distribution"  # train or shifted
 TRAJ = "traj"  # trajectory index within the evaluation batch
 FINAL_ERROR = "final_error"  # mean over the final window of ||e_k||_2
-FINAL_E_X = "final_e_x"  # mean over the final window of |e_x|
-FINAL_E_F = "final_e_f"  # mean over the final window of |e_f|
+
+
+def final_error(channel: str) -> str:
+    """eval.csv's mean over the final window of |e_channel| (one column per channel of the task's error)."""
+    return f"final_e_{channel}"
+
+
+def final_output(output: str) -> str:
+    """eval.csv's value of the plant's output where the trajectory ends (a failure at a box edge?)."""
+    return f"final_{output}"
+
+
+FINAL_E_X, FINAL_E_F = final_error("x"), final_error("f")  # the peg's channels: its report's position and force
 RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
 RETURN = "return"  # sum of rewards over the whole test horizon
-EVAL_METRICS = (FINAL_ERROR, FINAL_E_X, FINAL_E_F, RETURN_TRAIN_HORIZON, RETURN)
 FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures classifies a failing trajectory's tail
 FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
 # that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
@@ -73,11 +80,23 @@ PRED_ERROR = "predicted_error"
 PRED_KIND = "predicted_equilibrium"
 PRED_RHO = "predicted_rho"
 PREDICTION_COLUMNS = (PRED_ERROR, PRED_KIND, PRED_RHO)
-FINAL_X, FINAL_Z = "final_x", "final_z"  # the position at the last step: where a failure ended (a box edge?)
-FINAL_POSITION = (FINAL_X, FINAL_Z)
-ADDED_EVAL_COLUMNS = (*FINAL_POSITION, *PREDICTION_COLUMNS)  # an eval.csv written before them reads them empty
-EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS,
-                *ADDED_EVAL_COLUMNS)
+FINAL_X, FINAL_Z = final_output("x"), final_output("z")  # the peg's outputs where a trajectory ends
+
+
+def eval_metrics(task) -> tuple[str, ...]:
+    """A task's per-trajectory metrics (eval.csv): the final error, its channels', the two returns."""
+    return (FINAL_ERROR, *(final_error(c) for c in task.channels), RETURN_TRAIN_HORIZON, RETURN)
+
+
+def added_eval_columns(task) -> tuple[str, ...]:
+    """eval.csv's last columns, which came in a later peglab: a file written before them reads them empty."""
+    return (*(final_output(o) for o in task.outputs), *PREDICTION_COLUMNS)
+
+
+def eval_columns(task) -> tuple[str, ...]:
+    """eval.csv's header for a task (`peglab.envs.Task`): one row per test trajectory."""
+    return (EVAL_MARK, DISTRIBUTION, TRAJ, *eval_metrics(task), *task.columns(), FAILURE_CLASS,
+            *added_eval_columns(task))
 
 # ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")

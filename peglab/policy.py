@@ -19,21 +19,22 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from peglab import replicas
 from peglab.algos import spec
 from peglab.config import RunConfig
+from peglab.envs import task
 from peglab.nets import VALUE_OUTPUT_GAIN, ConcatMLP
 
 
 def policy_in_keys(cfg: RunConfig) -> list[str]:
-    """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (SPEC §3)."""
-    return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
+    """What the policy (and the critic) reads: the task's `[e]`, or `[e, sigma]` with the integral input."""
+    return task(cfg.env.name).observation_keys(cfg.algo.integral_input)
 
 
 class GaussianHead(nn.Module):
     """Wraps a mean module; adds a learned, state-independent log-std."""
 
-    def __init__(self, mean: nn.Module, init_log_std: float):
+    def __init__(self, mean: nn.Module, init_log_std: float, actions: int):
         super().__init__()
         self.mean = mean
-        self.log_std = nn.Parameter(torch.full((2,), float(init_log_std)))
+        self.log_std = nn.Parameter(torch.full((actions,), float(init_log_std)))
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         loc = self.mean(*inputs)
@@ -41,18 +42,18 @@ class GaussianHead(nn.Module):
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
-    return _wrap_actor(GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std), cfg, device)
+    head = GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std, task(cfg.env.name).actions)
+    return _wrap_actor(head, cfg, device)
 
 
 def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
-    keys = policy_in_keys(cfg)
-    net = ConcatMLP(2 * len(keys), 1, cfg.net.critic, cfg.net.depth, cfg.net.activation, cfg.net.init,
-                    VALUE_OUTPUT_GAIN)
-    return ValueOperator(net, in_keys=keys).to(device)
+    inputs = task(cfg.env.name).inputs(cfg.algo.integral_input)
+    net = ConcatMLP(inputs, 1, cfg.net.critic, cfg.net.depth, cfg.net.activation, cfg.net.init, VALUE_OUTPUT_GAIN)
+    return ValueOperator(net, in_keys=policy_in_keys(cfg)).to(device)
 
 
 class GroupGaussianHead(nn.Module):
-    """K seeds' Gaussian heads as one module (peglab.replicas): the stacked means and a [K, 2] log-std.
+    """K seeds' Gaussian heads as one module (peglab.replicas): the stacked means and a [K, actions] log-std.
 
     Parameters in the solo head's order (the mean's, then log_std), each stacked over seeds."""
 
@@ -206,6 +207,6 @@ def mean_module(actor: ProbabilisticActor) -> nn.Module:
 
 
 def action_std(actor: ProbabilisticActor) -> list[float]:
-    """exp(log_std), averaged over the two action dims, per seed of the actor (one value for a solo actor)."""
+    """exp(log_std), averaged over the action's dims, per seed of the actor (one value for a solo actor)."""
     log_std = gaussian_head(actor).log_std.detach()
-    return log_std.exp().reshape(-1, 2).mean(-1).tolist()
+    return log_std.exp().reshape(-1, log_std.shape[-1]).mean(-1).tolist()

@@ -17,6 +17,7 @@ from torch import nn
 from peglab import names
 from peglab.algos.cppo import certified_set
 from peglab.config import DISTRIBUTIONS, RunConfig
+from peglab.envs import task
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.logs import LOG
 from peglab.policy import mean_module
@@ -141,7 +142,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
             cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
             cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
-            files[i].eval.append([mark, dist, j, *(cols[c][j] for c in names.EVAL_COLUMNS[3:])] for j in range(n))
+            files[i].eval.append([mark, dist, j, *(cols[c][j] for c in files[i].eval.columns[3:])] for j in range(n))
             err = per_seed[names.FINAL_ERROR][i]
             summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}
             for metric, thr in names.ERROR_THRESHOLDS.items():
@@ -164,7 +165,8 @@ def _predictions(cfg: RunConfig, policy: nn.Module, per_seed: dict[str, torch.Te
                  device: torch.device) -> dict[str, torch.Tensor]:
     """The audit's prediction of seed i's test trajectories from their own (mu, goal) draws (the rollout's
     outputs carry them), as [K, n] columns beside the rollout's (rows of the other seeds stay as they are)."""
-    eq = predict(cfg, policy, {name: per_seed[name][i].to(device) for name in (*names.PARAM_NAMES, *names.GOAL_NAMES)})
+    t = task(cfg.env.name)
+    eq = predict(cfg, policy, {name: per_seed[name][i].to(device) for name in (*t.params, *t.goals)})
     out = {}
     for name, value in ((names.PRED_ERROR, eq.predicted_error), (names.PRED_KIND, eq.kind), (names.PRED_RHO, eq.rho)):
         column = per_seed.get(name)

@@ -1,11 +1,12 @@
 """The deterministic policy's return taken apart (issue 33): what of it is the tracking error and what the penalty on
 the change of command, in the transient and after it, and when each trajectory settles.
 
-The reward is r_k = -(||e_k+1|| + w_du c(u_k - u_k-1)) (peglab.sim.advance), so over a horizon the return is the sum
-of an error part and an action-change part; each is split at `transient_steps` (the first second by default). A
-trajectory settles within a threshold at the first time after which ||e|| stays at or below it to the horizon's end
-(inf where it ends above). `trace` keeps whole trajectories (positions, commands, errors) of a few of them, for a
-figure. The rollout is `peglab.rollout`'s step, eager: the same numbers as the evaluation's first `horizon` steps.
+The reward is r_k = -(||e_k+1|| + w_du c(u_k - u_k-1)) (peglab.envs.peg.sim.advance), so over a horizon the return
+is the sum of an error part and an action-change part; each is split at `transient_steps` (the first second by
+default). A trajectory settles within a threshold at the first time after which ||e|| stays at or below it to the
+horizon's end (inf where it ends above). `trace` keeps whole trajectories (positions, commands, errors) of a few
+of them, for a figure. The rollout is `peglab.rollout`'s step, eager: the same numbers as the evaluation's first
+`horizon` steps.
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from peglab.config import EnvConfig
+from peglab.envs.peg import GOALS
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import PegSim, advance
 from peglab.frozen import frozen_weights
-from peglab.names import GOAL_NAMES, RETURN_PARTS, SETTLE_THRESHOLDS
-from peglab.sim import PegSim, advance
+from peglab.names import RETURN_PARTS, SETTLE_THRESHOLDS
 
 PARTS = RETURN_PARTS  # the four parts of the return (<= 0)
 SETTLE = SETTLE_THRESHOLDS  # the thresholds of the settling times
@@ -24,7 +26,7 @@ TRACE = ("x", "z", "u_x", "u_z", "e_x", "e_f")  # what `trace` keeps per step
 
 
 @torch.inference_mode()
-def decompose(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribution: str, integral_input: bool,
+def decompose(policy: nn.Module, env: PegConfig, *, n: int, seed: int, distribution: str, integral_input: bool,
               horizon: int | None = None, transient_steps: int | None = None,
               trajectories: dict[str, torch.Tensor] | None = None, trace: list[int] | tuple[int, ...] = (),
               device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
@@ -67,5 +69,5 @@ def decompose(policy: nn.Module, env: EnvConfig, *, n: int, seed: int, distribut
         out[f"settle_{thr}"] = torch.where(last == horizon - 1, torch.full_like(settle, float("inf")), settle)
     if len(rows):
         out.update({f"trace_{name}": value for name, value in kept.items()})
-    out.update({name: sim.traj[name] for name in GOAL_NAMES})
+    out.update({name: sim.traj[name] for name in GOALS})
     return out

@@ -1,4 +1,5 @@
-"""Batched deterministic evaluation rollout (SPEC §4): N trajectories x H steps as one `PegSim` of batch N.
+"""Batched deterministic evaluation rollout (docs/protocol.md): N trajectories x H steps as one batch of the task's
+simulator (peglab.envs).
 
 Only what the metrics need is kept (running sums and, to classify failures, the last `tail_window` steps of the
 error in a ring buffer; never the whole trajectory), so 8000 x 8000 fits in a few hundred MB. The policy is any
@@ -13,24 +14,11 @@ import torch
 from torch import nn
 
 from peglab.compiling import Trusted, maybe_compile
-from peglab.config import EnvConfig
+from peglab.envs import TaskConfig, task
 from peglab.failures import TailRecorder, classify_tails
 from peglab.frozen import frozen_weights
 from peglab.logs import LOG
-from peglab.names import (
-    FAILURE_CLASS,
-    FINAL_E_F,
-    FINAL_E_X,
-    FINAL_ERROR,
-    FINAL_X,
-    FINAL_Z,
-    GOAL_NAMES,
-    INIT_NAMES,
-    PARAM_NAMES,
-    RETURN,
-    RETURN_TRAIN_HORIZON,
-)
-from peglab.sim import PegSim, Plant, SimState, advance, sample_trajectories
+from peglab.names import FAILURE_CLASS, FINAL_ERROR, RETURN, RETURN_TRAIN_HORIZON, final_error, final_output
 
 PROGRESS_EVERY_S = 10.0  # a rollout longer than this says how far it got, about this often
 
@@ -51,15 +39,14 @@ class _Progress:
                      f"({100 * k / self.horizon:.0f}%), {now - self.t0:.0f} s so far, ~{left:.0f} s left")
 
 
-def _tick(policy: nn.Module, integral_input: bool, state: SimState, traj: dict[str, torch.Tensor], plant: Plant
-          ) -> tuple[SimState, torch.Tensor]:
-    """One step of the rollout: the policy's command from the state, then the physics (peglab.sim.advance)."""
+def _tick(policy: nn.Module, integral_input: bool, advance, state, traj: dict[str, torch.Tensor], plant):
+    """One step of the rollout: the policy's command from the state, then the physics (the task's `advance`)."""
     inputs = (state.error, state.error_integral) if integral_input else (state.error,)
     return advance(state, traj, policy(*inputs), plant)
 
 
 @torch.inference_mode()
-def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: int, distribution: str,
+def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: int, distribution: str,
             integral_input: bool, final_window: int = 5, device: torch.device | str = "cpu",
             trajectories: dict[str, torch.Tensor] | None = None, tail_window: int = 0,
             replicas: int = 1, compile: bool = False) -> dict[str, torch.Tensor]:
@@ -74,25 +61,28 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
     """
     if horizon < final_window:
         raise ValueError(f"horizon={horizon} is shorter than the final-error window final_window={final_window}")
-    if replicas > 1:  # the very draws PegSim(seed) makes, repeated once per policy
+    t = task(cfg.name)
+    sim_class = t.simulator()
+    if replicas > 1:  # the very draws the simulator of `seed` makes, repeated once per policy
         if trajectories is None:
             gen = torch.Generator(device=device).manual_seed(seed)
-            trajectories = sample_trajectories(cfg, n, gen, distribution, torch.device(device))
+            trajectories = sim_class.sample(cfg, n, gen, distribution, torch.device(device))
         trajectories = {k: v.repeat(replicas) for k, v in trajectories.items()}
         n = n * replicas
-    sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=device, trajectories=trajectories)
+    sim = sim_class(cfg, n, seed=seed, distribution=distribution, device=device, trajectories=trajectories)
     zeros = torch.zeros(n, device=sim.device)
-    ret, ret_train, err_sum, ex_sum, ef_sum = (zeros.clone() for _ in range(5))
+    ret, ret_train, err_sum = (zeros.clone() for _ in range(3))
+    channel_sums = [zeros.clone() for _ in t.channels]
     train_h = min(cfg.train_horizon, horizon)
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
     tail_window = min(tail_window, horizon)
     tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile, name="rollout")  # trusted after 2 steps
-    plant = sim.plant
+    plant, advance = sim.plant, sim_class.advance
     with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
         progress = _Progress(horizon, n)
         for k in range(horizon):
-            sim.state, reward = tick(policy, integral_input, sim.state, sim.traj, plant)
+            sim.state, reward = tick(policy, integral_input, advance, sim.state, sim.traj, plant)
             progress.step(k + 1)
             ret += reward
             if k < train_h:
@@ -102,12 +92,14 @@ def rollout(policy: nn.Module, cfg: EnvConfig, *, n: int, horizon: int, seed: in
             if k + 1 >= window_start:
                 e = sim.state.error
                 err_sum += torch.linalg.vector_norm(e, dim=-1)
-                ex_sum += e[:, 0].abs()
-                ef_sum += e[:, 1].abs()
-    out = {FINAL_ERROR: err_sum / final_window, FINAL_E_X: ex_sum / final_window,
-           FINAL_E_F: ef_sum / final_window, RETURN_TRAIN_HORIZON: ret_train, RETURN: ret,
-           FINAL_X: sim.state.x, FINAL_Z: sim.state.z}
-    out.update({k: sim.traj[k] for k in (*PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES)})
+                for c, total in enumerate(channel_sums):
+                    total += e[:, c].abs()
+    out = {FINAL_ERROR: err_sum / final_window}
+    out.update({final_error(c): total / final_window for c, total in zip(t.channels, channel_sums, strict=True)})
+    out.update({RETURN_TRAIN_HORIZON: ret_train, RETURN: ret})
+    ends = sim_class.outputs(sim.state)
+    out.update({final_output(o): ends[:, i] for i, o in enumerate(t.outputs)})
+    out.update({k: sim.traj[k] for k in t.columns()})
     if tail is not None:
         out[FAILURE_CLASS] = classify_tails(tail.tail())
     return out

@@ -12,6 +12,7 @@ import contextlib
 import copy
 import datetime as _dt
 import fcntl
+import functools
 import io
 import json
 import os
@@ -25,6 +26,7 @@ from typing import Any
 from peglab import names
 from peglab.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's files' home re-exports them)
 from peglab.csvtable import Table
+from peglab.envs import task
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
@@ -119,16 +121,29 @@ class CellBusy(RuntimeError):
 class CellFiles:
     """The folder of one cell and the files in it (names.py documents each)."""
 
-    def __init__(self, root: Path | str):
+    def __init__(self, root: Path | str, task: str | None = None):
+        """`task`: the env.name whose eval.csv columns the folder holds (None: its config.yaml's)."""
         self.root = Path(root)
+        self._task = task
         self.config = self.root / names.CONFIG_FILE
         self.provenance = self.root / names.PROVENANCE_FILE
         self.summary = self.root / names.SUMMARY_FILE
         self.done = self.root / names.DONE_FILE
         self.checkpoints = self.root / names.CHECKPOINT_DIR
         self.curve = Table(self.root / names.CURVE_FILE, names.CURVE_COLUMNS)
-        self.eval = Table(self.root / names.EVAL_FILE, names.EVAL_COLUMNS, added=len(names.ADDED_EVAL_COLUMNS))
         self.audit = Table(self.root / names.AUDIT_FILE, names.AUDIT_COLUMNS)
+
+    @functools.cached_property
+    def eval(self) -> Table:
+        """eval.csv, with its task's columns (names.eval_columns)."""
+        name = self._task
+        if name is None:
+            if not self.config.exists():
+                raise FileNotFoundError(f"{self.config} is missing: the folder's eval.csv columns depend on its task "
+                                        "(env.name)")
+            name = self.read_config().get("env", {}).get("name")
+        t = task(name)
+        return Table(self.root / names.EVAL_FILE, names.eval_columns(t), added=len(names.added_eval_columns(t)))
 
     def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS, *,
                 restart: bool = False) -> None:

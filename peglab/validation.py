@@ -10,14 +10,13 @@ from typing import Any
 from peglab import presets
 from peglab.algos import pi, spec
 from peglab.algos.ppo import validate_settings
-from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail, warn
+from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail
 from peglab.compiling import parse as parse_compile
 from peglab.config import (
     MAX_SEED,
     NAME_PATTERN,
     AlgoConfig,
     AuditConfig,
-    EnvConfig,
     Job,
     LandscapeConfig,
     NetConfig,
@@ -26,6 +25,7 @@ from peglab.config import (
     WideBudget,
     group_seeds,
 )
+from peglab.envs import TASKS, TaskConfig, task
 from peglab.objective import check as check_objective
 from peglab.presets import PRESETS
 from peglab.threads import parse as parse_threads
@@ -44,49 +44,18 @@ def check_device(device: str) -> None:
         fail("device", device, "allowed values are cpu, cuda or cuda:N")
 
 
-def validate_env(env: EnvConfig, final_window: int) -> None:
-    for key in ("dt", "tau_x", "tau_z"):
-        check_positive(f"env.{key}", getattr(env, key))
-    if env.w_du < 0:
-        fail("env.w_du", env.w_du, "must be >= 0")
-    for key in ("tau_x", "tau_z"):
-        if getattr(env, key) <= env.dt:
-            fail(f"env.{key}", getattr(env, key), f"must exceed env.dt={env.dt} (Euler step of a first-order lag)")
-    for key in ("K1_range", "K2_range", "K_sur_range", "x_d_range", "f_d_range", "x0_range", "z0_range",
-                "u_x_clip", "u_z_clip"):
-        check_range(f"env.{key}", getattr(env, key))
-    if env.K_sur_range[0] <= 0:
-        fail("env.K_sur_range", env.K_sur_range, "surface stiffness must be > 0")
-    if env.f_d_range[1] >= 0:
-        fail("env.f_d_range", env.f_d_range, "desired forces must be < 0 (compressive force is negative)")
-    lo, hi = env.u_x_clip
-    if env.x_d_range[0] < lo or env.x_d_range[1] > hi:
-        fail("env.x_d_range", env.x_d_range, f"goals must lie inside the position box env.u_x_clip={env.u_x_clip} "
-              "(the peg cannot settle outside it)")
-    if env.x0_range[0] < lo or env.x0_range[1] > hi:
-        warn("env.x0_range", f"{env.x0_range} starts pegs outside the position box env.u_x_clip={env.u_x_clip}")
-    if env.z0_range[0] < env.u_z_clip[0] or env.z0_range[1] > env.u_z_clip[1]:
-        warn("env.z0_range", f"{env.z0_range} starts pegs outside the height box env.u_z_clip={env.u_z_clip}")
-    g_max = max(map(abs, env.K1_range)) + max(map(abs, env.K2_range))  # |g(x)| <= |K1| + |K2|
-    deepest = env.K_sur_range[0] * (env.u_z_clip[0] - g_max)  # the softest surface, pressed as far as the box allows
-    if env.f_d_range[0] < deepest:
-        warn("env.f_d_range", f"{env.f_d_range} asks for forces below {deepest:.4g}, which the softest surface "
-              f"(K_sur={env.K_sur_range[0]}) cannot give within env.u_z_clip={env.u_z_clip}")
+def validate_env(env: TaskConfig, final_window: int) -> None:
+    """The rules every task's section obeys (the step, the horizons, the envs), then the task's own."""
+    entry = task(env.name)
+    check_positive("env.dt", env.dt)
     for key in ("train_horizon", "test_horizon", "num_envs"):
         check_positive(f"env.{key}", getattr(env, key))
     if env.test_horizon < final_window:
         fail("env.test_horizon", env.test_horizon, f"must be >= final_window={final_window}")
-    for key in ("tau_rel", "K_rel"):
-        value = getattr(env.shift, key)
-        if not 0 <= value < 1:
-            fail(f"env.shift.{key}", value, "must lie in [0, 1) so the shifted parameter keeps its sign")
-    if env.shift.K_sur_rel < 0:
-        fail("env.shift.K_sur_rel", env.shift.K_sur_rel, "must be >= 0")
-    if env.shift.K_sur_min >= env.K_sur_range[1] * (1 + env.shift.K_sur_rel):
-        fail("env.shift.K_sur_min", env.shift.K_sur_min, "no shifted K_sur can exceed it")
+    entry.validate(env)
 
 
-def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
+def validate_algo(algo: AlgoConfig, env: TaskConfig) -> None:
     """PPO's settings (every algorithm holds them), then what the registry entry of `algo.name` asks for."""
     entry = spec(algo.name)
     validate_settings(algo, env)
@@ -97,6 +66,15 @@ def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
              f"(see conf/algo/{algo.name}.yaml)")
     if entry.validate is not None:
         entry.validate(algo, env)
+
+
+def validate_task_algo(env_name: str, algo_name: str) -> None:
+    """A certified algorithm runs only on a task that has its set derived (the task lists its section)."""
+    entry, t = spec(algo_name), task(env_name)
+    if entry.certified is not None and entry.section not in t.certifies:
+        fail("algo", algo_name, f"its certified set (algo.{entry.section}) is derived for the tasks "
+             + (", ".join(n for n, o in TASKS.items() if entry.section in o.certifies) or "none")
+             + f", not env={env_name}")
 
 
 def validate_net(net: NetConfig) -> None:
@@ -235,6 +213,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_positive("final_window", cfg.final_window)
     validate_env(cfg.env, cfg.final_window)
     validate_algo(cfg.algo, cfg.env)
+    validate_task_algo(cfg.env.name, cfg.algo.name)
     validate_net(cfg.net)
     validate_rounds(cfg.scale, cfg.env.num_envs,  # first: `scale.episodes=8` is refused for what it is
                     cfg.algo.frames_per_batch // cfg.env.num_envs, cfg.env.train_horizon)
@@ -262,4 +241,13 @@ def from_dict(data: dict[str, Any]) -> RunConfig:
     """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated."""
     from omegaconf import OmegaConf
 
-    return validate(OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), data)))
+    schema = OmegaConf.merge(OmegaConf.structured(RunConfig), {"env": OmegaConf.structured(env_schema(data))})
+    return validate(OmegaConf.to_object(OmegaConf.merge(schema, data)))
+
+
+def env_schema(data: dict[str, Any]) -> type:
+    """The `env` section's dataclass for a config dict: its task's, by env.name (a clear error if it names none)."""
+    env = data.get("env") if isinstance(data, dict) else None
+    if not isinstance(env, dict) or "name" not in env:
+        fail("env.name", None, "a config must name its task: allowed values are " + ", ".join(TASKS))
+    return task(env["name"]).config

@@ -8,7 +8,7 @@ from conftest import defaults
 from peglab.activity import slope_activity, visited_states
 from peglab.algos.cppo import certified_set
 from peglab.algos.pi_mean import PIController
-from peglab.sim import sample_trajectories, tracking_error
+from peglab.envs.peg.sim import sample_trajectories, tracking_error
 
 
 def test_the_states_kept_are_every_kth_the_policy_reads_and_noise_changes_the_path_not_the_start():

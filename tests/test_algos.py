@@ -10,6 +10,7 @@ import pandas as pd
 
 from peglab import names
 from peglab.cli.audit import main as audit_main
+from peglab.envs.peg import PEG
 from peglab.jobs import run_cell
 
 
@@ -95,5 +96,5 @@ def test_failure_window_zero_leaves_the_failure_class_column_empty(tiny_cfg, tmp
     run_cell(tiny_cfg("algo=pi"), tmp_path / "on")
     off = pd.read_csv(tmp_path / "off" / names.EVAL_FILE, keep_default_na=False)
     on = pd.read_csv(tmp_path / "on" / names.EVAL_FILE, keep_default_na=False)
-    assert list(off.columns) == list(names.EVAL_COLUMNS) and set(off[names.FAILURE_CLASS]) == {""}
+    assert list(off.columns) == list(names.eval_columns(PEG)) and set(off[names.FAILURE_CLASS]) == {""}
     assert set(on[names.FAILURE_CLASS]) <= {"oscillating", "drifting", "stuck"} and len(on) == len(off)

@@ -19,6 +19,7 @@ import torch
 import peglab
 from peglab import names
 from peglab.cli.evaluate import main as evaluate_main
+from peglab.envs.peg import PEG
 from peglab.store import CellFiles
 
 CELL = ["algo=cppo", "scale=tiny", "scale.episodes=16", "scale.eval_marks=[16]", "scale.checkpoint_marks=[16]",
@@ -69,7 +70,7 @@ def test_evaluate_gives_the_cells_own_rows_and_leaves_its_tables(trained):
     own = cell.tables()["eval"]
     rows = ev.rows
     assert list(rows.columns) == list(own.columns)
-    for col in names.EVAL_METRICS + names.PARAM_NAMES:
+    for col in names.eval_metrics(PEG) + PEG.params:
         np.testing.assert_allclose(rows[col], own[col], rtol=1e-5, atol=1e-7, err_msg=col)
     assert (rows[names.FAILURE_CLASS] == own[names.FAILURE_CLASS]).all()
     own_audit = cell.tables()["audit"]

@@ -14,12 +14,12 @@ from torchrl.collectors import Collector
 from benchmarks import bench, sb3_ppo
 from benchmarks.reference_ppo import ReferencePPO, gae
 from peglab.cli import compose
-from peglab.env import PegEnv
+from peglab.envs.env import TaskEnv
+from peglab.envs.peg.sim import PegSim
 from peglab.jobs import run_cell
 from peglab.policy import build_actor, build_critic, gaussian_head
 from peglab.ppo import make_loss
 from peglab.rollout import rollout
-from peglab.sim import PegSim
 
 CPU = torch.device("cpu")
 # 16 envs x 16 steps, episodes of 8 steps: two truncations inside the batch, one on its last step
@@ -45,10 +45,10 @@ def _load_peglab_weights(ref: ReferencePPO, actor, critic) -> None:
 
 @pytest.fixture
 def collected():
-    """One batch collected by peglab's own pieces (PegEnv, actor, Collector) and its GAE, as in _train."""
+    """One batch collected by peglab's own pieces (TaskEnv, actor, Collector) and its GAE, as in _train."""
     cfg = compose(SMALL)
     torch.manual_seed(0)
-    env = PegEnv(cfg.env, seed=0, device=CPU)
+    env = TaskEnv(cfg.env, seed=0, device=CPU)
     actor, critic = build_actor(cfg, CPU), build_critic(cfg, CPU)
     collector = Collector(env, actor, frames_per_batch=cfg.algo.frames_per_batch, total_frames=-1, device=CPU,
                           auto_register_policy_transforms=False)

@@ -14,6 +14,7 @@ import yaml
 
 from peglab import names
 from peglab.cli import cell_dir
+from peglab.envs.peg import PEG
 from peglab.jobs import run_cell
 from peglab.store import CellFiles
 
@@ -36,7 +37,7 @@ def test_tiny_cell_writes_its_files(tiny_cfg, tmp_path):
     assert cell.done.exists()
     curve, evals = comparable(cell.root)
     assert tuple(curve.columns) == names.CURVE_COLUMNS
-    assert tuple(evals.columns) == names.EVAL_COLUMNS
+    assert tuple(evals.columns) == names.eval_columns(PEG)
     # every trajectory's prediction and where it ended are written (the untrained policy's: a kind each, finite rho)
     kinds = set(evals[names.PRED_KIND])
     assert kinds <= {"stable", "windup", "cycle", "oscillating", "drifting", "none"}
@@ -52,7 +53,7 @@ def test_tiny_cell_writes_its_files(tiny_cfg, tmp_path):
     assert (returns.value < 0).all()  # every reward is a cost
     # evaluation at marks 16 and 32, 32 trajectories each, on the training distribution
     assert sorted(evals[names.EVAL_MARK].unique()) == [16, 32] and len(evals) == 64
-    assert evals[list(names.EVAL_METRICS)].map(math.isfinite).all().all()
+    assert evals[list(names.eval_metrics(PEG))].map(math.isfinite).all().all()
     assert (evals.final_error >= 0).all() and ((evals.K_sur >= 1) & (evals.K_sur <= 31)).all()
     eval_rows = curve[curve.metric.str.startswith(names.EVAL_RETURN)]
     assert len(eval_rows) == 2

@@ -9,14 +9,14 @@ from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 
 from peglab.cli import compose
-from peglab.env import PegEnv
+from peglab.envs.env import TaskEnv
 from peglab.policy import build_actor, build_critic, collection_policy, noise_generator
 from peglab.ppo import loss_keys, make_loss
 
 
 def _batches(cfg, fused: bool, n: int = 2):
     torch.manual_seed(0)
-    env = PegEnv(cfg.env, seed=0, device=torch.device("cpu"))
+    env = TaskEnv(cfg.env, seed=0, device=torch.device("cpu"))
     actor = build_actor(cfg, torch.device("cpu"))
     gen = noise_generator(0, torch.device("cpu"))  # the global stream from here on, as the plain actor draws it
     policy = collection_policy(actor, cfg, [gen]) if fused else actor

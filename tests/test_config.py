@@ -53,7 +53,7 @@ def test_overrides_reach_the_typed_config():
 
 
 @pytest.mark.parametrize("override,words", [
-    ("env.num_envz=3", "Could not override 'env.num_envz'; Key 'num_envz' not in 'EnvConfig'; full_key: env.num_envz"),
+    ("env.num_envz=3", "Could not override 'env.num_envz'; Key 'num_envz' not in 'PegConfig'; full_key: env.num_envz"),
     ("sede=1", "Could not override 'sede'; Key 'sede' not in 'RunConfig'"),
     ("env.num_envs=abc", "Value 'abc' of type 'str' could not be converted to Integer; full_key: env.num_envs"),
     ("algo.lr=fast", "Value 'fast' of type 'str' could not be converted to Float; full_key: algo.lr"),

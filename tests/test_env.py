@@ -1,6 +1,6 @@
 """The environment against SPEC §1-§2: specs, sampling, seeding, and the analytic stability boundaries.
 
-The oracles run fixed linear controllers through `PegEnv.rollout` itself: a P (or PI) gain just inside a Jury
+The oracles run fixed linear controllers through `TaskEnv.rollout` itself: a P (or PI) gain just inside a Jury
 boundary converges, just outside it fails in the predicted way (oscillation or drift).
 """
 
@@ -15,20 +15,20 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import check_env_specs
 
-from peglab.env import PegEnv
-from peglab.sim import PegSim, contact_force, sample_trajectories
+from peglab.envs.env import TaskEnv
+from peglab.envs.peg.sim import PegSim, contact_force, sample_trajectories
 
 FORCE_P_BOUND = 9.0  # (dt/tau_z)(1 + K p) < 2  <=>  K p < 9
 POSITION_P_BOUND = 2 * 0.0437 / 0.002 - 1  # (dt/tau_x)(1 + p) < 2  <=>  p < 42.7
 
 
 def test_check_env_specs_passes():
-    check_env_specs(PegEnv(defaults("env"), seed=0))
-    check_env_specs(PegEnv(defaults("env"), num_envs=3, seed=1, distribution="shifted", horizon=10))
+    check_env_specs(TaskEnv(defaults("env"), seed=0))
+    check_env_specs(TaskEnv(defaults("env"), num_envs=3, seed=1, distribution="shifted", horizon=10))
 
 
 def test_time_limit_truncates_and_never_terminates():
-    env = PegEnv(defaults("env"), num_envs=4, seed=0, horizon=5)
+    env = TaskEnv(defaults("env"), num_envs=4, seed=0, horizon=5)
     td = env.rollout(5, break_when_any_done=False)
     assert not td["next", "terminated"].any()
     assert td["next", "truncated"][:, -1].all() and not td["next", "truncated"][:, :-1].any()
@@ -60,7 +60,7 @@ def test_shifted_draws_follow_the_generalisation_protocol():
 
 def test_same_seed_same_trajectories_and_different_seed_different():
     def run(seed):
-        env = PegEnv(defaults("env"), num_envs=4, seed=seed)
+        env = TaskEnv(defaults("env"), num_envs=4, seed=seed)
         torch.manual_seed(0)
         return env.rollout(50, break_when_any_done=False)
 
@@ -120,7 +120,7 @@ def oracle_rollout(K_sur: float, kp, ki, b, steps=8000):
     """Design 8.1's setting: x0 = 1.5, z0 = 0.5 (out of contact), x_d = 2.5, f_d = -1."""
     cfg = dataclasses.replace(defaults("env"), K_sur_range=[K_sur, K_sur], x_d_range=[2.5, 2.5],
                               f_d_range=[-1.0, -1.0], x0_range=[1.5, 1.5], z0_range=[0.5, 0.5])
-    env = PegEnv(cfg, num_envs=len(kp), seed=0, horizon=steps)
+    env = TaskEnv(cfg, num_envs=len(kp), seed=0, horizon=steps)
     policy = TensorDictModule(Linear(kp, ki, b), in_keys=["error", "error_integral"], out_keys=["action"])
     td = env.rollout(steps, policy, break_when_any_done=False)
     return td["next", "error"]  # [envs, steps, 2]

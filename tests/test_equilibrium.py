@@ -10,8 +10,9 @@ import torch
 from conftest import defaults
 
 from peglab.algos.pi_mean import PIController
+from peglab.envs.peg import PEG
+from peglab.envs.peg.sim import sample_trajectories, surface
 from peglab.rollout import rollout
-from peglab.sim import sample_trajectories, surface
 from peglab.stability.equilibrium import KINDS, ClosedLoop, as_float64, plant_of, solve_equilibrium
 
 
@@ -158,14 +159,14 @@ def test_reaudit_gives_an_older_cell_the_audit_and_predictions_a_new_run_writes(
     files = CellFiles(tmp_path / "sweep" / "cell")
     new_eval = pd.read_csv(files.eval.path, keep_default_na=False)
     new_audit = pd.read_csv(files.audit.path, keep_default_na=False)
-    added = list(names.ADDED_EVAL_COLUMNS)
+    added = list(names.added_eval_columns(PEG))
     new_eval.drop(columns=added).to_csv(files.eval.path, index=False)
     new_audit[~new_audit["metric"].isin(["pred_gt_0.2", "pred_gt_0.4", "eq_windup"])].to_csv(files.audit.path,
                                                                                              index=False)
     files.write_provenance(checksums=files.checksums())
     assert reaudit_main([str(tmp_path / "sweep")]) == 0
     again = pd.read_csv(files.eval.path, keep_default_na=False)
-    assert tuple(again.columns) == names.EVAL_COLUMNS
+    assert tuple(again.columns) == names.eval_columns(PEG)
     pd.testing.assert_frame_equal(again.drop(columns=added), new_eval.drop(columns=added))
     for c in names.PREDICTION_COLUMNS:
         assert again[c].astype(str).tolist() == new_eval[c].astype(str).tolist(), c

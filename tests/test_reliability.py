@@ -22,6 +22,7 @@ from conftest import TINY
 from peglab import interrupts, names
 from peglab.aggregate.__main__ import main as aggregate_main
 from peglab.cli import compose
+from peglab.envs.peg import PEG
 from peglab.interrupts import CellInterrupted
 from peglab.jobs import run_cell
 from peglab.jobs.health import TrainingHealthError
@@ -249,16 +250,16 @@ def test_an_eval_table_written_before_its_added_columns_reads_and_grows_in_place
     appends; a header that is not the table's own, older or not, is still refused."""
     from peglab.store import Table
 
-    old = names.EVAL_COLUMNS[:-len(names.ADDED_EVAL_COLUMNS)]
+    old = names.eval_columns(PEG)[:-len(names.added_eval_columns(PEG))]
     path = tmp_path / names.EVAL_FILE
     Table(path, old).append([[str(i) for i in range(len(old))]])
-    table = Table(path, names.EVAL_COLUMNS, added=len(names.ADDED_EVAL_COLUMNS))
+    table = Table(path, names.eval_columns(PEG), added=len(names.added_eval_columns(PEG)))
     (row,) = table.read()
-    assert row[names.TRAJ] == "2" and all(row[c] == "" for c in names.ADDED_EVAL_COLUMNS)
-    table.append([[f"n{i}" for i in range(len(names.EVAL_COLUMNS))]])
+    assert row[names.TRAJ] == "2" and all(row[c] == "" for c in names.added_eval_columns(PEG))
+    table.append([[f"n{i}" for i in range(len(names.eval_columns(PEG)))]])
     frame = pd.read_csv(path, keep_default_na=False)
-    assert tuple(frame.columns) == names.EVAL_COLUMNS and len(frame) == 2
-    assert frame[names.PRED_ERROR].tolist() == ["", f"n{len(names.EVAL_COLUMNS) - 3}"]
+    assert tuple(frame.columns) == names.eval_columns(PEG) and len(frame) == 2
+    assert frame[names.PRED_ERROR].tolist() == ["", f"n{len(names.eval_columns(PEG)) - 3}"]
     path.write_text(",".join(old[:-1]) + "\n")  # lacks a column the older header had: not an older header
     with pytest.raises(ValueError, match="has the columns"):
         table.read()

@@ -121,7 +121,7 @@ def test_closed_loop_jacobian_equals_autograd_of_the_true_step():
 
 def _audit_like_states(env, n: int, distribution: str, seed: int):
     """Trajectories and states as the audit samples them: x near x_d, half in contact, sigma near zero."""
-    from peglab.sim import sample_trajectories, surface
+    from peglab.envs.peg.sim import sample_trajectories, surface
 
     gen = torch.Generator().manual_seed(seed)
     t = sample_trajectories(env, n, gen, distribution, torch.device("cpu"))
@@ -142,8 +142,8 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
     policies agree to 1e-10 of the matrix's size, the float32 ones the audit runs to 1e-5 (up to 4.3e-6 seen)."""
     from peglab.checkpoints import policy_at
     from peglab.cli import compose
+    from peglab.envs.peg.sim import Plant, surface_slope, tracking_error
     from peglab.policy import mean_module
-    from peglab.sim import Plant, surface_slope, tracking_error
     from peglab.stability.audit import _clip_mask, as_state_fn
     from peglab.stability.jacobian import autograd_closed_loop_jacobian
 

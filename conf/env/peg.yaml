@@ -1,5 +1,9 @@
 # The peg-touching task (the paper's V-A; docs/protocol.md). Explicit Euler at dt; parameters mu, goals and initial states are
 # drawn per trajectory from a generator the env owns. Ranges are [low, high] of uniform draws; low == high fixes it.
+defaults:
+  - /schema/env@_here_: peg  # its schema: peglab/envs/peg/config.py
+  - _self_
+
 name: peg
 dt: 0.002  # s, 500 Hz sampling
 tau_x: 0.0437  # s, position time constant (fixed in training)

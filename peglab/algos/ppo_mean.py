@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from torch import nn
 
+from peglab.envs import task
 from peglab.nets import MEAN_OUTPUT_GAIN, ConcatMLP
 
 
 def build(cfg) -> nn.Module:
-    inputs = 4 if cfg.algo.integral_input else 2  # [e] or [e, sigma], two channels each
-    return ConcatMLP(inputs, 2, cfg.net.actor, cfg.net.depth, cfg.net.activation, cfg.net.init, MEAN_OUTPUT_GAIN)
+    t = task(cfg.env.name)  # [e] or [e, sigma], one input per channel of each; one output per command
+    return ConcatMLP(t.inputs(cfg.algo.integral_input), t.actions, cfg.net.actor, cfg.net.depth, cfg.net.activation,
+                     cfg.net.init, MEAN_OUTPUT_GAIN)

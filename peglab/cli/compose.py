@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from peglab import budget, identity
 from peglab.cli.errors import one_line, section_error
 from peglab.config import RunConfig
+from peglab.envs import TASKS
 from peglab.locations import conf_dir
 from peglab.loggers import check_logger
 from peglab.validation import validate, validate_wide
@@ -22,6 +23,8 @@ from peglab.validation import validate, validate_wide
 CONF_DIR = str(conf_dir())
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
+for _task in TASKS.values():  # each task's `env` section: conf/env/<name>.yaml names it in its defaults
+    ConfigStore.instance().store(group="schema/env", name=_task.name, node=_task.config)
 
 
 @functools.lru_cache(maxsize=64)

@@ -17,8 +17,8 @@ from peglab import names
 from peglab.algos.pi_mean import PIController
 from peglab.config import RunConfig
 from peglab.device import resolve_device
+from peglab.envs.peg.sim import sample_trajectories
 from peglab.rollout import rollout
-from peglab.sim import sample_trajectories
 from peglab.store import Table, atomic_write, now
 from peglab.threads import cell_threads, torch_threads
 

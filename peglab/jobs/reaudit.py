@@ -23,6 +23,7 @@ from peglab.algos import spec
 from peglab.checkpoints import cell_config, policy_at
 from peglab.config import RunConfig
 from peglab.device import resolve_device
+from peglab.envs import task
 from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.protocol import audit_bounds, audit_seed, predict
@@ -50,7 +51,7 @@ def _checkpoint(files: CellFiles, cfg: RunConfig, mark: int) -> Path | None:
 def _predict(cfg: RunConfig, policy: torch.nn.Module, rows: list[dict[str, str]], device: torch.device) -> None:
     """Fill the prediction columns of these eval rows (one mark and distribution) from their own (mu, goal)."""
     eq = predict(cfg, policy, {k: torch.tensor([float(r[k]) for r in rows], device=device)
-                               for k in (*names.PARAM_NAMES, *names.GOAL_NAMES)})
+                               for k in (*task(cfg.env.name).params, *task(cfg.env.name).goals)})
     for r, err, kind, rho in zip(rows, eq.predicted_error.tolist(), eq.kind.tolist(), eq.rho.tolist(), strict=True):
         r[names.PRED_ERROR], r[names.PRED_KIND], r[names.PRED_RHO] = repr(err), KINDS[kind], repr(rho)
 

@@ -18,11 +18,11 @@ from peglab.algos import spec
 from peglab.api import load_cell
 from peglab.atomic import atomic_write
 from peglab.config import Job
+from peglab.envs.peg.sim import PegSim
 from peglab.names import SETTLE_COLUMNS
 from peglab.policy import gaussian_head
 from peglab.protocol import audit_bounds, eval_seed
 from peglab.returns import PARTS, TRACE, decompose
-from peglab.sim import PegSim
 from peglab.threads import cell_threads, torch_threads
 
 RETURNS_FILE, TRACE_FILE, ACTIVITY_FILE = "returns.csv", "returns_trace.csv", "activity.csv"

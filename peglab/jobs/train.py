@@ -1,7 +1,7 @@
 """Job `cell`: train a replicate group (one or more seeds of a cell) with PPO, evaluating at the scale's marks and
 checkpointing so that it resumes exactly.
 
-    configs -> PegEnv of K x num_envs -> stacked actor/critic -> Collector -> GAE on [K envs, time]
+    configs -> TaskEnv of K x num_envs -> stacked actor/critic -> Collector -> GAE on [K envs, time]
             -> ppo_update per seed -> each seed's cell files
 
 Every seed of the group is an independent replicate (peglab.replicas, peglab.ppo): its own generators (init,
@@ -31,7 +31,7 @@ from torchrl.collectors import Collector
 from peglab import budget, names
 from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
-from peglab.env import PegEnv
+from peglab.envs.env import TaskEnv
 from peglab.frozen import frozen_batches
 from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.health import Health
@@ -73,7 +73,7 @@ class GroupRun:
     """What a replicate group trains with, fresh or resumed from the latest checkpoint all its seeds hold."""
 
     group: Group
-    env: PegEnv
+    env: TaskEnv
     params: list[torch.Tensor]
     optim: torch.optim.Adam
     collector: Collector
@@ -92,7 +92,7 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     states = [fresh_or_resumed(f, checkpoint) for f in files]
     resumed = checkpoint is not None
     group = build_group(cfgs, device, states if resumed else None)
-    env = PegEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
+    env = TaskEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
     params = group.params()
     # fused: Adam's update in one kernel, the same formula as foreach's and faster (docs/performance.md)
     optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)

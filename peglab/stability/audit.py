@@ -31,9 +31,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from peglab.config import AuditConfig, EnvConfig
+from peglab.config import AuditConfig
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import sample_trajectories, surface
 from peglab.names import AUDIT_MEANINGS
-from peglab.sim import sample_trajectories, surface
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS, WINDUP, as_float64, plant_of, solve_equilibrium
@@ -59,13 +60,13 @@ def as_state_fn(policy: nn.Module, integral_input: bool):
     return lambda s: policy(s[..., :2])
 
 
-def _clip_mask(u: torch.Tensor, env: EnvConfig) -> torch.Tensor:
+def _clip_mask(u: torch.Tensor, env: PegConfig) -> torch.Tensor:
     lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=u.dtype, device=u.device)
     hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=u.dtype, device=u.device)
     return ((u > lo) & (u < hi)).to(u.dtype)  # 1 where the command passes unclipped
 
 
-def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integral_input: bool,
+def audit_policy(policy: nn.Module, env: PegConfig, cfg: AuditConfig, *, integral_input: bool,
                  bounds: CertifiedBounds, distribution: str, seed: int, device: torch.device | str = "cpu"
                  ) -> AuditResult:
     """Audit `policy` (a mean-action module of the policy's inputs) on `cfg.samples` draws of `distribution`."""

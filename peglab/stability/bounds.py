@@ -28,7 +28,7 @@ class _Shift(Protocol):
 
 
 class EnvLike(Protocol):
-    """What the bounds read of an env config (`config.EnvConfig` has it; this module imports no config)."""
+    """What the bounds read of an env config (`config.PegConfig` has it; this module imports no config)."""
 
     dt: float
     tau_x: float

@@ -4,7 +4,7 @@ whether it can settle there at all.
 The loop state is xi = (x, z, sigma_x,k-1, sigma_f,k-1) for a policy that reads the integral of the error and
 xi = (x, z) for one that does not (its integral state feeds nothing back, and sigma_k = sigma_k-1 + dt e_k has no
 fixed point unless e = 0). The closed-loop map F is `jacobian.closed_loop_step` (the policy composed with
-`peglab.sim.advance`, clip and contact included), so the solver needs no derivation for the task: it solves
+`peglab.envs.peg.sim.advance`, clip and contact included), so the solver needs no derivation for the task: it solves
 F(xi) = xi by damped Newton with the Jacobian by autograd, in float64 (a float32 network cannot resolve a
 residual below ~1e-6 of its output, and a missed equilibrium is a predicted failure).
 
@@ -28,9 +28,9 @@ import torch
 from torch import nn
 from torch.func import jacrev
 
-from peglab.config import EnvConfig
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import Plant, SimState, advance, tracking_error
 from peglab.frozen import frozen_weights
-from peglab.sim import Plant, SimState, advance, tracking_error
 from peglab.stability.goal import goal_states, solve_goal_equilibrium
 from peglab.stability.jacobian import closed_loop_step, spectral_radius
 
@@ -65,7 +65,7 @@ class Equilibrium:
         return [KINDS[i] for i in self.kind.tolist()]
 
 
-def plant_of(env: EnvConfig, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Plant:
+def plant_of(env: PegConfig, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Plant:
     """The step's constants for `env` in `dtype` (the solver works in float64)."""
     lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=dtype, device=device)
     hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=dtype, device=device)
@@ -320,7 +320,7 @@ def _kinds(found: torch.Tensor, rho: torch.Tensor, lead: torch.Tensor, rho_tol: 
     return kind
 
 
-def solve_equilibrium(policy: nn.Module, env: EnvConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
+def solve_equilibrium(policy: nn.Module, env: PegConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
                       iters: int = 50, tol: float = 1e-9, rho_tol: float = 1e-9, horizon: int | None = None
                       ) -> Equilibrium:
     """The closed loop's equilibrium near the goal for each trajectory of `traj` (parameters and goals, [N]

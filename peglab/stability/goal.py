@@ -7,8 +7,8 @@ from __future__ import annotations
 import torch
 from torch.func import jacrev, vmap
 
-from peglab.config import EnvConfig
-from peglab.sim import surface
+from peglab.envs.peg.config import PegConfig
+from peglab.envs.peg.sim import surface
 
 
 def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
@@ -62,7 +62,7 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
     return sigma, R.norm(dim=-1) <= tol
 
 
-def goal_states(env: EnvConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
+def goal_states(env: PegConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
     """(x, z) [N, 2] of the goal: x = x_d, in contact with force f_d (e = 0)."""
     x = traj["x_d"]
     return torch.stack([x, surface(x, traj["K1"], traj["K2"]) + traj["f_d"] / traj["K_sur"]], -1)

@@ -8,8 +8,8 @@ A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]
 
 `closed_loop_jacobian` is that formula (the peg's, derived by hand: the tests' oracle); `autograd_closed_loop_jacobian`
 (what the audit uses) is the same derivative taken by autograd through `closed_loop_step`, the policy composed with
-`peglab.sim.advance`, so any differentiable step has one. tests/test_stability.py holds each to the other on random
-states of both distributions.
+`peglab.envs.peg.sim.advance`, so any differentiable step has one. tests/test_stability.py holds each to the other on
+random states of both distributions.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from collections.abc import Callable
 import torch
 from torch.func import jacrev, vmap
 
-from peglab.sim import Plant, SimState, advance, tracking_error
+from peglab.envs.peg.sim import Plant, SimState, advance, tracking_error
 
 
 def error_jacobian(kappa: torch.Tensor, g_prime: torch.Tensor) -> torch.Tensor:

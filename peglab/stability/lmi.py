@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from peglab.config import EnvConfig
+from peglab.envs.peg.config import PegConfig
 from peglab.stability.bounds import CertifiedBounds, ChannelBounds
 
 INSTALL_HINT = "the LMI certificate needs cvxpy: pip install 'peglab[certify]'"
@@ -102,7 +102,7 @@ def _kappa_edges(kappa_range: tuple[float, float], intervals: int) -> list[float
     return [k_lo * (k_hi / k_lo) ** (i / intervals) for i in range(intervals + 1)] if k_hi > k_lo else [k_lo] * 2
 
 
-def _ranges(bounds: CertifiedBounds, env: EnvConfig, intervals: int):
+def _ranges(bounds: CertifiedBounds, env: PegConfig, intervals: int):
     """Per channel: (key, bounds, kappa range, tau range, kappa intervals) for the range `bounds` claim."""
     shifted = bounds.certify_for == "shifted"
     rel = env.shift.tau_rel if shifted else 0.0
@@ -112,7 +112,7 @@ def _ranges(bounds: CertifiedBounds, env: EnvConfig, intervals: int):
         yield key, b, k_range, (tau * (1 - rel), tau * (1 + rel)), 1 if position else intervals
 
 
-def certify_lam_range(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 12) -> list[str]:
+def certify_lam_range(bounds: CertifiedBounds, env: PegConfig, intervals: int = 12) -> list[str]:
     """Where a learned lam in [lam_lo, lam_hi] has no metric (empty: certified): per channel and kappa interval,
     lam cells split in two (geometrically) until each has a metric at rho < 1, or is narrower than MIN_LAM_RATIO."""
     if not have_cvxpy():
@@ -127,7 +127,7 @@ def certify_lam_range(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 
 _LAM_CERTIFICATES: dict[tuple, tuple[str, ...]] = {}
 
 
-def _uncertified_lam_cells(bounds: CertifiedBounds, env: EnvConfig, intervals: int) -> tuple[str, ...]:
+def _uncertified_lam_cells(bounds: CertifiedBounds, env: PegConfig, intervals: int) -> tuple[str, ...]:
     failed = []
     for key, b, k_range, tau_range, n in _ranges(bounds, env, intervals):
         a = (env.dt / tau_range[1], env.dt / tau_range[0])
@@ -146,7 +146,7 @@ def _uncertified_lam_cells(bounds: CertifiedBounds, env: EnvConfig, intervals: i
     return tuple(failed)
 
 
-def certify_bounds(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 12
+def certify_bounds(bounds: CertifiedBounds, env: PegConfig, intervals: int = 12
                    ) -> dict[str, list[IntervalCertificate]]:
     """Certify both channels of `bounds` (at the nominal lam) for the parameter range they claim (certify_for)."""
     return {key: certify_channel(b, k_range, tau_range, env.dt, intervals=n)

@@ -24,7 +24,7 @@ from peglab.algos.pi_mean import PIController
 from peglab.cli import compose
 from peglab.protocol import eval_seed
 from peglab.returns import PARTS, decompose
-from peglab.sim import PegSim
+from peglab.envs.peg.sim import PegSim
 
 N = 500
 COLUMNS = ("h_x", "lam_x_rel", "h_z", "lam_z_rel", "b_z")

@@ -1,9 +1,8 @@
 """Batched peg-touching physics in pure torch (SPEC §1): one implementation shared by training and evaluation.
 
-`PegSim` holds N independent trajectories as tensors of shape [N] (or [N, 2]) and advances all of them with one
-call, with no Python loop over trajectories. Per-trajectory parameters, goals and initial states come from a
-`torch.Generator` the simulator owns, so a seed fixes every trajectory. `PegEnv` (env.py) adapts it to TorchRL;
-the evaluation rollout drives it directly.
+`PegSim` is the peg's `peglab.envs.batched.BatchedSim`: its draws (`sample_trajectories`), its initial state
+and its step (`advance`), pure functions of [N] / [N, 2] tensors; `peglab.envs.env.TaskEnv` adapts it to
+TorchRL, the evaluation rollout drives it directly.
 
 Conventions (SPEC §1): f = K_sur min(z - g(x), 0) <= 0, e = [x_d - x, f_d - f], sigma_k = sigma_{k-1} + dt e_k
 (includes the current error), u absolute position commands clipped by the plant, r_k = -(||e_{k+1}|| +
@@ -12,12 +11,12 @@ w_du ||u_k - u_{k-1}||) with u_{-1} = (x_0, z_0). The penalty uses the raw comma
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from peglab.config import EnvConfig
+from peglab.envs.batched import BatchedSim
+from peglab.envs.peg.config import PegConfig
 
 MAX_REJECTION_ROUNDS = 1000
 
@@ -27,7 +26,7 @@ def _uniform(n: int, lo_hi: list[float], gen: torch.Generator, device: torch.dev
     return lo + (hi - lo) * torch.rand(n, generator=gen, device=device, dtype=torch.float32)
 
 
-def sample_trajectories(cfg: EnvConfig, n: int, gen: torch.Generator, distribution: str,
+def sample_trajectories(cfg: PegConfig, n: int, gen: torch.Generator, distribution: str,
                         device: torch.device) -> dict[str, torch.Tensor]:
     """Draw parameters mu, goals and initial states for n trajectories (a dict of [n] tensors).
 
@@ -131,92 +130,29 @@ def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) 
                     step=s.step + 1), reward
 
 
-class PegSim:
-    """N peg-touching trajectories advanced together (SPEC §1).
+class PegSim(BatchedSim):
+    """N peg-touching trajectories advanced together (peglab.envs.batched: seeds, resets, checkpoints)."""
 
-    `seed` a list of K seeds: a replicate group's env (peglab.replicas), N / K trajectories per seed in seed-major
-    blocks, block k drawn from seed k's own generator, so each block is the very env a lone cell of that seed
-    steps. `block_state(k)` / `from_blocks` carry one seed's part in and out of its own checkpoint."""
+    state_class = SimState
 
-    def __init__(self, cfg: EnvConfig, n: int, *, seed: int | Sequence[int], distribution: str = "train",
-                 device: torch.device | str = "cpu", trajectories: dict[str, torch.Tensor] | None = None):
-        self.cfg = cfg
-        self.n = n
-        self.distribution = distribution
-        self.device = torch.device(device)
-        seeds = [seed] if isinstance(seed, int) else list(seed)
-        if not seeds or n % len(seeds):
-            raise ValueError(f"{n} trajectories do not split into {len(seeds)} equal blocks, one per seed")
-        self.generators = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
-        self.dt = float(cfg.dt)
-        self.plant = Plant(self.dt, torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=self.device),
-                           torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=self.device), cfg.w_du,
-                           cfg.du_penalty, cfg.action_mode)
-        self.traj: dict[str, torch.Tensor] = {}
-        self.state: SimState | None = None
-        if trajectories is None:
-            self.reset()
-        else:  # given trajectories (e.g. the same draws repeated for every gain of a landscape row)
-            self.traj = {k: v.to(self.device) for k, v in trajectories.items()}
-            self._start(None)
+    @staticmethod
+    def make_plant(cfg: PegConfig, device: torch.device) -> Plant:
+        return Plant(float(cfg.dt), torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=device),
+                     torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=device), cfg.w_du, cfg.du_penalty,
+                     cfg.action_mode)
 
-    # ----------------------------------------------------------------------------------------------- plumbing
-    def reset(self, mask: torch.Tensor | None = None) -> None:
-        """Start new trajectories: all of them, or those where the boolean [N] `mask` is set."""
-        per_seed = self.n // len(self.generators)
-        draws = [sample_trajectories(self.cfg, per_seed, g, self.distribution, self.device) for g in self.generators]
-        fresh = draws[0] if len(draws) == 1 else {k: torch.cat([d[k] for d in draws]) for k in draws[0]}
-        if mask is None or self.state is None:
-            self.traj = fresh
-        else:
-            self.traj = {k: torch.where(mask, fresh[k], v) for k, v in self.traj.items()}
-        self._start(mask)
+    sample = staticmethod(sample_trajectories)
+    advance = staticmethod(advance)
 
-    def _start(self, mask: torch.Tensor | None) -> None:
-        """Put the trajectories selected by `mask` (all if None) at their initial state."""
-        t = self.traj
+    @staticmethod
+    def initial(t: dict[str, torch.Tensor], n: int, dt: float, device: torch.device) -> SimState:
         # x and z as views of one [N, 2] tensor, strided as `advance` returns them: a compiled rollout
         # (peglab.rollout) then builds one graph, not a second for the state's new strides after the first step
         x, z = torch.stack([t["x0"], t["z0"]], dim=-1).unbind(-1)
         error = tracking_error(x, z, t)
-        state = SimState(
-            x=x, z=z, error=error, error_integral=self.dt * error,
-            u_prev=torch.stack([x, z], dim=-1), step=torch.zeros(self.n, dtype=torch.long, device=self.device),
-        )
-        if mask is not None and self.state is not None:
-            old, m1, m2 = self.state, mask, mask.unsqueeze(-1)
-            state = SimState(
-                x=torch.where(m1, state.x, old.x), z=torch.where(m1, state.z, old.z),
-                error=torch.where(m2, state.error, old.error),
-                error_integral=torch.where(m2, state.error_integral, old.error_integral),
-                u_prev=torch.where(m2, state.u_prev, old.u_prev), step=torch.where(m1, state.step, old.step),
-            )
-        self.state = state
+        return SimState(x=x, z=z, error=error, error_integral=dt * error, u_prev=torch.stack([x, z], dim=-1),
+                        step=torch.zeros(n, dtype=torch.long, device=device))
 
-    # ------------------------------------------------------------------------------------------------ physics
-    def step(self, u: torch.Tensor) -> torch.Tensor:
-        """Apply commands u [N, 2]; advance one dt; return the rewards r_k [N]."""
-        self.state, reward = advance(self.state, self.traj, u, self.plant)
-        return reward
-
-    # ------------------------------------------------------------------------------------------ checkpointing
-    def block_state(self, k: int) -> dict:
-        """Seed k's block: its generator, trajectories and state (what a lone cell of that seed would save)."""
-        per_seed = self.n // len(self.generators)
-        rows = slice(k * per_seed, (k + 1) * per_seed)
-        s = self.state
-        return {
-            "generator": self.generators[k].get_state(),
-            "traj": {name: v[rows].clone() for name, v in self.traj.items()},
-            "state": {f: getattr(s, f)[rows].clone() for f in SimState.__dataclass_fields__},
-        }
-
-    def from_blocks(self, blocks: list[dict]) -> None:
-        """Restore every seed's block (`block_state`'s dicts, in seed order)."""
-        if len(blocks) != len(self.generators):
-            raise ValueError(f"{len(blocks)} saved blocks for a group of {len(self.generators)} seeds")
-        for g, b in zip(self.generators, blocks, strict=True):
-            g.set_state(b["generator"].cpu())  # generator states are CPU byte tensors on every device
-        self.traj = {k: torch.cat([b["traj"][k] for b in blocks]).to(self.device) for k in blocks[0]["traj"]}
-        self.state = SimState(**{k: torch.cat([b["state"][k] for b in blocks]).to(self.device)
-                                 for k in blocks[0]["state"]})
+    @staticmethod
+    def outputs(s: SimState) -> torch.Tensor:
+        return torch.stack([s.x, s.z], dim=-1)

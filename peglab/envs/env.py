@@ -1,7 +1,8 @@
-"""The peg-touching task as a batched TorchRL environment (`batch_size=[num_envs]`), a thin adapter over `PegSim`.
+"""Any task as a batched TorchRL environment (`batch_size=[num_envs]`), a thin adapter over the task's simulator.
 
-Observations: `error` (e_k) and `error_integral` (sigma_k), both [num_envs, 2]; a policy chooses which to read.
-Time limit: `truncated` (and `done`) after `horizon` steps, never `terminated` (SPEC §1: no early termination).
+Observations: the task's error key (e_k) and integral key (sigma_k), both [num_envs, channels]; a policy chooses
+which to read. Time limit: `truncated` (and `done`) after `horizon` steps, never `terminated` (no early
+termination: every trajectory runs its horizon, as the paper's).
 """
 
 from __future__ import annotations
@@ -11,31 +12,31 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from peglab.config import EnvConfig
-from peglab.sim import PegSim
+from peglab.envs.registry import TaskConfig, task
 
 
-class PegEnv(EnvBase):
-    """`num_envs` independent peg-touching trajectories stepped as one batch."""
+class TaskEnv(EnvBase):
+    """`num_envs` independent trajectories of the task `cfg.name` stepped as one batch."""
 
     batch_locked = True
 
-    def __init__(self, cfg: EnvConfig, *, num_envs: int | None = None, seed: int | list[int],
+    def __init__(self, cfg: TaskConfig, *, num_envs: int | None = None, seed: int | list[int],
                  distribution: str = "train",
                  horizon: int | None = None, device: torch.device | str = "cpu"):
-        # a list of K seeds: a replicate group's env, num_envs trajectories per seed (peglab.sim.PegSim)
+        # a list of K seeds: a replicate group's env, num_envs trajectories per seed (the task's simulator)
         n = (cfg.num_envs if num_envs is None else num_envs) * (1 if isinstance(seed, int) else len(seed))
         super().__init__(batch_size=torch.Size([n]), device=torch.device(device))
         self.cfg = cfg
         self.horizon = cfg.train_horizon if horizon is None else horizon
-        self.sim = PegSim(cfg, n, seed=seed, distribution=distribution, device=self.device)
+        self.task = task(cfg.name)
+        self.sim = self.task.simulator()(cfg, n, seed=seed, distribution=distribution, device=self.device)
         self._resume_pending = False
-        shape = (n, 2)
+        shape = (n, len(self.task.channels))
         self.observation_spec = Composite(
-            error=Unbounded(shape, device=self.device), error_integral=Unbounded(shape, device=self.device),
+            {k: Unbounded(shape, device=self.device) for k in self.task.observation_keys(True)},
             shape=(n,), device=self.device,
         )
-        self.action_spec = Unbounded(shape, device=self.device)
+        self.action_spec = Unbounded((n, self.task.actions), device=self.device)
         self.reward_spec = Unbounded((n, 1), device=self.device)
         done = Categorical(2, (n, 1), dtype=torch.bool, device=self.device)
         self.done_spec = Composite(done=done, terminated=done.clone(), truncated=done.clone(), shape=(n,),
@@ -43,7 +44,7 @@ class PegEnv(EnvBase):
 
     def _observation(self) -> dict[str, torch.Tensor]:
         s = self.sim.state
-        return {"error": s.error, "error_integral": s.error_integral}
+        return {self.task.error_key: s.error, self.task.integral_key: s.error_integral}
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         if self._resume_pending:  # the first reset after load_state_dict hands back the restored state
