@@ -323,6 +323,7 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
                   tail_window: int = 0) -> dict[str, torch.Tensor]:
     """The evaluation protocol in plain eager torch: the same trajectories, physics, metrics and failure tails as
     `peglab.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
+    from peglab.envs.peg import PEG
     from peglab.envs.peg.sim import sample_trajectories
     from peglab.failures import classify_tails
 
@@ -364,7 +365,7 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
     out = {"final_error": err_sum / final_window, "final_e_x": abs_sum[:, 0] / final_window,
            "final_e_f": abs_sum[:, 1] / final_window, "return_train_horizon": ret_train, "return": ret}
     if tail_window:
-        out["failure_class"] = classify_tails(tail)
+        out["failure_class"] = classify_tails(tail, PEG.failure_thresholds())
     return out
 
 

@@ -17,9 +17,10 @@ one at most three times, so min_crossings = 4 keeps a curved drift out of the os
 an oscillation needs 1.5 to 2 periods inside the window (period <= ~W/2 steps is always enough: 1 s for W = 1000
 at dt = 0.002); a slower one reads as drifting or stuck.
 
-Thresholds are per channel (x, f): position errors matter at 0.01, force errors are O(1) (desired forces roughly in
-[-2, -0.1]), so the force defaults are 10x the position ones. Everything is vectorised over N and runs on the
-tail's device; peak memory is a few float64/int64 copies of the tail (~0.6 GB for N = 8000, W = 1000).
+Thresholds are per channel, each task's (`peglab.envs.Task.tail_scales`: for the peg's (x, f) position errors
+matter at 0.01 and force errors are O(1), so its force thresholds are 10x the position ones). Everything is
+vectorised over N and runs on the tail's device; peak memory is a few float64/int64 copies of the tail (~0.6 GB
+for N = 8000, W = 1000).
 """
 
 from __future__ import annotations
@@ -37,13 +38,10 @@ OSCILLATING, DRIFTING, STUCK = CLASSES
 
 @dataclass(frozen=True)
 class FailureThresholds:
-    # RMS of the residual about the fitted line, per channel (x, f). 0.002 is a fifth of the 0.01 position error
-    # that matters; 0.02 is 1% of the largest |f_d| (2) and a fifth of the smallest (0.1). A sine of amplitude A
-    # has RMS A / sqrt(2), so sines above ~0.0028 / ~0.028 qualify.
-    osc_amplitude: tuple[float, float] = (0.002, 0.02)
-    # |change| of the fitted line across the window, per channel: the same scales, i.e. a trend that moves the
-    # error by a fifth of what matters within W steps (0.001 m/s, 0.01 N/s for W = 1000 at dt = 0.002).
-    drift_change: tuple[float, float] = (0.002, 0.02)
+    # RMS of the residual about the fitted line, per channel (a sine of amplitude A has RMS A / sqrt(2))
+    osc_amplitude: tuple[float, ...]
+    # |change| of the fitted line across the window, per channel: a trend that moves the error by this within W
+    drift_change: tuple[float, ...]
     # Sign changes of the residual needed for an oscillation: a curved monotone drift gives at most 3 (see above).
     min_crossings: int = 4
     # Hysteresis half-width as a fraction of osc_amplitude: a residual must swing by more than osc_amplitude
@@ -54,8 +52,8 @@ class FailureThresholds:
     def __post_init__(self) -> None:
         for name in ("osc_amplitude", "drift_change"):
             value = getattr(self, name)
-            if len(value) != 2 or not all(v > 0 for v in value):
-                raise ValueError(f"FailureThresholds.{name}={value!r}: must be two positive values (x, f)")
+            if len(value) < 1 or not all(v > 0 for v in value):
+                raise ValueError(f"FailureThresholds.{name}={value!r}: must be positive values, one per channel")
         if self.min_crossings < 1:
             raise ValueError(f"FailureThresholds.min_crossings={self.min_crossings!r}: must be >= 1")
         if self.crossing_band < 0:
@@ -68,19 +66,20 @@ class TailFeatures(NamedTuple):
     change: torch.Tensor  # [N, 2] float64, |slope| x (W - 1) of the fitted line
 
 
-def _check_tail(tail: torch.Tensor) -> None:
-    if tail.dim() != 3 or tail.shape[2] != 2:
-        raise ValueError(f"tail must have shape [N, W, 2] (signed e_x, e_f over the last W steps), "
-                         f"got {list(tail.shape)}")
+def _check_tail(tail: torch.Tensor, thresholds: FailureThresholds) -> None:
+    channels = len(thresholds.osc_amplitude)
+    if tail.dim() != 3 or tail.shape[2] != channels or len(thresholds.drift_change) != channels:
+        raise ValueError(f"tail must have shape [N, W, C] (the signed error over the last W steps), C = {channels} "
+                         f"channels as the thresholds give, got {list(tail.shape)}")
     if tail.shape[1] < 2:
         raise ValueError(f"tail must have W >= 2 steps to fit a line, got shape {list(tail.shape)}")
     if tail.is_complex() or tail.dtype == torch.bool:
         raise ValueError(f"tail must be a real-valued tensor, got dtype {tail.dtype}")
 
 
-def tail_features(tail: torch.Tensor, thresholds: FailureThresholds = FailureThresholds()) -> TailFeatures:
-    """The per-channel features `classify_tails` thresholds, for a tail [N, W, 2]."""
-    _check_tail(tail)
+def tail_features(tail: torch.Tensor, thresholds: FailureThresholds) -> TailFeatures:
+    """The per-channel features `classify_tails` thresholds, for a tail [N, W, C]."""
+    _check_tail(tail, thresholds)
     y = tail.to(torch.float64)
     n_rows, w, _ = y.shape
     if not bool(torch.isfinite(y).all()):
@@ -103,8 +102,8 @@ def tail_features(tail: torch.Tensor, thresholds: FailureThresholds = FailureThr
     return TailFeatures(residual_rms=rms, crossings=crossings, change=change)
 
 
-def classify_tails(tail: torch.Tensor, thresholds: FailureThresholds = FailureThresholds()) -> torch.Tensor:
-    """Class index into CLASSES per trajectory, int64 [N], for a signed error tail [N, W, 2] (see module doc)."""
+def classify_tails(tail: torch.Tensor, thresholds: FailureThresholds) -> torch.Tensor:
+    """Class index into CLASSES per trajectory, int64 [N], for a signed error tail [N, W, C] (see module doc)."""
     f = tail_features(tail, thresholds)
     amp = torch.tensor(thresholds.osc_amplitude, device=f.residual_rms.device, dtype=torch.float64)
     drift = torch.tensor(thresholds.drift_change, device=f.change.device, dtype=torch.float64)
@@ -117,24 +116,26 @@ def classify_tails(tail: torch.Tensor, thresholds: FailureThresholds = FailureTh
 
 
 class TailRecorder:
-    """The last `window` steps of an [n, 2] error, in a preallocated ring buffer [n, window, 2]."""
+    """The last `window` steps of an [n, channels] error, in a preallocated ring buffer [n, window, channels]."""
 
-    def __init__(self, n: int, window: int, device: torch.device | str, dtype: torch.dtype = torch.float32) -> None:
-        if n < 1 or window < 1:
-            raise ValueError(f"TailRecorder needs n >= 1 and window >= 1, got n={n}, window={window}")
-        self.n, self.window = n, window
-        self.buffer = torch.zeros(n, window, 2, device=device, dtype=dtype)
+    def __init__(self, n: int, window: int, device: torch.device | str, channels: int,
+                 dtype: torch.dtype = torch.float32) -> None:
+        if n < 1 or window < 1 or channels < 1:
+            raise ValueError(f"TailRecorder needs n, window and channels >= 1, got n={n}, window={window}, "
+                             f"channels={channels}")
+        self.n, self.window, self.channels = n, window, channels
+        self.buffer = torch.zeros(n, window, channels, device=device, dtype=dtype)
         self.steps = 0  # pushes so far; the next one goes to slot steps % window
 
     def push(self, e: torch.Tensor) -> None:
-        """Record this step's error e, [n, 2] (copied into the buffer)."""
-        if e.shape != (self.n, 2):
-            raise ValueError(f"push expects the error of shape [{self.n}, 2], got {list(e.shape)}")
+        """Record this step's error e, [n, channels] (copied into the buffer)."""
+        if e.shape != (self.n, self.channels):
+            raise ValueError(f"push expects the error of shape [{self.n}, {self.channels}], got {list(e.shape)}")
         self.buffer[:, self.steps % self.window].copy_(e)
         self.steps += 1
 
     def tail(self) -> torch.Tensor:
-        """The recorded errors, [n, min(steps, window), 2], oldest first (a new tensor, not a view)."""
+        """The recorded errors, [n, min(steps, window), channels], oldest first (a new tensor, not a view)."""
         if self.steps == 0:
             raise RuntimeError("TailRecorder.tail() called before any push()")
         if self.steps < self.window:

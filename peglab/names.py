@@ -25,6 +25,7 @@ GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <s
 
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
+PROVENANCE_ERROR = "error"  # provenance.json's field holding a failed or interrupted run's error message
 PENDING = "pending"  # no run has started in the folder (CellFiles.status; peglab status: no folder yet too)
 
 # ---- trajectory parameters, goals and initial states (columns of eval.csv): each task's (peglab.envs `Task`)

@@ -94,9 +94,12 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
                     compile: bool = False, rollout_threads: int = 0) -> list[Metrics | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
-    bounds = audit_bounds(cfg)
+    audited = task(cfg.env.name).audited
+    bounds = audit_bounds(cfg) if audited else None
     policies_text = f"{len(members)} polic{'y' if len(members) == 1 else 'ies'} x " if k > 1 else ""  # a group
-    for dist in cfg.audit.distributions:
+    if not audited:
+        LOG.info(f"no stability audit: it is not derived for env={cfg.env.name} (its eval.csv predictions stay empty)")
+    for dist in cfg.audit.distributions if audited else ():
         LOG.info(f"auditing episode {mark}: {policies_text}{cfg.audit.samples} draws, {dist} distribution")
         start = time.perf_counter()
         for i in members:
@@ -134,14 +137,17 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             per_seed = {name: torch.stack([runs[i][name] if i in runs else torch.zeros_like(v) for i in range(k)])
                         for name, v in first.items()}
         start_pred = time.perf_counter()
-        for i in members:
+        for i in members if audited else ():
             per_seed |= _predictions(cfg, policies[i], per_seed, i, device)
         predicted_s = time.perf_counter() - start_pred
         for i in members:
             cols = {name: v[i].cpu().tolist() for name, v in per_seed.items()}
             classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
             cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
-            cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
+            if audited:
+                cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
+            else:
+                cols |= {c: [""] * n for c in names.PREDICTION_COLUMNS}
             files[i].eval.append([mark, dist, j, *(cols[c][j] for c in files[i].eval.columns[3:])] for j in range(n))
             err = per_seed[names.FINAL_ERROR][i]
             summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}

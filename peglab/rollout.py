@@ -76,7 +76,7 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     train_h = min(cfg.train_horizon, horizon)
     window_start = horizon - final_window + 1  # errors e_k for k in [H - window + 1, H]
     tail_window = min(tail_window, horizon)
-    tail = TailRecorder(n, tail_window, sim.device) if tail_window else None
+    tail = TailRecorder(n, tail_window, sim.device, len(t.channels)) if tail_window else None
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile, name="rollout")  # trusted after 2 steps
     plant, advance = sim.plant, sim_class.advance
     with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
@@ -101,5 +101,5 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     out.update({final_output(o): ends[:, i] for i, o in enumerate(t.outputs)})
     out.update({k: sim.traj[k] for k in t.columns()})
     if tail is not None:
-        out[FAILURE_CLASS] = classify_tails(tail.tail())
+        out[FAILURE_CLASS] = classify_tails(tail.tail(), t.failure_thresholds())
     return out

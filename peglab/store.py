@@ -226,7 +226,7 @@ class CellFiles:
         holder = self.lock_holder()
         if holder is not None:
             return names.RUNNING, holder
-        error = (prov.get("error") or "").strip().splitlines()
+        error = (prov.get(names.PROVENANCE_ERROR) or "").strip().splitlines()
         detail = error[-1] if error else ""
         if prov.get("status") == names.FAILED:
             return names.FAILED, detail

@@ -212,8 +212,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_finite(cfg)
     check_positive("final_window", cfg.final_window)
     validate_env(cfg.env, cfg.final_window)
+    validate_task_algo(cfg.env.name, cfg.algo.name)  # first: an algorithm's own checks read its task's fields
     validate_algo(cfg.algo, cfg.env)
-    validate_task_algo(cfg.env.name, cfg.algo.name)
     validate_net(cfg.net)
     validate_rounds(cfg.scale, cfg.env.num_envs,  # first: `scale.episodes=8` is refused for what it is
                     cfg.algo.frames_per_batch // cfg.env.num_envs, cfg.env.train_horizon)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 
+from peglab.envs.peg import PEG
 from peglab.failures import (
     CLASSES,
     DRIFTING,
@@ -55,7 +57,7 @@ CASES = {
 }
 
 
-DEFAULT = FailureThresholds()
+DEFAULT = PEG.failure_thresholds()  # the peg's two channels (x, f)
 
 
 def classify_one(t: torch.Tensor, thresholds: FailureThresholds = DEFAULT) -> str:
@@ -72,16 +74,17 @@ def test_each_case_gets_its_class(name):
 def test_batch_gives_per_row_classes_and_float32_matches():
     batch = torch.cat([t for t, _ in CASES.values()])
     expected = [CLASSES.index(c) for _, c in CASES.values()]
-    out = classify_tails(batch)
+    out = classify_tails(batch, DEFAULT)
     assert out.dtype == torch.int64 and out.shape == (len(CASES),)
     assert out.tolist() == expected
-    assert classify_tails(batch.float()).tolist() == expected
+    assert classify_tails(batch.float(), DEFAULT).tolist() == expected
     # reversed order: no row depends on its neighbours
-    assert classify_tails(batch.flip(0)).tolist() == expected[::-1]
+    assert classify_tails(batch.flip(0), DEFAULT).tolist() == expected[::-1]
 
 
 def test_features_by_hand():
-    f = tail_features(torch.cat([CASES["ramp_force"][0], CASES["period2_force"][0], CASES["windup_position"][0]]))
+    f = tail_features(torch.cat([CASES["ramp_force"][0], CASES["period2_force"][0], CASES["windup_position"][0]]),
+                      DEFAULT)
     # a pure ramp: the line explains everything, its change is the ramp's 0.3
     assert f.residual_rms[0].tolist() == pytest.approx([0.0, 0.0], abs=1e-12)
     assert f.change[0].tolist() == pytest.approx([0.0, 0.3], abs=1e-12)
@@ -101,18 +104,18 @@ def test_hysteresis_band_keeps_ripple_on_a_curved_drift_out():
     t, _ = CASES["windup_with_small_ripple"]
     assert classify_one(t) == DRIFTING
     # without the band the ripple flips the residual's sign many times near its two zeros
-    assert classify_one(t, FailureThresholds(crossing_band=0.0)) == OSCILLATING
+    assert classify_one(t, replace(DEFAULT, crossing_band=0.0)) == OSCILLATING
 
 
 def test_thresholds_decide_the_class():
     t, _ = CASES["period2_position"]  # residual RMS 0.01
-    assert classify_one(t, FailureThresholds(osc_amplitude=(0.02, 0.02))) == STUCK
+    assert classify_one(t, replace(DEFAULT, osc_amplitude=(0.02, 0.02))) == STUCK
     t, _ = CASES["ramp_force"]  # change 0.3
-    assert classify_one(t, FailureThresholds(drift_change=(0.002, 0.5))) == STUCK
+    assert classify_one(t, replace(DEFAULT, drift_change=(0.002, 0.5))) == STUCK
     t = tail(e_f=0.3 * sine(0.5))  # one period in the window: 3 sign changes, too few for an oscillation
-    assert tail_features(t).crossings[0, 1].item() == 3
+    assert tail_features(t, DEFAULT).crossings[0, 1].item() == 3
     assert classify_one(t) == DRIFTING  # its fitted line tilts by more than 0.02
-    assert classify_one(t, FailureThresholds(min_crossings=3)) == OSCILLATING
+    assert classify_one(t, replace(DEFAULT, min_crossings=3)) == OSCILLATING
 
 
 def test_oscillation_wins_over_drift_on_another_channel():
@@ -122,20 +125,32 @@ def test_oscillation_wins_over_drift_on_another_channel():
 
 def test_shape_errors():
     for bad in (torch.zeros(W, 2), torch.zeros(3, W, 3), torch.zeros(3, W), torch.zeros(3, W, 2, 1)):
-        with pytest.raises(ValueError, match=r"\[N, W, 2\]"):
-            classify_tails(bad)
+        with pytest.raises(ValueError, match=r"\[N, W, C\].*C = 2"):
+            classify_tails(bad, DEFAULT)
     with pytest.raises(ValueError, match="W >= 2"):
-        classify_tails(torch.zeros(3, 1, 2))
+        classify_tails(torch.zeros(3, 1, 2), DEFAULT)
     with pytest.raises(ValueError, match="non-finite errors in 1 of 2"):
-        classify_tails(torch.cat([tail(e_f=float("nan")), tail()]))
+        classify_tails(torch.cat([tail(e_f=float("nan")), tail()]), DEFAULT)
     with pytest.raises(ValueError, match="osc_amplitude"):
-        FailureThresholds(osc_amplitude=(0.002,))
+        FailureThresholds(osc_amplitude=(), drift_change=(0.002,))
     with pytest.raises(ValueError, match="min_crossings"):
-        FailureThresholds(min_crossings=0)
+        replace(DEFAULT, min_crossings=0)
+
+
+def test_one_channel_tails_classify_with_the_tasks_own_thresholds():
+    """A one-channel task (the motor's angle) classifies its tails by its own scales, as the peg's channel x."""
+    from peglab.envs.motor import MOTOR
+
+    cases = ("period2_position", "slow_oscillation_position", "windup_position", "windup_with_small_ripple")
+    t = torch.cat([CASES[c][0] for c in cases] + [tail(e_x=0.05)])  # signals in the x channel alone
+    one = classify_tails(t[..., :1], MOTOR.failure_thresholds())
+    assert one.tolist() == [CLASSES.index(c) for c in (OSCILLATING, OSCILLATING, DRIFTING, DRIFTING, STUCK)]
+    with pytest.raises(ValueError, match=r"C = 1 channels"):
+        classify_tails(t, MOTOR.failure_thresholds())
 
 
 def test_recorder_ring_order_by_hand():
-    rec = TailRecorder(n=2, window=5, device="cpu")
+    rec = TailRecorder(n=2, window=5, device="cpu", channels=2)
     with pytest.raises(RuntimeError, match="before any push"):
         rec.tail()
     buf = rec.buffer
@@ -158,10 +173,10 @@ def test_recorder_ring_order_by_hand():
 
 
 def test_recorder_feeds_the_classifier():
-    rec = TailRecorder(n=2, window=W, device="cpu")
+    rec = TailRecorder(n=2, window=W, device="cpu", channels=2)
     for k in range(W + 300):
         rec.push(torch.tensor([[0.0, 0.3 * (-1) ** k], [0.02, -0.5]]))
-    assert classify_tails(rec.tail()).tolist() == [CLASSES.index(OSCILLATING), CLASSES.index(STUCK)]
+    assert classify_tails(rec.tail(), DEFAULT).tolist() == [CLASSES.index(OSCILLATING), CLASSES.index(STUCK)]
 
 
 def test_class_counts_by_hand():
@@ -178,10 +193,10 @@ def test_class_counts_by_hand():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_cuda_float32_matches_cpu():
     batch = torch.cat([t for t, _ in CASES.values()]).float()
-    out = classify_tails(batch.cuda())
+    out = classify_tails(batch.cuda(), DEFAULT)
     assert out.device.type == "cuda"
-    assert out.cpu().tolist() == classify_tails(batch).tolist()
-    rec = TailRecorder(n=1, window=5, device="cuda")
+    assert out.cpu().tolist() == classify_tails(batch, DEFAULT).tolist()
+    rec = TailRecorder(n=1, window=5, device="cuda", channels=2)
     for k in range(7):
-        rec.push(torch.tensor([[k, -k]], dtype=torch.float32, device="cuda"))
+        rec.push(torch.tensor([[k, -k]], dtype=torch.float32, device="cuda", channels=2))
     assert rec.tail().cpu()[0, :, 0].tolist() == [2, 3, 4, 5, 6]

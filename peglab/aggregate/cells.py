@@ -62,7 +62,7 @@ def read_cell(root: Path) -> Cell:
     ident = prov.get("identity") or {}  # absent in folders written before cells had identities: the defaults
     if not (root / names.DONE_FILE).exists():
         status = prov.get("status", "pending")
-        error = (prov.get("error") or "").strip().splitlines()
+        error = (prov.get(names.PROVENANCE_ERROR) or "").strip().splitlines()
         return Cell(root, names.RUNNING if status == names.DONE else status, config,
                     problem=error[-1] if error else "", identity=ident)
     corrupt = lambda problem: Cell(root, CORRUPT, config, problem=problem, identity=ident)  # noqa: E731

@@ -49,9 +49,15 @@ class Task:
     goals: tuple[str, ...]  # its goal (eval.csv columns)
     inits: tuple[str, ...]  # its initial state (eval.csv columns)
     validate: Callable[[Any], None]  # its own rules on its env section: None or a ValueError naming the key
-    error_key: str = "error"  # the observation of the tracking error e_k
-    integral_key: str = "error_integral"  # the observation of its integral sigma_k
-    distributions: tuple[str, ...] = ("train", "shifted")  # what `scale.eval_distributions` may name
+    # per channel, a fifth of the error that matters: the failure classes' oscillation amplitude and drift across
+    # the tail (peglab.failures.FailureThresholds)
+    tail_scales: tuple[float, ...]
+    error_key: str  # the observation of the tracking error e_k
+    integral_key: str  # the observation of its integral sigma_k
+    distributions: tuple[str, ...] = ("train", "shifted")
+    # whether peglab.stability's audit (the closed loop's equilibria, the frozen Jury test, the certified set) is
+    # derived for this plant; a task without it evaluates with the audit's columns empty
+    audited: bool = False  # what `scale.eval_distributions` may name
     # the config sections of the certified algorithms whose set is derived for this plant (C-PPO's `constraint`):
     # an algorithm with a certified set runs on a task only if it lists that algorithm's section
     certifies: tuple[str, ...] = ()
@@ -63,6 +69,12 @@ class Task:
     def inputs(self, integral_input: bool) -> int:
         """The networks' input size: one value per channel of each observation read."""
         return len(self.channels) * (2 if integral_input else 1)
+
+    def failure_thresholds(self) -> Any:
+        """The failure classes' thresholds for this task's channels (peglab.failures; torch imported here)."""
+        from peglab.failures import FailureThresholds
+
+        return FailureThresholds(osc_amplitude=self.tail_scales, drift_change=self.tail_scales)
 
     def columns(self) -> tuple[str, ...]:
         """The trajectory's draws that eval.csv records: parameters, goal, initial state."""

@@ -1,0 +1,24 @@
+# A second task (peglab/envs/motor; docs/tasks.md): a DC motor's shaft angle under a load whose inertia varies
+# ten-fold, with an actuator lag. Parameters, goals and initial states are drawn per trajectory from a generator
+# the env owns. Ranges are [low, high] of uniform draws; low == high fixes it.
+defaults:
+  - /schema/env@_here_: motor  # its schema: peglab/envs/motor/config.py
+  - _self_
+
+name: motor
+dt: 0.002  # s, 500 Hz sampling
+J_range: [0.01, 0.1]  # kg m^2, the load's inertia: ten-fold across the training draws
+b: 1.0  # N m s / rad, viscous friction (fixed in training)
+tau_m: 0.05  # s, the actuator's lag from command to torque (fixed in training)
+T_L_range: [-0.5, 0.5]  # N m, a constant load torque per trajectory: only the integral holds the goal against it
+theta_d_range: [-1.0, 1.0]  # rad, desired angle
+theta0_range: [-1.0, 1.0]  # rad, initial angle (at rest, no torque)
+u_clip: [-10.0, 10.0]  # N m, the actuator clips the torque command to this box
+w_du: 0.1  # reward r_k = -(|e_k+1| + w_du |u_k - u_k-1|), u_-1 = 0; raw (unclipped) commands
+train_horizon: 1000  # steps per training trajectory (2 s); one "episode"; time limit = truncated, never terminated
+test_horizon: 3000  # steps per evaluation trajectory (6 s), long enough to see a slow oscillation grow
+num_envs: 16  # parallel training envs
+shift:  # the shifted test distribution: nominal mu from training, then multiplicative shifts
+  J_rel: 0.5  # J = J^n (1 + U[-J_rel, J_rel])
+  b_rel: 0.5  # b = b^n (1 + U[-b_rel, b_rel])
+  tau_rel: 0.5  # tau_m = tau_m^n (1 + U[-tau_rel, tau_rel])

@@ -1,0 +1,99 @@
+"""The motor's physics in pure torch: its draws, its initial state and its step (peglab.envs.batched.BatchedSim).
+
+Per step of dt (semi-implicit Euler; tensors [N], or [N, 1] for the error, its integral and the command):
+
+    torque_k+1 = torque_k + dt / tau_m (clip(u_k) - torque_k)
+    omega_k+1  = omega_k + dt / J (torque_k+1 - b omega_k - T_L)
+    theta_k+1  = theta_k + dt omega_k+1
+    e_k+1 = theta_d - theta_k+1,   sigma_k+1 = sigma_k + dt e_k+1
+    r_k = -(|e_k+1| + w_du |u_k - u_k-1|),  u_-1 = 0 (the motor starts at rest, no torque)
+
+The penalty uses the raw command the policy emitted, as the peg's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from peglab.envs.batched import BatchedSim
+from peglab.envs.motor.config import MotorConfig
+
+
+@dataclass
+class MotorState:
+    theta: torch.Tensor
+    omega: torch.Tensor
+    torque: torch.Tensor  # the actuator's output, lagging the clipped command
+    error: torch.Tensor  # e_k, [N, 1]
+    error_integral: torch.Tensor  # sigma_k, [N, 1]
+    u_prev: torch.Tensor  # u_k-1, [N, 1]
+    step: torch.Tensor  # k, [N] int64
+
+
+@dataclass(frozen=True)
+class MotorPlant:
+    dt: float
+    u_lo: float
+    u_hi: float
+    w_du: float
+
+
+def _uniform(n: int, lo_hi: list[float], gen: torch.Generator, device: torch.device) -> torch.Tensor:
+    lo, hi = float(lo_hi[0]), float(lo_hi[1])
+    return lo + (hi - lo) * torch.rand(n, generator=gen, device=device, dtype=torch.float32)
+
+
+def sample(cfg: MotorConfig, n: int, gen: torch.Generator, distribution: str, device: torch.device
+           ) -> dict[str, torch.Tensor]:
+    """Parameters, goals and initial states of n trajectories. `shifted`: a nominal draw from the training
+    distribution, then J (1 + U[-J_rel, J_rel]), b (1 + U[-b_rel, b_rel]), tau_m (1 + U[-tau_rel, tau_rel])."""
+    if distribution not in ("train", "shifted"):
+        raise ValueError(f"distribution {distribution!r} is invalid: allowed values are train, shifted")
+    out = {"J": _uniform(n, cfg.J_range, gen, device), "b": torch.full((n,), cfg.b, device=device),
+           "tau_m": torch.full((n,), cfg.tau_m, device=device), "T_L": _uniform(n, cfg.T_L_range, gen, device)}
+    if distribution == "shifted":
+        s = cfg.shift
+        for key, rel in (("J", s.J_rel), ("b", s.b_rel), ("tau_m", s.tau_rel)):
+            out[key] = out[key] * (1 + _uniform(n, [-rel, rel], gen, device))
+    out["theta_d"] = _uniform(n, cfg.theta_d_range, gen, device)
+    out["theta0"] = _uniform(n, cfg.theta0_range, gen, device)
+    return out
+
+
+def advance(s: MotorState, t: dict[str, torch.Tensor], u: torch.Tensor, p: MotorPlant
+            ) -> tuple[MotorState, torch.Tensor]:
+    """One dt of every trajectory under torque commands u [N, 1]: the next state and the rewards [N]."""
+    command = u[:, 0].clamp(p.u_lo, p.u_hi)
+    torque = s.torque + p.dt / t["tau_m"] * (command - s.torque)
+    omega = s.omega + p.dt / t["J"] * (torque - t["b"] * s.omega - t["T_L"])
+    theta = s.theta + p.dt * omega
+    error = (t["theta_d"] - theta).unsqueeze(-1)
+    reward = -(error[:, 0].abs() + p.w_du * (u - s.u_prev)[:, 0].abs())
+    return MotorState(theta=theta, omega=omega, torque=torque, error=error,
+                      error_integral=s.error_integral + p.dt * error, u_prev=u, step=s.step + 1), reward
+
+
+class MotorSim(BatchedSim):
+    """N motor trajectories advanced together (peglab.envs.batched: seeds, resets, checkpoints)."""
+
+    state_class = MotorState
+    sample = staticmethod(sample)
+    advance = staticmethod(advance)
+
+    @staticmethod
+    def make_plant(cfg: MotorConfig, device: torch.device) -> MotorPlant:
+        return MotorPlant(float(cfg.dt), float(cfg.u_clip[0]), float(cfg.u_clip[1]), float(cfg.w_du))
+
+    @staticmethod
+    def initial(t: dict[str, torch.Tensor], n: int, dt: float, device: torch.device) -> MotorState:
+        theta = t["theta0"].clone()
+        error = (t["theta_d"] - theta).unsqueeze(-1)
+        zeros = torch.zeros(n, device=device)
+        return MotorState(theta=theta, omega=zeros, torque=zeros.clone(), error=error, error_integral=dt * error,
+                          u_prev=torch.zeros(n, 1, device=device), step=torch.zeros(n, dtype=torch.long, device=device))
+
+    @staticmethod
+    def outputs(s: MotorState) -> torch.Tensor:
+        return s.theta.unsqueeze(-1)

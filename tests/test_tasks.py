@@ -1,0 +1,162 @@
+"""The task registry (peglab.envs) and its second entry, the motor: composition, checks, physics by hand, the
+stability boundary its inertia moves, and that nothing outside a task's folder names its observation keys."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import MISSING
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.envs.utils import check_env_specs
+
+from peglab.api import compose
+from peglab.envs import TASKS, Task, TaskConfig, register, task
+from peglab.envs.env import TaskEnv
+from peglab.envs.motor import MOTOR
+from peglab.envs.motor.config import MotorConfig
+from peglab.envs.motor.sim import MotorSim
+from peglab.envs.peg import PEG
+from peglab.validation import from_dict
+
+PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
+
+
+def test_both_tasks_are_registered_with_their_sizes():
+    assert list(TASKS) == ["peg", "motor"]
+    assert (PEG.inputs(True), PEG.inputs(False), PEG.actions) == (4, 2, 2)
+    assert (MOTOR.inputs(True), MOTOR.inputs(False), MOTOR.actions) == (2, 1, 1)
+    assert MOTOR.observation_keys(True) == ["angle_error", "angle_error_integral"]
+    with pytest.raises(ValueError, match="'env.name' = 'nope' is invalid: allowed values are peg, motor"):
+        task("nope")
+
+
+def test_a_task_config_must_declare_the_common_fields():
+    @dataclasses.dataclass
+    class Half(TaskConfig):
+        dt: float = MISSING
+
+    with pytest.raises(ValueError, match=r"must extend TaskConfig and declare .*missing: train_horizon, test_horizon"):
+        register(Task("half", "", config=Half, sim="x:y", channels=("a",), outputs=("a",), actions=1, params=(),
+                      goals=(), inits=(), validate=lambda env: None, tail_scales=(1.0,), error_key="e",
+                      integral_key="s"))
+    assert "half" not in TASKS
+
+
+def test_env_motor_composes_to_its_own_schema_and_refuses_a_typo():
+    cfg = compose(["env=motor"])
+    assert isinstance(cfg.env, MotorConfig) and cfg.env.J_range == [0.01, 0.1]
+    with pytest.raises(ValueError, match="Key 'K_sur_range' not in 'MotorConfig'"):
+        compose(["env=motor", "env.K_sur_range=[1,2]"])
+    with pytest.raises(ValueError, match="'env.T_L_range' = .* every load torque must be inside the torque box"):
+        compose(["env=motor", "env.T_L_range=[-20,20]"])
+
+
+def test_a_cell_config_reads_back_with_its_tasks_schema():
+    cfg = compose(["env=motor"])
+    again = from_dict(dataclasses.asdict(cfg))
+    assert isinstance(again.env, MotorConfig) and again.env == cfg.env
+    with pytest.raises(ValueError, match="'env.name' = None is invalid: a config must name its task"):
+        from_dict({"seed": 0})
+
+
+def test_a_certified_algorithm_runs_only_where_its_set_is_derived():
+    with pytest.raises(ValueError, match=r"'algo' = 'cppo' is invalid: its certified set \(algo.constraint\) is "
+                                         r"derived for the tasks peg, not env=motor"):
+        compose(["env=motor", "algo=cppo"])
+
+
+def test_the_motor_steps_by_hand():
+    """One step from rest of a hand-picked trajectory: lag, inertia, friction, load, clip, reward."""
+    cfg = compose(["env=motor"]).env
+    traj = {"J": torch.tensor([0.05]), "b": torch.tensor([1.0]), "tau_m": torch.tensor([0.05]),
+            "T_L": torch.tensor([0.2]), "theta_d": torch.tensor([0.5]), "theta0": torch.tensor([-0.5])}
+    sim = MotorSim(cfg, 1, seed=0, trajectories=traj)
+    assert sim.state.error.tolist() == [[1.0]] and sim.state.error_integral.item() == pytest.approx(0.002)
+    r = sim.step(torch.tensor([[12.0]]))  # clipped to 10
+    torque = 0.002 / 0.05 * 10.0  # 0.4
+    omega = 0.002 / 0.05 * (torque - 0.2)  # 0.008
+    theta = -0.5 + 0.002 * omega
+    s = sim.state
+    assert s.torque.item() == pytest.approx(torque) and s.omega.item() == pytest.approx(omega)
+    assert s.theta.item() == pytest.approx(theta)
+    assert s.error.item() == pytest.approx(0.5 - theta)
+    assert s.error_integral.item() == pytest.approx(0.002 + 0.002 * (0.5 - theta))
+    assert r.item() == pytest.approx(-((0.5 - theta) + 0.1 * 12.0))  # the raw command's change from u_-1 = 0
+
+
+def test_the_motor_env_passes_torchrl_checks_and_draws_the_shifted_inertias():
+    cfg = compose(["env=motor"]).env
+    check_env_specs(TaskEnv(cfg, num_envs=3, seed=0, horizon=10))
+    env = TaskEnv(cfg, num_envs=3, seed=0, horizon=10)
+    assert set(env.observation_spec.keys()) == {"angle_error", "angle_error_integral"}
+    assert env.action_spec.shape == (3, 1)
+    t = MotorSim.sample(cfg, 20000, torch.Generator().manual_seed(0), "shifted", torch.device("cpu"))
+    assert 0.005 <= t["J"].min() < 0.006 and 0.14 < t["J"].max() <= 0.15  # J^n (1 +- 0.5), J^n in [0.01, 0.1]
+    assert 0.5 <= t["b"].min() and t["b"].max() <= 1.5 and 0.025 <= t["tau_m"].min() and t["tau_m"].max() <= 0.075
+
+
+def _p_control(cfg, kp: float, J: float, steps: int) -> torch.Tensor:
+    """|e| over the last 500 steps of a P controller u = kp e on one trajectory of inertia J, no load."""
+    traj = {"J": torch.tensor([J]), "b": torch.tensor([cfg.b]), "tau_m": torch.tensor([cfg.tau_m]),
+            "T_L": torch.tensor([0.0]), "theta_d": torch.tensor([0.05]), "theta0": torch.tensor([0.0])}
+    sim = MotorSim(cfg, 1, seed=0, trajectories=traj)
+    errors = []
+    for _ in range(steps):
+        sim.step(kp * sim.state.error)
+        errors.append(sim.state.error.abs().item())
+    return torch.tensor(errors[-500:])
+
+
+def test_the_heavier_load_loses_a_gain_the_lighter_one_keeps():
+    """Routh's bound for u = kp e through the lag: kp < b / tau_m + b^2 / J, 20 + 100 = 120 at J = 0.01 and
+    20 + 10 = 30 at J = 0.1. kp = 40 settles the light load and oscillates the heavy one away from the goal (the
+    torque box then bounds the swing: a limit cycle); kp = 25 settles both."""
+    cfg = compose(["env=motor"]).env
+    assert _p_control(cfg, 40.0, 0.01, 3000).max() < 1e-4
+    heavy = _p_control(cfg, 40.0, 0.1, 3000)
+    assert heavy.max() > 0.05
+    assert _p_control(cfg, 25.0, 0.1, 6000).max() < 1e-3
+
+
+class _Linear(nn.Module):
+    def __init__(self, kp: float, ki: float):
+        super().__init__()
+        self.kp, self.ki = kp, ki
+
+    def forward(self, e: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        return self.kp * e + self.ki * sigma
+
+
+def test_an_integral_holds_the_goal_against_the_load_through_torchrl():
+    """A PI controller run by TorchRL's own rollout on the motor env: the load torque is held at zero error."""
+    cfg = dataclasses.replace(compose(["env=motor"]).env, T_L_range=[0.4, 0.4], J_range=[0.02, 0.02])
+    env = TaskEnv(cfg, num_envs=4, seed=0, horizon=3000)
+    policy = TensorDictModule(_Linear(8.0, 8.0), in_keys=MOTOR.observation_keys(True), out_keys=["action"])
+    td = env.rollout(3000, policy, break_when_any_done=False)
+    assert td["next", "angle_error"][:, -1].abs().max() < 1e-3
+
+
+def _string_constants(path: Path) -> list[tuple[int, str]]:
+    return [(n.lineno, n.value) for n in ast.walk(ast.parse(path.read_text()))
+            if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+
+
+# the same words in another sense: provenance.json's error message (names.PROVENANCE_ERROR)
+OTHER_SENSES = {("names.py", "error")}
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_no_module_outside_a_tasks_folder_names_its_observation_keys(name):
+    """The networks, the env adapter, the rollout and the evaluation read a task's keys from its entry."""
+    t = task(name)
+    keys = {t.error_key, t.integral_key}
+    home = PACKAGE / "envs" / name
+    found = [f"{p.relative_to(PACKAGE)}:{line} {value!r}" for p in sorted(PACKAGE.rglob("*.py"))
+             if home not in p.parents for line, value in _string_constants(p)
+             if value in keys and (str(p.relative_to(PACKAGE)), value) not in OTHER_SENSES]
+    assert not found, f"the {name} task's observation keys named outside peglab/envs/{name}/: {found}"
