@@ -41,7 +41,8 @@ def test_a_task_config_must_declare_the_common_fields():
         dt: float = MISSING
 
     with pytest.raises(ValueError, match=r"must extend TaskConfig and declare .*missing: train_horizon, test_horizon"):
-        register(Task("half", "", config=Half, sim="x:y", channels=("a",), outputs=("a",), actions=1, params=(),
+        register(Task("half", "", config=Half, sim="x:y", channels=("a",), meanings=("a",), outputs=("a",),
+                      actions=1, params=(),
                       goals=(), inits=(), validate=lambda env: None, tail_scales=(1.0,), error_key="e",
                       integral_key="s"))
     assert "half" not in TASKS

@@ -240,9 +240,11 @@ def load_pool(cells: list[Cell], partial: bool = False, mixed_scale: bool = Fals
                "cell": str(c.root)}
         read = _read if c.status == names.DONE else _read_unfinished
         ev = read(c.root / names.EVAL_FILE)
-        if len(ev):  # where each failure ended: on the command box's edge? (peglab.aggregate.confusion)
+        if len(ev) and names.FINAL_E_X in ev:  # where a peg's failure ended: on the command box's edge?
             env = c.config.get("env") or {}
             ev = ev.assign(**{BOX_EDGE: box_edge(ev, env.get("u_x_clip") or DEFAULT_BOX, env.get("u_z_clip"))})
+        elif len(ev):  # another task's: no position box
+            ev = ev.assign(**{BOX_EDGE: False})
         ev = dedupe_rows(ev.assign(**ids), [names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ]) if len(ev) else None
         source = PI_SOURCE if not trained else "generalization" if _is_general(c) else "training"
         if (c.root / names.AUDIT_FILE).exists():

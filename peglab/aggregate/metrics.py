@@ -15,6 +15,7 @@ import pandas as pd
 
 from peglab import names
 from peglab.aggregate.data import Pool
+from peglab.envs import TASKS
 from peglab.presets import Arm
 
 
@@ -24,6 +25,7 @@ class Metric:
     doc: str  # one line for the report
     of: Callable[[pd.DataFrame], float]  # one cell's rows of one mark and distribution -> the value
     fraction: bool = False  # a share of trajectories: shown as a percentage
+    needs: str | None = None  # an eval.csv column only some tasks have: the metric exists for their cells only
 
 
 def _above(threshold: float) -> Callable[[pd.DataFrame], float]:
@@ -41,14 +43,15 @@ EVAL_METRICS: dict[str, Metric] = {m.name: m for m in (
            _mean(names.RETURN_TRAIN_HORIZON)),
     Metric("eval_return_test_horizon", "deterministic return over the whole test horizon", _mean(names.RETURN)),
     Metric("mean_" + names.FINAL_ERROR, "mean final error", _mean(names.FINAL_ERROR)),
-    Metric("mean_" + names.FINAL_E_X, "mean final |e_x| (position)", _mean(names.FINAL_E_X)),
-    Metric("mean_" + names.FINAL_E_F, "mean final |e_f| (force)", _mean(names.FINAL_E_F)),
+    *(Metric("mean_" + names.final_error(c), f"mean final |e_{c}| ({meaning})", _mean(names.final_error(c)),
+             needs=names.final_error(c))
+      for c, meaning in dict(p for t in TASKS.values() for p in zip(t.channels, t.meanings, strict=True)).items()),
 )}
 
 
 def evaluate(rows: pd.DataFrame) -> dict[str, float]:
-    """Every metric of one cell's rows of one mark and distribution."""
-    return {name: m.of(rows) for name, m in EVAL_METRICS.items()}
+    """Every metric of one cell's rows of one mark and distribution (those of its task's columns)."""
+    return {name: m.of(rows) for name, m in EVAL_METRICS.items() if m.needs is None or m.needs in rows}
 
 
 def _cell(v: float, fraction: bool) -> str:
@@ -57,11 +60,11 @@ def _cell(v: float, fraction: bool) -> str:
 
 def metrics_rows(pool: Pool) -> list[dict]:
     """Per trained arm and distribution at the arm's last evaluation mark: each metric's median over seeds and
-    the seeds' range, `median [min, max]`."""
+    the seeds' range, `median [min, max]`; a metric of another task's columns reads n/a."""
     ev = pool.eval
     if ev.empty:
         return []
-    rows = []
+    rows, shown = [], set()
     for (algo, actor, critic, variant), arm_ev in ev.groupby(["algo", "actor", "critic", "variant"], sort=False):
         mark = int(arm_ev[names.EVAL_MARK].max())
         last = arm_ev[arm_ev[names.EVAL_MARK] == mark]
@@ -70,12 +73,16 @@ def metrics_rows(pool: Pool) -> list[dict]:
             row = {"arm": Arm(algo, int(actor), int(critic), variant).label, "distribution": dist, "mark": mark,
                    "seeds": len(per_seed)}
             for name, m in EVAL_METRICS.items():
-                col = per_seed[name]
-                row[name] = (f"{_cell(col.median(), m.fraction)} [{_cell(col.min(), m.fraction)}, "
-                             f"{_cell(col.max(), m.fraction)}]")
+                if name in per_seed:
+                    col = per_seed[name]
+                    row[name] = (f"{_cell(col.median(), m.fraction)} [{_cell(col.min(), m.fraction)}, "
+                                 f"{_cell(col.max(), m.fraction)}]")
+                    shown.add(name)
             rows.append(row)
-    return rows
+    keys = [k for k in rows[0] if k not in EVAL_METRICS] + [n for n in EVAL_METRICS if n in shown]
+    return [{k: r.get(k, "n/a") for k in keys} for r in rows]
 
 
-def metrics_doc() -> str:
-    return "; ".join(f"`{name}`: {m.doc}" for name, m in EVAL_METRICS.items())
+def metrics_doc(rows: list[dict]) -> str:
+    """What each metric column of `metrics_rows`' table means."""
+    return "; ".join(f"`{name}`: {m.doc}" for name, m in EVAL_METRICS.items() if not rows or name in rows[0])

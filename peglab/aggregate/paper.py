@@ -168,6 +168,7 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
     for c in cl:
         counts[c.verdict] = counts.get(c.verdict, 0) + 1
     common = label(pool.common)
+    table = metrics_rows(pool)
     parts = [f"# peglab report: {out}\n", *([note + "\n"] if note else []),
              *([f"Every cell here overrides its groups' defaults with `{common}`.\n"] if common else []),
              f"Scale `{sc.get('name')}`: {sc.get('episodes')} training episodes per cell, evaluation at "
@@ -215,8 +216,8 @@ def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path
              md_table(confusion_summary(confusion_table(pool))),
              *[part for exp in EXPERIMENTS.values() if hasattr(exp, "report") for part in exp.report(pool)],
              "## Metrics at each arm's last mark",
-             f"Median over seeds [their range], per trained arm and distribution: {metrics_doc()} "
-             "(peglab.aggregate.metrics; per cell and mark in results.csv).\n", md_table(metrics_rows(pool)),
+             f"Median over seeds [their range], per trained arm and distribution: {metrics_doc(table)} "
+             "(peglab.aggregate.metrics; per cell and mark in results.csv).\n", md_table(table),
              "## PI baseline (algo=pi, no learning)", md_table(pi_rows(pool)),
              "## Cells"]
     for exp in EXPERIMENTS:

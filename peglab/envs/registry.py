@@ -43,6 +43,7 @@ class Task:
     # `advance(state, traj, u, plant)`, `sample(cfg, n, generator, distribution, device)`, `outputs(state)`
     sim: str
     channels: tuple[str, ...]  # the tracked error's channels, e.g. ("x", "f"): eval.csv's final_e_<channel>
+    meanings: tuple[str, ...]  # what each channel is, for reports ("position", "force")
     outputs: tuple[str, ...]  # the plant's positions where a trajectory ends: eval.csv's final_<output>
     actions: int  # the command's size
     params: tuple[str, ...]  # a trajectory's plant parameters mu (eval.csv columns)

@@ -16,7 +16,8 @@ INITS = ("theta0",)
 
 MOTOR = register(Task(
     "motor", "DC motor shaft angle under a ten-fold varying load inertia, with an actuator lag",
-    config=MotorConfig, sim="peglab.envs.motor.sim:MotorSim", channels=("theta",), outputs=("theta",), actions=1,
+    config=MotorConfig, sim="peglab.envs.motor.sim:MotorSim", channels=("theta",), meanings=("angle",),
+    outputs=("theta",), actions=1,
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="angle_error",
     integral_key="angle_error_integral",
     tail_scales=(0.002,)))  # rad: a fifth of the 0.01 that matters, as the peg's position channel

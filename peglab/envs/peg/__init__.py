@@ -11,7 +11,8 @@ INITS = ("x0", "z0")
 
 PEG = register(Task(
     "peg", "peg touching a surface of varying stiffness: position and contact force (the paper's task)",
-    config=PegConfig, sim="peglab.envs.peg.sim:PegSim", channels=("x", "f"), outputs=("x", "z"), actions=2,
+    config=PegConfig, sim="peglab.envs.peg.sim:PegSim", channels=("x", "f"),
+    meanings=("position", "force"), outputs=("x", "z"), actions=2,
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="error", integral_key="error_integral",
     certifies=("constraint",), audited=True,
     # 0.002 is a fifth of the 0.01 position error that matters; 0.02 is 1% of the largest |f_d| (2) and a fifth
