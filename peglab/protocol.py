@@ -22,7 +22,6 @@ from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.rollout import rollout
-from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS as EQUILIBRIUM_KINDS
@@ -41,8 +40,11 @@ def audit_seed(cfg: RunConfig, distribution: str) -> int:
     return cfg.eval_seed + len(DISTRIBUTIONS) + DISTRIBUTIONS.index(distribution)
 
 
-def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
-    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range)."""
+def audit_bounds(cfg: RunConfig) -> CertifiedBounds | None:
+    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range); none on a
+    task that has no certified set derived."""
+    if not task(cfg.env.name).certifies:
+        return None
     return certified_set(cfg.env, getattr(cfg.algo, "constraint", None))
 
 
@@ -94,18 +96,15 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
                     compile: bool = False, rollout_threads: int = 0) -> list[Metrics | None]:
     k = len(files)
     members = [i for i in range(k) if files[i] is not None]
-    audited = task(cfg.env.name).audited
-    bounds = audit_bounds(cfg) if audited else None
+    bounds = audit_bounds(cfg)
     policies_text = f"{len(members)} polic{'y' if len(members) == 1 else 'ies'} x " if k > 1 else ""  # a group
-    if not audited:
-        LOG.info(f"no stability audit: it is not derived for env={cfg.env.name} (its eval.csv predictions stay empty)")
-    for dist in cfg.audit.distributions if audited else ():
+    for dist in cfg.audit.distributions:
         LOG.info(f"auditing episode {mark}: {policies_text}{cfg.audit.samples} draws, {dist} distribution")
         start = time.perf_counter()
         for i in members:
             res = audit_policy(policies[i], cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                bounds=bounds, distribution=dist, seed=audit_seed(cfg, dist), device=device)
-            files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
+            files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in res.fractions)
         LOG.info(f"auditing episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s")
     metrics: list[Metrics | None] = [{} if f is not None else None for f in files]
     n = cfg.scale.eval_trajectories
@@ -137,17 +136,14 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
             per_seed = {name: torch.stack([runs[i][name] if i in runs else torch.zeros_like(v) for i in range(k)])
                         for name, v in first.items()}
         start_pred = time.perf_counter()
-        for i in members if audited else ():
+        for i in members:
             per_seed |= _predictions(cfg, policies[i], per_seed, i, device)
         predicted_s = time.perf_counter() - start_pred
         for i in members:
             cols = {name: v[i].cpu().tolist() for name, v in per_seed.items()}
             classes = cols.get(names.FAILURE_CLASS)  # absent with scale.failure_window=0: the column stays empty
             cols[names.FAILURE_CLASS] = [FAILURE_CLASSES[c] for c in classes] if classes is not None else [""] * n
-            if audited:
-                cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
-            else:
-                cols |= {c: [""] * n for c in names.PREDICTION_COLUMNS}
+            cols[names.PRED_KIND] = [EQUILIBRIUM_KINDS[c] for c in cols[names.PRED_KIND]]
             files[i].eval.append([mark, dist, j, *(cols[c][j] for c in files[i].eval.columns[3:])] for j in range(n))
             err = per_seed[names.FINAL_ERROR][i]
             summary = {names.EVAL_RETURN: float(per_seed[names.RETURN_TRAIN_HORIZON][i].mean())}

@@ -11,9 +11,10 @@ from conftest import defaults
 
 from peglab.algos.pi_mean import PIController
 from peglab.envs.peg import PEG
-from peglab.envs.peg.sim import sample_trajectories, surface
+from peglab.envs.peg.sim import PegSim, sample_trajectories, surface
 from peglab.rollout import rollout
-from peglab.stability.equilibrium import KINDS, ClosedLoop, as_float64, plant_of, solve_equilibrium
+from peglab.stability.equilibrium import KINDS, solve_equilibrium
+from peglab.stability.loop import ClosedLoop, as_float64, plant_of
 
 
 class Affine(torch.nn.Module):
@@ -130,7 +131,7 @@ def test_the_batched_jacobian_equals_jacrev_under_vmap():
     for integral, hold, d in ((True, None, 4), (False, None, 2), (True, torch.randn(64, 2, dtype=torch.float64), 2)):
         policy = as_float64(net) if integral else as_float64(torch.nn.Sequential(torch.nn.Linear(2, 2)))
         fn = (lambda e, s, p=policy: p(torch.cat([e, s], -1))) if integral else policy
-        loop = ClosedLoop(fn, integral, T, plant, hold=hold)
+        loop = ClosedLoop(PegSim, fn, integral, T, plant, hold=hold)
         xi = torch.cat([T["x_d"][:, None] + 0.1 * torch.randn(64, 1, dtype=torch.float64),
                         -0.01 * torch.rand(64, 1, dtype=torch.float64),
                         0.1 * torch.randn(64, 2, dtype=torch.float64)], -1)[:, :d]
@@ -220,6 +221,6 @@ def test_the_goal_integral_state_is_found_where_a_full_newton_step_overshoots():
     for _ in range(200):
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if 3 * math.tanh(4 * (mid - 0.5)) + 0.01 * mid < 0.5 else (lo, mid)
-    sigma, ok = solve_goal_equilibrium(fn, torch.full((1, 2), 0.5, dtype=torch.float64), 50, 1e-12)
+    sigma, ok = solve_goal_equilibrium(fn, torch.full((1, 2), 0.5, dtype=torch.float64), 2, 50, 1e-12)
     assert ok.all()
     assert sigma.tolist() == [pytest.approx([lo, lo], abs=1e-10)]

@@ -16,7 +16,7 @@ from peglab.algos.cppo import ConstraintConfig
 from peglab.algos.cppo_mean import ConstrainedPegMean
 from peglab.algos.pi_mean import PIController
 from peglab.rollout import rollout
-from peglab.stability.audit import audit_policy, policy_jacobian
+from peglab.stability.audit import audit_policy
 from peglab.stability.boundaries import (
     channel_jacobian,
     continuous_gain_bound,
@@ -27,6 +27,7 @@ from peglab.stability.boundaries import (
     pi_oscillation_boundary,
 )
 from peglab.stability.bounds import certified_bounds
+from peglab.stability.goal import policy_jacobian
 from peglab.stability.jacobian import closed_loop_jacobian, spectral_radius
 
 DT = 0.002
@@ -142,9 +143,10 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
     policies agree to 1e-10 of the matrix's size, the float32 ones the audit runs to 1e-5 (up to 4.3e-6 seen)."""
     from peglab.checkpoints import policy_at
     from peglab.cli import compose
-    from peglab.envs.peg.sim import Plant, surface_slope, tracking_error
+    from peglab.envs.peg.audit import _clip_mask
+    from peglab.envs.peg.sim import PegSim, Plant, surface_slope, tracking_error
     from peglab.policy import mean_module
-    from peglab.stability.audit import _clip_mask, as_state_fn
+    from peglab.stability.audit import as_state_fn
     from peglab.stability.jacobian import autograd_closed_loop_jacobian
 
     torch.manual_seed(0)
@@ -171,7 +173,7 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
                                  (env.dt / t["tau_x"]).double(), (env.dt / t["tau_z"]).double(), env.dt,
                                  env.action_mode)
         with torch.no_grad():
-            J_auto = autograd_closed_loop_jacobian(policy, cfg.algo.integral_input, xi, t, p)
+            J_auto = autograd_closed_loop_jacobian(PegSim, policy, cfg.algo.integral_input, xi, t, p)
         scale = J.abs().amax(dim=(-2, -1))
         err = float(((J_auto.double() - J).abs().amax(dim=(-2, -1)) / scale).max())
         assert err <= tol, (dtype, err)

@@ -161,3 +161,40 @@ def test_no_module_outside_a_tasks_folder_names_its_observation_keys(name):
              if home not in p.parents for line, value in _string_constants(p)
              if value in keys and (str(p.relative_to(PACKAGE)), value) not in OTHER_SENSES]
     assert not found, f"the {name} task's observation keys named outside peglab/envs/{name}/: {found}"
+
+
+def _motor_jacobian(kp: float, ki: float, J: torch.Tensor, b: float, tau_m: float, dt: float) -> torch.Tensor:
+    """The motor's closed-loop Jacobian under u = kp e + ki sigma (unclipped), derived by hand: state (theta,
+    omega, torque, sigma_k-1), sigma_k = sigma_k-1 + dt e_k, e = theta_d - theta; [N, 4, 4] for inertias J [N]."""
+    a, n = dt / tau_m, len(J)
+    du_dth, du_ds = -(kp + ki * dt), ki
+    M = torch.zeros(n, 4, 4, dtype=torch.float64)
+    M[:, 2, 0], M[:, 2, 2], M[:, 2, 3] = a * du_dth, 1 - a, a * du_ds  # torque' = torque + a (u - torque)
+    g = dt / J.double()  # omega' = omega + dt / J (torque' - b omega - T_L)
+    M[:, 1, 0], M[:, 1, 1], M[:, 1, 2], M[:, 1, 3] = g * M[:, 2, 0], 1 - g * b, g * M[:, 2, 2], g * M[:, 2, 3]
+    M[:, 0] = dt * M[:, 1]  # theta' = theta + dt omega'
+    M[:, 0, 0] += 1
+    M[:, 3, 0], M[:, 3, 3] = -dt, 1.0
+    return M
+
+
+def test_the_motors_audit_finds_the_unstable_heavy_loads_the_hand_derived_loop_predicts():
+    """A PI law through the registry's audit on the motor (no rollout): its goal equilibria are unstable exactly
+    where the hand-derived Jacobian's spectral radius exceeds 1, and its audit has none of the peg's own metrics."""
+    from peglab.stability.audit import audit_policy
+    from peglab.stability.jacobian import spectral_radius
+
+    cfg = compose(["env=motor", "algo=pi", "audit.samples=400"])
+    kp = ki = 40.0  # unstable from J ~ 0.048 on (Routh for the P part alone: 20 + 1 / J)
+    res = audit_policy(_Linear(kp, ki), cfg.env, cfg.audit, integral_input=True, bounds=None, distribution="train",
+                       seed=5, device="cpu")
+    assert set(res.fractions) == {"pred_gt_0.2", "pred_gt_0.4", "eq_windup", "eq_missing", "eq_unstable",
+                                  "eq_unstable_osc", "eq_unstable_drift"}
+    J = res.per_sample["J"]
+    rho, _ = spectral_radius(_motor_jacobian(kp, ki, J, cfg.env.b, cfg.env.tau_m, cfg.env.dt))
+    expected = rho > 1 + cfg.audit.rho_tol
+    assert 0.2 < float(expected.double().mean()) < 0.9  # the gain splits the training inertias
+    assert torch.equal(res.per_sample["eq_unstable"], expected)
+    assert res.fractions["eq_missing"] == 0.0  # u* = T_L inside the torque box: sigma* = T_L / ki
+    heavy = J[expected].min()
+    assert float(J[~expected].max()) < float(heavy)  # one boundary in J: every heavier load unstable

@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for dist, fr in result.items():
             print(f"{args.path} [{dist} distribution, n={fr['n']} (mu, goal) draws]")
-            for m in METRICS:
+            for m in (m for m in METRICS if m in fr):  # the task's own (the peg's all of them)
                 value = f"{100 * fr[m]:7.3f}%" if fr[m] == fr[m] else AUDIT_NAN.get(m, "n/a: no draws")
                 print(f"  {m:<24} {value}  {AUDIT_MEANINGS[m]}")
         print(f"(how each is computed: {AUDIT_DOC})")

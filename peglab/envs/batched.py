@@ -46,8 +46,8 @@ class BatchedSim:
 
     # --------------------------------------------------------------------------------- what a task supplies
     @staticmethod
-    def make_plant(cfg: Any, device: torch.device) -> Any:
-        """The constants of one step, as `advance` reads them."""
+    def make_plant(cfg: Any, device: torch.device, dtype: torch.dtype = torch.float32) -> Any:
+        """The constants of one step, as `advance` reads them, in `dtype` (the audit solves in float64)."""
         raise NotImplementedError
 
     @staticmethod
@@ -70,6 +70,53 @@ class BatchedSim:
     def outputs(state: Any) -> torch.Tensor:
         """The plant's outputs [N, len(task.outputs)] (where a trajectory ends: eval.csv's final_<output>)."""
         raise NotImplementedError
+
+    # ---- the closed loop as the stability audit sees it (peglab.stability): the loop state xi = (y, sigma_k-1),
+    # y the plant's own state (`loop_dims` values), sigma the integral of the error; every function works on
+    # batches [N, ...] and on one trajectory's 0-dim values alike (the audit's Jacobians vmap over trajectories)
+    loop_dims: int  # the size of y
+
+    @staticmethod
+    def loop_plant(state: Any) -> torch.Tensor:
+        """y [..., loop_dims] of a state."""
+        raise NotImplementedError
+
+    @staticmethod
+    def error_of(y: torch.Tensor, traj: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The tracking error e [..., channels] at plant state y."""
+        raise NotImplementedError
+
+    @staticmethod
+    def at(y: torch.Tensor, error: torch.Tensor, sigma: torch.Tensor, u_prev: torch.Tensor) -> Any:
+        """A state at plant state y with that error, integral and previous command (for `advance`)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def goal(traj: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(y*, u*): the plant state at the goal (e = 0) and the command that holds it there, unclipped."""
+        raise NotImplementedError
+
+    @staticmethod
+    def clip(u: torch.Tensor, plant: Any) -> torch.Tensor:
+        """The command as the plant applies it."""
+        raise NotImplementedError
+
+    @staticmethod
+    def passes(u: torch.Tensor, plant: Any) -> torch.Tensor:
+        """Where each of u's values passes the clip unchanged (strictly inside the box), bool."""
+        raise NotImplementedError
+
+    @staticmethod
+    def rates(traj: dict[str, torch.Tensor], plant: Any) -> torch.Tensor:
+        """[N, loop_dims]: how far y moves per step per unit of its drive (the residual F(y) - y divided by it
+        reads in the drive's units, so one Newton tolerance means the same in every row)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def commanded(u: torch.Tensor, traj: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        """The plant state a constant (clipped) command u holds, where there is one (a second start for the audit's
+        equilibrium search); None where a constant command holds no state."""
+        return None
 
     # ----------------------------------------------------------------------------------------------- plumbing
     def reset(self, mask: torch.Tensor | None = None) -> None:

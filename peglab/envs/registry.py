@@ -56,9 +56,9 @@ class Task:
     error_key: str  # the observation of the tracking error e_k
     integral_key: str  # the observation of its integral sigma_k
     distributions: tuple[str, ...] = ("train", "shifted")
-    # whether peglab.stability's audit (the closed loop's equilibria, the frozen Jury test, the certified set) is
-    # derived for this plant; a task without it evaluates with the audit's columns empty
-    audited: bool = False  # what `scale.eval_distributions` may name
+    # its own audit metrics at states near the goal, "module:function" (torch), beside the equilibria every task's
+    # audit computes (peglab.stability.audit): the peg's frozen Jacobians, Jury conditions and certified set
+    local_audit: str | None = None  # what `scale.eval_distributions` may name
     # the config sections of the certified algorithms whose set is derived for this plant (C-PPO's `constraint`):
     # an algorithm with a certified set runs on a task only if it lists that algorithm's section
     certifies: tuple[str, ...] = ()
@@ -76,6 +76,11 @@ class Task:
         from peglab.failures import FailureThresholds
 
         return FailureThresholds(osc_amplitude=self.tail_scales, drift_change=self.tail_scales)
+
+    def audit_near_goal(self) -> Callable[..., dict]:
+        """Its `local_audit` function, imported on first use."""
+        module, func = self.local_audit.split(":")
+        return getattr(importlib.import_module(module), func)
 
     def columns(self) -> tuple[str, ...]:
         """The trajectory's draws that eval.csv records: parameters, goal, initial state."""

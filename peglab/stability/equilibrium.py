@@ -1,16 +1,18 @@
 """The closed loop's own equilibrium near the goal: where a trajectory settles, the error it keeps there, and
 whether it can settle there at all.
 
-The loop state is xi = (x, z, sigma_x,k-1, sigma_f,k-1) for a policy that reads the integral of the error and
-xi = (x, z) for one that does not (its integral state feeds nothing back, and sigma_k = sigma_k-1 + dt e_k has no
-fixed point unless e = 0). The closed-loop map F is `jacobian.closed_loop_step` (the policy composed with
-`peglab.envs.peg.sim.advance`, clip and contact included), so the solver needs no derivation for the task: it solves
-F(xi) = xi by damped Newton with the Jacobian by autograd, in float64 (a float32 network cannot resolve a
-residual below ~1e-6 of its output, and a missed equilibrium is a predicted failure).
+Any task's: the loop state is xi = (y, sigma_k-1), y the plant's state as its simulator gives it (the peg's (x, z),
+the motor's (theta, omega, torque); peglab.envs.batched.BatchedSim's loop functions), for a policy that reads the
+integral of the error, and xi = y for one that does not (its integral state feeds nothing back, and sigma_k =
+sigma_k-1 + dt e_k has no fixed point unless e = 0). The closed-loop map F is `jacobian.closed_loop_step` (the
+policy composed with the task's `advance`, clip and contact included), so the solver needs no derivation for the
+task: it solves F(xi) = xi by damped Newton with the Jacobian by autograd (`loop.py`), in float64 (a float32 network
+cannot resolve a residual below ~1e-6 of its output, and a missed equilibrium is a predicted failure).
 
 Starting points are the audit's own, never the rollout's: the goal itself (e = 0, the integral state where the
-policy commands the goal's input, `goal.solve_goal_equilibrium`) and, for what that misses, the position the
-policy commands at the goal's error. The equilibrium is stable when the spectral radius of dF/dxi is <= 1 +
+policy commands the goal's input, `goal.solve_goal_equilibrium`) and, for what that misses, the state the
+command at the goal's error holds (the peg's: the position it commands; a task where a constant command holds no
+state has no second start). The equilibrium is stable when the spectral radius of dF/dxi is <= 1 +
 rho_tol; otherwise it oscillates (the leading eigenvalue negative or complex) or drifts (real and > 1). An
 equilibrium that flips (its leading eigenvalue real and < -1) may hand the loop to a stable period-2 cycle, which
 contact loss and the clip bound: the `cycle` kind, found by the same Newton on F(F(xi)) = xi. The predicted final
@@ -21,25 +23,22 @@ loop neither settles nor cycles, or no equilibrium is found (a predicted failure
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.func import jacrev
 
-from peglab.envs.peg.config import PegConfig
-from peglab.envs.peg.sim import Plant, SimState, advance, tracking_error
+from peglab.envs import TaskConfig, task
 from peglab.frozen import frozen_weights
-from peglab.stability.goal import goal_states, solve_goal_equilibrium
-from peglab.stability.jacobian import closed_loop_step, spectral_radius
+from peglab.stability.goal import solve_goal_equilibrium
+from peglab.stability.jacobian import spectral_radius
+from peglab.stability.loop import ClosedLoop, TwoSteps, as_float64, newton, plant_of
 
 STABLE, WINDUP, CYCLE, OSCILLATING, DRIFTING, NONE = "stable", "windup", "cycle", "oscillating", "drifting", "none"
 KINDS = (STABLE, WINDUP, CYCLE, OSCILLATING, DRIFTING, NONE)  # the index of each is what `Equilibrium.kind` holds
 SETTLES = (STABLE, WINDUP, CYCLE)  # the kinds whose error is the predicted final error
 CYCLE_STARTS = (0.02, 0.1, 0.4)  # how far from an unstable equilibrium, along its flip eigenvector, the search for
 # a period-2 cycle starts (state units: m for the positions); the first that converges away from the equilibrium
-HOLD = "sigma_hold"  # the held integral state, beside the trajectories' parameters
 SLOW_FLOW_STEPS = 20  # steps of the exponential Euler rule over a test for a wound-up integral (`_wound_up`)
 FLAT_FLOW = 1e-5  # a row leaves the flow when ||d e*/d sigma|| times the time left is below this: its error is final
 
@@ -65,104 +64,9 @@ class Equilibrium:
         return [KINDS[i] for i in self.kind.tolist()]
 
 
-def plant_of(env: PegConfig, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> Plant:
-    """The step's constants for `env` in `dtype` (the solver works in float64)."""
-    lo = torch.tensor([env.u_x_clip[0], env.u_z_clip[0]], dtype=dtype, device=device)
-    hi = torch.tensor([env.u_x_clip[1], env.u_z_clip[1]], dtype=dtype, device=device)
-    return Plant(float(env.dt), lo, hi, env.w_du, env.du_penalty, env.action_mode)
-
-
-def as_float64(policy: nn.Module) -> nn.Module:
-    """A float64 copy of a mean-action module (the original, and its training, stay as they are), its weights
-    fixed (no gradient: the solver differentiates with respect to the state only)."""
-    copied = copy.deepcopy(policy).double()
-    for p in copied.parameters():
-        p.requires_grad_(False)
-    return copied
-
-
-class ClosedLoop:
-    """F(xi) for N trajectories of `traj` ([N] tensors): one step of policy + physics on the loop state.
-
-    `hold` [N, 2]: the policy reads this integral state whatever the error (the loop state is (x, z)): the fast
-    part of a loop whose integral winds up, at one value of it."""
-
-    def __init__(self, policy: nn.Module, integral_input: bool, traj: dict[str, torch.Tensor], plant: Plant,
-                 hold: torch.Tensor | None = None):
-        self.policy, self.integral_input, self.plant = policy, integral_input, plant
-        self.traj = dict(traj) if hold is None else {**traj, HOLD: hold}
-        self.dim = 4 if integral_input and hold is None else 2
-        self.keys = sorted(self.traj)
-        self._jac = torch.vmap(jacrev(self._one))
-
-    def _one(self, xi: torch.Tensor, *values: torch.Tensor) -> torch.Tensor:
-        t = dict(zip(self.keys, values, strict=True))
-        if HOLD in t:  # the policy at the held integral state; the physics as ever
-            e = tracking_error(xi[0], xi[1], t)
-            u = self.policy(e[None], t[HOLD][None])[0]
-            state = SimState(x=xi[0], z=xi[1], error=e, error_integral=t[HOLD], u_prev=u,
-                             step=torch.zeros((), dtype=torch.long))
-            nxt, _ = advance(state, t, u, self.plant)
-            return torch.stack([nxt.x, nxt.z])
-        full = xi if self.dim == 4 else torch.cat([xi, xi.new_zeros(2)])
-        return closed_loop_step(self.policy, self.integral_input, full, t, self.plant)[:self.dim]
-
-    def _values(self, rows: torch.Tensor) -> list[torch.Tensor]:
-        return [self.traj[k][rows] for k in self.keys]
-
-    def step(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """F(xi) [n, d] for the trajectories `rows` (indices into traj): the step of `_one` on the whole batch at
-        once (the policy and `advance` are batched; vmap is for the Jacobian)."""
-        t = {k: v[rows] for k, v in self.traj.items()}
-        x, z = xi[:, 0], xi[:, 1]
-        e = tracking_error(x, z, t)
-        if HOLD in t:
-            sigma = t[HOLD]
-        elif self.dim == 4:
-            sigma = xi[:, 2:] + self.plant.dt * e
-        else:
-            sigma = torch.zeros_like(e)
-        u = self.policy(e, sigma) if self.integral_input else self.policy(e)
-        state = SimState(x=x, z=z, error=e, error_integral=sigma, u_prev=u,
-                         step=torch.zeros(len(x), dtype=torch.long, device=x.device))
-        nxt, _ = advance(state, t, u, self.plant)
-        y = torch.stack([nxt.x, nxt.z], -1)
-        return torch.cat([y, sigma], -1) if self.dim == 4 else y
-
-    def jacobian(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """dF/dxi [n, d, d] by autograd: the rows are independent, so d(sum_n F_n,i)/d xi_n is row i of each
-        J_n, one backward pass of the batched step per output (d of them; `jacobian_vmap` is the same by
-        jacrev under vmap, ~3x slower here)."""
-        if not len(rows):
-            return xi.new_zeros(0, self.dim, self.dim)
-        with torch.enable_grad():
-            x1 = xi.detach().requires_grad_(True)
-            out = self.step(x1, rows)
-            grads = [torch.autograd.grad(out[:, i].sum(), x1, retain_graph=i < self.dim - 1)[0]
-                     for i in range(self.dim)]
-        return torch.stack(grads, -2)
-
-    def jacobian_vmap(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """dF/dxi [n, d, d] by jacrev of the one-trajectory step under vmap (the oracle of `jacobian`)."""
-        return self._jac(xi, *self._values(rows)) if len(rows) else xi.new_zeros(0, self.dim, self.dim)
-
-    def scaled_residual(self, xi: torch.Tensor, Fxi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """(F(xi) - xi) in natural units: the commanded position's gap (divided by dt / tau) and, with the integral
-        state, the error (divided by dt), so one tolerance reads the same in every row."""
-        rate = self.plant.dt / torch.stack([self.traj["tau_x"][rows], self.traj["tau_z"][rows]], -1)
-        scale = rate if self.dim == 2 else torch.cat([rate, torch.full_like(rate, self.plant.dt)], -1)
-        return (Fxi - xi) / scale
-
-
-class TwoSteps(ClosedLoop):
-    """F(F(xi)): its fixed points away from F's are the period-2 cycles."""
-
-    def step(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        return super().step(super().step(xi, rows), rows)
-
-
-def _period_two(p64: nn.Module, integral_input: bool, t: dict[str, torch.Tensor], plant: Plant, xi: torch.Tensor,
-                J: torch.Tensor, iters: int, tol: float, rho_tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _period_two(sim: type, p64: nn.Module, integral_input: bool, t: dict[str, torch.Tensor], plant,
+                xi: torch.Tensor, J: torch.Tensor, iters: int, tol: float, rho_tol: float
+                ) -> tuple[torch.Tensor, torch.Tensor]:
     """For equilibria xi [n, d] whose leading eigenvalue (of J [n, d, d]) is real and negative (a flip): the
     stable period-2 cycle the loop settles onto, searched by Newton on F(F(xi)) = xi from xi + delta v (v the flip
     eigenvector, delta in CYCLE_STARTS). Returns (found [n], ||e|| at the cycle's two states [n, 2])."""
@@ -178,74 +82,43 @@ def _period_two(p64: nn.Module, integral_input: bool, t: dict[str, torch.Tensor]
         if todo.numel() == 0:
             break
         t_todo = {k: w[todo] for k, w in t.items()}
-        sub = TwoSteps(p64, integral_input, t_todo, plant)
-        c, ok = _newton(sub, xi[todo] + delta * v[todo], iters, tol)
+        sub = TwoSteps(sim, p64, integral_input, t_todo, plant)
+        c, ok = newton(sub, xi[todo] + delta * v[todo], iters, tol)
         r = torch.arange(len(todo), device=xi.device)
         c2 = ClosedLoop.step(sub, c, r)  # the cycle's other state (one step of F)
         away = ClosedLoop.scaled_residual(sub, c, c2, r).norm(dim=-1) > 1e3 * tol
         rho2, _ = spectral_radius(sub.jacobian(c, r))
         ok = ok & away & (rho2 <= 1 + rho_tol)
-        e1 = tracking_error(c[:, 0], c[:, 1], t_todo).norm(dim=-1)
-        e2 = tracking_error(c2[:, 0], c2[:, 1], t_todo).norm(dim=-1)
+        e1 = sim.error_of(c[:, :sim.loop_dims], t_todo).norm(dim=-1)
+        e2 = sim.error_of(c2[:, :sim.loop_dims], t_todo).norm(dim=-1)
         errors[todo[ok]] = torch.stack([e1, e2], -1)[ok]
         found[todo[ok]] = True
     return found, errors
 
 
-def _newton(loop: ClosedLoop, xi: torch.Tensor, iters: int, tol: float, halvings: int = 12
-            ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Damped Newton on F(xi) = xi per row from xi [N, d]; returns (xi, converged). A step is halved until the
-    scaled residual falls; a row whose residual cannot fall leaves the iteration unconverged."""
-    n = xi.shape[0]
-    rows_all = torch.arange(n, device=xi.device)
-    xi = xi.clone()
-    R = loop.scaled_residual(xi, loop.step(xi, rows_all), rows_all).norm(dim=-1)
-    active = rows_all[R > tol]
-    eye = torch.eye(loop.dim, dtype=xi.dtype, device=xi.device)
-    for _ in range(iters):
-        if active.numel() == 0:
-            break
-        xa = xi[active]
-        G = loop.step(xa, active) - xa
-        step = -(torch.linalg.pinv(loop.jacobian(xa, active) - eye) @ G.unsqueeze(-1)).squeeze(-1)
-        done = torch.zeros(len(active), dtype=torch.bool, device=xi.device)
-        t = 1.0
-        for _ in range(halvings):
-            pend = torch.nonzero(~done).squeeze(-1)
-            cand = xa[pend] + t * step[pend]
-            rc = loop.scaled_residual(cand, loop.step(cand, active[pend]), active[pend]).norm(dim=-1)
-            ok = rc < R[active[pend]]
-            xi[active[pend[ok]]] = cand[ok]
-            R[active[pend[ok]]] = rc[ok]
-            done[pend[ok]] = True
-            if bool(done.all()):
-                break
-            t /= 2
-        active = active[done & (R[active] > tol)]
-    return xi, R <= tol
-
-
-def _slow_rate(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, y: torch.Tensor, sigma: torch.Tensor
+def _slow_rate(sim: type, p64: nn.Module, t: dict[str, torch.Tensor], plant, y: torch.Tensor, sigma: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(A = d e* / d sigma, d y* / d sigma, dF/dy) [n, 2, 2] at a fast equilibrium y of the loop held at sigma: by
-    the implicit function theorem d y* / d sigma = (I - dF/dy)^-1 dF/dsigma, and A = de/dy of that, each part by
-    autograd."""
-    n = len(y)
-    with torch.enable_grad():  # four copies of the batch, copy i's output i summed: one backward pass for all rows
-        yy, ss = y.detach().repeat(4, 1).requires_grad_(True), sigma.detach().repeat(4, 1).requires_grad_(True)
-        t4 = {k: v.repeat(4) for k, v in t.items()}
-        out = torch.cat([ClosedLoop(p64, True, t4, plant, hold=ss).step(yy, torch.arange(4 * n, device=y.device)),
-                         tracking_error(yy[:, 0], yy[:, 1], t4)], -1)
-        g_y, g_s = torch.autograd.grad(out.view(4, n, 4).diagonal(dim1=0, dim2=2).sum(), (yy, ss))
-    g_y, g_s = g_y.view(4, n, 2).transpose(0, 1), g_s.view(4, n, 2).transpose(0, 1)  # [n, output, input]
-    J_y, J_s, E_y = g_y[:, :2], g_s[:, :2], g_y[:, 2:]
-    dy = torch.linalg.pinv(torch.eye(2, dtype=y.dtype, device=y.device) - J_y) @ J_s  # pinv: I - dF/dy may be
-    # singular (a saturated incremental command), as in _newton
+    """(A = d e* / d sigma [n, C, C], d y* / d sigma [n, d, C], dF/dy [n, d, d]) at a fast equilibrium y of the
+    loop held at sigma: by the implicit function theorem d y* / d sigma = (I - dF/dy)^-1 dF/dsigma, and A = de/dy
+    of that, each part by autograd."""
+    n, d, c = len(y), y.shape[-1], sigma.shape[-1]
+    m = d + c  # outputs: F's d, the error's c
+    with torch.enable_grad():  # m copies of the batch, copy i's output i summed: one backward pass for all rows
+        yy, ss = y.detach().repeat(m, 1).requires_grad_(True), sigma.detach().repeat(m, 1).requires_grad_(True)
+        tm = {k: v.repeat(m) for k, v in t.items()}
+        out = torch.cat([ClosedLoop(sim, p64, True, tm, plant, hold=ss).step(yy, torch.arange(m * n, device=y.device)),
+                         sim.error_of(yy, tm)], -1)
+        g_y, g_s = torch.autograd.grad(out.view(m, n, m).diagonal(dim1=0, dim2=2).sum(), (yy, ss))
+    g_y, g_s = g_y.view(m, n, d).transpose(0, 1), g_s.view(m, n, c).transpose(0, 1)  # [n, output, input]
+    J_y, J_s, E_y = g_y[:, :d], g_s[:, :d], g_y[:, d:]
+    dy = torch.linalg.pinv(torch.eye(d, dtype=y.dtype, device=y.device) - J_y) @ J_s  # pinv: I - dF/dy may be
+    # singular (a saturated incremental command), as in newton
     return E_y @ dy, dy, J_y
 
 
-def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: tuple[torch.Tensor, ...],
-              horizon: int, iters: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _wound_up(sim: type, p64: nn.Module, t: dict[str, torch.Tensor], plant, starts: tuple[torch.Tensor, ...],
+              channels: int, horizon: int, iters: int, tol: float
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The loop's state after `horizon` steps for rows with no equilibrium, on the slow flow of their integral.
 
     The fast part (x, z) settles within tens of steps at a held integral state sigma, while sigma_k = sigma_k-1 +
@@ -257,23 +130,24 @@ def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: 
     prediction and one chord step (the Jacobians of the rate), and by Newton again at the end. A row whose e* can
     no longer move (||d e* / d sigma|| times the time left below FLAT_FLOW: its outputs saturated, the box-edge
     seeds) leaves the flow with its error final; one whose step leaves the finite numbers leaves it unconverged.
-    Returns (y [n, 2], sigma [n, 2] at the end, converged at the start and the end)."""
+    Returns (y [n, d], sigma [n, channels] at the end, converged at the start and the end)."""
     n = len(starts[0])
 
     def fast(rows: torch.Tensor, sigma: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sub = {k: v[rows] for k, v in t.items()}
-        y, ok = _newton(ClosedLoop(p64, True, sub, plant, hold=sigma), y, iters, tol)
+        y, ok = newton(ClosedLoop(sim, p64, True, sub, plant, hold=sigma), y, iters, tol)
         return y, ok & torch.isfinite(y).all(-1)
 
     everyone = torch.arange(n, device=starts[0].device)
-    sigma = starts[0].new_zeros(n, 2)
+    sigma = starts[0].new_zeros(n, channels)
     y, ok = fast(everyone, sigma, starts[0])
     for start in starts[1:]:  # a converged row stays where it is (its residual is already below tol)
         if not bool(ok.all()):
             y, ok_s = fast(everyone, sigma, torch.where(ok[:, None], y, start))
             ok |= ok_s
     h = horizon * plant.dt / SLOW_FLOW_STEPS
-    eye = torch.eye(2, dtype=sigma.dtype, device=sigma.device)
+    eye_c = torch.eye(channels, dtype=sigma.dtype, device=sigma.device)
+    eye_d = torch.eye(sim.loop_dims, dtype=sigma.dtype, device=sigma.device)
     flowing = ok.clone()
     for i in range(SLOW_FLOW_STEPS):
         live = torch.nonzero(flowing).squeeze(-1)
@@ -281,11 +155,11 @@ def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: 
             break
         sub = {k: v[live] for k, v in t.items()}
         y_l, s_l = y[live], sigma[live]
-        A, dy, J_y = _slow_rate(p64, sub, plant, y_l, s_l)
+        A, dy, J_y = _slow_rate(sim, p64, sub, plant, y_l, s_l)
         left = (SLOW_FLOW_STEPS - i) * h
         flat = torch.linalg.matrix_norm(A, ord=2) * left <= FLAT_FLOW  # e* no longer moves: the row's flow is done
         if bool(flat.any()):
-            e_l = tracking_error(y_l[:, 0], y_l[:, 1], sub)
+            e_l = sim.error_of(y_l, sub)
             sigma[live[flat]] = s_l[flat] + left * e_l[flat]
             flowing[live[flat]] = False
             keep = ~flat
@@ -293,12 +167,14 @@ def _wound_up(p64: nn.Module, t: dict[str, torch.Tensor], plant: Plant, starts: 
             y_l, s_l, A, dy, J_y = y_l[keep], s_l[keep], A[keep], dy[keep], J_y[keep]
             if not live.numel():
                 break
-        block = torch.cat([torch.cat([h * A, eye.expand(len(live), 2, 2)], -1), A.new_zeros(len(live), 2, 4)], -2)
-        phi = torch.linalg.matrix_exp(block)[:, :2, 2:]  # phi_1(hA) = (hA)^-1 (exp(hA) - I), A singular or not
-        s_n = s_l + h * (phi @ tracking_error(y_l[:, 0], y_l[:, 1], sub).unsqueeze(-1)).squeeze(-1)
+        c = channels
+        block = torch.cat([torch.cat([h * A, eye_c.expand(len(live), c, c)], -1), A.new_zeros(len(live), c, 2 * c)],
+                          -2)
+        phi = torch.linalg.matrix_exp(block)[:, :c, c:]  # phi_1(hA) = (hA)^-1 (exp(hA) - I), A singular or not
+        s_n = s_l + h * (phi @ sim.error_of(y_l, sub).unsqueeze(-1)).squeeze(-1)
         y_p = y_l + (dy @ (s_n - s_l).unsqueeze(-1)).squeeze(-1)  # the tangent's prediction, then one chord step
-        G = ClosedLoop(p64, True, sub, plant, hold=s_n).step(y_p, torch.arange(len(live), device=y.device)) - y_p
-        y_n = y_p - (torch.linalg.pinv(J_y - eye) @ G.unsqueeze(-1)).squeeze(-1)
+        G = ClosedLoop(sim, p64, True, sub, plant, hold=s_n).step(y_p, torch.arange(len(live), device=y.device)) - y_p
+        y_n = y_p - (torch.linalg.pinv(J_y - eye_d) @ G.unsqueeze(-1)).squeeze(-1)
         moved = torch.isfinite(s_n).all(-1) & torch.isfinite(y_n).all(-1)
         y[live[moved]], sigma[live[moved]] = y_n[moved], s_n[moved]
         ok[live[~moved]], flowing[live[~moved]] = False, False
@@ -320,7 +196,7 @@ def _kinds(found: torch.Tensor, rho: torch.Tensor, lead: torch.Tensor, rho_tol: 
     return kind
 
 
-def solve_equilibrium(policy: nn.Module, env: PegConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
+def solve_equilibrium(policy: nn.Module, env: TaskConfig, traj: dict[str, torch.Tensor], *, integral_input: bool,
                       iters: int = 50, tol: float = 1e-9, rho_tol: float = 1e-9, horizon: int | None = None
                       ) -> Equilibrium:
     """The closed loop's equilibrium near the goal for each trajectory of `traj` (parameters and goals, [N]
@@ -331,59 +207,64 @@ def solve_equilibrium(policy: nn.Module, env: PegConfig, traj: dict[str, torch.T
     integral has wound up to at the end of a test of `horizon` steps (None: env.test_horizon), `_wound_up`. Its
     error is the predicted one (the command saturates, a bounded network output or the clip box, and the error
     stops changing; or the test ends while it still falls)."""
-    device = traj["x_d"].device
+    entry = task(env.name)
+    sim, c = entry.simulator(), len(entry.channels)
+    device = next(iter(traj.values())).device
     horizon = env.test_horizon if horizon is None else horizon
     p64 = as_float64(policy)
     t64 = {k: v.to(torch.float64) for k, v in traj.items()}
     plant = plant_of(env, torch.float64, device)
-    n = len(t64["x_d"])
-    goal = goal_states(env, t64)
+    n = len(next(iter(t64.values())))
+    goal, goal_u = sim.goal(t64)
     rows = torch.arange(n, device=device)
-    zeros = torch.zeros(n, 2, dtype=torch.float64, device=device)
+    zeros = torch.zeros(n, c, dtype=torch.float64, device=device)
     # the copy's weights are fixed for the whole solve: a module may keep what it derives from them (peglab.frozen)
     with torch.no_grad(), frozen_weights():
         if integral_input:  # the first start: the goal, at the integral state where the policy commands it
-            u_star = torch.maximum(torch.minimum(goal, plant.u_hi), plant.u_lo)
-            sigma, sigma_ok = solve_goal_equilibrium(lambda s: p64(s[..., :2], s[..., 2:]), u_star, iters, tol)
-            sigma_ok &= (u_star == goal).all(-1)  # a goal outside the command box is no equilibrium
+            u_star = sim.clip(goal_u, plant)
+            sigma, sigma_ok = solve_goal_equilibrium(lambda s: p64(s[..., :c], s[..., c:]), u_star, c, iters, tol)
+            sigma_ok &= (u_star == goal_u).all(-1)  # a goal outside the command box is no equilibrium
             first = torch.cat([goal, sigma], -1)
         else:
             sigma, first = zeros, goal
-        # the second start: the position the policy commands at the goal's error (and that integral state)
-        u0 = p64(zeros, sigma) if integral_input else p64(zeros)
-        u0 = torch.maximum(torch.minimum(u0, plant.u_hi), plant.u_lo)
-        second = torch.cat([u0, sigma], -1) if integral_input else u0
-        loop = ClosedLoop(p64, integral_input, t64, plant)
+        # the second start: where the command the policy gives at the goal's error (and that integral state) holds
+        # the plant, for a task whose constant command holds a state (the peg's: the commanded position)
+        u0 = sim.clip(p64(zeros, sigma) if integral_input else p64(zeros), plant)
+        y0 = sim.commanded(u0, t64)
+        second = None if y0 is None else torch.cat([y0, sigma], -1) if integral_input else y0
+        loop = ClosedLoop(sim, p64, integral_input, t64, plant)
         xi, found = first.clone(), torch.zeros(n, dtype=torch.bool, device=device)
         # with the integral input an equilibrium has e = 0, so where no integral state commands the goal's input
         # there is none to find: those rows go straight to the wind-up below
         tried = torch.nonzero(sigma_ok).squeeze(-1) if integral_input else rows
         if tried.numel():
-            sub = ClosedLoop(p64, integral_input, {k: v[tried] for k, v in t64.items()}, plant)
-            xi[tried], found[tried] = _newton(sub, first[tried], iters, tol)
+            sub = ClosedLoop(sim, p64, integral_input, {k: v[tried] for k, v in t64.items()}, plant)
+            xi[tried], found[tried] = newton(sub, first[tried], iters, tol)
         todo = tried[~found[tried]]
-        if todo.numel():  # what the goal's start misses, from the second
-            sub = ClosedLoop(p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant)
-            x_s, ok = _newton(sub, second[todo], iters, tol)
+        if todo.numel() and second is not None:  # what the goal's start misses, from the second
+            sub = ClosedLoop(sim, p64, integral_input, {k: v[todo] for k, v in t64.items()}, plant)
+            x_s, ok = newton(sub, second[todo], iters, tol)
             xi[todo[ok]], found[todo[ok]] = x_s[ok], True
         rho, lead = spectral_radius(loop.jacobian(xi, rows))
         kind = _kinds(found, rho, lead, rho_tol, KINDS.index(STABLE))
         todo = torch.nonzero(~found).squeeze(-1) if integral_input else todo[:0]
         if todo.numel():  # no equilibrium: the fast part where the integral has wound up to by the test's end
             sub = {k: v[todo] for k, v in t64.items()}
-            u00 = torch.maximum(torch.minimum(p64(zeros[todo], zeros[todo]), plant.u_hi), plant.u_lo)
-            y, s_end, ok = _wound_up(p64, sub, plant, (first[todo, :2], u00), horizon, iters, tol)
-            held = ClosedLoop(p64, integral_input, sub, plant, hold=s_end)
+            d = sim.loop_dims
+            y00 = sim.commanded(sim.clip(p64(zeros[todo], zeros[todo]), plant), sub)
+            starts = (first[todo, :d],) if y00 is None else (first[todo, :d], y00)
+            y, s_end, ok = _wound_up(sim, p64, sub, plant, starts, c, horizon, iters, tol)
+            held = ClosedLoop(sim, p64, integral_input, sub, plant, hold=s_end)
             r2, l2 = spectral_radius(held.jacobian(y, torch.arange(len(todo), device=device)))
             xi[todo] = torch.cat([y, s_end], -1)
             rho[todo], kind[todo] = r2, _kinds(ok, r2, l2, rho_tol, KINDS.index(WINDUP))
-        e = tracking_error(xi[:, 0], xi[:, 1], t64)
+        e = sim.error_of(xi[:, :sim.loop_dims], t64)
         error = e.norm(dim=-1)
         predicted = error.clone()
         cycle = torch.full((n, 2), float("nan"), dtype=torch.float64, device=device)
         flip = torch.nonzero(found & (kind == KINDS.index(OSCILLATING)) & (lead.imag.abs() <= 1e-12)).squeeze(-1)
         if flip.numel():  # a flip: the loop may settle onto a period-2 cycle whose error is the prediction
-            ok, two = _period_two(p64, integral_input, {k: v[flip] for k, v in t64.items()}, plant, xi[flip],
+            ok, two = _period_two(sim, p64, integral_input, {k: v[flip] for k, v in t64.items()}, plant, xi[flip],
                                   loop.jacobian(xi[flip], flip), iters, tol, rho_tol)
             kind[flip[ok]], predicted[flip[ok]], cycle[flip[ok]] = KINDS.index(CYCLE), two[ok].mean(-1), two[ok]
     settles = torch.isin(kind, torch.tensor([KINDS.index(k) for k in SETTLES], device=device))

@@ -7,27 +7,25 @@ from __future__ import annotations
 import torch
 from torch.func import jacrev, vmap
 
-from peglab.envs.peg.config import PegConfig
-from peglab.envs.peg.sim import surface
-
 
 def policy_jacobian(fn, S: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
-    """dpi/ds [N, 2, 4] of the mean action at states S [N, 4]."""
+    """dpi/ds [N, actions, inputs] of the mean action at states S [N, inputs] (the peg's: [N, 2, 4])."""
     jac = vmap(jacrev(lambda s: fn(s.unsqueeze(0)).squeeze(0)))
     return torch.cat([jac(part) for part in S.split(chunk)]) if len(S) else S.new_zeros(0, 2, 4)
 
 
 def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
-    """dpi/dsigma [n, 2, 2] of pi(0, sigma) by one backward pass per output of the batch (rows are independent;
-    as ClosedLoop.jacobian)."""
+    """dpi/dsigma [n, actions, channels] of pi(0, sigma) by one backward pass per output of the batch (rows are
+    independent; as ClosedLoop.jacobian)."""
     with torch.enable_grad():
         s = sigma.detach().requires_grad_(True)
         u = fn(torch.cat([torch.zeros_like(s), s], -1))
-        rows = [torch.autograd.grad(u[:, i].sum(), s, retain_graph=i == 0)[0] for i in range(2)]
+        a = u.shape[1]
+        rows = [torch.autograd.grad(u[:, i].sum(), s, retain_graph=i < a - 1)[0] for i in range(a)]
     return torch.stack(rows, -2)
 
 
-def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, halvings: int = 8
+def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, tol: float, halvings: int = 8
                            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
 
@@ -36,8 +34,8 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
     can land far out on a tanh network's flat part, a little lower than where it started, and stall there); a row
     whose residual no scale lowers has no reachable equilibrium from here and leaves the iteration.
     """
-    n = u_star.shape[0]
-    sigma = torch.zeros(n, 2, dtype=u_star.dtype, device=u_star.device)
+    n, actions = u_star.shape
+    sigma = torch.zeros(n, channels, dtype=u_star.dtype, device=u_star.device)
 
     def residual(sig, target):
         return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
@@ -51,8 +49,8 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
         Js = _sigma_jacobian(fn, sa).to(torch.float64)
         step = -(torch.linalg.pinv(Js) @ Ra.to(torch.float64).unsqueeze(-1)).squeeze(-1).to(sa.dtype)
         scales = 0.5 ** torch.arange(halvings, dtype=sa.dtype, device=sa.device)  # [H]
-        cand = sa.unsqueeze(0) + scales[:, None, None] * step.unsqueeze(0)  # [H, n, 2]
-        Rc = residual(cand.reshape(-1, 2), ua.repeat(halvings, 1)).reshape(halvings, -1, 2)
+        cand = sa.unsqueeze(0) + scales[:, None, None] * step.unsqueeze(0)  # [H, n, channels]
+        Rc = residual(cand.reshape(-1, channels), ua.repeat(halvings, 1)).reshape(halvings, -1, actions)
         best = Rc.norm(dim=-1).argmin(0)
         pick = torch.arange(len(active), device=sa.device)
         improved = Rc[best, pick].norm(dim=-1) < Ra.norm(dim=-1)
@@ -60,9 +58,3 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, iters: int, tol: float, hal
         sigma[active], R[active] = sa, Ra
         active = active[improved & (Ra.norm(dim=-1) > tol)]
     return sigma, R.norm(dim=-1) <= tol
-
-
-def goal_states(env: PegConfig, traj: dict[str, torch.Tensor]) -> torch.Tensor:
-    """(x, z) [N, 2] of the goal: x = x_d, in contact with force f_d (e = 0)."""
-    x = traj["x_d"]
-    return torch.stack([x, surface(x, traj["K1"], traj["K2"]) + traj["f_d"] / traj["K_sur"]], -1)

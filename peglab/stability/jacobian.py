@@ -1,7 +1,7 @@
-"""The exact discrete closed-loop Jacobian of the peg task for any policy (design §4.1), two ways.
+"""The exact discrete closed-loop Jacobian for any policy: any task's by autograd, the peg's also by hand.
 
-State xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and Pi_s = dpi/dsigma (2x2 each) at s_k,
-A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]:
+For the peg (design §4.1), state xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and
+Pi_s = dpi/dsigma (2x2 each) at s_k, A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]:
 
     J = [[I - A + A (Pi_e + dt Pi_s) E,  A Pi_s],      (incremental commands: drop the "- A")
          [dt E,                          I     ]]
@@ -18,8 +18,6 @@ from collections.abc import Callable
 
 import torch
 from torch.func import jacrev, vmap
-
-from peglab.envs.peg.sim import Plant, SimState, advance, tracking_error
 
 
 def error_jacobian(kappa: torch.Tensor, g_prime: torch.Tensor) -> torch.Tensor:
@@ -51,30 +49,31 @@ def spectral_radius(J: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return lead.abs(), lead
 
 
-def closed_loop_step(policy: Callable[..., torch.Tensor], integral_input: bool, xi: torch.Tensor,
-                     traj: dict[str, torch.Tensor], plant: Plant) -> torch.Tensor:
-    """One step of the closed loop on one trajectory's state xi = (x, z, sigma_x,k-1, sigma_f,k-1) [4]: the error
-    and its integral sigma_k, the policy's command at (e_k, sigma_k), the physics; returns xi_{k+1} [4]. `traj`
-    holds that trajectory's parameters and goal (0-dim tensors)."""
-    x, z, sigma_prev = xi[0], xi[1], xi[2:]
-    e = tracking_error(x, z, traj)
+def closed_loop_step(sim: type, policy: Callable[..., torch.Tensor], integral_input: bool, xi: torch.Tensor,
+                     traj: dict[str, torch.Tensor], plant) -> torch.Tensor:
+    """One step of the closed loop of a task's simulator `sim` (peglab.envs.batched.BatchedSim) on one
+    trajectory's state xi = (y, sigma_k-1) [d + channels]: the error and its integral sigma_k, the policy's command
+    at (e_k, sigma_k), the physics; returns xi_{k+1}. `traj` holds that trajectory's parameters and goal (0-dim
+    tensors)."""
+    y, sigma_prev = xi[:sim.loop_dims], xi[sim.loop_dims:]
+    e = sim.error_of(y, traj)
     sigma = sigma_prev + plant.dt * e
     u = (policy(e[None], sigma[None]) if integral_input else policy(e[None]))[0]
-    state = SimState(x=x, z=z, error=e, error_integral=sigma, u_prev=u, step=torch.zeros((), dtype=torch.long))
-    nxt, _ = advance(state, traj, u, plant)
-    return torch.cat([torch.stack([nxt.x, nxt.z]), sigma])
+    nxt, _ = sim.advance(sim.at(y, e, sigma, u), traj, u, plant)
+    return torch.cat([sim.loop_plant(nxt), sigma])
 
 
-def autograd_closed_loop_jacobian(policy: Callable[..., torch.Tensor], integral_input: bool, xi: torch.Tensor,
-                                  traj: dict[str, torch.Tensor], plant: Plant, chunk: int = 8192) -> torch.Tensor:
-    """J [N, 4, 4] = d xi_{k+1} / d xi_k at states xi [N, 4] of trajectories `traj` ([N] tensors), by autograd
+def autograd_closed_loop_jacobian(sim: type, policy: Callable[..., torch.Tensor], integral_input: bool,
+                                  xi: torch.Tensor, traj: dict[str, torch.Tensor], plant, chunk: int = 8192
+                                  ) -> torch.Tensor:
+    """J [N, D, D] = d xi_{k+1} / d xi_k at states xi [N, D] of trajectories `traj` ([N] tensors), by autograd
     (`jacrev` of `closed_loop_step` under `vmap`). A clipped command and free space come out flat, as the clip and
-    the contact force's min are."""
+    the peg's contact force's min are."""
     keys = sorted(traj)
 
     def one(x1: torch.Tensor, *values: torch.Tensor) -> torch.Tensor:
-        return closed_loop_step(policy, integral_input, x1, dict(zip(keys, values, strict=True)), plant)
+        return closed_loop_step(sim, policy, integral_input, x1, dict(zip(keys, values, strict=True)), plant)
 
     jac = vmap(jacrev(one))
     parts = [jac(xi[i:i + chunk], *(traj[k][i:i + chunk] for k in keys)) for i in range(0, len(xi), chunk)]
-    return torch.cat(parts) if parts else xi.new_zeros(0, 4, 4)
+    return torch.cat(parts) if parts else xi.new_zeros(0, xi.shape[-1], xi.shape[-1])

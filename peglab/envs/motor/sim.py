@@ -65,12 +65,12 @@ def sample(cfg: MotorConfig, n: int, gen: torch.Generator, distribution: str, de
 def advance(s: MotorState, t: dict[str, torch.Tensor], u: torch.Tensor, p: MotorPlant
             ) -> tuple[MotorState, torch.Tensor]:
     """One dt of every trajectory under torque commands u [N, 1]: the next state and the rewards [N]."""
-    command = u[:, 0].clamp(p.u_lo, p.u_hi)
+    command = u[..., 0].clamp(p.u_lo, p.u_hi)
     torque = s.torque + p.dt / t["tau_m"] * (command - s.torque)
     omega = s.omega + p.dt / t["J"] * (torque - t["b"] * s.omega - t["T_L"])
     theta = s.theta + p.dt * omega
     error = (t["theta_d"] - theta).unsqueeze(-1)
-    reward = -(error[:, 0].abs() + p.w_du * (u - s.u_prev)[:, 0].abs())
+    reward = -(error[..., 0].abs() + p.w_du * (u - s.u_prev)[..., 0].abs())
     return MotorState(theta=theta, omega=omega, torque=torque, error=error,
                       error_integral=s.error_integral + p.dt * error, u_prev=u, step=s.step + 1), reward
 
@@ -83,7 +83,7 @@ class MotorSim(BatchedSim):
     advance = staticmethod(advance)
 
     @staticmethod
-    def make_plant(cfg: MotorConfig, device: torch.device) -> MotorPlant:
+    def make_plant(cfg: MotorConfig, device: torch.device, dtype: torch.dtype = torch.float32) -> MotorPlant:
         return MotorPlant(float(cfg.dt), float(cfg.u_clip[0]), float(cfg.u_clip[1]), float(cfg.w_du))
 
     @staticmethod
@@ -97,3 +97,39 @@ class MotorSim(BatchedSim):
     @staticmethod
     def outputs(s: MotorState) -> torch.Tensor:
         return s.theta.unsqueeze(-1)
+
+    # the loop state xi = (theta, omega, torque, sigma_k-1): the audit's (peglab.stability)
+    loop_dims = 3
+
+    @staticmethod
+    def loop_plant(s: MotorState) -> torch.Tensor:
+        return torch.stack([s.theta, s.omega, s.torque], -1)
+
+    @staticmethod
+    def error_of(y: torch.Tensor, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        return (t["theta_d"] - y[..., 0]).unsqueeze(-1)
+
+    @staticmethod
+    def at(y: torch.Tensor, error: torch.Tensor, sigma: torch.Tensor, u_prev: torch.Tensor) -> MotorState:
+        return MotorState(theta=y[..., 0], omega=y[..., 1], torque=y[..., 2], error=error, error_integral=sigma,
+                          u_prev=u_prev, step=torch.zeros(y.shape[:-1], dtype=torch.long, device=y.device))
+
+    @staticmethod
+    def goal(t: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """At rest at theta_d with the actuator holding the load: torque = u = T_L."""
+        y = torch.stack([t["theta_d"], torch.zeros_like(t["theta_d"]), t["T_L"]], -1)
+        return y, t["T_L"].unsqueeze(-1)
+
+    @staticmethod
+    def clip(u: torch.Tensor, p: MotorPlant) -> torch.Tensor:
+        return u.clamp(p.u_lo, p.u_hi)
+
+    @staticmethod
+    def passes(u: torch.Tensor, p: MotorPlant) -> torch.Tensor:
+        return (u > p.u_lo) & (u < p.u_hi)
+
+    @staticmethod
+    def rates(t: dict[str, torch.Tensor], p: MotorPlant) -> torch.Tensor:
+        """theta moves dt per unit of speed, omega dt / J per unit of net torque, the torque dt / tau_m per unit of
+        the command's gap."""
+        return torch.stack([torch.full_like(t["J"], p.dt), p.dt / t["J"], p.dt / t["tau_m"]], -1)

@@ -14,7 +14,7 @@ PEG = register(Task(
     config=PegConfig, sim="peglab.envs.peg.sim:PegSim", channels=("x", "f"),
     meanings=("position", "force"), outputs=("x", "z"), actions=2,
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="error", integral_key="error_integral",
-    certifies=("constraint",), audited=True,
+    certifies=("constraint",), local_audit="peglab.envs.peg.audit:near_goal",
     # 0.002 is a fifth of the 0.01 position error that matters; 0.02 is 1% of the largest |f_d| (2) and a fifth
     # of the smallest (0.1): oscillations above ~0.0028 / ~0.028 of amplitude, trends of 0.001 m/s, 0.01 N/s
     # over a window of 1000 steps at dt = 0.002

@@ -136,10 +136,10 @@ class PegSim(BatchedSim):
     state_class = SimState
 
     @staticmethod
-    def make_plant(cfg: PegConfig, device: torch.device) -> Plant:
-        return Plant(float(cfg.dt), torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], device=device),
-                     torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], device=device), cfg.w_du, cfg.du_penalty,
-                     cfg.action_mode)
+    def make_plant(cfg: PegConfig, device: torch.device, dtype: torch.dtype = torch.float32) -> Plant:
+        return Plant(float(cfg.dt), torch.tensor([cfg.u_x_clip[0], cfg.u_z_clip[0]], dtype=dtype, device=device),
+                     torch.tensor([cfg.u_x_clip[1], cfg.u_z_clip[1]], dtype=dtype, device=device), cfg.w_du,
+                     cfg.du_penalty, cfg.action_mode)
 
     sample = staticmethod(sample_trajectories)
     advance = staticmethod(advance)
@@ -156,3 +156,42 @@ class PegSim(BatchedSim):
     @staticmethod
     def outputs(s: SimState) -> torch.Tensor:
         return torch.stack([s.x, s.z], dim=-1)
+
+    # the loop state xi = (x, z, sigma_x,k-1, sigma_f,k-1): the audit's (peglab.stability)
+    loop_dims = 2
+
+    @staticmethod
+    def loop_plant(s: SimState) -> torch.Tensor:
+        return torch.stack([s.x, s.z], -1)
+
+    @staticmethod
+    def error_of(y: torch.Tensor, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        return tracking_error(y[..., 0], y[..., 1], t)
+
+    @staticmethod
+    def at(y: torch.Tensor, error: torch.Tensor, sigma: torch.Tensor, u_prev: torch.Tensor) -> SimState:
+        return SimState(x=y[..., 0], z=y[..., 1], error=error, error_integral=sigma, u_prev=u_prev,
+                        step=torch.zeros(y.shape[:-1], dtype=torch.long, device=y.device))
+
+    @staticmethod
+    def goal(t: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """x = x_d, in contact with force f_d; the absolute command that holds a position is that position."""
+        y = torch.stack([t["x_d"], surface(t["x_d"], t["K1"], t["K2"]) + t["f_d"] / t["K_sur"]], -1)
+        return y, y
+
+    @staticmethod
+    def clip(u: torch.Tensor, p: Plant) -> torch.Tensor:
+        return torch.maximum(torch.minimum(u, p.u_hi), p.u_lo)
+
+    @staticmethod
+    def passes(u: torch.Tensor, p: Plant) -> torch.Tensor:
+        return (u > p.u_lo) & (u < p.u_hi)
+
+    @staticmethod
+    def rates(t: dict[str, torch.Tensor], p: Plant) -> torch.Tensor:
+        """dt / tau per channel: the residual then reads as the commanded position's gap."""
+        return p.dt / torch.stack([t["tau_x"], t["tau_z"]], -1)
+
+    @staticmethod
+    def commanded(u: torch.Tensor, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        return u  # a lag settles where it is commanded
