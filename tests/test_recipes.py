@@ -1,6 +1,6 @@
-"""The three recipes of docs/architecture.md, done: a copy of the repository gets exactly the blocks the document
-shows (a new algorithm variant, a preset with one claim, a report metric) and nothing else, then runs them as a
-user would, through the command line. What the document says is then what works."""
+"""The four recipes of docs/architecture.md, done: a copy of the repository gets exactly the blocks the document
+shows (a new algorithm variant, a preset with one claim, a report metric, a new task) and nothing else, then runs
+them as a user would, through the command line. What the document says is then what works."""
 
 from __future__ import annotations
 
@@ -22,6 +22,9 @@ from peglab.aggregate.paper import REACHED_ONLY
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "architecture.md"
+RECIPE_FILES = {"peglab/algos/ppo_linear.py", "conf/algo/ppo_linear.yaml", "conf/experiment/width16.yaml",
+                "peglab/aggregate/experiments/width16.py", "peglab/aggregate/metrics.py",
+                "peglab/envs/lag/__init__.py", "peglab/envs/lag/sim.py", "conf/env/lag.yaml"}
 BLOCK = re.compile(r"^```\w+ (file|add-to)=(\S+)\n(.*?)^```$", re.S | re.M)
 
 
@@ -34,6 +37,7 @@ def apply(tree: Path, kind: str, target: str, text: str) -> Path:
     if kind == "file":
         path = tree / target
         assert not path.exists(), f"the recipe's {target} already exists"
+        path.parent.mkdir(parents=True, exist_ok=True)  # a new task's package
         path.write_text(text)
         return path
     rel, symbol = target.split(":")
@@ -53,8 +57,7 @@ def tree(tmp_path_factory) -> Path:
     shutil.copytree(ROOT / "peglab", root / "peglab", ignore=ignore)
     shutil.copytree(ROOT / "conf", root / "conf", ignore=ignore)
     touched = {apply(root, *b).relative_to(root).as_posix() for b in recipe_blocks()}
-    assert touched == {"peglab/algos/ppo_linear.py", "conf/algo/ppo_linear.yaml", "conf/experiment/width16.yaml",
-                       "peglab/aggregate/experiments/width16.py", "peglab/aggregate/metrics.py"}
+    assert touched == RECIPE_FILES
     return root
 
 
@@ -78,9 +81,7 @@ def changed_files(tree: Path) -> set[str]:
 
 
 def test_the_recipes_touch_only_their_files(tree):
-    assert changed_files(tree) == {"peglab/algos/ppo_linear.py", "conf/algo/ppo_linear.yaml",
-                                   "conf/experiment/width16.yaml", "peglab/aggregate/experiments/width16.py",
-                                   "peglab/aggregate/metrics.py"}
+    assert changed_files(tree) == RECIPE_FILES
 
 
 def test_recipe_a_new_algorithm_variant_trains_and_reads_as_a_controller(tree, tmp_path):
@@ -145,3 +146,24 @@ def test_recipe_a_report_metric_lands_in_results_and_the_report(width16_sweep):
     text = (width16_sweep / "report" / "report.md").read_text()
     header = next(line for line in text.splitlines() if line.startswith("| arm | distribution | mark | seeds |"))
     assert "p90_final_error" in header
+
+
+def test_recipe_a_new_task_trains_evaluates_and_audits(tree, tmp_path):
+    """Recipe 4: `env=lag` (three files) trains ppo_tc, evaluates on both distributions with its own columns and
+    audits it by its closed loop; a certified algorithm is refused on it."""
+    run(tree, "peglab", "env=lag", *TINY, "scale.eval_distributions=[train,shifted]", "audit.samples=500",
+        f"out_dir={tmp_path}", "name=lag")
+    (cfg_path,) = [p for p in tmp_path.rglob(names.CONFIG_FILE) if ".hydra" not in p.parts]
+    cell = cfg_path.parent
+    assert (cell / names.DONE_FILE).exists() and yaml.safe_load(cfg_path.read_text())["env"]["name"] == "lag"
+    ev = pd.read_csv(cell / names.EVAL_FILE)
+    assert {"final_e_y", "K", "y_d", "y0", "final_y"} <= set(ev.columns) and "final_e_x" not in ev
+    assert set(ev[names.DISTRIBUTION]) == {"train", "shifted"}
+    assert ev[names.PRED_KIND].notna().all()  # every test trajectory predicted by the audit
+    audit = pd.read_csv(cell / names.AUDIT_FILE)
+    assert set(audit.metric) == {"pred_gt_0.2", "pred_gt_0.4", "eq_windup", "eq_missing", "eq_unstable",
+                                 "eq_unstable_osc", "eq_unstable_drift"}
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    proc = subprocess.run([sys.executable, "-m", "peglab", "env=lag", "algo=cppo", *TINY, f"out_dir={tmp_path}"],
+                          cwd=tree, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "derived for the tasks peg, not env=lag" in proc.stderr
