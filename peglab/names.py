@@ -21,6 +21,12 @@ def cell_name(algo: str, actor: int, critic: int, seed: int) -> str:
     return f"{algo}-net{actor}c{critic}-seed{seed}"
 
 
+# ---- the jobs a config runs (its `job`; peglab.config.Job is built from them, peglab.jobs runs them)
+JOB_CELL = "cell"  # train a cell (or evaluate an untrained policy: the PI baseline)
+JOB_LANDSCAPE = "landscape"  # the PI force-gain grid of Fig. 1(a)
+JOB_GENERALIZE = "generalize"  # evaluate a trained cell's checkpoint on the shifted distribution
+JOBS = (JOB_CELL, JOB_LANDSCAPE, JOB_GENERALIZE)
+
 GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <sweep dir>/generalization/<cell>
 
 # ---- statuses recorded in provenance.json

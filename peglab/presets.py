@@ -14,6 +14,7 @@ import yaml
 from omegaconf import OmegaConf
 
 from peglab.locations import conf_dir
+from peglab.names import JOB_GENERALIZE
 
 CONF_DIR = conf_dir()
 
@@ -85,7 +86,7 @@ def selected_arms(experiment: str, arms: list[str] | None) -> list[Arm]:
 
 def evaluates_checkpoints(experiment: str) -> bool:
     """The preset trains nothing: it evaluates other presets' cells' checkpoints (`job: generalize`)."""
-    return _experiment(experiment).get("job") == "generalize"
+    return _experiment(experiment).get("job") == JOB_GENERALIZE
 
 
 def _presets() -> tuple[str, ...]:

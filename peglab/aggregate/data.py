@@ -143,7 +143,7 @@ def _trained(cell: Cell) -> bool:
 
 
 def _is_general(cell: Cell) -> bool:
-    return cell.config.get("job") == "generalize"
+    return cell.config.get("job") == names.JOB_GENERALIZE
 
 
 def _read(path: Path) -> pd.DataFrame:

@@ -16,7 +16,7 @@ from peglab.validation import check_name
 def cells_parent(config: dict) -> Path:
     """The folder a resolved config's cells live in: <out_dir>/<name>/<scale>[/generalization]."""
     parent = Path(str(config["out_dir"])) / str(config["name"]) / str(config["scale"]["name"])
-    return parent / names.GENERALIZATION_DIR if config["job"] == "generalize" else parent
+    return parent / names.GENERALIZATION_DIR if config["job"] == names.JOB_GENERALIZE else parent
 
 
 def group_cell_dirs(config: dict, over: dict) -> list[Path] | None:

@@ -68,7 +68,7 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
     if not (root / names.DONE_FILE).exists() or not files.config.exists():
         return []
     raw = yaml.safe_load(files.config.read_text())
-    if raw.get("job") != "cell" or not spec(raw["algo"]["name"]).trained:
+    if raw.get("job") != names.JOB_CELL or not spec(raw["algo"]["name"]).trained:
         return []
     cfg = from_dict(raw)
     rows = []

@@ -140,14 +140,14 @@ def _parts(cfgs: list[RunConfig], pending: list[int]) -> list[list[int]]:
     one at a time for a generalize job (each reads its own checkpoint)."""
     if not pending:
         return []
-    if cfgs[0].job == "generalize":
+    if cfgs[0].job == Job.generalize:
         return [[i] for i in pending]
     return [pending]
 
 
 def _run_part(cfgs, files, device, threads, callback, stop, identity, on_failed, compiled
               ) -> list[dict[str, Any] | None]:
-    if cfgs[0].job == "generalize":  # evaluation of a checkpoint: one seed at a time
+    if cfgs[0].job == Job.generalize:  # evaluation of a checkpoint: one seed at a time
         return [generalize(c, f, device, threads, identity, compiled) for c, f in zip(cfgs, files, strict=True)]
     if not spec(cfgs[0].algo.name).trained:
         return evaluate_only(cfgs, files, device, threads, compiled)

@@ -10,6 +10,7 @@ from typing import Any
 
 import torch
 
+from peglab import names
 from peglab.algos import spec
 from peglab.checkpoints import load_weights
 from peglab.config import RunConfig, to_dict
@@ -24,7 +25,7 @@ from peglab.threads import CellThreads
 def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
     """The folder of the training cell a generalize job reads: same identity, in the sweep folder."""
     parent = Path(cfg.out_dir) / cfg.name / cfg.scale.name
-    return parent / folder_name(parent, {**to_dict(cfg), "job": "cell"}, over)
+    return parent / folder_name(parent, {**to_dict(cfg), "job": names.JOB_CELL}, over)
 
 
 def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
