@@ -1,4 +1,4 @@
-"""Where peglab's own files are (torch-free, Hydra-free, a leaf): the config tree."""
+"""Where peglab's own files are (torch-free, Hydra-free, a leaf): the config tree, `CONF_DIR`."""
 
 from __future__ import annotations
 
@@ -11,3 +11,6 @@ def conf_dir() -> Path:
     here = Path(__file__).resolve().parent
     installed = here / "conf"
     return installed if (installed / "config.yaml").is_file() else here.parent / "conf"
+
+
+CONF_DIR = conf_dir()  # read once; Hydra's calls take it as str(CONF_DIR)

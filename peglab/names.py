@@ -28,6 +28,8 @@ JOB_GENERALIZE = "generalize"  # evaluate a trained cell's checkpoint on the shi
 JOBS = (JOB_CELL, JOB_LANDSCAPE, JOB_GENERALIZE)
 
 GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <sweep dir>/generalization/<cell>
+SWEEPS_DIR = "sweeps"  # under a sweep dir: one record per launched sweep definition (peglab.cli.sweep writes them,
+# the aggregator reads them: peglab.aggregate.sweep_kind)
 
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"

@@ -13,10 +13,8 @@ from dataclasses import dataclass
 import yaml
 from omegaconf import OmegaConf
 
-from peglab.locations import conf_dir
+from peglab.locations import CONF_DIR
 from peglab.names import JOB_GENERALIZE
-
-CONF_DIR = conf_dir()
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from peglab.aggregate.arms import ARMS_CSV, ARMS_MD, ARMS_SEEDS_CSV
 from peglab.aggregate.cells import find_cells
 from peglab.aggregate.data import load_pool
 from peglab.aggregate.paper import write_paper
-from peglab.aggregate.sweep_kind import SWEEPS_DIR, split_sweep
+from peglab.aggregate.sweep_kind import split_sweep
 from peglab.store import CellFiles
 from tests.test_aggregate import make_cell
 
@@ -34,8 +34,8 @@ def lr_cell(root, algo, seed, lr, identity, **kw):
 
 
 def record(sweep, experiment, overrides):
-    (sweep / SWEEPS_DIR).mkdir(parents=True, exist_ok=True)
-    (sweep / SWEEPS_DIR / f"{experiment}-0123abcd.yaml").write_text(yaml.safe_dump({"overrides": overrides}))
+    (sweep / names.SWEEPS_DIR).mkdir(parents=True, exist_ok=True)
+    (sweep / names.SWEEPS_DIR / f"{experiment}-0123abcd.yaml").write_text(yaml.safe_dump({"overrides": overrides}))
 
 
 SHARED = {"scale.episodes": 20}  # every cell overrides it: shown once, in no arm's label
@@ -124,9 +124,6 @@ def test_a_plain_sweep_gets_no_paper_claims(lr_sweep):
 
 
 def test_the_rule_that_tells_a_preset_sweep(tmp_path, lr_sweep):
-    from peglab.cli.sweep import SWEEPS_DIR as WRITTEN
-
-    assert SWEEPS_DIR == WRITTEN
     cells = find_cells(lr_sweep)
     assert not split_sweep(lr_sweep, cells).preset
     record(lr_sweep, "stability", ["scale=tiny"])  # a preset ran here too: the lr arm is an extra one

@@ -14,7 +14,7 @@ import yaml
 
 from peglab import identity, names
 from peglab.cli import cell_dir
-from peglab.cli.sweep import SWEEPS_DIR, CellState, find_sweeps, format_states, status_main
+from peglab.cli.sweep import CellState, find_sweeps, format_states, status_main
 
 ROOT = Path(__file__).resolve().parents[1]
 # the smallest real sweep: 16 episodes of 256 steps per cell, two seeds
@@ -69,9 +69,9 @@ def test_status_of_the_out_dir_root_shows_both_cells_and_their_overrides(tiny_sw
 def test_status_finds_every_sweep_below_a_folder_and_counts_them_all(tiny_sweep):
     """A second sweep recorded elsewhere under the root, never run: its cell is pending, so the exit is 1."""
     other = tiny_sweep / "other" / "tiny"
-    (other / SWEEPS_DIR).mkdir(parents=True)
+    (other / names.SWEEPS_DIR).mkdir(parents=True)
     record = {"overrides": ["name=other", "seed=5", "algo.lr=3e-4", f"out_dir={tiny_sweep}"], "params": {}}
-    (other / SWEEPS_DIR / "sweep-00000000.yaml").write_text(yaml.safe_dump(record))
+    (other / names.SWEEPS_DIR / "sweep-00000000.yaml").write_text(yaml.safe_dump(record))
     try:
         res = run("status", str(tiny_sweep))
         assert res.returncode == 1, res.stderr

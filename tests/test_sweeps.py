@@ -38,7 +38,7 @@ def cell(*overrides: str) -> str:
 def jobs(*overrides: str) -> list[list[str]]:
     """The cells a sweep with these command-line overrides launches (the basic sweeper's own expansion)."""
     args = quote_numeric_choices(list(overrides))
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         plain = [a for a in args if "," not in a]  # compose refuses sweeps; the preset's own params come from here
         cfg = hydra_compose(config_name="config", overrides=plain, return_hydra_config=True)
         params = {k: str(v) for k, v in cfg.hydra.sweeper.params.items()}
@@ -70,7 +70,7 @@ def test_cli_sweeps_narrow_a_preset():
 
 def test_cell_folders_follow_names_cell_name():
     """Hydra's sweep subdir (conf/config.yaml) and the generalize job's lookup name the same folder."""
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = hydra_compose(config_name="config", overrides=["algo=cppo", "net=512c32", "seed=4"],
                             return_hydra_config=True)
         assert cfg.hydra.sweep.subdir == names.cell_name("cppo", 512, 32, 4) == "cppo-net512c32-seed4"

@@ -23,11 +23,11 @@ from pathlib import Path
 
 import yaml
 
+from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _is_general, _trained, common_overrides
 from peglab.presets import PRESETS, preset_arms
 
-SWEEPS_DIR = "sweeps"  # peglab.cli.sweep.SWEEPS_DIR (the CLI layer imports Hydra; tests/test_arms.py pins them equal)
 PRESET_FOLDER = "paper"  # every preset's `name`: outputs/paper/<scale>
 _ABSENT = object()
 
@@ -51,7 +51,7 @@ class Split:
 def _records(root: Path) -> dict[str, list[str]]:
     """Each sweep record's experiment (`<experiment>-<hash>.yaml`) -> the keys its command line sets."""
     out: dict[str, list[str]] = {}
-    for path in sorted((root / SWEEPS_DIR).glob("*.yaml")):
+    for path in sorted((root / names.SWEEPS_DIR).glob("*.yaml")):
         try:
             overrides = (yaml.safe_load(path.read_text()) or {}).get("overrides") or []
         except (OSError, yaml.YAMLError):
@@ -83,7 +83,7 @@ def split_sweep(root: Path, cells: list[Cell]) -> Split:
     elif Path(root).resolve().parent.name == PRESET_FOLDER:
         why = f"it is the presets' folder `{PRESET_FOLDER}/{Path(root).resolve().name}`"
     else:
-        seen = ", ".join(f"`{SWEEPS_DIR}/{e}-*.yaml`" for e in records)
+        seen = ", ".join(f"`{names.SWEEPS_DIR}/{e}-*.yaml`" for e in records)
         why = (f"its sweep records ({seen}) name no experiment preset" if records else "it has no sweep record")
         return Split(False, f"{why}, and it is not a `{PRESET_FOLDER}/<scale>` folder", [], trained)
     grid = {(a.algo, a.actor, a.critic) for p in PRESETS for a in preset_arms(p)}

@@ -13,9 +13,10 @@ runs in the folder Hydra chose (`hydra.run.dir`, or the sweep's subdir with `-m`
 
 from __future__ import annotations
 
-from peglab.cli.compose import CONF_DIR, compose, quote_numeric_choices
+from peglab.cli.compose import compose, quote_numeric_choices
 from peglab.cli.errors import one_line
 from peglab.cli.folders import cell_dir
 from peglab.cli.main import entry, main
+from peglab.locations import CONF_DIR
 
 __all__ = ["CONF_DIR", "cell_dir", "compose", "entry", "main", "one_line", "quote_numeric_choices"]

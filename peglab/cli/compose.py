@@ -15,11 +15,9 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from peglab import budget, identity
 from peglab.cli.errors import one_line, section_error
 from peglab.config import RunConfig
-from peglab.locations import conf_dir
+from peglab.locations import CONF_DIR
 from peglab.loggers import check_logger
 from peglab.validation import validate, validate_wide
-
-CONF_DIR = str(conf_dir())
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 
@@ -38,7 +36,7 @@ def group_defaults(choices: tuple[tuple[str, str], ...]) -> dict:
         from hydra import compose as hydra_compose
         from hydra import initialize_config_dir
 
-        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             cfg = hydra_compose(config_name="config", overrides=overrides)
     return plain(cfg)
 
@@ -117,7 +115,7 @@ def compose_job(overrides: list[str] | tuple[str, ...] = ()) -> Composed:
     from omegaconf.errors import OmegaConfBaseException
 
     overrides = list(overrides)
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         try:
             cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(overrides),
                                 return_hydra_config=True)

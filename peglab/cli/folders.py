@@ -9,7 +9,8 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from peglab import identity, names
-from peglab.cli.compose import CONF_DIR, cell_identity, plain, quote_numeric_choices
+from peglab.cli.compose import cell_identity, plain, quote_numeric_choices
+from peglab.locations import CONF_DIR
 from peglab.validation import check_name
 
 
@@ -79,7 +80,7 @@ def cell_dir(overrides: list[str] | tuple[str, ...] = ()) -> Path:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = hydra_compose(config_name="config", overrides=quote_numeric_choices(list(overrides)),
                             return_hydra_config=True)
         return Path(str(cfg.hydra.run.dir))

@@ -15,7 +15,6 @@ from omegaconf import DictConfig, OmegaConf
 from peglab import interrupts, names
 from peglab.cli import sweep
 from peglab.cli.compose import (
-    CONF_DIR,
     MULTIRUN_FLAGS,
     cell_identity,
     flags_first,
@@ -27,10 +26,11 @@ from peglab.cli.folders import _remove_hydra_leftovers, group_cell_dirs
 from peglab.cli.help import HELP_FLAGS
 from peglab.cli.launcher import _in_multirun, parallel_cells
 from peglab.config import Job
+from peglab.locations import CONF_DIR
 from peglab.logs import LOG, set_cell
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def _hydra_main(cfg: DictConfig) -> float | None:
     """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed).
     Under an optimising sweeper (not Hydra's basic one: `hydra/sweeper=optuna`) it returns the cell's `objective`

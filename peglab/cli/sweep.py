@@ -39,11 +39,11 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import InterpolationResolutionError
 
 from peglab import names
+from peglab.locations import CONF_DIR
 
 if TYPE_CHECKING:
     from peglab.store import CellFiles
 
-SWEEPS_DIR = "sweeps"  # under the sweep dir: one record per launched sweep definition
 PENDING, CHANGED, INVALID = names.PENDING, "changed", "invalid"
 STATUS_ORDER = (names.DONE, names.FAILED, names.RUNNING, names.INTERRUPTED, PENDING, CHANGED, INVALID)
 
@@ -75,7 +75,7 @@ def write_record(config: DictConfig) -> Path:
     experiment = config.hydra.runtime.choices.get("experiment") or "sweep"
     sweeper = str(config.hydra.sweeper.get("_target_", BASIC))
     digest = hashlib.sha256(json.dumps([overrides, params, sweeper]).encode()).hexdigest()[:8]
-    path = Path(config.hydra.sweep.dir) / SWEEPS_DIR / f"{experiment}-{digest}.yaml"
+    path = Path(config.hydra.sweep.dir) / names.SWEEPS_DIR / f"{experiment}-{digest}.yaml"
     atomic_write(path, yaml.safe_dump({"overrides": overrides, "params": params, "sweeper": sweeper,
                                        "launched": now()}, sort_keys=False))
     return path
@@ -105,13 +105,11 @@ def record_job(record: Path, overrides: list[str]) -> None:
 
 
 def _compose(overrides: list[str]) -> DictConfig:
-    from peglab.cli.compose import CONF_DIR
-
     gh = GlobalHydra.instance()
     if not gh.is_initialized():
         from hydra import initialize_config_dir
 
-        initialize_config_dir(config_dir=CONF_DIR, version_base="1.3")
+        initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3")
     return gh.hydra.compose_config("config", overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False)
 
 
@@ -204,12 +202,12 @@ def find_sweeps(root: Path) -> list[Path]:
     found = []
     for folder, subdirs, _ in os.walk(root):
         here = Path(folder)
-        if (here / SWEEPS_DIR).is_dir():
+        if (here / names.SWEEPS_DIR).is_dir():
             found.append(here)
         elif CellFiles(here).config.exists():
             subdirs[:] = []  # a cell: its checkpoints hold no sweep
             continue
-        subdirs[:] = sorted(d for d in subdirs if d != SWEEPS_DIR and not d.startswith("."))
+        subdirs[:] = sorted(d for d in subdirs if d != names.SWEEPS_DIR and not d.startswith("."))
     return sorted(found)
 
 
@@ -226,14 +224,14 @@ def find_cell_folders(root: Path) -> list[Path]:
             found.append(Path(folder))
             subdirs[:] = []
             continue
-        subdirs[:] = sorted(d for d in subdirs if d != SWEEPS_DIR and not d.startswith("."))
+        subdirs[:] = sorted(d for d in subdirs if d != names.SWEEPS_DIR and not d.startswith("."))
     return sorted(found)
 
 
 def sweep_states(sweep_dir: Path) -> list[CellState]:
     """Every cell of every sweep recorded under `sweep_dir`, once each, in launch order."""
     seen: dict[str, CellState] = {}
-    for rec in sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml")):
+    for rec in sorted((sweep_dir / names.SWEEPS_DIR).glob("*.yaml")):
         for state in record_states(sweep_dir, rec):
             seen.setdefault(state.subdir, state)
     return list(seen.values())
@@ -319,7 +317,7 @@ def status_main(argv: list[str] | None = None) -> int:
     seen: set[Path] = set()
     for i, sweep_dir in enumerate(sweeps):
         states = sweep_states(sweep_dir)
-        records = ", ".join(p.name for p in sorted((sweep_dir / SWEEPS_DIR).glob("*.yaml"))) or "no records"
+        records = ", ".join(p.name for p in sorted((sweep_dir / names.SWEEPS_DIR).glob("*.yaml"))) or "no records"
         print(("\n" if i else "") + f"{sweep_dir} ({records}):\n{format_states(states)}")
         every += states
         seen |= {(sweep_dir / s.subdir).resolve() for s in states}
@@ -333,7 +331,7 @@ def status_main(argv: list[str] | None = None) -> int:
         print(("\n" if sweeps else "") + f"{args.folder} (cells outside any sweep record):\n{format_states(loose)}")
         every += loose
     if not every:
-        print(f"peglab status: error: no cell folder and no sweep record ({SWEEPS_DIR}/) at or below "
+        print(f"peglab status: error: no cell folder and no sweep record ({names.SWEEPS_DIR}/) at or below "
               f"{args.folder}", file=sys.stderr)
         return 2
     if len(sweeps) + bool(loose) > 1:
