@@ -87,7 +87,7 @@ ADDED_EVAL_COLUMNS = (*FINAL_POSITION, *PREDICTION_COLUMNS)  # an eval.csv writt
 EVAL_COLUMNS = (EVAL_MARK, DISTRIBUTION, TRAJ, *EVAL_METRICS, *PARAM_NAMES, *GOAL_NAMES, *INIT_NAMES, FAILURE_CLASS,
                 *ADDED_EVAL_COLUMNS)
 
-# ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
+# ---- audit.csv: columns and metric names (AUDIT_METRICS, in the order audit.csv writes them)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
 # what each audit fraction counts, in one line (docs/protocol.md, "The stability audit", says why each is computed)
 AUDIT_MEANINGS = {
@@ -109,6 +109,7 @@ AUDIT_MEANINGS = {
     "not_certified": "draws whose policy Jacobian leaves C-PPO's certified set: 100% for any unconstrained network "
                      "by its structure, 0% for C-PPO by construction",
 }
+AUDIT_METRICS = tuple(AUDIT_MEANINGS)  # what peglab.stability.audit computes, each cell's audit.csv rows
 # the audit's fractions a cell's summary prints (a cell audited before the predictions has no pred_gt_*)
 AUDIT_SHOWN = ("pred_gt_0.2", "pred_gt_0.4", "eq_missing", "eq_unstable", "not_certified")
 _NO_CONTACT = "n/a: no sampled state was in contact with no command clipped"

@@ -21,7 +21,6 @@ from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.rollout import rollout
-from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS as EQUILIBRIUM_KINDS
@@ -101,7 +100,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
         for i in members:
             res = audit_policy(policies[i], cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                bounds=bounds, distribution=dist, seed=audit_seed(cfg, dist), device=device)
-            files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS)
+            files[i].audit.append((mark, dist, m, res.fractions[m], res.n[m]) for m in names.AUDIT_METRICS)
         LOG.info(f"auditing episode {mark}, {dist} distribution: done in {time.perf_counter() - start:.1f} s")
     metrics: list[Metrics | None] = [{} if f is not None else None for f in files]
     n = cfg.scale.eval_trajectories

@@ -210,15 +210,14 @@ def test_audit_text_says_what_each_fraction_means_and_why_one_is_missing(monkeyp
     """Each fraction printed with its one-line meaning; a fraction with nothing to count says why, not `nan%`."""
     import peglab.jobs.evaluate as jobs_evaluate
     from peglab.cli.audit import main as audit_main
-    from peglab.stability.audit import METRICS
 
-    fractions = dict.fromkeys(METRICS, 0.25) | {"frozen_unstable_contact": float("nan"), "n": 9}
+    fractions = dict.fromkeys(names.AUDIT_METRICS, 0.25) | {"frozen_unstable_contact": float("nan"), "n": 9}
     monkeypatch.setattr(jobs_evaluate, "audit_cell", lambda *a, **k: {"train": fractions})
     assert audit_main(["any-cell", "--distributions", "train"]) == 0
     out = capsys.readouterr().out
     assert not re.search(r"\bnan\b", out, re.IGNORECASE)
     lines = {ln.split()[0]: ln for ln in out.splitlines() if ln.startswith("  ")}
-    assert set(lines) == set(METRICS)
+    assert set(lines) == set(names.AUDIT_METRICS)
     assert "25.000%" in lines["eq_missing"] and names.AUDIT_MEANINGS["eq_missing"] in lines["eq_missing"]
     assert "no sampled state was in contact" in lines["frozen_unstable_contact"]
     assert names.AUDIT_DOC in out

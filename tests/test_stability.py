@@ -12,6 +12,7 @@ from conftest import defaults
 from test_env import oracle_rollout, peak_to_peak
 from torch.func import jacrev
 
+from peglab import names
 from peglab.algos.cppo import ConstraintConfig
 from peglab.algos.cppo_mean import ConstrainedPegMean
 from peglab.algos.pi_mean import PIController
@@ -292,6 +293,7 @@ def test_audit_of_an_unconstrained_policy_without_integral_finds_no_goal_equilib
     res = audit_policy(net, env, _audit_cfg(2000), integral_input=False,
                        bounds=certified_bounds(env, ConstraintConfig()), distribution="train", seed=0)
     assert res.fractions["eq_missing"] == 1.0 and res.fractions["not_certified"] == 1.0
+    assert tuple(res.fractions) == tuple(res.n) == names.AUDIT_METRICS  # what it computes is what audit.csv names
 
 
 def test_pi_default_gains_never_fail_on_the_training_distribution():

@@ -43,7 +43,6 @@ from peglab.presets import Arm
 ARMS_MD, ARMS_CSV, ARMS_SEEDS_CSV, ARMS_FIGURE = "arms.md", "arms.csv", "arms_seeds.csv", "arms"
 TRAIN_RETURN = "train_return_last_10pct"  # results.csv's name for it
 EVAL_VALUES = (names.EVAL_RETURN, names.FRAC_ERR_GT_04, names.FRAC_ERR_GT_02)
-AUDIT_VALUES = names.AUDIT_SHOWN
 STATS = ("median", "min", "max")
 ID_COLUMNS = ["arm", "algo", "actor", "critic", "overrides"]
 
@@ -105,7 +104,7 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
     eval_dists, audit_dists = _distributions(pool.eval), _distributions(audit)
     columns = [*ID_COLUMNS, "seed", "cell", "status", "episodes", TRAIN_RETURN, "mark",
                *(f"{m}/{d}" for d in eval_dists for m in EVAL_VALUES),
-               *(f"audit/{m}/{d}" for d in audit_dists for m in AUDIT_VALUES)]
+               *(f"audit/{m}/{d}" for d in audit_dists for m in names.AUDIT_SHOWN)]
     rows = []
     for a in arms:
         returns = final_returns(pool, a.arm)
@@ -125,7 +124,7 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
                     values = evaluate(g)
                     row |= {f"{m}/{d}": values[m] for m in EVAL_VALUES}
                 if not au.empty:
-                    at = au[(au["seed"] == seed) & (au[names.EVAL_MARK] == mark) & au["metric"].isin(AUDIT_VALUES)]
+                    at = au[(au["seed"] == seed) & (au[names.EVAL_MARK] == mark) & au["metric"].isin(names.AUDIT_SHOWN)]
                     row |= {f"audit/{r['metric']}/{r[names.DISTRIBUTION]}": float(r["value"])
                             for _, r in at.iterrows()}
             rows.append(row)
@@ -194,7 +193,7 @@ def md_rows(table: pd.DataFrame) -> tuple[list[dict], list[dict]]:
                    "deterministic return": _spread(r, f"{names.EVAL_RETURN}/{d}", False),
                    "final error > 0.4": _spread(r, f"{names.FRAC_ERR_GT_04}/{d}", True),
                    "final error > 0.2": _spread(r, f"{names.FRAC_ERR_GT_02}/{d}", True)}
-            row |= {f"audit {m}": _spread(r, f"audit/{m}/{d}", True) for m in AUDIT_VALUES}
+            row |= {f"audit {m}": _spread(r, f"audit/{m}/{d}", True) for m in names.AUDIT_SHOWN}
             marks.append(row)
     return training, marks
 

@@ -25,8 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print JSON")
     args = ap.parse_args(argv)
     from peglab.jobs.evaluate import audit_cell
-    from peglab.names import AUDIT_DOC, AUDIT_MEANINGS, AUDIT_NAN
-    from peglab.stability.audit import METRICS
+    from peglab.names import AUDIT_DOC, AUDIT_MEANINGS, AUDIT_METRICS, AUDIT_NAN
 
     try:
         result = audit_cell(args.path, mark=args.mark, samples=args.samples, distributions=args.distributions,
@@ -40,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for dist, fr in result.items():
             print(f"{args.path} [{dist} distribution, n={fr['n']} (mu, goal) draws]")
-            for m in METRICS:
+            for m in AUDIT_METRICS:
                 value = f"{100 * fr[m]:7.3f}%" if fr[m] == fr[m] else AUDIT_NAN.get(m, "n/a: no draws")
                 print(f"  {m:<24} {value}  {AUDIT_MEANINGS[m]}")
         print(f"(how each is computed: {AUDIT_DOC})")

@@ -31,7 +31,6 @@ from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.progress import duration
 from peglab.protocol import audit_bounds, audit_seed, evaluate_policy
-from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.store import CellFiles, atomic_write, checkpoint_episodes, now, sha256_file
 from peglab.threads import cell_threads
@@ -46,7 +45,7 @@ class Evaluation:
     distribution: str
     trajectories: int
     metrics: dict[str, float]  # eval_return, frac_final_error_gt_0.4, frac_final_error_gt_0.2
-    audit: dict[str, float]  # the audit's fractions (peglab.stability.audit.METRICS)
+    audit: dict[str, float]  # the audit's fractions (peglab.names.AUDIT_METRICS)
     checkpoint: str | None  # the checkpoint file read (None: the policy as built)
 
     @property
@@ -199,5 +198,5 @@ def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None
     for dist in distributions:
         res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
                            distribution=dist, seed=audit_seed(cfg, dist), device=dev)
-        out[dist] = {m: res.fractions[m] for m in AUDIT_METRICS} | {"n": cfg.audit.samples}
+        out[dist] = {m: res.fractions[m] for m in names.AUDIT_METRICS} | {"n": cfg.audit.samples}
     return out

@@ -26,7 +26,6 @@ from peglab.device import resolve_device
 from peglab.logs import LOG
 from peglab.policy import mean_module
 from peglab.protocol import audit_bounds, audit_seed, predict
-from peglab.stability.audit import METRICS as AUDIT_METRICS
 from peglab.stability.audit import audit_policy
 from peglab.stability.equilibrium import KINDS
 from peglab.store import CellFiles, git_state, now, sha256_file
@@ -78,7 +77,7 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
                     res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                        bounds=audit_bounds(cfg), distribution=dist, seed=audit_seed(cfg, dist),
                                        device=dev)
-                    new_audit += [(mark, dist, m, res.fractions[m], res.n[m]) for m in AUDIT_METRICS]
+                    new_audit += [(mark, dist, m, res.fractions[m], res.n[m]) for m in names.AUDIT_METRICS]
         files.eval.rewrite(evals)
         files.audit.rewrite([dict(zip(names.AUDIT_COLUMNS, map(str, row), strict=True)) for row in new_audit])
         prov = files.read_provenance()

@@ -21,6 +21,7 @@ derived by hand, `jacobian.closed_loop_jacobian`, is the tests' oracle), and the
   range, no cross terms, h_lo <= p <= h_hi);
   1.0 for any unconstrained MLP by structure, 0 for C-PPO by construction.
 
+Their names, in audit.csv's order, are `peglab.names.AUDIT_METRICS` (with a line on each: `AUDIT_MEANINGS`).
 A channel whose command is clipped has a zero Jacobian row (the clip is flat there).
 """
 
@@ -32,7 +33,6 @@ import torch
 from torch import nn
 
 from peglab.config import AuditConfig, EnvConfig
-from peglab.names import AUDIT_MEANINGS
 from peglab.sim import sample_trajectories, surface
 from peglab.stability.boundaries import jury_stable
 from peglab.stability.bounds import CertifiedBounds
@@ -40,8 +40,6 @@ from peglab.stability.equilibrium import KINDS, WINDUP, as_float64, plant_of, so
 from peglab.stability.goal import policy_jacobian, solve_goal_equilibrium
 from peglab.stability.jacobian import autograd_closed_loop_jacobian, spectral_radius
 
-METRICS = tuple(AUDIT_MEANINGS)  # pred_gt_0.2 / _0.4, eq_windup, eq_missing, eq_unstable (_osc, _drift),
-# frozen_unstable_contact, jury_violation_x / _f, not_certified
 PREDICTED = {"pred_gt_0.2": 0.2, "pred_gt_0.4": 0.4}  # the predicted fractions and their thresholds
 
 
