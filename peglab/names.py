@@ -48,6 +48,17 @@ TRAIN_RETURN = "train_return"  # one row per finished training episode, `episode
 # the loggers and the figures use these, one step per batch
 TRAIN_RETURN_MEAN = "train_return_mean"
 TRAIN_RETURN_STD = "train_return_std"
+# a cell's training return at its start and at its end (summary.json; cells.csv, results.csv and arms.csv carry the
+# last): the mean TRAIN_RETURN over its first / last tenth of episodes (`tenth`)
+TRAIN_RETURN_FIRST = "train_return_first_10pct"
+TRAIN_RETURN_LAST = "train_return_last_10pct"
+
+
+def tenth(episodes: int) -> int:
+    """How many episodes a cell's first or last 10% of training returns averages: a tenth, at least one."""
+    return max(1, episodes // 10)
+
+
 LOSS_OBJECTIVE = "loss_objective"  # per iteration: means over the update's minibatches
 LOSS_CRITIC = "loss_critic"
 LOSS_ENTROPY = "loss_entropy"

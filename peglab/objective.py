@@ -14,12 +14,11 @@ from pathlib import Path
 
 from peglab import names
 
-TRAIN_RETURN_LAST = "train_return_last_10pct"
 AT_LAST_MARK = (names.EVAL_RETURN, names.FRAC_ERR_GT_04, names.FRAC_ERR_GT_02)
 
 
 def allowed(distributions: Sequence[str]) -> list[str]:
-    return [TRAIN_RETURN_LAST, *(f"{m}/{d}" for m in AT_LAST_MARK for d in distributions)]
+    return [names.TRAIN_RETURN_LAST, *(f"{m}/{d}" for m in AT_LAST_MARK for d in distributions)]
 
 
 def check(objective: str, distributions: Sequence[str]) -> None:
@@ -36,8 +35,8 @@ def cell_value(cell_dir: Path, objective: str) -> float:
     files = CellFiles(cell_dir)
     if not files.done.exists():
         return math.nan
-    if objective == TRAIN_RETURN_LAST:
-        value = files.read_summary().get(TRAIN_RETURN_LAST)
+    if objective == names.TRAIN_RETURN_LAST:
+        value = files.read_summary().get(names.TRAIN_RETURN_LAST)
         return math.nan if value is None else float(value)
     rows = [r for r in files.curve.read() if r["metric"] == objective]
     return float(max(rows, key=lambda r: int(r["episodes"]))["value"]) if rows else math.nan

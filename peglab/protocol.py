@@ -184,7 +184,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
     """Headline numbers of a finished cell, read back from its own tables."""
     curve = files.curve.read()
     returns = [float(r["value"]) for r in curve if r["metric"] == names.TRAIN_RETURN]
-    k = max(1, len(returns) // 10)
+    k = names.tenth(len(returns))
     evals = files.eval.read()
     last_mark = max((int(r[names.EVAL_MARK]) for r in evals), default=None)
     fractions: dict[str, dict[str, float]] = {}
@@ -201,8 +201,8 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
     return {
         "scale": cfg.scale.name,
         "episodes": len(returns),
-        "train_return_first_10pct": sum(returns[:k]) / k if returns else None,
-        "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
+        names.TRAIN_RETURN_FIRST: sum(returns[:k]) / k if returns else None,
+        names.TRAIN_RETURN_LAST: sum(returns[-k:]) / k if returns else None,
         "eval_mark": last_mark,
         "final_error_fractions": fractions,
         "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": _finite_or_none(float(r["value"]))
@@ -246,7 +246,7 @@ def audit_legend(indent: str = "    ") -> str:
 def format_summary(summary: dict) -> str:
     """A summary (`summarize`) as the lines a finished cell prints."""
     lines = [f"peglab: cell done: {summary['cell_dir']}"]
-    first, last = summary["train_return_first_10pct"], summary["train_return_last_10pct"]
+    first, last = summary[names.TRAIN_RETURN_FIRST], summary[names.TRAIN_RETURN_LAST]
     if first is not None:
         lines.append(f"  training return (mean per episode): first 10% {first:.1f}, last 10% {last:.1f} "
                      f"over {summary['episodes']} episodes")

@@ -138,6 +138,26 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
         assert needle not in report and not cited.any().any()
 
 
+def test_one_rule_for_a_cells_first_and_last_tenth_of_returns(tmp_path):
+    """summary.json (peglab.protocol.summarize), final_returns and results.csv average the same episodes,
+    names.tenth's: of 25 episodes returning -1 .. -25, the first 2 (-1.5) and the last 2 ((-24 - 25) / 2)."""
+    from types import SimpleNamespace
+
+    from peglab.aggregate.results import results_table
+    from peglab.protocol import summarize
+
+    assert [names.tenth(n) for n in (0, 1, 9, 10, 19, 20, 25, 99, 100)] == [1, 1, 1, 1, 1, 2, 2, 9, 10]
+    sweep = tmp_path / "paper" / "tiny"
+    make_cell(sweep / "ppo_tc-net32c32-seed0", "ppo_tc", 0, returns=[-float(e) for e in range(1, 26)],
+              errors={10: [0.1] * 4, 20: [0.1] * 4})
+    summary = summarize(SimpleNamespace(scale=SimpleNamespace(name="tiny")), CellFiles(sweep / "ppo_tc-net32c32-seed0"))
+    assert (summary[names.TRAIN_RETURN_FIRST], summary[names.TRAIN_RETURN_LAST]) == (-1.5, -24.5)
+    cells = find_cells(sweep)
+    assert list(final_returns(load_pool(cells), preset_arms("stability")[0])) == [-24.5]
+    last = results_table(cells).set_index("metric").loc[names.TRAIN_RETURN_LAST]
+    assert (last["value"], last["n"], last["mark"]) == (-24.5, 2, 25)
+
+
 def test_results_table_by_hand(pool_dir):
     """results.csv: one row per (cell, mark, distribution, metric), numbers worked out from the fixture."""
     from peglab.aggregate.results import RESULT_COLUMNS, RESULTS_FILE, results_table

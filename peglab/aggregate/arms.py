@@ -41,7 +41,6 @@ from peglab.identity import flatten, format_value, label
 from peglab.presets import Arm
 
 ARMS_MD, ARMS_CSV, ARMS_SEEDS_CSV, ARMS_FIGURE = "arms.md", "arms.csv", "arms_seeds.csv", "arms"
-TRAIN_RETURN = "train_return_last_10pct"  # results.csv's name for it
 EVAL_VALUES = (names.EVAL_RETURN, names.FRAC_ERR_GT_04, names.FRAC_ERR_GT_02)
 STATS = ("median", "min", "max")
 ID_COLUMNS = ["arm", "algo", "actor", "critic", "overrides"]
@@ -102,7 +101,7 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
     distribution's `<metric>/<distribution>` and `audit/<metric>/<distribution>` (NaN where the seed has none)."""
     audit = pool.audit[pool.audit["source"] == "training"] if not pool.audit.empty else pool.audit
     eval_dists, audit_dists = _distributions(pool.eval), _distributions(audit)
-    columns = [*ID_COLUMNS, "seed", "cell", "status", "episodes", TRAIN_RETURN, "mark",
+    columns = [*ID_COLUMNS, "seed", "cell", "status", "episodes", names.TRAIN_RETURN_LAST, "mark",
                *(f"{m}/{d}" for d in eval_dists for m in EVAL_VALUES),
                *(f"audit/{m}/{d}" for d in audit_dists for m in names.AUDIT_SHOWN)]
     rows = []
@@ -117,7 +116,7 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
             row = {"arm": a.label, "algo": a.arm.algo, "actor": a.arm.actor, "critic": a.arm.critic,
                    "overrides": label(a.overrides), "seed": seed, "cell": c.root.name, "status": c.status,
                    "episodes": _episodes(curve, seed),
-                   TRAIN_RETURN: float(returns[seed]) if seed in returns.index else math.nan, "mark": mark}
+                   names.TRAIN_RETURN_LAST: float(returns[seed]) if seed in returns.index else math.nan, "mark": mark}
             if mark is not None:
                 at = ev[(ev["seed"] == seed) & (ev[names.EVAL_MARK] == mark)]
                 for d, g in at.groupby(names.DISTRIBUTION):
@@ -134,7 +133,7 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
 def arms_table(seeds: pd.DataFrame, arms: list[ArmCells]) -> pd.DataFrame:
     """One row per arm: seeds (its cells, any status), cells done, seeds_at_mark (those evaluated at the arm's last
     mark), and each value of `seeds_table` as `<value>_median`, `_min`, `_max` over the seeds that have it."""
-    values = [c for c in seeds.columns if c == TRAIN_RETURN or "/" in c]
+    values = [c for c in seeds.columns if c == names.TRAIN_RETURN_LAST or "/" in c]
     columns = [*ID_COLUMNS, "seeds", "cells_done", "mark", "seeds_at_mark",
                *(f"{v}_{s}" for v in values for s in STATS)]
     rows = []
@@ -182,7 +181,7 @@ def _mark(value) -> str:
 def md_rows(table: pd.DataFrame) -> tuple[list[dict], list[dict]]:
     """arms.md's two tables: per arm (training), and per (arm, distribution) at the arm's last mark."""
     training = [{"arm": r["arm"], "seeds": r["seeds"], "cells done": r["cells_done"],
-                 "training return, last 10% of episodes: median [range]": _spread(r, TRAIN_RETURN, False)}
+                 "training return, last 10% of episodes: median [range]": _spread(r, names.TRAIN_RETURN_LAST, False)}
                 for _, r in table.iterrows()]
     dists = _dists_of(table.columns)
     marks = []

@@ -20,7 +20,7 @@ from peglab.store import sha256_file
 
 CORRUPT = "corrupt"
 CELL_COLUMNS = ("cell", "status", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "episodes",
-                "train_return_last_10pct", "frac_final_error_gt_0.4", "frac_final_error_gt_0.2", "problem")
+                names.TRAIN_RETURN_LAST, "frac_final_error_gt_0.4", "frac_final_error_gt_0.2", "problem")
 
 
 @dataclass
@@ -43,7 +43,7 @@ class Cell:
                 "net_actor": c.get("net", {}).get("actor"), "net_critic": c.get("net", {}).get("critic"),
                 "seed": c.get("seed"), "overrides": self.overrides, "scale": c.get("scale", {}).get("name"),
                 "episodes": s.get("episodes"),
-                "train_return_last_10pct": s.get("train_return_last_10pct"),
+                names.TRAIN_RETURN_LAST: s.get(names.TRAIN_RETURN_LAST),
                 "frac_final_error_gt_0.4": fr.get(names.FRAC_ERR_GT_04),
                 "frac_final_error_gt_0.2": fr.get(names.FRAC_ERR_GT_02), "problem": self.problem}
 

@@ -27,7 +27,6 @@ from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _read
 from peglab.aggregate.metrics import evaluate
 from peglab.aggregate.stats import dedupe_rows
-from peglab.aggregate.tables import FINAL_SHARE
 
 RESULTS_FILE = "results.csv"
 ID_COLUMNS = ("cell", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "job")
@@ -56,8 +55,8 @@ def cell_results(cell: Cell) -> list[tuple]:
     if not cu.empty:
         ret = dedupe_rows(cu[cu["metric"] == names.TRAIN_RETURN], ["episodes"]).sort_values("episodes")
         if len(ret):
-            k = max(1, int(len(ret) * FINAL_SHARE))
-            rows.append((int(ret["episodes"].max()), "train", "train_return_last_10pct",
+            k = names.tenth(len(ret))
+            rows.append((int(ret["episodes"].max()), "train", names.TRAIN_RETURN_LAST,
                          float(ret["value"].iloc[-k:].mean()), k))
     return rows
 

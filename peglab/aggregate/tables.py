@@ -25,7 +25,6 @@ from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed
 
 CURVE_BINS = 20
 PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
-FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
 FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
 FAILURE_CLASSES = names.FAILURE_CLASSES
 CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n", "median"]
@@ -41,14 +40,14 @@ def pct(x: float) -> str:
 
 # ------------------------------------------------------------------------------------------------ per-cell numbers
 def final_returns(pool: Pool, arm: Arm) -> pd.Series:
-    """Per seed: the mean training return over the cell's last FINAL_SHARE of episodes."""
+    """Per seed: the mean training return over the cell's last 10% of episodes (`names.tenth`)."""
     cu = arm_rows(pool.curve, arm)
     if cu.empty:
         return pd.Series(dtype=float)
     out = {}
     for seed, g in cu.groupby("seed"):
         v = g.sort_values("episodes")["value"].to_numpy(float)
-        out[seed] = v[-max(1, int(len(v) * FINAL_SHARE)):].mean()
+        out[seed] = v[-names.tenth(len(v)):].mean()
     return pd.Series(out)
 
 
