@@ -1,6 +1,6 @@
 """The paper's experiments as a registry: one module per preset (`conf/experiment/<name>.yaml`), each with
 
-- `NAME`: the preset's name; `SECTION`: the paper's section (the report walks the experiments in its order);
+- `NAME`: the preset's name; `PAPER_SECTION`: the paper's section (the report walks the experiments in its order);
 - `figures(pool, out) -> list[Path]`: its figures (PNG, PDF) and the CSV behind each, under `out`;
 - `claims(pool, claims)`: its claims, added to a `claims.Claims` collector with the paper's numbers beside ours;
 - optionally `report(pool) -> list[str]`: its own sections of report.md (markdown blocks).
@@ -18,7 +18,7 @@ from types import ModuleType
 
 
 def _section_key(module: ModuleType) -> tuple[int | str, ...]:
-    return tuple(int(p) if p.isdigit() else p for p in module.SECTION.split("-"))
+    return tuple(int(p) if p.isdigit() else p for p in module.PAPER_SECTION.split("-"))
 
 
 _MODULES = [importlib.import_module(f"{__name__}.{m.name}") for m in pkgutil.iter_modules(__path__)]

@@ -14,7 +14,7 @@ from peglab.aggregate.plots import generalization_figure
 from peglab.aggregate.tables import FORCE_TOL, POSITION_TOL, arm_rows, estimate, seed_fraction
 
 NAME = "generalization"
-SECTION = "V-E-2"  # the paper's section: the report walks the experiments in this order
+PAPER_SECTION = "V-E-2"  # the paper's section: the report walks the experiments in this order
 
 
 def figures(pool: Pool, out: Path) -> list[Path]:

@@ -24,7 +24,7 @@ from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.tables import arm_rows, audit_table
 
 NAME = "overfitting"
-SECTION = "V-E-3"  # the paper's section: the report walks the experiments in this order
+PAPER_SECTION = "V-E-3"  # the paper's section: the report walks the experiments in this order
 NEEDS = 3000  # the paper's claims sit at ~2000 episodes; a collapse there must also be held (COLLAPSE_HOLD)
 CURVE_CSV_COLUMNS = ["arm", "algo", "actor", "critic", "seed", "episode", "batch_mean", "smoothed"]
 SEED_COLUMNS = ["arm", "algo", "actor", "critic", "seed", "episodes", "collapsed", "onset", "best", "best_episode",

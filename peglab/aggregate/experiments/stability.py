@@ -26,7 +26,7 @@ from peglab.aggregate.tables import (
 )
 
 NAME = "stability"
-SECTION = "V-E-1"  # the paper's section: the report walks the experiments in this order
+PAPER_SECTION = "V-E-1"  # the paper's section: the report walks the experiments in this order
 
 
 def figures(pool: Pool, out: Path) -> list[Path]:

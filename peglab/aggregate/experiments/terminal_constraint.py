@@ -14,7 +14,7 @@ from peglab.aggregate.plots import curves_figure
 from peglab.aggregate.tables import estimate, final_returns
 
 NAME = "terminal_constraint"
-SECTION = "V-D"  # the paper's section: the report walks the experiments in this order
+PAPER_SECTION = "V-D"  # the paper's section: the report walks the experiments in this order
 
 
 def figures(pool: Pool, out: Path) -> list[Path]:
