@@ -161,7 +161,7 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
 
 INJECT = """
 import sys
-import peglab.jobs as jobs
+import peglab.jobs.group as jobs
 real = jobs.train_group
 def failing(cfgs, *args, **kwargs):
     if cfgs[0].seed == 1:

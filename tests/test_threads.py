@@ -77,7 +77,7 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
     count; provenance says all three."""
     import json
 
-    import peglab.jobs as jobs
+    import peglab.jobs.group as jobs
     import peglab.jobs.train as train
     import peglab.protocol as protocol
     from peglab import names
