@@ -39,7 +39,6 @@ import json
 import os
 import platform
 import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -51,6 +50,7 @@ from pathlib import Path
 import torch
 
 from benchmarks import flops, phases
+from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, window_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 IMPLS = ("peglab", "reference", "sb3")
@@ -121,18 +121,6 @@ def set_threads(threads: int) -> None:
         torch.set_num_threads(threads)
 
 
-def compose_cfg(width: int, threads: int, *extra: str):
-    from peglab.cli import compose
-
-    return compose([f"net={width}", f"threads={threads}", "progress=none", "logger=none", *extra])
-
-
-def summary(values: list[float], stat: str = "median") -> dict:
-    center = statistics.median(values) if stat == "median" else statistics.fmean(values)
-    return {"center": center, "stat": stat, "min": min(values), "max": max(values), "n": len(values),
-            "values": values}
-
-
 def rss_mib() -> dict[str, float]:
     """This process's peak (VmHWM) and current (VmRSS) resident set, MiB.
 
@@ -178,10 +166,6 @@ def loadavg() -> str:
 
 
 # ------------------------------------------------------------------------------------------------ training
-class _WindowDone(Exception):
-    """Raised by the window's callback to stop a peglab cell after its timed iterations."""
-
-
 def _throughput(stamps: list[float], warmup: int, iters: int, frames_per_batch: int) -> float:
     return iters * frames_per_batch / (stamps[warmup + iters - 1] - stamps[warmup - 1])
 
@@ -196,12 +180,12 @@ def window_peglab(cfg, warmup: int, iters: int) -> float:
     def callback(event: CellEvent) -> None:
         stamps.append(time.perf_counter())
         if event.counters.iteration >= warmup + iters:
-            raise _WindowDone
+            raise WindowDone
 
     with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
         try:
             run_cell(cfg, Path(tmp) / "cell", callback=callback)
-        except _WindowDone:
+        except WindowDone:
             pass
     if len(stamps) < warmup + iters:
         raise RuntimeError(f"the peglab cell ended after {len(stamps)} iterations, before its window")
@@ -219,13 +203,13 @@ def window_group(cfg, warmup: int, iters: int, size: int) -> float:
     def callback(event: CellEvent) -> None:
         stamps.append(time.perf_counter())
         if event.counters.iteration >= warmup + iters:
-            raise _WindowDone
+            raise WindowDone
 
     seeds = [cfg.seed + 1000 * k for k in range(size)]
     with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
         try:
             run_group([solo(cfg, s) for s in seeds], [Path(tmp) / f"seed{s}" for s in seeds], callback=callback)
-        except _WindowDone:
+        except WindowDone:
             pass
     if len(stamps) < warmup + iters:
         raise RuntimeError(f"the peglab group ended after {len(stamps)} iterations, before its window")
@@ -247,14 +231,6 @@ def window_sb3(cfg, warmup: int, iters: int) -> float:
 
 
 WINDOWS = {"peglab": window_peglab, "reference": window_reference, "sb3": window_sb3}
-
-
-def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int, *extra: str):
-    """A cell that never reaches an episode mark within its window: no evaluation, audit or checkpoint in it."""
-    frames = (warmup + iters + 1) * 2048
-    episodes = 16 * (frames // 4000 + 2)  # beyond the window at the default 16 envs x 4000-step episodes
-    return compose_cfg(width, threads, f"seed={seed}", f"scale.episodes={episodes}", "scale.checkpoint_marks=[]",
-                       "scale.eval_marks=[]", *extra)
 
 
 def _mode_metric(metric: str, compiled: bool) -> str:
@@ -640,26 +616,6 @@ def bench_learning(args, log) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------------ report
-def _fmt(value: float, unit: str) -> str:
-    if unit == "env-steps/s":
-        return f"{value / 1000:.1f}k" if value >= 1000 else f"{value:.0f}"
-    if unit == "ratio":
-        return f"{value:.2f}"
-    if unit == "difference":
-        return f"{value:.3g}"
-    if unit in ("MiB", "return"):
-        return f"{value:.0f}" if abs(value) >= 100 else f"{value:.1f}"
-    return f"{value:.3g}" if value < 100 else f"{value:.0f}"
-
-
-def _cell(row: dict | None) -> str:
-    if row is None:
-        return ""
-    if row["n"] == 1:
-        return _fmt(row["center"], row["unit"])
-    return f"{_fmt(row['center'], row['unit'])} ({_fmt(row['min'], row['unit'])}–{_fmt(row['max'], row['unit'])})"
-
-
 def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
     columns = ("peglab", "reference", "sb3", "peglab/reference", "peglab/sb3", "vs eager")
     group_columns = {"group/reference": "peglab/reference", "group/sb3": "peglab/sb3"}
@@ -669,18 +625,18 @@ def markdown(rows: list[dict], info: dict[str, str], notes: list[str]) -> str:
     for metric in metrics:
         group = {r["impl"]: r for r in rows if r["metric"] == metric}
         unit = next(r["unit"] for r in group.values() if r["unit"] not in ("ratio", "difference"))
-        cells = [_cell(group.get(c)) for c in columns]
+        cells = [cell_text(group.get(c)) for c in columns]
         if "peglab-reference" in group:
-            cells[3] = "diff " + _cell(group["peglab-reference"])
+            cells[3] = "diff " + cell_text(group["peglab-reference"])
         if "group-solo" in group:  # each seed in a group against its solo run
-            cells[3] = "group - solo " + _cell(group["group-solo"])
+            cells[3] = "group - solo " + cell_text(group["group-solo"])
         for name, col in group_columns.items():
             if name in group:
-                cells[columns.index(col)] = _cell(group[name])
+                cells[columns.index(col)] = cell_text(group[name])
         if "group/peglab" in group:  # the gain over a solo cell, in the reference column's place
-            cells[1] = "vs solo " + _cell(group["group/peglab"])
+            cells[1] = "vs solo " + cell_text(group["group/peglab"])
         if "compiled/eager" in group:
-            cells[5] = _cell(group["compiled/eager"])
+            cells[5] = cell_text(group["compiled/eager"])
         lines.append(f"| {metric} | {unit} | " + " | ".join(cells) + " |")
     lines += ["", "Training: env-steps/s, median (min–max) over windows; ratios are per round (peglab / other "
               "throughput: higher is better for peglab). reference = benchmarks/reference_ppo.py (pure-torch PPO) for "

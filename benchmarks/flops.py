@@ -27,6 +27,8 @@ from pathlib import Path
 
 import torch
 
+from benchmarks.common import summary
+
 DEFAULT_ARMS = "ppo_tc:256,ppo_tc:512,ppo_tc:512c32,cppo:256,cppo:512,cppo:512c32"
 
 
@@ -93,12 +95,6 @@ class Arm:
 
 def net_label(net: str) -> str:
     return f"3x{net[:-3]}/3x{net[-2:]}" if "c" in net else f"3x{net}"
-
-
-def summary(values: list[float]) -> dict:
-    """The median of a measurement with its range (benchmarks/bench.py's row format)."""
-    return {"center": statistics.median(values), "stat": "median", "min": min(values), "max": max(values),
-            "n": len(values), "values": values}
 
 
 def bench_flops(args, log) -> list[dict]:

@@ -20,10 +20,11 @@ from pathlib import Path
 
 import torch
 
+from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, window_cfg
+
 
 def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int) -> dict[str, float]:
     import peglab.jobs.train as train
-    from benchmarks.bench import _WindowDone, window_cfg
     from peglab.config import solo
     from peglab.jobs import run_group
 
@@ -52,7 +53,7 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
     def callback(event) -> None:
         stamps.append(time.perf_counter())
         if event.counters.iteration >= warmup + iters:
-            raise _WindowDone
+            raise WindowDone
 
     train.ppo_update, train.Collector = timed_update, TimedCollector
     try:
@@ -60,7 +61,7 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
             try:
                 run_group([solo(cfg, s) for s in range(group)], [Path(tmp) / f"seed{s}" for s in range(group)],
                           callback=callback)
-            except _WindowDone:
+            except WindowDone:
                 pass
     finally:
         train.ppo_update, train.Collector = real_update, real_collector
@@ -74,7 +75,6 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
 
 def _evaluation(width: int, group: int, n: int, h: int, compile: bool) -> tuple[float, float]:
     """(one policy's rollout, the group's rollouts one after the other), seconds, compile excluded."""
-    from benchmarks.bench import compose_cfg
     from peglab.config import solo
     from peglab.policy import build_group, gaussian_head
     from peglab.protocol import eval_seed
@@ -99,8 +99,6 @@ def _evaluation(width: int, group: int, n: int, h: int, compile: bool) -> tuple[
 
 
 def bench_phases(args, log) -> list[dict]:
-    from benchmarks.bench import summary
-
     width, group, rounds = args.phase_width, args.phase_group, args.phase_rounds
     n, h = args.phase_eval_n, args.phase_eval_h
     rows = []
@@ -143,14 +141,12 @@ def bench_phases(args, log) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     """The phases as their own table: eager, compiled and the ratio, one row per measurement."""
-    from benchmarks.bench import _cell
-
     lines = ["| phase | unit | eager | compiled | eager/compiled |", "|---|---|---|---|---|"]
     for metric in dict.fromkeys(r["metric"] for r in rows if r["section"] == "phases"):
         by = {r["impl"]: r for r in rows if r["metric"] == metric}
         unit = next((r["unit"] for r in by.values() if r["impl"] != "eager/compiled"), "ratio")
-        lines.append(f"| {metric.removeprefix('phases, ')} | {unit} | {_cell(by.get('eager'))} | "
-                     f"{_cell(by.get('compiled'))} | {_cell(by.get('eager/compiled'))} |")
+        lines.append(f"| {metric.removeprefix('phases, ')} | {unit} | {cell_text(by.get('eager'))} | "
+                     f"{cell_text(by.get('compiled'))} | {cell_text(by.get('eager/compiled'))} |")
     return "\n".join(lines) + "\n"
 
 

@@ -1,5 +1,5 @@
-"""The package's shape: no import cycle among peglab's modules (imports inside functions included), and no module
-over MAX_LINES lines. Read from the source with `ast`, nothing imported."""
+"""The package's shape: no import cycle among peglab's modules (imports inside functions included), nor among the
+benchmarks', and no module of peglab's over MAX_LINES lines. Read from the source with `ast`, nothing imported."""
 
 from __future__ import annotations
 
@@ -8,16 +8,17 @@ import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
+BENCHMARKS = PACKAGE.parent / "benchmarks"  # a package at the repository's root: `python -m benchmarks.bench`
 MAX_LINES = 400
 
 
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+def _module_name(path: Path, package: Path = PACKAGE) -> str:
+    parts = path.relative_to(package.parent).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def modules() -> dict[str, Path]:
-    return {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+def modules(package: Path = PACKAGE) -> dict[str, Path]:
+    return {_module_name(p, package): p for p in sorted(package.rglob("*.py"))}
 
 
 def imports_of(name: str, path: Path, known: set[str]) -> set[str]:
@@ -45,8 +46,8 @@ def imports_of(name: str, path: Path, known: set[str]) -> set[str]:
     return out
 
 
-def import_graph() -> dict[str, set[str]]:
-    mods = modules()
+def import_graph(package: Path = PACKAGE) -> dict[str, set[str]]:
+    mods = modules(package)
     known = set(mods)
     return {name: imports_of(name, path, known) for name, path in mods.items()}
 
@@ -98,6 +99,15 @@ def test_the_import_reader_sees_function_level_and_relative_imports(tmp_path):
 def test_no_import_cycles_among_peglab_modules():
     found = cycles(import_graph())
     assert not found, "import cycles (function-level imports included): " + "; ".join(" <-> ".join(c) for c in found)
+
+
+def test_no_import_cycles_among_the_benchmarks():
+    """bench.py runs phases.py's section and both use what they share from common.py, a leaf."""
+    graph = import_graph(BENCHMARKS)
+    assert {"benchmarks.phases", "benchmarks.common"} <= graph["benchmarks.bench"]
+    assert "benchmarks.common" in graph["benchmarks.phases"] and not graph["benchmarks.common"]
+    found = cycles(graph)
+    assert not found, "import cycles among the benchmarks: " + "; ".join(" <-> ".join(c) for c in found)
 
 
 def test_no_module_over_the_line_limit():
