@@ -31,7 +31,7 @@ from peglab.presets import PRESETS
 Logger = StrEnum("Logger", ["none", "csv", "tensorboard", "wandb"])
 ProgressMode = StrEnum("ProgressMode", ["auto", "bar", "log", "none"])
 Distribution = StrEnum("Distribution", ["train", "shifted"])
-Job = StrEnum("Job", ["cell", "landscape", "generalize"])
+Job = StrEnum("Job", list(names.JOBS))
 Activation = StrEnum("Activation", ["tanh"])
 Init = StrEnum("Init", list(names.NET_INITS))  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 

@@ -21,7 +21,15 @@ def cell_name(algo: str, actor: int, critic: int, seed: int) -> str:
     return f"{algo}-net{actor}c{critic}-seed{seed}"
 
 
+# ---- the jobs a config runs (its `job`; peglab.config.Job is built from them, peglab.jobs runs them)
+JOB_CELL = "cell"  # train a cell (or evaluate an untrained policy: the PI baseline)
+JOB_LANDSCAPE = "landscape"  # the PI force-gain grid of Fig. 1(a)
+JOB_GENERALIZE = "generalize"  # evaluate a trained cell's checkpoint on the shifted distribution
+JOBS = (JOB_CELL, JOB_LANDSCAPE, JOB_GENERALIZE)
+
 GENERALIZATION_DIR = "generalization"  # experiment=generalization's folders: <sweep dir>/generalization/<cell>
+SWEEPS_DIR = "sweeps"  # under a sweep dir: one record per launched sweep definition (peglab.cli.sweep writes them,
+# the aggregator reads them: peglab.aggregate.sweep_kind)
 
 # ---- statuses recorded in provenance.json
 RUNNING, DONE, FAILED, INTERRUPTED = "running", "done", "failed", "interrupted"
@@ -38,6 +46,17 @@ TRAIN_RETURN = "train_return"  # one row per finished training episode, `episode
 # the loggers and the figures use these, one step per batch
 TRAIN_RETURN_MEAN = "train_return_mean"
 TRAIN_RETURN_STD = "train_return_std"
+# a cell's training return at its start and at its end (summary.json; cells.csv, results.csv and arms.csv carry the
+# last): the mean TRAIN_RETURN over its first / last tenth of episodes (`tenth`)
+TRAIN_RETURN_FIRST = "train_return_first_10pct"
+TRAIN_RETURN_LAST = "train_return_last_10pct"
+
+
+def tenth(episodes: int) -> int:
+    """How many episodes a cell's first or last 10% of training returns averages: a tenth, at least one."""
+    return max(1, episodes // 10)
+
+
 LOSS_OBJECTIVE = "loss_objective"  # per iteration: means over the update's minibatches
 LOSS_CRITIC = "loss_critic"
 LOSS_ENTROPY = "loss_entropy"
@@ -99,7 +118,7 @@ def eval_columns(task) -> tuple[str, ...]:
     return (EVAL_MARK, DISTRIBUTION, TRAJ, *eval_metrics(task), *task.columns(), FAILURE_CLASS,
             *added_eval_columns(task))
 
-# ---- audit.csv: columns (metric names: peglab.stability.audit.METRICS)
+# ---- audit.csv: columns and metric names (AUDIT_METRICS, in the order audit.csv writes them)
 AUDIT_COLUMNS = (EVAL_MARK, DISTRIBUTION, "metric", "value", "n")
 # what each audit fraction counts, in one line (docs/protocol.md, "The stability audit", says why each is computed)
 AUDIT_MEANINGS = {
@@ -121,6 +140,7 @@ AUDIT_MEANINGS = {
     "not_certified": "draws whose policy Jacobian leaves C-PPO's certified set: 100% for any unconstrained network "
                      "by its structure, 0% for C-PPO by construction",
 }
+AUDIT_METRICS = tuple(AUDIT_MEANINGS)  # what peglab.stability.audit computes, each cell's audit.csv rows
 # the audit's fractions a cell's summary prints (a cell audited before the predictions has no pred_gt_*)
 AUDIT_SHOWN = ("pred_gt_0.2", "pred_gt_0.4", "eq_missing", "eq_unstable", "not_certified")
 _NO_CONTACT = "n/a: no sampled state was in contact with no command clipped"

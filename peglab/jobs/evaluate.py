@@ -45,7 +45,7 @@ class Evaluation:
     distribution: str
     trajectories: int
     metrics: dict[str, float]  # eval_return, frac_final_error_gt_0.4, frac_final_error_gt_0.2
-    audit: dict[str, float]  # the audit's fractions (peglab.stability.audit.METRICS)
+    audit: dict[str, float]  # the audit's fractions (peglab.names.AUDIT_METRICS)
     checkpoint: str | None  # the checkpoint file read (None: the policy as built)
 
     @property
@@ -198,5 +198,5 @@ def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None
     for dist in distributions:
         res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
                            distribution=dist, seed=audit_seed(cfg, dist), device=dev)
-        out[dist] = dict(res.fractions) | {"n": cfg.audit.samples}
+        out[dist] = {m: res.fractions[m] for m in names.AUDIT_METRICS if m in res.fractions} | {"n": cfg.audit.samples}
     return out

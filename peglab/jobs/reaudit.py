@@ -78,7 +78,8 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
                     res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input,
                                        bounds=audit_bounds(cfg), distribution=dist, seed=audit_seed(cfg, dist),
                                        device=dev)
-                    new_audit += [(mark, dist, m, res.fractions[m], res.n[m]) for m in res.fractions]
+                    new_audit += [(mark, dist, m, res.fractions[m], res.n[m]) for m in names.AUDIT_METRICS
+                                  if m in res.fractions]  # the task's own (the peg's: all)
         files.eval.rewrite(evals)
         files.audit.rewrite([dict(zip(names.AUDIT_COLUMNS, map(str, row), strict=True)) for row in new_audit])
         prov = files.read_provenance()

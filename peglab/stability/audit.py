@@ -19,6 +19,8 @@ hand, `jacobian.closed_loop_jacobian`, is the tests' oracle), and the loop's own
 - and the task's own at states near the goal (its `local_audit`; the peg's: frozen_unstable_contact,
   jury_violation_x / _f, not_certified, peglab/envs/peg/audit.py).
 
+Every name an audit may report, in audit.csv's order, is in `peglab.names.AUDIT_METRICS` (a line on each:
+`AUDIT_MEANINGS`); a task's audit reports the generic ones and its own.
 A channel whose command is clipped has a zero Jacobian row (the clip is flat there).
 """
 
@@ -31,15 +33,12 @@ from torch import nn
 
 from peglab.config import AuditConfig
 from peglab.envs import TaskConfig, task
-from peglab.names import AUDIT_MEANINGS
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS, WINDUP, solve_equilibrium
 from peglab.stability.goal import solve_goal_equilibrium
 from peglab.stability.jacobian import autograd_closed_loop_jacobian, spectral_radius
 from peglab.stability.loop import as_float64, plant_of
 
-METRICS = tuple(AUDIT_MEANINGS)  # every metric an audit may report: pred_gt_0.2 / _0.4, eq_windup, eq_missing,
-# eq_unstable (_osc, _drift), and the peg's frozen_unstable_contact, jury_violation_x / _f, not_certified
 PREDICTED = {"pred_gt_0.2": 0.2, "pred_gt_0.4": 0.4}  # the predicted fractions and their thresholds
 
 
