@@ -72,10 +72,12 @@ def confusion(g: pd.DataFrame, threshold: float) -> dict:
     return row
 
 
-def confusions(rows: pd.DataFrame, u_x_clip: list[float], u_z_clip: list[float]) -> pd.DataFrame:
-    """One row per threshold over the eval rows of one policy (`Evaluation.confusion`); empty without predictions."""
+def confusions(rows: pd.DataFrame, u_x_clip: list[float] | None, u_z_clip: list[float] | None) -> pd.DataFrame:
+    """One row per threshold over the eval rows of one policy (`Evaluation.confusion`); empty without predictions.
+    `u_x_clip` None: a task with no position box (no failure ends on its edge)."""
     rows = rows[has_predictions(rows)]
     if rows.empty:
         return pd.DataFrame(columns=COLUMNS)
-    rows = rows.assign(**{BOX_EDGE: box_edge(rows, u_x_clip, u_z_clip)})
+    edge = box_edge(rows, u_x_clip, u_z_clip) if u_x_clip is not None else pd.Series(False, index=rows.index)
+    rows = rows.assign(**{BOX_EDGE: edge})
     return pd.DataFrame([confusion(rows, thr) for thr in THRESHOLDS], columns=COLUMNS)

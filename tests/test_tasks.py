@@ -198,3 +198,41 @@ def test_the_motors_audit_finds_the_unstable_heavy_loads_the_hand_derived_loop_p
     assert res.fractions["eq_missing"] == 0.0  # u* = T_L inside the torque box: sigma* = T_L / ki
     heavy = J[expected].min()
     assert float(J[~expected].max()) < float(heavy)  # one boundary in J: every heavier load unstable
+
+
+def test_env_motor_runs_through_the_cli_the_api_and_the_arms_report(tmp_path):
+    """The tiny motor sweep: ppo, ppo_tc and its PI baseline through the command line (one multirun), evaluated on
+    both distributions and audited; the API reads a cell and evaluates its policy again; the aggregator's arms
+    report holds the three arms with the motor's own metric."""
+    import subprocess
+    import sys
+
+    import pandas as pd
+    from conftest import TINY
+
+    from peglab import names
+    from peglab.aggregate.__main__ import main as aggregate_main
+    from peglab.api import load_cell
+
+    args = ["-m", "env=motor", "algo=ppo,ppo_tc,pi", *TINY, "scale.eval_distributions=[train,shifted]",
+            "audit.samples=500", f"out_dir={tmp_path}", "name=motor"]
+    proc = subprocess.run([sys.executable, "-m", "peglab", *args], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    sweep = tmp_path / "motor" / "tiny"
+    cells = {c.name: c for c in sweep.iterdir() if (c / names.DONE_FILE).exists()}
+    assert set(cells) == {"ppo-net32c32-seed0", "ppo_tc-net32c32-seed0", "pi-net32c32-seed0"}
+    for cell in cells.values():
+        ev = pd.read_csv(cell / names.EVAL_FILE)
+        assert set(ev[names.DISTRIBUTION]) == {"train", "shifted"} and "final_e_theta" in ev
+        assert ev[names.PRED_KIND].notna().all()
+        assert "eq_unstable" in set(pd.read_csv(cell / names.AUDIT_FILE).metric)
+    pi = pd.read_csv(cells["pi-net32c32-seed0"] / names.EVAL_FILE)
+    assert (pi[pi[names.DISTRIBUTION] == "train"][names.FINAL_ERROR] < 0.05).all()  # the analytic PI holds every goal
+    cell = load_cell(cells["ppo_tc-net32c32-seed0"])
+    again = cell.evaluate(16, distribution="shifted", mark=32, samples=200, log=False)
+    assert len(again.rows) == 16 and "final_e_theta" in again.rows.columns
+    assert aggregate_main([str(sweep)]) == 0
+    arms = (sweep / "report" / "arms.md").read_text()
+    assert "mean_final_e_theta" in arms and "mean_final_e_x" not in arms
+    for label in ("ppo 3x32", "ppo_tc 3x32"):
+        assert label in arms

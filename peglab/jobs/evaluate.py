@@ -63,7 +63,8 @@ class Evaluation:
         from peglab.confusion import confusions
 
         env = cell_config(CellFiles(self.path.parent.parent)).env
-        return confusions(self.rows, list(env.u_x_clip), list(env.u_z_clip))
+        box = [list(env.u_x_clip), list(env.u_z_clip)] if hasattr(env, "u_x_clip") else [None, None]  # the peg's
+        return confusions(self.rows, *box)
 
 
 def _check_distribution(distribution: str) -> None:
@@ -155,8 +156,9 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
                  "(peglab.costs)")
     actor = policy_at(cfg, ckpt, dev)
     t0 = time.perf_counter()
-    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial), cell, compile=compiled)
-    audit = {r["metric"]: float(r["value"]) for r in CellFiles(partial).audit.read()}
+    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial, task=cfg.env.name), cell,
+                              compile=compiled)
+    audit = {r["metric"]: float(r["value"]) for r in CellFiles(partial, task=cfg.env.name).audit.read()}
     summary = {
         "cell_dir": str(files.root), "mark": episodes, "distribution": distribution, "trajectories": n,
         "audit_samples": cfg.audit.samples, "checkpoint": str(ckpt) if ckpt else None,
