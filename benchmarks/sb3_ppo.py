@@ -3,7 +3,7 @@
 `pip install -e '.[bench]'` installs stable-baselines3 and gymnasium; without them `AVAILABLE` is False and the
 benchmark skips this column. Not used by peglab.
 
-`PegGymEnv` is one peg trajectory with the dynamics of `peglab.sim.PegSim` (SPEC §1) written on Python floats,
+`PegGymEnv` is one peg trajectory with the dynamics of `peglab.sim.PegSim` (docs/protocol.md) written on Python floats,
 the fast way to step a single small env (a torch call per step would cost more than the physics). Trajectories are
 drawn with `peglab.sim.sample_trajectories`, observations are [e, sigma] (or [e]), and a trajectory is truncated
 after `env.train_horizon` steps (SB3 then bootstraps from its final observation, as peglab does). The test checks

@@ -32,7 +32,7 @@ VALUE_OUTPUT_GAIN = 1.0  # baselines' policies.py: fc(vf_latent, 'vf', 1), init_
 
 
 def init_mlp(net: nn.Sequential, scheme: str, output_gain: float) -> nn.Sequential:
-    """Initialise `net`'s linear layers in place (SPEC §3); returns `net`.
+    """Initialise `net`'s linear layers in place (docs/ppo-vs-baselines.md); returns `net`.
 
     orthogonal: baselines PPO2's `ortho_init`, every hidden layer's weight orthogonal with gain sqrt(2), the output
     layer's with `output_gain`, all biases 0 (the weight's distribution is the same as baselines' SVD of a Gaussian

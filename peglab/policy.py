@@ -23,7 +23,7 @@ from peglab.nets import VALUE_OUTPUT_GAIN, ConcatMLP
 
 
 def policy_in_keys(cfg: RunConfig) -> list[str]:
-    """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (SPEC §3)."""
+    """What the policy (and the critic) reads: `[e]`, or `[e, sigma]` with the integral input (docs/protocol.md)."""
     return ["error", "error_integral"] if cfg.algo.integral_input else ["error"]
 
 

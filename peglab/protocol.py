@@ -1,5 +1,5 @@
-"""The evaluation protocol (SPEC §4): the deterministic policy at a mark, rolled out on the test trajectories of each
-distribution and audited for stability (design §7); the rows each writes; a cell's headline summary.
+"""The evaluation protocol (docs/protocol.md): the deterministic policy at a mark, rolled out on the test
+trajectories of each distribution and audited for stability; the rows each writes; a cell's headline summary.
 
 Every cell evaluates on the same trajectories (`eval_seed`) and audits the same draws (`audit_seed`), so cells
 compare trajectory by trajectory.

@@ -1,4 +1,4 @@
-"""Batched deterministic evaluation rollout (SPEC §4): N trajectories x H steps as one `PegSim` of batch N.
+"""Batched deterministic evaluation rollout (docs/protocol.md): N trajectories x H steps as one `PegSim` of batch N.
 
 Only what the metrics need is kept (running sums and, to classify failures, the last `tail_window` steps of the
 error in a ring buffer; never the whole trajectory), so 8000 x 8000 fits in a few hundred MB. The policy is any

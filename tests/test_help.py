@@ -100,7 +100,7 @@ def test_help_lists_every_key_of_a_section_a_dataclass_holds():
     for f in dataclasses.fields(ConstraintConfig):
         assert f"algo.constraint.{f.name}=" in text, f.name
     assert ("algo.constraint.h_lo=[0.5, 0.01] lower slope bounds (x, f): strict contraction and a unique goal "
-            "equilibrium (design §6.2)") in text
+            "equilibrium (docs/cppo-variants.md)") in text
     assert "algo.constraint.certify_for=train train: K_sur" in text
     robust = flat(peglab("-h", "algo=cppo_robust").stdout)
     assert "algo.constraint.certify_for=shifted" in robust and "algo.constraint.h_lo=[0.5, 0.01]" in robust

@@ -1,7 +1,7 @@
 """The paper's claims and the report of a sweep folder: claims.csv and report.md, beside the figures (plots.py)
 drawn from the tables (tables.py; its docstring gives the statistics).
 
-Each claim of SPEC §5 has the paper's number, ours (mean [95% interval] (n seeds)), the episode ours was measured
+Each claim of the paper (V-D, V-E) has its number, ours (mean [95% interval] (n seeds)), the episode ours was measured
 at, the criterion and a verdict: `reproduced` / `not reproduced` / `inconclusive` by the criterion, which judges
 the interval, never the point (criteria.py); `not run at this scale` when the scale's training budget is below
 the episode the paper reports the claim at (ours is still shown, at our last mark); `not reached yet` when an
@@ -83,7 +83,7 @@ REACHED_ONLY = "[seeds that reached the goal]"
 
 
 def claims(pool: Pool) -> list[Claim]:
-    """The claims of SPEC §5, once per variant (each prefixed with its variant where the folder has several).
+    """The paper's claims (V-D, V-E), once per variant (each prefixed with its variant where the folder has several).
 
     Where some seed did not reach the goal (`outcomes`), each claim whose number changes follows it a second
     time over the seeds that did, labelled `[seeds that reached the goal]`: the mean over all seeds is then

@@ -1,12 +1,12 @@
 """The tables behind a sweep's figures and claims: per-seed numbers, per-arm estimates, the audit beside the
 rollouts, the policies' knobs, the PI baseline (pandas only; never plots, never imports torch).
 
-Statistics (SPEC §4): a cell's number is computed from its own trajectories/episodes; across seeds the mean gets
+Statistics: a cell's number is computed from its own trajectories/episodes; across seeds the mean gets
 a 95% Student-t interval and n (`stats.seed_mean`; why t: its docstring), clipped to what the quantity can take
 (a fraction to [0, 1], a return to <= 0), the per-seed values beside it; a fraction within one run (the PI
 baseline) gets a Wilson interval. Trajectories are never treated as if they were runs. Learning curves are one
 point per collector batch, binned into `CURVE_BINS` bins of training episodes per cell where longer, before they
-are compared across seeds.
+are compared across seeds (docs/protocol.md, "Statistics").
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from peglab.aggregate.stats import Estimate, per_seed_text, seed_fractions, seed
 CURVE_BINS = 20
 PAPER_GT_02 = ((5000, 0.0006), (6000, 0.0014), (9000, 0.0085))  # the paper's one run: fraction > 0.2 at a mark
 FINAL_SHARE = 0.1  # a cell's final return: the mean training return over its last 10% of episodes
-FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (SPEC §4)
+FORCE_TOL, POSITION_TOL = 0.1, 0.01  # the generalisation test's thresholds (docs/protocol.md)
 FAILURE_CLASSES = names.FAILURE_CLASSES
 CURVE_COLUMNS = ["experiment", "arm", "algo", "actor", "critic", "kind", "episode", "mean", "lo", "hi", "n", "median"]
 STABILITY_COLUMNS = ["algo", "arm", "mark", "frac_gt_0.4", "frac_gt_0.4_lo", "frac_gt_0.4_hi", "n", "frac_gt_0.2",
@@ -184,10 +184,10 @@ AUDIT_CRITERION = (f">= {AUDIT_SHARE:.0%} of the (seed, mark, distribution) poin
 
 def audit_agrees(predicted: Estimate, measured: Estimate) -> bool:
     """AUDIT_CRITERION for one point, each side's sampling uncertainty counted: a few hundred test trajectories
-    cannot tell 0.1% from 0.3%, nor 20000 draws 25.0% from 25.5%. Design §8.4 sets "predicted unstable or no
+    cannot tell 0.1% from 0.3%, nor 20000 draws 25.0% from 25.5%. The goal rule sets "predicted unstable or no
     equilibrium" beside "simulated error > 0.2": an unstable goal cannot be settled at, and a missing equilibrium
     leaves a steady error whose size the audit does not know (often between 0.2 and 0.4), so the stricter
-    threshold is the one to compare."""
+    threshold is the one to compare (docs/protocol.md, "The stability audit", its last paragraph)."""
     if predicted.n == 0 or measured.n == 0:
         return False
     if measured.lo <= predicted.hi and predicted.lo <= measured.hi:

@@ -1,4 +1,4 @@
-"""C-PPO (SPEC §3, design/cppo.md §6), torch-free: its config section `algo.constraint`, its checks, and its
+"""C-PPO (the paper's V-C; docs/cppo-variants.md), torch-free: its config section `algo.constraint`, its checks, and its
 certified set. PPO's settings and critic, with an actor mean whose slopes are certified stable for every input
 (`peglab.algos.cppo_mean`): `cppo` certified for the training distribution, `cppo_robust` for the shifted one."""
 
@@ -16,7 +16,8 @@ SECTION = "constraint"
 
 @dataclass
 class ConstraintConfig:
-    """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi.
+    """C-PPO's constrained actor (docs/cppo-variants.md): per channel u_c = b_c + H_c(e_c + lam_c sigma_c),
+    h_lo <= H_c' <= h_hi.
 
     The one section whose values live here rather than in YAML: two consumers read them, `algo=cppo` (its
     `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every other policy, which
@@ -27,8 +28,8 @@ class ConstraintConfig:
     theta: list[float] = field(default_factory=lambda: [0.9, 0.9])  # margin per channel (x, f): h_hi = theta x
     # the certified limit; paper leaves open; chosen: 0.9
     h_lo: list[float] = field(default_factory=lambda: [0.5, 0.01])  # lower slope bounds (x, f): strict
-    # contraction and a unique goal equilibrium (design §6.2)
-    init_std: float = 0.5  # std of the raw monotone-net weights at init (larger saturates the net, design §6.3)
+    # contraction and a unique goal equilibrium (docs/cppo-variants.md)
+    init_std: float = 0.5  # std of the raw monotone-net weights at init (larger saturate it: docs/cppo-variants.md)
     alpha0: float = 0.3  # initial gain knob m_c in (0, 1): initial slope h_lo + alpha0 (h_hi - h_lo)
     in_scale: list[float] = field(default_factory=lambda: [1.0, 5.0])  # fixed input scale of N_x, N_f (leaves the
     # bound unchanged)
@@ -39,7 +40,7 @@ class ConstraintConfig:
 
 
 def certified_set(env: Any, constraint: ConstraintConfig | None = None) -> CertifiedBounds:
-    """C-PPO's certified slope bounds for `env` (design §6.2); with no section, the default design's: the set the
+    """C-PPO's certified slope bounds for `env` (docs/protocol.md); with no section, the default design's: the set the
     stability audit checks every policy against."""
     return certified_bounds(env, constraint or ConstraintConfig())
 

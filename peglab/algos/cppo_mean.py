@@ -1,4 +1,4 @@
-"""C-PPO's constrained actor mean (design §6.1, §6.3): slope bounds that hold for every input, by construction.
+"""C-PPO's constrained actor mean (docs/cppo-variants.md): slope bounds that hold for every input, by construction.
 
 Per channel c: r_c = e_c + lam_c sigma_c and u_c = b_c + h_lo r_c + (h_hi - h_lo) m_c N_c(r_c), where N_c is a
 monotone MLP with 0 < N_c' <= 1 everywhere (non-negative weights, tanh, output divided by the path sum) and
@@ -54,7 +54,7 @@ class WeightCache:
 
 
 class MonotoneMLP1D(nn.Module):
-    """N: R -> R with 0 < N'(r) <= 1 for all r (design §6.3)."""
+    """N: R -> R with 0 < N'(r) <= 1 for all r (docs/cppo-variants.md, "The structure")."""
 
     def __init__(self, hidden: tuple[int, ...], in_scale: float = 1.0, init_std: float = 0.5):
         super().__init__()

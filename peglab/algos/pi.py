@@ -1,5 +1,5 @@
-"""The classical PI controller (SPEC §3), torch-free: its gains `algo.pi` and their checks. Not trained: it goes
-through the same evaluation, audit and files as the trained policies, at mark 0 (`peglab.algos.pi_mean`)."""
+"""The classical PI controller (conf/algo/pi.yaml), torch-free: its gains `algo.pi` and their checks. Not trained:
+it goes through the same evaluation, audit and files as the trained policies, at mark 0 (`peglab.algos.pi_mean`)."""
 
 from __future__ import annotations
 

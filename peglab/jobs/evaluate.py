@@ -177,7 +177,7 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
 def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None = None,
                distributions: list[str] | tuple[str, ...] = ("train",), device: str = "cpu"
                ) -> dict[str, dict[str, float]]:
-    """The stability audit (design §7) of a cell's policy at `mark` (None: its latest checkpoint) or of one
+    """The stability audit (docs/protocol.md) of a cell's policy at `mark` (None: its latest checkpoint) or of one
     checkpoint file; per distribution, each metric's fraction and the draws `n`. Writes nothing."""
     path = Path(path)
     for d in distributions:

@@ -1,6 +1,7 @@
-"""Job `generalize` (SPEC §4, [V-E-2]): a trained cell's policy at `scale.generalization_episode`, read from its
+"""Job `generalize` (the paper's V-E-2): a trained cell's policy at `scale.generalization_episode`, read from its
 checkpoint (never retrained), evaluated and audited on the shifted distribution. The training cell is found by
-identity (peglab.identity): same overrides, same sweep folder. algo=pi (no checkpoint) is evaluated as built."""
+identity (peglab.identity): same overrides, same sweep folder. algo=pi (no checkpoint) is evaluated as built.
+docs/protocol.md, "The tests", says what the test measures."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:
 
 def generalize(cfg: RunConfig, files: CellFiles, device: torch.device, threads: CellThreads,
                 over: dict[str, Any], compiled: bool = False) -> dict[str, Any]:
-    """The generalisation test (SPEC §4): a trained cell's policy at `scale.generalization_episode`, read from
+    """The generalisation test (docs/protocol.md): a trained cell's policy at `scale.generalization_episode`, read from
     its checkpoint (never retrained), evaluated and audited on the shifted distribution. algo=pi: evaluated as is."""
     files.clear_tables()
     mark = cfg.scale.generalization_episode

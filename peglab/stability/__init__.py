@@ -1,4 +1,4 @@
-"""Stability analysis of the peg task's closed loop (design/cppo.md §4-§8), independent of training code.
+"""Stability analysis of the peg task's closed loop (docs/protocol.md, docs/cppo-variants.md), apart from training.
 
 - `boundaries`: analytic stability boundaries (the paper's examples, per-channel P and PI Jury regions);
 - `jacobian`: the exact 4x4 discrete closed-loop Jacobian for a given policy Jacobian;

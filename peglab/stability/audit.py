@@ -1,4 +1,4 @@
-"""The stability audit of any policy with a mean action (design §7): no rollouts, only Jacobians and equilibria.
+"""The stability audit of any policy with a mean action (docs/protocol.md): no rollouts, only Jacobians and equilibria.
 
 From (mu, goal) draws of the training or the shifted distribution and states around them, it computes the policy
 Jacobian dpi/ds with `vmap(jacrev(...))`, the 4x4 closed-loop Jacobian by autograd through the policy composed
@@ -119,7 +119,7 @@ def audit_policy(policy: nn.Module, env: EnvConfig, cfg: AuditConfig, *, integra
         jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
         jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)
 
-        # --- the certified set (design A): structure, no cross terms, slope bounds, checked on the network's own
+        # --- the certified set (C-PPO's): structure, no cross terms, slope bounds, checked on the network's own
         # Jacobian (a clipped command is flat, which is non-expansive and keeps q = lam p)
         lam_lo = torch.tensor(bounds.lam_lo, dtype=torch.float64, device=device)  # = lam_hi = lam: fixed
         lam_hi = torch.tensor(bounds.lam_hi, dtype=torch.float64, device=device)

@@ -1,4 +1,4 @@
-"""Analytic stability boundaries (paper III-B, design §4.2), as small pure functions of tensors or floats.
+"""Analytic stability boundaries (the paper's III-B; docs/protocol.md), as small pure functions of tensors or floats.
 
 One channel of the peg task in coordinates (y, sigma), with p = du/de, q = du/dsigma, a = dt/tau and kappa = de/dy
 (1 for position, K_sur for force in contact), absolute commands:

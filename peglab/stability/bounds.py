@@ -1,6 +1,6 @@
-"""C-PPO's certified slope bounds (design §6), computed from the config: no bound is typed in code.
+"""C-PPO's certified slope bounds (docs/cppo-variants.md), computed from the config: no bound is typed in code.
 
-Per channel c (x: position, kappa = 1; z: force, kappa = K_sur), design A reads r_c = e_c + lam_c sigma_c with
+Per channel c (x: position, kappa = 1; z: force, kappa = K_sur), C-PPO reads r_c = e_c + lam_c sigma_c with
 lam_c = 1/(tau_c - dt) from the NOMINAL time constant, and u_c = b_c + H_c(r_c) with h_lo <= H_c' <= h_hi. Along
 this structure (q = lam p) the channel is Jury stable for the true plant (tau_t, kappa) iff
 

@@ -1,4 +1,4 @@
-"""The exact discrete closed-loop Jacobian of the peg task for any policy (design §4.1), two ways.
+"""The exact discrete closed-loop Jacobian of the peg task for any policy (docs/protocol.md), two ways.
 
 State xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and Pi_s = dpi/dsigma (2x2 each) at s_k,
 A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]:

@@ -1,6 +1,6 @@
-"""An optional certificate for C-PPO's bounds: a common quadratic metric over the vertices (design §8.2).
+"""An optional certificate for C-PPO's bounds: a common quadratic metric over the vertices (docs/cppo-variants.md).
 
-For one channel in coordinates (y, sigma), along design A's structure (q = lam p), the closed-loop Jacobian
+For one channel in coordinates (y, sigma), along C-PPO's structure (q = lam p), the closed-loop Jacobian
 
     J = [[1 - a - a m (1 + dt lam), a lam p], [-dt kappa, 1]],   m = kappa p,
 
@@ -8,8 +8,9 @@ is multilinear in (a, kappa, p): affine in each one with the others fixed. Over 
 kappa in a K_sur interval and a in [dt/tau_max, dt/tau_min], every Jacobian the state-dependent policy can
 produce is therefore a convex combination of the 8 corner Jacobians. If one P > 0 satisfies
 J_i^T P J_i <= rho^2 P at all of them, every switching sequence contracts at rate rho in the metric P, which
-certifies the bounds for that interval. One metric for all K_sur is infeasible (design §8.2), so the K_sur range
-is split into geometric intervals, one metric each; rho* is found by bisection. Needs the `certify` extra (cvxpy).
+certifies the bounds for that interval. One metric for all K_sur is infeasible (docs/cppo-variants.md), so the
+K_sur range is split into geometric intervals, one metric each; rho* is found by bisection. Needs the `certify`
+extra (cvxpy).
 
 A learned lam (cppo_lam) adds lam as a fourth factor: J is multilinear in (a, kappa, p, lam) too, so one metric
 over the 16 corners of a (kappa, lam) cell certifies every lam inside it and every state-dependent slope. lam is a
