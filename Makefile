@@ -32,7 +32,7 @@ test: $(STAMP) ## run the test suite (without the tests marked slow), one worker
 test-slow: $(STAMP) ## run only the tests marked slow: ppo_tc over 800 episodes (its deterministic policy judged), the kill/resume, stopped-sweep and pack/unpack runs
 	$(PY) -m pytest -m slow -n $(TEST_JOBS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
-reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (8.6 min here) | quick (2 h 33 min here) | workstation (the overfitting preset's arms, scale.arms) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed; a wide arm of scale.arms: one seed)
+reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE=tiny (a smoke test) | quick (the phenomenon, widths <= 64) | workstation (the overfitting preset's arms, scale.arms) | paper; JOBS=jobs in parallel (a job: one (algo, net), every seed; a wide arm of scale.arms: one seed)
 	$(PY) -m peglab.cli.reproduce --scale $(SCALE) --jobs $(JOBS) $(ARGS)
 
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
@@ -49,13 +49,13 @@ unpack: ## restore it under the folder it came from, then rerun the same command
 	@test -f "$(FROM)" -a -n "$(DIR)" || { echo "make unpack: give FROM=<archive.tar.xz> DIR=<parent folder>"; exit 2; }
 	mkdir -p $(DIR) && tar -xJf $(FROM) -C $(DIR)
 
-bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases (ARGS="--windows 3 --widths 32": ~35 min)
+bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases (ARGS="--windows 3 --widths 32" for one width; durations: docs/performance.md)
 	$(PY) -m benchmarks.bench $(ARGS)
 
-bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (1-2 h)
+bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (a long run; durations: docs/performance.md)
 	$(PY) -m benchmarks.learning $(ARGS)
 
-identical: $(STAMP) ## results byte-identical to REV's (a git revision) on a tiny sweep: make identical REV=a992997 (~10 min)
+identical: $(STAMP) ## results byte-identical to REV's (a git revision) on a tiny sweep: make identical REV=a992997
 	rm -rf .identical-before /tmp/peglab-identical
 	git worktree add -f --detach .identical-before $(REV)
 	benchmarks/identical.sh .identical-before . /tmp/peglab-identical; rc=$$?; \

@@ -18,8 +18,8 @@ deterministic policy, beside an independent implementation of the same PPO.
    command sits below the clip box) or off the surface (`no contact`), and the failure classes of those above
    0.4; then the mean over seeds with its min-max. Written to `<out>/<name>/learning.md` and `.csv`.
 
-A benchmark, not a test, and resumable: on this 2-core machine, sharing it with other runs, the six peglab cells
-and three SB3 runs took ~2 h (2026-12-16); `--impls sb3` leaves the reference out.
+A benchmark, not a test, and resumable (hours on a 2-core machine: docs/performance.md); `--impls sb3` leaves the
+reference out.
 """
 
 from __future__ import annotations

@@ -1,17 +1,17 @@
 """tanh as every peglab network computes it: 2 sigmoid(2x) - 1 forward, (1 - y^2) g backward.
 
-torch's CPU `tanh` kernel is an accurate but slow vector routine (on this project's AMD EPYC, AVX2: ~5.6 ns an
-element on a [5, 512, 32] tensor, 27x a multiply, ~25% of a 3x32 PPO update), and inductor compiles `tanh` to the
-same routine. tanh(x) = 2 sigmoid(2x) - 1 is the same function; its float32 value is within 1.8e-7 of the exact tanh
-everywhere (torch.tanh's own: 5.4e-8; tests/test_compiling.py checks it on a dense grid), and sigmoid's kernel is
-~3x faster, eager and compiled. The backward is tanh's own, g (1 - y^2) from the saved output (what
-`tanh_backward` computes), written as an autograd Function so that autograd records one node, not the four ops of
-the formula (through plain autograd the formula made the update slower).
+torch's CPU `tanh` kernel is an accurate but slow vector routine (many times a multiply, a large share of a narrow
+net's PPO update: docs/performance.md), and inductor compiles `tanh` to the same routine. tanh(x) =
+2 sigmoid(2x) - 1 is the same function; its float32 value is within 1.8e-7 of the exact tanh everywhere
+(torch.tanh's own: 5.4e-8; tests/test_compiling.py checks it on a dense grid), and sigmoid's kernel is several times
+faster, eager and compiled. The backward is tanh's own, g (1 - y^2) from the saved output (what `tanh_backward`
+computes), written as an autograd Function so that autograd records one node, not the four ops of the formula
+(through plain autograd the formula made the update slower).
 
-Three paths to the same numbers, by what the call needs: no gradient (collection, the rollout) the formula alone;
-a gradient in eager torch a classic Function (`forward(ctx, x)`; the `setup_context` form binds its arguments with
-`inspect.signature` on every call, ~50 us); under torch.func transforms (the audit's vmap(jacrev)) or torch.compile
-the `setup_context` form, which both require.
+Three paths to the same numbers, by what the call needs: no gradient (collection, the rollout) the formula alone; a
+gradient in eager torch a classic Function (`forward(ctx, x)`; the `setup_context` form binds its arguments with
+`inspect.signature` on every call, a cost per call: docs/performance.md); under torch.func transforms (the audit's
+vmap(jacrev)) or torch.compile the `setup_context` form, which both require.
 """
 
 from __future__ import annotations

@@ -8,21 +8,20 @@ What is compiled, each once per process (a resumed cell is a new process and com
 The collection policy stays eager: compiled, a 3x32 group's collection measured slower in place
 (peglab.policy.collection_policy).
 
-`auto` compiles when the run is long enough to repay the ~20-60 s inductor spends on its graphs: a training run
+`auto` compiles when the run is long enough to repay the time inductor spends on its graphs: a training run
 from `AUTO_MIN_EPISODES` episodes on (scale=quick and paper; never scale=tiny, 32 episodes, nor the unit tests),
 an evaluation-only job (the PI baseline, generalize, `peglab evaluate`: the rollout alone) from
-`AUTO_MIN_EVAL_STEPS` trajectory-steps on: a rollout's eager step costs ~0.24 ms plus ~0.5 us per trajectory at
-3x32, a compiled one about half the second part, against 5-8 s of compiling the rollout's graph, so compiling pays
-from ~4000 trajectories of 8000 steps (paper's 8000; quick's 2000 and tiny's 64 run faster eager:
-benchmarks/eval_compile.py, docs/performance.md). Compiled code computes the
+`AUTO_MIN_EVAL_STEPS` trajectory-steps on: compiling roughly halves a rollout step's part per trajectory but not
+its fixed part, and costs seconds once, so it pays only on many long trajectories (paper's 8000; quick's 2000 and
+tiny's 64 run faster eager: benchmarks/eval_compile.py, docs/performance.md). Compiled code computes the
 same functions as the eager code in another float order; tests/test_compiling.py bounds the difference.
 
 Guards: before each call of a compiled function dynamo checks its guards (every module, parameter and TensorDict
-entry it read), which cost more than a 3x32 minibatch's matmuls (3-4 ms of a group of 5's ~10 ms update step,
-measured). `Trusted` calls a compiled function with full guards for a warm-up, then with
-`skip_guard_eval_unsafe`, which checks only the guards that tell its cached graphs apart: safe where every later
-call is of the kind the warm-up's calls were (the same modules, config and shapes), which is how each user holds
-one (a rollout's steps, one training run's minibatches), never across runs.
+entry it read), which cost more than a 3x32 minibatch's matmuls (docs/performance.md, "Guards"). `Trusted` calls a
+compiled function with full guards for a warm-up, then with `skip_guard_eval_unsafe`, which checks only the guards
+that tell its cached graphs apart: safe where every later call is of the kind the warm-up's calls were (the same
+modules, config and shapes), which is how each user holds one (a rollout's steps, one training run's minibatches),
+never across runs.
 
 Every compiled graph goes through `counting_backend`, which counts and logs, by the function's name, each graph
 inductor builds: a cell's own (`EXPECTED_GRAPHS`), then those of other cells of the process or recompiles.

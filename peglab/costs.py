@@ -2,8 +2,8 @@
 
 A rollout step of N test trajectories costs a fixed part (the step's few dozen small ops, whatever N) and a part
 per trajectory (the policy's MLP and the physics); compiled, both shrink. The audit costs its draws' Jacobians.
-Where each number was measured (one torch thread, 2 cores): docs/architecture.md, "Cost model", and
-benchmarks/eval_compile.py.
+Where each number was measured (one torch thread, 2 cores): docs/architecture.md, "Cost model", docs/performance.md
+and benchmarks/eval_compile.py.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import math
 EVAL_SECONDS_PER_MILLION_STEPS = {16: 0.6, 32: 0.7, 64: 0.9, 128: 2.0, 256: 5.0, 512: 16.0}
 EVAL_COMPILE_GAIN = 1.69  # a compiled 3x32 rollout's speed over the eager one's (the part per trajectory)
 STEP_SECONDS = {False: 0.24e-3, True: 0.13e-3}  # the fixed part of a step, eager and compiled (3x32, 8-64 trajectories)
-COMPILE_SECONDS = 8.0  # compiling the rollout's step once per process (5-8 s measured, more on a cold cache)
-AUDIT_SECONDS_PER_DRAW = 25e-6  # the audit of a 3x32 policy: 0.4-0.6 s for 20000 draws; wider nets as the rollout
+COMPILE_SECONDS = 8.0  # compiling the rollout's step once per process (the measured range's top; a cold cache: more)
+AUDIT_SECONDS_PER_DRAW = 25e-6  # the audit of a 3x32 policy, per draw (docs/performance.md); wider nets as the rollout
 
 
 def _per_million(width: int) -> float:

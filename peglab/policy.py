@@ -80,8 +80,8 @@ class GaussianSample(nn.Module):
 
     Draws as `ProbabilisticActor` does under exploration (IndependentNormal's rsample: action = loc + eps * scale),
     with seed k's eps from seed k's own generator (`generators[k]`, seed k's block of rows), and computes the
-    log-prob with Normal's own formula: one module call per step instead of the distribution machinery
-    (benchmarks/: ~25% of a 3x32 collection step)."""
+    log-prob with Normal's own formula: one module call per step instead of the distribution machinery, a large share
+    of a narrow net's collection step (docs/performance.md)."""
 
     def __init__(self, head: nn.Module, generators: list[torch.Generator]):
         super().__init__()
@@ -103,8 +103,8 @@ class GaussianSample(nn.Module):
 
 class CollectionPolicy(TensorDictModuleBase):
     """A module of tensors read from and written to the collector's TensorDict, without TensorDictModule's
-    dispatch, key checks and output selection: the same entries, ~1.1x the collection steps of a 3x32 group of 5
-    (measured side by side; tests/test_collection.py checks the batches bit for bit)."""
+    dispatch, key checks and output selection: the same entries, fewer Python calls per collection step
+    (docs/performance.md; tests/test_collection.py checks the batches bit for bit)."""
 
     def __init__(self, module: nn.Module, in_keys: list[str], out_keys: list[str]):
         super().__init__()
@@ -120,9 +120,9 @@ class CollectionPolicy(TensorDictModuleBase):
 def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: list[torch.Generator]
                       ) -> CollectionPolicy:
     """The policy the training collector runs: `actor`'s parameters, its output keys, one fused module call; the
-    exploration noise of seed k from `generators[k]`. Never compiled: compiling its networks (the noise must stay
-    eager, drawn from each seed's generator) measured 0.84x (0.54-0.95) the eager collection of a 3x32 group of 5
-    in place (`make bench`, phases, 3 rounds): a compiled call's overhead outweighs the 80-row matmuls it fuses."""
+    exploration noise of seed k from `generators[k]`. Never compiled: compiled, its networks (the noise must stay
+    eager, drawn from each seed's generator) made the collection slower, a compiled call's overhead outweighing the
+    80-row matmuls it fuses (docs/performance.md)."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
     return CollectionPolicy(GaussianSample(gaussian_head(actor), generators), policy_in_keys(cfg), out_keys)
 

@@ -31,8 +31,8 @@ class PegPPOLoss(ClipPPOLoss):
     `_get_cur_log_prob` is the hook TorchRL's PPO losses name for custom log-prob logic. This one builds the very
     distribution `ProbabilisticActor.get_dist` builds (IndependentNormal(loc, scale) of the head's outputs), so the
     loss, its gradients and every statistic are the same numbers (tests/test_collection.py checks them bit for bit),
-    without the TensorDictModule round trips (measured: ~0.1 ms, 5%, off a 2.1 ms minibatch forward+backward at 3x32;
-    nothing measurable at 3x256)."""
+    without the TensorDictModule round trips (a few percent of a narrow minibatch's forward+backward:
+    docs/performance.md, "Measurements behind design choices in the code")."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -72,8 +72,8 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
         clip_value=a.clip_epsilon if a.clip_value else None,
-        functional=False,  # the modules' own parameters, not a functional copy: same numbers, ~8% less per minibatch
-        log_explained_variance=False,  # nothing reads it: ~3% less per 3x32 minibatch forward+backward
+        functional=False,  # the modules' parameters, no functional copy: same numbers, cheaper (docs/performance.md)
+        log_explained_variance=False,  # nothing reads it, and computing it costs each minibatch (docs/performance.md)
         reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
         normalize_advantage_exclude_dims=(0,),  # dim 0 is the seed: advantages normalised per seed
     )
@@ -103,8 +103,8 @@ def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -
 
 class UpdateStep:
     """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
-    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (fused: one kernel,
-    0.4 ms against foreach's 1.3 ms for a 3x32 group of 5; compiling it measured no faster).
+    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (fused: one kernel, faster
+    than foreach's, and compiling it gained nothing: docs/performance.md).
 
     The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
     that a compiled step returns a single output and never syncs with the host."""

@@ -65,9 +65,9 @@ def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, file
 def batched_rollouts(device: torch.device) -> bool:
     """Whether a group's policies roll out as one batch (on a GPU) or one after the other (on a CPU).
 
-    On a CPU the rollout is bound by the policy's own arithmetic (3x32: ~75% of a step is the MLP), so K policies
+    On a CPU the rollout is bound by the policy's own arithmetic (most of a 3x32 step is the MLP), so K policies
     cost K times one whatever the batching, and one batch of 5 x 8000 trajectories measured slower than five
-    rollouts of 8000 (`make bench`: 215 s against 5 x 35.5 s, the larger arrays leaving the caches). On a GPU one
+    rollouts of 8000 (the larger arrays leaving the caches: `make bench`, docs/performance.md). On a GPU one
     batch of K is the point: the per-step launch cost is paid once."""
     return device.type == "cuda"
 

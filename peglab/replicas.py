@@ -11,7 +11,7 @@ optimiser state is the solo one: checkpoints stay per seed, in the solo format (
     StackedMLP     the MLPs (PPO's actor mean, every critic): batched matmuls, `torch.baddbmm` per layer
     StackedModule  any other module (the PI controller): `torch.func.vmap` over `functional_call`
     a mean's own   a mean class names its group form as `stacked` (C-PPO's: algos.cppo_mean.StackedConstrainedMean)
-                   (benchmarks/stacking.py measured both on the MLP: baddbmm 1.68x faster at 3x32, 1.12x at 3x256)
+                   (on the MLP baddbmm is the faster of the two: benchmarks/stacking.py, docs/performance.md)
 """
 
 from __future__ import annotations

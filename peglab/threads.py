@@ -1,15 +1,13 @@
 """How many torch threads a cell uses: `threads=auto` (the default) or a fixed count.
 
-Measured on 2 idle cores (docs/performance.md; one lone cell, fresh processes, 2 threads against 1): training
-~1.0x at 3x32, 1.0-1.06x at 3x64, ~1.07x at 3x128, ~1.36x at 3x256; the evaluation protocol's batched rollout
-1.34x and the 20k-sample audit 1.24x at 3x32. So `auto` gives a cell its share of the usable cores (all of them
-for a lone cell, one each when as many cells as cores run side by side), and uses the share for training only
-from width 128 on, where the PPO update's matrices are big enough to split; so does the audit (its 20000 draws'
-Jacobians at 3x32 take ~0.5 s on one thread), and the evaluation rollout from `ROLLOUT_SPLIT_MIN` test
-trajectories on. Below those a step is a few small ops (0.2-0.5 ms at 8-512 trajectories): two threads gained
-little or nothing on idle cores (0.22 against 0.24 ms at 8, 0.49 against 0.38 ms at 512) and, with the other
-core busy (a sweep beside it), made `peglab evaluate` of 8 trajectories ~10x slower and the 3x32 audit ~5x
-(benchmarks/eval_compile.py; docs/performance.md).
+A second thread pays only where the work is large enough to split (the numbers: docs/performance.md, "Measurements
+behind design choices in the code"). So `auto` gives a cell its share of the usable cores (all of them for a lone
+cell, one each when as many cells as cores run side by side), and uses the share for training only from width 128
+on, where the PPO update's matrices are big enough to split; so does the audit (its 20000 draws' Jacobians), and
+the evaluation rollout from `ROLLOUT_SPLIT_MIN` test trajectories on. Below those a step is a few small ops: two
+threads gained little or nothing on idle cores and, with the other core busy (a sweep beside it), a second thread
+only waits, which made `peglab evaluate` of a few trajectories and the 3x32 audit several times slower
+(benchmarks/eval_compile.py).
 """
 
 from __future__ import annotations
@@ -20,7 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 AUTO = "auto"
-WIDE = 128  # from this actor/critic width on, training gains from more than one thread (measured above)
+WIDE = 128  # from this actor/critic width on, training gains from more than one thread (docs/performance.md)
 ROLLOUT_SPLIT_MIN = 1000  # from this many test trajectories on, the evaluation rollout gains from more threads
 ALLOWED = "auto, or a thread count >= 0 (0 keeps torch's default)"
 

@@ -1,13 +1,11 @@
 # quick: the paper's phenomenon on a workstation: the terminal_constraint, stability and generalization presets
 # (every cell 3x16 .. 3x64) at 2000 episodes (22% of the paper's 9000), three seeds, the stability test every 500
 # episodes on 2000 test trajectories (fractions resolve to 0.05%), the generalisation test on the final policy.
-# The overfitting preset is not run at this scale: its 3x128 .. 3x512 cells cost 2.5-25x a 3x32 cell per episode
-# (peglab/reproduce.py SECONDS_PER_EPISODE) and nothing of its budget is left; its collapse claim (from ~episode
-# 2000 on) needs scale=paper on a GPU or a cluster. Its shared 3x32/3x64 cells are in the report all the same.
-# Cost, measured end to end on this 2-core machine (2026-12-18, fresh clone, JOBS=2, compile=auto compiling these
-# 2000-episode cells, replicate groups): 2 h 33 min: stability 51 min, terminal_constraint's five other jobs
-# 1 h 40 min, generalization + PI 1.1 min (docs/results/quick/). Eager, on 2026-12-17: ~5 h.
-# <sweep>/reproduce_timings.csv records each preset.
+# The overfitting preset is not run at this scale: its 3x128 .. 3x512 cells cost many times a 3x32 cell per
+# episode (the cost model: peglab/cli/reproduce.py SECONDS_PER_EPISODE) and nothing of its budget is left; its
+# collapse claim (from ~episode 2000 on) needs scale=paper on a GPU or a cluster. Its shared 3x32/3x64 cells are in
+# the report all the same. What it cost on a 2-core machine: docs/reproducing.md, "The commands", and
+# docs/results/quick/; <sweep>/reproduce_timings.csv records each preset.
 name: quick
 episodes: 2000
 checkpoint_marks: [250, 500, 750, 1000, 1250, 1500, 1750, 2000]  # resume points; the policy at each mark is kept

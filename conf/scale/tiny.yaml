@@ -1,7 +1,7 @@
-# tiny: a smoke-test budget (CI, `make run`, `make reproduce-paper SCALE=tiny`): 32 episodes per cell (~15 s of
+# tiny: a smoke-test budget (CI, `make run`, `make reproduce-paper SCALE=tiny`): 32 episodes per cell (seconds of
 # training at 3x32 on one core), two evaluation marks, two seeds; the overfitting preset's 3x128 .. 3x512 cells
-# run `wide`'s smaller budget (at 32 episodes they took 26 of the smoke test's 37 minutes here; with it the whole
-# `make reproduce-paper SCALE=tiny` took 8 min 34 s from a fresh clone, install included, 2026-12-18).
+# run `wide`'s smaller budget (at 32 episodes they took most of the smoke test's time; what it takes with it:
+# docs/reproducing.md, "The commands").
 name: tiny
 episodes: 32  # training episodes (4000-step trajectories); 16 envs finish 16 episodes at a time
 checkpoint_marks: [16, 32]  # save a resumable checkpoint when training first reaches each of these episodes

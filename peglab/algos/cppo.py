@@ -75,7 +75,7 @@ def actor_nets(width: int, depth: int) -> list[list[tuple[int, int]]]:
 
 
 _COMMON = dict(mean="peglab.algos.cppo_mean:build", needs_integral=True, section=SECTION, validate=validate,
-               certified=certified_set, cost_factor=1.5,  # monotone nets: 1.32x-1.52x (architecture.md)
+               certified=certified_set, cost_factor=1.5,  # its monotone nets' cost over PPO's (docs/architecture.md)
                actor_nets=actor_nets)
 CPPO = register(Algorithm("cppo", "C-PPO: PPO on a mean whose slopes are certified stable for the training "
                           "distribution", **_COMMON), ConstraintConfig)

@@ -25,8 +25,8 @@ CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a fro
 
 class WeightCache:
     """The monotone nets' derived weights (softplus of the raw ones and the path sum) kept between the calls of one
-    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at 3x512
-    the softplus of 2 x 262k weights cost 6-7 ms per call against ~1-3 ms for the matmuls. Never used outside a
+    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at wide
+    nets the softplus of the weights costs more per call than the matmuls (docs/performance.md). Never used outside a
     scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
     compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py)."""
 
@@ -129,7 +129,7 @@ def _ratio(lam, lam_mix, lam_lo, lam_span) -> torch.Tensor:
 
 class StackedConstrainedMean(Stacked):
     """K C-PPO means (`ConstrainedPegMean`) as batched matmuls: the same formula, per replica
-    (vmap of the solo module measured 0.6x a lone C-PPO cell's training throughput at 3x32; this, ~1.0x)."""
+    (vmap of the solo module trains slower than a lone C-PPO cell; this, as fast: docs/performance.md)."""
 
     def __init__(self, solos: list[nn.Module]):
         super().__init__(solos)

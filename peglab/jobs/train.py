@@ -111,7 +111,7 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
         collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
                               frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
                               auto_register_policy_transforms=False,
-                              track_traj_ids=False)  # nothing reads ("collector", "traj_ids"); ~15% of collection
+                              track_traj_ids=False)  # unread ("collector", "traj_ids"), and costly: docs/performance.md
     for g, st in zip(group.generators, saved_rng, strict=True):
         g.set_state(st)
     loss_module, gae = make_loss(cfg, group.actor, group.critic)

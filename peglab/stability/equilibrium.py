@@ -132,7 +132,7 @@ class ClosedLoop:
     def jacobian(self, xi: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """dF/dxi [n, d, d] by autograd: the rows are independent, so d(sum_n F_n,i)/d xi_n is row i of each
         J_n, one backward pass of the batched step per output (d of them; `jacobian_vmap` is the same by
-        jacrev under vmap, ~3x slower here)."""
+        jacrev under vmap, slower here: docs/performance.md)."""
         if not len(rows):
             return xi.new_zeros(0, self.dim, self.dim)
         with torch.enable_grad():

@@ -120,7 +120,7 @@ def certify_lam_range(bounds: CertifiedBounds, env: EnvConfig, intervals: int = 
         raise ImportError(INSTALL_HINT + " (a lam_range other than [1, 1] is certified by it)")
     key = (bounds, float(env.dt), float(env.tau_x), float(env.tau_z), tuple(map(float, env.K_sur_range)),
            float(env.shift.tau_rel), float(env.shift.K_sur_min), intervals)  # everything _ranges reads
-    if key not in _LAM_CERTIFICATES:  # every validation of the same config asks again (~1 s each)
+    if key not in _LAM_CERTIFICATES:  # every validation of the same config asks again (cvxpy solves anew)
         _LAM_CERTIFICATES[key] = _uncertified_lam_cells(bounds, env, intervals)
     return list(_LAM_CERTIFICATES[key])
 
