@@ -1,4 +1,4 @@
-"""Network initialisation (SPEC §3): baselines PPO2's ortho_init by default, PyTorch's default as an ablation."""
+"""Network initialisation: baselines PPO2's ortho_init by default, PyTorch's as an ablation (docs/learning.md)."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def test_torch_default_keeps_nn_linear_init():
 def test_cppo_critic_is_orthogonal_and_its_constrained_mean_keeps_its_own_init():
     (actor_o, critic_o), (actor_t, _) = built("algo=cppo"), built("algo=cppo", "net.init=torch_default")
     for a, b in zip(gaussian_head(actor_o).parameters(), gaussian_head(actor_t).parameters(), strict=True):
-        assert torch.equal(a, b)  # the constrained mean never reads net.init (design §6.3)
+        assert torch.equal(a, b)  # the constrained mean never reads net.init (docs/ppo-vs-baselines.md)
     value_layers = linears(critic_o)
     for layer in value_layers[:-1]:
         assert_orthogonal(layer.weight.detach(), math.sqrt(2))

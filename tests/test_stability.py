@@ -1,4 +1,4 @@
-"""The stability toolkit against hand-derived and analytic results (paper III-B, design §4-§8)."""
+"""The stability toolkit against hand-derived and analytic results (the paper's III-B; docs/protocol.md)."""
 
 from __future__ import annotations
 
@@ -87,7 +87,8 @@ def test_env_PI_force_gain_converges_inside_and_oscillates_outside(K):
 
 # ------------------------------------------------------------------------------------- the 4x4 Jacobian
 def test_closed_loop_jacobian_equals_autograd_of_the_true_step():
-    """J of design §4.1 against jacrev of one step of the nonlinear plant, in contact and in free space."""
+    """The hand-derived J (closed_loop_jacobian) against jacrev of one step of the nonlinear plant, in contact and in
+    free space."""
     torch.manual_seed(0)
     env = defaults("env")
     net = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 2)).double()
@@ -190,7 +191,7 @@ def test_certified_bounds_match_the_design_note():
     assert b.h_hi == pytest.approx((37.53, 0.2323), rel=5e-4) and b.h_lo == (0.5, 0.01)  # note rounds 0.23226
     r = certified_bounds(env, ConstraintConfig(certify_for="shifted", theta=[0.982, 0.971]))
     assert r.x.limit == pytest.approx(20.3617, rel=1e-4) and r.z.limit == pytest.approx(0.05735, rel=1e-3)
-    assert r.h_hi == pytest.approx((20.0, 0.0557), rel=2e-3)  # the design note's rounded robust bounds
+    assert r.h_hi == pytest.approx((20.0, 0.0557), rel=2e-3)  # cppo_robust's rounded bounds (docs/protocol.md)
     assert (r.x.tau_min, r.z.kappa_max) == pytest.approx((0.02185, 62.0))
 
 
@@ -322,11 +323,11 @@ def test_lmi_certificate_reproduces_the_design_notes_rates():
     env = defaults("env")
     nominal = certify_bounds(certified_bounds(env, ConstraintConfig()), env)
     assert len(nominal["z"]) == 12 and all(c.certified for c in nominal["z"])
-    assert max(c.rho for c in nominal["z"]) == pytest.approx(0.99756, abs=2e-4)  # design §8.2
+    assert max(c.rho for c in nominal["z"]) == pytest.approx(0.99756, abs=2e-4)  # docs/cppo-variants.md
     assert nominal["x"][0].rho == pytest.approx(1 - 0.5 * 0.002 / (0.0437 - 0.002), abs=2e-4)  # 1 - c h_lo
     robust = certified_bounds(env, ConstraintConfig(certify_for="shifted", theta=[0.982, 0.971]))
     assert all(c.certified for cs in certify_bounds(robust, env).values() for c in cs)
-    # the nominal bounds are not certified for the shifted range (design §8.2: they are not robust)
+    # the nominal bounds are not certified for the shifted range (they are not robust: cppo_robust's are)
     from dataclasses import replace
 
     nominal_on_shifted = replace(certified_bounds(env, ConstraintConfig()), certify_for="shifted")
