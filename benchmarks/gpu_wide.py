@@ -6,7 +6,7 @@ group of `--seeds` trains `--episodes` episodes at scale=workstation on `--devic
 `--eval-n` test trajectories of 8000 steps; beside it, the same arm as one seed on one CPU thread for
 `--cpu-iters` iterations. It prints one table: env-steps/s (summed over the group's seeds, compile excluded:
 timed from the first iteration after `--warmup`), the evaluation's seconds and the device's peak memory, and
-writes it to `--out` (JSON) for the report. Under 10 minutes on one H100-class GPU at the defaults.
+writes it to `--out` (JSON) for the report. Sized for a short device run at the defaults (docs/performance.md).
 """
 
 from __future__ import annotations

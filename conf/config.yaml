@@ -24,8 +24,8 @@ threads: auto  # torch threads of a job (a cell or a replicate group) | auto: it
   # thread) | N: N threads throughout | 0: torch's default (peglab.threads; docs/performance.md)
 compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab/compiling.py):
   # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize, peglab evaluate) of >= 4000 x 8000
-  # trajectory-steps (never at scale=tiny) | true | false. Same functions, another float order; ~5-60 s of
-  # compiling per process
+  # trajectory-steps (never at scale=tiny) | true | false. Same functions, another float order; each process
+  # compiles once (its cost: docs/performance.md)
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth
