@@ -301,7 +301,7 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
     `peglab.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
     from peglab.envs.peg import PEG
     from peglab.envs.peg.sim import sample_trajectories
-    from peglab.failures import classify_tails
+    from peglab.failures import classify_tails, thresholds_for
 
     if env.action_mode != "absolute" or env.du_penalty != "norm":
         raise ValueError("eager_rollout implements absolute commands with the norm penalty (peglab's defaults)")
@@ -341,7 +341,7 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
     out = {"final_error": err_sum / final_window, "final_e_x": abs_sum[:, 0] / final_window,
            "final_e_f": abs_sum[:, 1] / final_window, "return_train_horizon": ret_train, "return": ret}
     if tail_window:
-        out["failure_class"] = classify_tails(tail, PEG.failure_thresholds())
+        out["failure_class"] = classify_tails(tail, thresholds_for(PEG))
     return out
 
 

@@ -3,9 +3,9 @@
 `pip install -e '.[bench]'` installs stable-baselines3 and gymnasium; without them `AVAILABLE` is False and the
 benchmark skips this column. Not used by peglab.
 
-`PegGymEnv` is one peg trajectory with the dynamics of `peglab.envs.peg.sim.PegSim` (SPEC §1) written on Python floats,
-the fast way to step a single small env (a torch call per step would cost more than the physics). Trajectories are
-drawn with `peglab.envs.peg.sim.sample_trajectories`; observations are [e, sigma] (or [e]); a trajectory is truncated
+`PegGymEnv` is one peg trajectory with the dynamics of `peglab.envs.peg.sim.PegSim` (docs/protocol.md) written on
+Python floats, the fast way to step a single small env (a torch call per step would cost more than the physics).
+Trajectories are drawn with `peglab.envs.peg.sim.sample_trajectories`; observations are [e, sigma] (or [e]); a trajectory is truncated
 after `env.train_horizon` steps (SB3 then bootstraps from its final observation, as peglab does). The test checks
 it step by step against PegSim.
 

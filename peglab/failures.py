@@ -17,9 +17,9 @@ one at most three times, so min_crossings = 4 keeps a curved drift out of the os
 an oscillation needs 1.5 to 2 periods inside the window (period <= ~W/2 steps is always enough: 1 s for W = 1000
 at dt = 0.002); a slower one reads as drifting or stuck.
 
-Thresholds are per channel, each task's (`peglab.envs.Task.tail_scales`: for the peg's (x, f) position errors
-matter at 0.01 and force errors are O(1), so its force thresholds are 10x the position ones). Everything is
-vectorised over N and runs on the tail's device; peak memory is a few float64/int64 copies of the tail (~0.6 GB
+Thresholds are per channel, each task's (`thresholds_for`, from `peglab.envs.Task.tail_scales`: for the peg's
+(x, f) position errors matter at 0.01 and force errors are O(1), so its force thresholds are 10x the position
+ones). Everything is vectorised over N and runs on the tail's device; peak memory is a few float64/int64 copies of the tail (~0.6 GB
 for N = 8000, W = 1000).
 """
 
@@ -58,6 +58,11 @@ class FailureThresholds:
             raise ValueError(f"FailureThresholds.min_crossings={self.min_crossings!r}: must be >= 1")
         if self.crossing_band < 0:
             raise ValueError(f"FailureThresholds.crossing_band={self.crossing_band!r}: must be >= 0")
+
+
+def thresholds_for(task) -> FailureThresholds:
+    """A task's thresholds (`peglab.envs.Task.tail_scales`, per channel), the other settings as defaulted here."""
+    return FailureThresholds(osc_amplitude=tuple(task.tail_scales), drift_change=tuple(task.tail_scales))
 
 
 class TailFeatures(NamedTuple):

@@ -15,7 +15,7 @@ from torch import nn
 
 from peglab.compiling import Trusted, maybe_compile
 from peglab.envs import TaskConfig, task
-from peglab.failures import TailRecorder, classify_tails
+from peglab.failures import TailRecorder, classify_tails, thresholds_for
 from peglab.frozen import frozen_weights
 from peglab.logs import LOG
 from peglab.names import FAILURE_CLASS, FINAL_ERROR, RETURN, RETURN_TRAIN_HORIZON, final_error, final_output
@@ -101,5 +101,5 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     out.update({final_output(o): ends[:, i] for i, o in enumerate(t.outputs)})
     out.update({k: sim.traj[k] for k in t.columns()})
     if tail is not None:
-        out[FAILURE_CLASS] = classify_tails(tail.tail(), t.failure_thresholds())
+        out[FAILURE_CLASS] = classify_tails(tail.tail(), thresholds_for(t))
     return out

@@ -19,6 +19,7 @@ from peglab.failures import (
     class_counts,
     classify_tails,
     tail_features,
+    thresholds_for,
 )
 
 W, DT = 1000, 0.002
@@ -57,7 +58,7 @@ CASES = {
 }
 
 
-DEFAULT = PEG.failure_thresholds()  # the peg's two channels (x, f)
+DEFAULT = thresholds_for(PEG)  # the peg's two channels (x, f)
 
 
 def classify_one(t: torch.Tensor, thresholds: FailureThresholds = DEFAULT) -> str:
@@ -143,10 +144,10 @@ def test_one_channel_tails_classify_with_the_tasks_own_thresholds():
 
     cases = ("period2_position", "slow_oscillation_position", "windup_position", "windup_with_small_ripple")
     t = torch.cat([CASES[c][0] for c in cases] + [tail(e_x=0.05)])  # signals in the x channel alone
-    one = classify_tails(t[..., :1], MOTOR.failure_thresholds())
+    one = classify_tails(t[..., :1], thresholds_for(MOTOR))
     assert one.tolist() == [CLASSES.index(c) for c in (OSCILLATING, OSCILLATING, DRIFTING, DRIFTING, STUCK)]
     with pytest.raises(ValueError, match=r"C = 1 channels"):
-        classify_tails(t, MOTOR.failure_thresholds())
+        classify_tails(t, thresholds_for(MOTOR))
 
 
 def test_recorder_ring_order_by_hand():

@@ -1,4 +1,4 @@
-"""C-PPO's constrained actor mean (design §6.1, §6.3): slope bounds that hold for every input, by construction.
+"""C-PPO's constrained actor mean (docs/cppo-variants.md): slope bounds that hold for every input, by construction.
 
 Per channel c: r_c = e_c + lam_c sigma_c and u_c = b_c + h_lo r_c + (h_hi - h_lo) m_c N_c(r_c), where N_c is a
 monotone MLP with 0 < N_c' <= 1 everywhere (non-negative weights, tanh, output divided by the path sum) and
@@ -25,8 +25,8 @@ CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a fro
 
 class WeightCache:
     """The monotone nets' derived weights (softplus of the raw ones and the path sum) kept between the calls of one
-    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at 3x512
-    the softplus of 2 x 262k weights cost 6-7 ms per call against ~1-3 ms for the matmuls. Never used outside a
+    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at wide
+    nets the softplus of the weights costs more per call than the matmuls (docs/performance.md). Never used outside a
     scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
     compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py)."""
 
@@ -54,7 +54,7 @@ class WeightCache:
 
 
 class MonotoneMLP1D(nn.Module):
-    """N: R -> R with 0 < N'(r) <= 1 for all r (design §6.3)."""
+    """N: R -> R with 0 < N'(r) <= 1 for all r (docs/cppo-variants.md, "The structure")."""
 
     def __init__(self, hidden: tuple[int, ...], in_scale: float = 1.0, init_std: float = 0.5):
         super().__init__()
@@ -129,7 +129,7 @@ def _ratio(lam, lam_mix, lam_lo, lam_span) -> torch.Tensor:
 
 class StackedConstrainedMean(Stacked):
     """K C-PPO means (`ConstrainedPegMean`) as batched matmuls: the same formula, per replica
-    (vmap of the solo module measured 0.6x a lone C-PPO cell's training throughput at 3x32; this, ~1.0x)."""
+    (vmap of the solo module trains slower than a lone C-PPO cell; this, as fast: docs/performance.md)."""
 
     def __init__(self, solos: list[nn.Module]):
         super().__init__(solos)

@@ -71,12 +71,6 @@ class Task:
         """The networks' input size: one value per channel of each observation read."""
         return len(self.channels) * (2 if integral_input else 1)
 
-    def failure_thresholds(self) -> Any:
-        """The failure classes' thresholds for this task's channels (peglab.failures; torch imported here)."""
-        from peglab.failures import FailureThresholds
-
-        return FailureThresholds(osc_amplitude=self.tail_scales, drift_change=self.tail_scales)
-
     def audit_near_goal(self) -> Callable[..., dict]:
         """Its `local_audit` function, imported on first use."""
         module, func = self.local_audit.split(":")

@@ -1,5 +1,5 @@
-"""The stability audit of any policy with a mean action, on any task (design §7): no rollouts, only Jacobians and
-equilibria.
+"""The stability audit of any policy with a mean action, on any task (docs/protocol.md): no rollouts, only Jacobians
+and equilibria.
 
 From (mu, goal) draws of the training or the shifted distribution, it finds the goal equilibrium (pi(0, sigma*) =
 u*, the command that holds the goal, by damped Newton on sigma; the peg's u* = [x_d, g(x_d) + f_d / K_sur], the

@@ -1,6 +1,6 @@
 """The exact discrete closed-loop Jacobian for any policy: any task's by autograd, the peg's also by hand.
 
-For the peg (design §4.1), state xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and
+For the peg (docs/protocol.md), state xi_k = (x_k, z_k, sigma_x,k-1, sigma_f,k-1). With Pi_e = dpi/de and
 Pi_s = dpi/dsigma (2x2 each) at s_k, A = diag(a_x, a_z) and E = de_k/d(x_k, z_k) = [[-1, 0], [kappa g'(x_k), -kappa]]:
 
     J = [[I - A + A (Pi_e + dt Pi_s) E,  A Pi_s],      (incremental commands: drop the "- A")

@@ -64,7 +64,7 @@ def near_goal(policy: nn.Module, fn, p64: nn.Module, env: PegConfig, cfg: AuditC
     jury_x = jury_stable(Pe[:, 0, 0], Ps[:, 0, 0], a_x.double(), 1.0, dt)
     jury_f = jury_stable(Pe[:, 1, 1], Ps[:, 1, 1], a_z.double(), K.double(), dt)
 
-    # --- the certified set (design A): structure, no cross terms, slope bounds, checked on the network's own
+    # --- the certified set (C-PPO's): structure, no cross terms, slope bounds, checked on the network's own
     # Jacobian (a clipped command is flat, which is non-expansive and keeps q = lam p)
     lam_lo = torch.tensor(bounds.lam_lo, dtype=torch.float64, device=device)  # = lam_hi = lam: fixed
     lam_hi = torch.tensor(bounds.lam_hi, dtype=torch.float64, device=device)

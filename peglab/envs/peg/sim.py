@@ -1,10 +1,10 @@
-"""Batched peg-touching physics in pure torch (SPEC §1): one implementation shared by training and evaluation.
+"""Batched peg-touching physics in pure torch (docs/protocol.md): one implementation for training and evaluation.
 
 `PegSim` is the peg's `peglab.envs.batched.BatchedSim`: its draws (`sample_trajectories`), its initial state
 and its step (`advance`), pure functions of [N] / [N, 2] tensors; `peglab.envs.env.TaskEnv` adapts it to
 TorchRL, the evaluation rollout drives it directly.
 
-Conventions (SPEC §1): f = K_sur min(z - g(x), 0) <= 0, e = [x_d - x, f_d - f], sigma_k = sigma_{k-1} + dt e_k
+Conventions (docs/protocol.md): f = K_sur min(z - g(x), 0) <= 0, e = [x_d - x, f_d - f], sigma_k = sigma_{k-1} + dt e_k
 (includes the current error), u absolute position commands clipped by the plant, r_k = -(||e_{k+1}|| +
 w_du ||u_k - u_{k-1}||) with u_{-1} = (x_0, z_0). The penalty uses the raw command the policy emitted.
 """
@@ -113,7 +113,7 @@ class Plant:
 
 
 def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) -> tuple[SimState, torch.Tensor]:
-    """One dt of every trajectory under commands u [N, 2]: the next state and the rewards r_k [N] (SPEC §1).
+    """One dt of every trajectory under commands u [N, 2]: the next state and the rewards r_k [N] (docs/protocol.md).
 
     A pure function of tensors (the evaluation rollout compiles it together with the policy: peglab.rollout)."""
     y = torch.stack([s.x, s.z], dim=-1)
