@@ -3,11 +3,11 @@
 `pip install -e '.[bench]'` installs stable-baselines3 and gymnasium; without them `AVAILABLE` is False and the
 benchmark skips this column. Not used by peglab.
 
-`PegGymEnv` is one peg trajectory with the dynamics of `peglab.envs.peg.sim.PegSim` (docs/protocol.md) written on
-Python floats, the fast way to step a single small env (a torch call per step would cost more than the physics).
-Trajectories are drawn with `peglab.envs.peg.sim.sample_trajectories`; observations are [e, sigma] (or [e]); a trajectory is truncated
-after `env.train_horizon` steps (SB3 then bootstraps from its final observation, as peglab does). The test checks
-it step by step against PegSim.
+`PegGymEnv` is one peg trajectory with the dynamics of `peglab.envs.peg.sim.PegSim` (docs/protocol.md) written on Python
+floats, the fast way to step a single small env (a torch call per step would cost more than the physics). Trajectories
+are drawn with `peglab.envs.peg.sim.sample_trajectories`; observations are [e, sigma] (or [e]); a trajectory is
+truncated after `env.train_horizon` steps (SB3 then bootstraps from its final observation, as peglab does). The test
+checks it step by step against PegSim.
 
 `make_ppo` builds SB3's PPO with peglab's settings (`RunConfig.algo`): DummyVecEnv of `env.num_envs` envs,
 n_steps = frames_per_batch / num_envs (128), batch_size = the minibatch (512), n_epochs, lr, Adam eps, clip range,

@@ -17,10 +17,10 @@ one at most three times, so min_crossings = 4 keeps a curved drift out of the os
 an oscillation needs 1.5 to 2 periods inside the window (period <= ~W/2 steps is always enough: 1 s for W = 1000
 at dt = 0.002); a slower one reads as drifting or stuck.
 
-Thresholds are per channel, each task's (`thresholds_for`, from `peglab.envs.Task.tail_scales`: for the peg's
-(x, f) position errors matter at 0.01 and force errors are O(1), so its force thresholds are 10x the position
-ones). Everything is vectorised over N and runs on the tail's device; peak memory is a few float64/int64 copies of the tail (~0.6 GB
-for N = 8000, W = 1000).
+Thresholds are per channel, each task's (`thresholds_for`, from `peglab.envs.Task.tail_scales`: for the peg's (x, f)
+position errors matter at 0.01 and force errors are O(1), so its force thresholds are 10x the position ones).
+Everything is vectorised over N and runs on the tail's device; peak memory is a few float64/int64 copies of the tail
+(~0.6 GB for N = 8000, W = 1000).
 """
 
 from __future__ import annotations
