@@ -32,7 +32,6 @@ def time_training(width: int, iterations: int, cache: bool) -> float:
 
     from peglab.frozen import frozen_batches
     from peglab.jobs.train import start_group
-    from peglab.ppo import ppo_update
     from peglab.store import CellFiles
 
     cppo_mean.CACHE_WEIGHTS = cache
@@ -46,9 +45,7 @@ def time_training(width: int, iterations: int, cache: bool) -> float:
             for i, batch in enumerate(frozen_batches(run.collector)):
                 if i == 1:
                     t = time.perf_counter()
-                with torch.no_grad():
-                    run.gae(batch)
-                ppo_update(batch.reshape(2, -1), run.update, cfg, run.group.generators)
+                run.update(batch, run.group.generators)  # GAE, then ppo_update
                 if i == iterations:
                     return time.perf_counter() - t
         finally:

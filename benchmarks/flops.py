@@ -61,7 +61,7 @@ class Arm:
         self.run = start_group([self.cfg], files, torch.device("cpu"), compile)
         batch = next(iter(self.run.collector))
         with torch.no_grad():
-            self.run.gae(batch)
+            self.run.update.gae(batch)
         self.batch = batch.reshape(1, -1)
         self.frames = self.batch.numel()
         self.minibatches = minibatches_per_update(self.cfg)
@@ -71,20 +71,20 @@ class Arm:
         from peglab.ppo import ppo_update
 
         t0 = time.perf_counter()
-        ppo_update(self.batch, self.run.update, self.cfg, self.run.group.generators)
+        ppo_update(self.batch, self.run.update.step, self.cfg, self.run.group.generators)
         return time.perf_counter() - t0
 
     def flops_per_env_step(self) -> float:
         """Matmul FLOPs of one update (forward + backward of every minibatch) per frame of the batch."""
         from torch.utils.flop_counter import FlopCounterMode
 
-        from peglab.ppo import forward_backward, loss_keys
+        from peglab.ppo import forward_backward, loss_keys, settings
 
-        loss = self.run.update.loss_module
-        mb = self.batch.select(*loss_keys(loss))[:, :self.cfg.algo.minibatch_size]
+        loss = self.run.update.step.loss_module
+        mb = self.batch.select(*loss_keys(loss))[:, :settings(self.cfg).minibatch_size]
         with FlopCounterMode(display=False) as counter:
             forward_backward(loss, self.run.params, self.cfg.algo.max_grad_norm, mb)
-        self.run.optim.zero_grad(set_to_none=True)
+        self.run.update.optim.zero_grad(set_to_none=True)
         return counter.get_total_flops() * self.minibatches / self.frames
 
     def close(self) -> None:

@@ -4,7 +4,7 @@
 A group of `--group` seeds at 3x`--width` runs peglab's real training path (`peglab.jobs.run_group`) for `--warmup`
 + `--iters` iterations, eager and compiled (`compile=false|true`) in alternating rounds (`--rounds`), with three
 phases timed from outside the code they time: collection (each batch the Collector yields), the PPO update
-(`peglab.jobs.train.ppo_update`: GAE excluded, every epoch and minibatch included) and the rest of an iteration
+(`peglab.ppo.ppo_update`: GAE excluded, every epoch and minibatch included) and the rest of an iteration
 (GAE, health checks, curve rows, progress). Each is reported in ms per 1000 frames (summed over the seeds), the
 median over rounds, with the iteration's total; then the evaluation of the group's policies (`--eval-n` x
 `--eval-h`, one policy after the other as a CPU group runs them, compiled after a two-step warm-up rollout so that
@@ -23,6 +23,7 @@ import torch
 
 def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int) -> dict[str, float]:
     import peglab.jobs.train as train
+    import peglab.ppo as ppo
     from benchmarks.bench import _WindowDone, window_cfg
     from peglab.config import solo
     from peglab.jobs import run_group
@@ -30,7 +31,7 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
     cfg = window_cfg(width, 1, 0, warmup, iters, f"compile={str(compile).lower()}")
     spent = {"collection": 0.0, "update": 0.0}
     stamps: list[float] = []
-    real_update, real_collector = train.ppo_update, train.Collector
+    real_update, real_collector = ppo.ppo_update, train.Collector
 
     class TimedCollector(real_collector):
         def iterator(self):
@@ -54,7 +55,7 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
         if event.counters.iteration >= warmup + iters:
             raise _WindowDone
 
-    train.ppo_update, train.Collector = timed_update, TimedCollector
+    ppo.ppo_update, train.Collector = timed_update, TimedCollector
     try:
         with tempfile.TemporaryDirectory(prefix="peglab-phases-") as tmp:
             try:
@@ -63,7 +64,7 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
             except _WindowDone:
                 pass
     finally:
-        train.ppo_update, train.Collector = real_update, real_collector
+        ppo.ppo_update, train.Collector = real_update, real_collector
     total = stamps[warmup + iters - 1] - stamps[warmup - 1]
     kframes = iters * cfg.algo.frames_per_batch * group / 1000
     out = {k: 1000 * v / kframes for k, v in spent.items()}

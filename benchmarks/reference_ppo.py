@@ -37,6 +37,7 @@ import time
 import torch
 from torch import nn
 
+from peglab.algos.ppo import LEARNER
 from peglab.config import RunConfig
 from peglab.sim import PegSim
 
@@ -152,7 +153,7 @@ class ReferencePPO:
 
     def loss(self, obs, action, log_prob, advantage, value_target, value) -> tuple[torch.Tensor, torch.Tensor]:
         """(objective, value loss) of one minibatch, as ClipPPOLoss computes them for peglab."""
-        a = self.cfg.algo
+        a = LEARNER.settings_of(self.cfg.algo)  # PPO's settings, typed: critic_coeff
         adv = (advantage - advantage.mean()) / advantage.std().clamp_min(torch.finfo(torch.float).resolution)
         log_w = gaussian_log_prob(action, self.actor(obs), self.log_std) - log_prob
         objective = -torch.min(log_w.exp() * adv, log_w.clamp(*self.log_bounds).exp() * adv).mean()
@@ -162,7 +163,7 @@ class ReferencePPO:
         return objective, value_loss
 
     def update(self, b: dict[str, torch.Tensor]) -> None:
-        a = self.cfg.algo
+        a = LEARNER.settings_of(self.cfg.algo)  # PPO's settings, typed: minibatch_size
         keys = ("obs", "action", "log_prob", "advantage", "value_target", "value")
         flat = [b[k].flatten(0, 1) for k in keys]
         for _ in range(a.num_epochs):

@@ -27,6 +27,7 @@ import time
 import numpy as np
 import torch
 
+from peglab.algos.ppo import LEARNER
 from peglab.config import EnvConfig, RunConfig
 from peglab.sim import sample_trajectories
 
@@ -112,14 +113,15 @@ def make_ppo(cfg: RunConfig, seed: int):
     if not AVAILABLE:
         raise ImportError(MISSING)
     a, net, n_envs = cfg.algo, cfg.net, cfg.env.num_envs
+    ppo = LEARNER.settings_of(a)  # PPO's settings, typed: minibatch_size, critic_coeff
     envs = DummyVecEnv([lambda i=i: PegGymEnv(cfg.env, seed * 1000 + i, a.integral_input) for i in range(n_envs)])
     policy_kwargs = dict(net_arch=dict(pi=[net.actor] * net.depth, vf=[net.critic] * net.depth),
                          activation_fn=torch.nn.Tanh, log_std_init=a.init_log_std, ortho_init=net.init == "orthogonal",
                          optimizer_kwargs=dict(eps=a.adam_eps))
     return PPO("MlpPolicy", envs, learning_rate=a.lr, n_steps=a.frames_per_batch // n_envs,
-               batch_size=a.minibatch_size, n_epochs=a.num_epochs, gamma=a.gamma, gae_lambda=a.lmbda,
+               batch_size=ppo.minibatch_size, n_epochs=a.num_epochs, gamma=a.gamma, gae_lambda=a.lmbda,
                clip_range=a.clip_epsilon, clip_range_vf=a.clip_epsilon if a.clip_value else None,
-               normalize_advantage=a.normalize_advantage, ent_coef=a.entropy_coeff, vf_coef=a.critic_coeff,
+               normalize_advantage=a.normalize_advantage, ent_coef=a.entropy_coeff, vf_coef=ppo.critic_coeff,
                max_grad_norm=a.max_grad_norm, policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0)
 
 

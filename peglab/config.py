@@ -1,9 +1,10 @@
 """Typed run configuration: the schema every composed config is checked against.
 
 Types live here, values and their one-line comments live in `conf/*.yaml`, once: a field without a YAML value is
-`MISSING` (composition fails naming it), so schema and YAML cannot disagree; the one exception is C-PPO's
-`algos.cppo.ConstraintConfig` (its docstring says why). Each algorithm's own section comes from its registry
-module (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
+`MISSING` (composition fails naming it), so schema and YAML cannot disagree; the exceptions are C-PPO's
+`algos.cppo.ConstraintConfig` (its docstring says why) and the learners' settings (null where an algorithm's learner
+does not read them: `AlgoConfig`). Each algorithm's own section and each learner's settings come from their
+registry modules (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
 type fails at composition); `peglab.validation.validate()` then checks the cross-field rules and raises a
 `ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
 module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import typing
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Optional
@@ -20,8 +22,8 @@ from typing import Any, Optional
 from omegaconf import MISSING
 
 from peglab import names
-from peglab.algos import SECTIONS
-from peglab.algos.ppo import PPOSettings
+from peglab.algos import LEARNERS, SECTIONS
+from peglab.algos.registry import without_unread
 from peglab.checks import fail, plain
 from peglab.presets import PRESETS
 
@@ -75,11 +77,20 @@ class EnvConfig:
 
 
 def _algo_config() -> type:
-    """`AlgoConfig`: PPO's settings (`peglab.algos.ppo.PPOSettings`, every algorithm holds them) and one optional
-    section per registered algorithm family that brings one (`peglab.algos.SECTIONS`: `constraint` for C-PPO,
-    `pi` for the PI baseline), None unless the algo's YAML gives it."""
-    sections = [(name, Optional[kind], field(default=None)) for name, kind in SECTIONS.items()]  # noqa: UP045
-    cls = dataclasses.make_dataclass("AlgoConfig", sections, bases=(PPOSettings,))
+    """`AlgoConfig`: what every algorithm's `algo` section holds (`name`, `integral_input`), each registered
+    learner's settings as flat keys (`peglab.algos.LEARNERS`: PPO's `lr`, `clip_epsilon`, ...), and one section per
+    registered algorithm family that brings one (`peglab.algos.SECTIONS`: `constraint` for C-PPO, `pi` for the PI
+    baseline). A learner's key is null unless the algo's YAML gives it: `validation` refuses it set for an
+    algorithm its learner does not train (algo=pi has none) and missing for one it does."""
+    fields: list[tuple[str, Any, Any]] = [("name", str, field(default=MISSING)),  # a registry name, checked
+                                          ("integral_input", bool, field(default=MISSING))]  # by validation
+    for learner in LEARNERS.values():
+        hints = typing.get_type_hints(learner.settings)
+        for f in dataclasses.fields(learner.settings):
+            if f.name not in {name for name, _, _ in fields}:
+                fields.append((f.name, Optional[hints[f.name]], field(default=None)))  # noqa: UP045
+    fields += [(name, Optional[kind], field(default=None)) for name, kind in SECTIONS.items()]  # noqa: UP045
+    cls = dataclasses.make_dataclass("AlgoConfig", fields)
     cls.__module__ = __name__  # pickles (and reads) as peglab.config.AlgoConfig
     return cls
 
@@ -176,8 +187,8 @@ class RunConfig:
 
     @property
     def steps_per_env(self) -> int:
-        """Steps each of the `num_envs` parallel envs runs per collected batch."""
-        return self.algo.frames_per_batch // self.env.num_envs
+        """Steps each of the `num_envs` parallel envs runs per collected batch (0: not trained, nothing collected)."""
+        return (self.algo.frames_per_batch or 0) // self.env.num_envs
 
 
 def group_seeds(cfg: RunConfig) -> list[int]:
@@ -198,5 +209,7 @@ def solo(cfg: RunConfig, seed: int) -> RunConfig:
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
-    """A config (or one of its sections) as plain YAML-able values: choices as their strings."""
-    return plain(dataclasses.asdict(cfg))
+    """A config (or one of its sections) as plain YAML-able values: choices as their strings; a RunConfig without
+    the learner keys its algorithm does not read (what its config.yaml holds: algo=pi's has no `lr`)."""
+    out = plain(dataclasses.asdict(cfg))
+    return without_unread(out) if isinstance(cfg, RunConfig) else out

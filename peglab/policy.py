@@ -41,7 +41,9 @@ class GaussianHead(nn.Module):
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
-    return _wrap_actor(GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std), cfg, device)
+    # an algorithm evaluated as built (no learner: PI) has no algo.init_log_std; its head is never sampled
+    log_std = 0.0 if cfg.algo.init_log_std is None else cfg.algo.init_log_std
+    return _wrap_actor(GaussianHead(spec(cfg.algo.name).build_mean(cfg), log_std), cfg, device)
 
 
 def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:

@@ -8,6 +8,9 @@ group's loss their sum (so seed k's gradient is its solo loss's), the gradient n
 being elementwise on the stacked parameters, is K independent optimisers. A lone cell is a group of one.
 
     batch [K envs, time] -> GAE -> [K, frames] -> num_epochs x num_minibatches updates, each over K minibatches
+
+The `ppo` learner's update (peglab.algos.ppo registers it): `build_update` gives the group's `PPOUpdate`, the one
+object peglab.jobs.train calls with each collected batch.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from peglab import names
+from peglab.algos.ppo import LEARNER, PPOSettings
 from peglab.compiling import Trusted, maybe_compile
 from peglab.config import RunConfig
 from peglab.policy import gaussian_head
@@ -65,8 +69,13 @@ class PegPPOLoss(ClipPPOLoss):
         return clipped.reshape(lw.shape[0], -1).mean(-1), kl.reshape(kl.shape[0], -1).mean(-1)
 
 
+def settings(cfg: RunConfig) -> PPOSettings:
+    """PPO's settings of a config's `algo` section, typed (their derived `minibatch_size`, `critic_coeff`)."""
+    return LEARNER.settings_of(cfg.algo)
+
+
 def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
-    a = cfg.algo
+    a = settings(cfg)
     loss = PegPPOLoss(
         actor, critic, clip_epsilon=a.clip_epsilon, entropy_bonus=a.entropy_coeff > 0,
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
@@ -146,13 +155,14 @@ def forward_backward(loss_module: PegPPOLoss, params: list[torch.nn.Parameter], 
 
 def minibatches_per_update(cfg: RunConfig) -> int:
     """The UpdateStep calls of one `ppo_update` (its epochs times its minibatch slices of a seed's frames)."""
-    return cfg.algo.num_epochs * math.ceil(cfg.algo.frames_per_batch / cfg.algo.minibatch_size)
+    a = settings(cfg)
+    return a.num_epochs * math.ceil(a.frames_per_batch / a.minibatch_size)
 
 
 def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:
     """`num_epochs` passes over the [K, frames] batch in `num_minibatches` minibatches of each seed, its rows
     shuffled by its own generator (`generators[k]`); returns each statistic's mean per seed (a list of K)."""
-    a = cfg.algo
+    a = settings(cfg)
     k, n = data.shape
     sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
     steps = 0
@@ -167,6 +177,34 @@ def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Ge
             sums = step_stats if sums is None else sums + step_stats
             steps += 1
     return dict(zip(step.names, (sums / steps).tolist(), strict=True))
+
+
+class PPOUpdate:
+    """PPO's update of a replicate group, as peglab.jobs.train calls it: Adam over the group's stacked parameters
+    (`optim`, checkpointed per seed), the loss and GAE (`make_loss`), one `UpdateStep` per minibatch; called with
+    a collected batch [K x num_envs, time], it computes GAE on it and runs `ppo_update` on each seed's frames."""
+
+    def __init__(self, cfg: RunConfig, group, device: torch.device, compiled: bool):
+        a, self.cfg = settings(cfg), cfg
+        self.params = group.params()
+        # fused: Adam's update in one kernel, the same formula as foreach's and faster (docs/performance.md)
+        self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps, fused=True)
+        loss_module, self.gae = make_loss(cfg, group.actor, group.critic)
+        loss_module.to(device)  # its coefficient buffers live with the networks
+        self.step = UpdateStep(loss_module, self.optim, self.params, a.max_grad_norm, compile=compiled,
+                               warmup=minibatches_per_update(cfg))  # full guards for one whole update
+
+    def __call__(self, batch, generators: list[torch.Generator]) -> dict[str, list[float]]:
+        # GAE: advantages and value targets along each env's time axis
+        with torch.no_grad():
+            self.gae(batch)
+        # update: PPO on each seed's own minibatches; the caller stops a seed whose numbers go non-finite
+        return ppo_update(batch.reshape(len(generators), -1), self.step, self.cfg, generators)
+
+
+def build_update(cfg: RunConfig, group, device: torch.device, compiled: bool) -> PPOUpdate:
+    """The `ppo` learner's update (peglab.algos.registry.Learner.update)."""
+    return PPOUpdate(cfg, group, device, compiled)
 
 
 def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from peglab import names
-from peglab.algos.cppo import certified_set
+from peglab.algos import spec
 from peglab.config import DISTRIBUTIONS, RunConfig
 from peglab.failures import CLASSES as FAILURE_CLASSES
 from peglab.logs import LOG
@@ -41,8 +41,9 @@ def audit_seed(cfg: RunConfig, distribution: str) -> int:
 
 
 def audit_bounds(cfg: RunConfig) -> CertifiedBounds:
-    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range)."""
-    return certified_set(cfg.env, getattr(cfg.algo, "constraint", None))
+    """The certified set the audit checks against, through the registry: the policy's algorithm's own, or, where
+    it certifies nothing, the reference algorithm's default (C-PPO's, training range: `registry.audit_reference`)."""
+    return spec(cfg.algo.name).certified_set(cfg.env, cfg.algo)
 
 
 Metrics = dict[str, float]  # a policy's headline numbers at one mark, "<metric>/<distribution>" -> value

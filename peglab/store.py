@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from peglab import names
+from peglab.algos.registry import without_unread
 from peglab.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's files' home re-exports them)
 from peglab.csvtable import Table
 
@@ -30,7 +31,9 @@ from peglab.csvtable import Table
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
                 "scale.seeds", "scale.generalization_episode", "scale.arms")
 # keys the schema gained after cells were written, each with the value that is the old behaviour: an old
-# config.yaml without one reads as holding that value, so the cells it describes still resume and still match
+# config.yaml without one reads as holding that value, so the cells it describes still resume and still match.
+# (Keys it lost for some algorithms: the learner settings an algorithm does not read, which a PI cell's config.yaml
+# held before algorithms had learners, are left out of both sides: `registry.without_unread`.)
 ADDED_KEYS: dict[str, Any] = {"algo.constraint.lam_range": [1.0, 1.0]}
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
@@ -79,8 +82,9 @@ def _drop_keys(config: dict[str, Any], dotted: Sequence[str]) -> dict[str, Any]:
 
 def config_diff(old: dict[str, Any], new: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS) -> list[str]:
     """The semantic keys in which two cell configs differ (runtime keys ignored; a key of ADDED_KEYS that a config
-    lacks reads as its old value): [] means the same cell."""
-    old, new = _with_added(old), _with_added(new)
+    lacks reads as its old value; the learner keys a config's algorithm does not read left out): [] means the same
+    cell."""
+    old, new = _with_added(without_unread(old)), _with_added(without_unread(new))
     return sorted(_diff_keys(_drop_keys(old, runtime_keys), _drop_keys(new, runtime_keys)))
 
 

@@ -9,7 +9,7 @@ from typing import Any
 
 from peglab import presets
 from peglab.algos import pi, spec
-from peglab.algos.ppo import validate_settings
+from peglab.algos.registry import learner_of, unread_keys, without_unread
 from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail, warn
 from peglab.compiling import parse as parse_compile
 from peglab.config import (
@@ -87,9 +87,22 @@ def validate_env(env: EnvConfig, final_window: int) -> None:
 
 
 def validate_algo(algo: AlgoConfig, env: EnvConfig) -> None:
-    """PPO's settings (every algorithm holds them), then what the registry entry of `algo.name` asks for."""
+    """Its learner's settings (given for the learner that trains it, none of another's), then what the registry
+    entry of `algo.name` asks for."""
     entry = spec(algo.name)
-    validate_settings(algo, env)
+    for key in unread_keys(algo.name):
+        if getattr(algo, key) is not None:
+            why = (f"is trained by {entry.learner}, which has no such setting" if entry.learner else
+                   "is evaluated as built, not trained: it has no learner settings")
+            fail(f"algo.{key}", getattr(algo, key), f"algo={algo.name} {why} (drop the key)")
+    learner = learner_of(entry)
+    if learner is not None:
+        for key in learner.keys:
+            if getattr(algo, key) is None:
+                fail(f"algo.{key}", None, f"algo={algo.name} is trained by {learner.name}, which reads it: give it a "
+                     f"value (conf/algo/{algo.name}.yaml)")
+        if learner.validate is not None:
+            learner.validate(learner.settings_of(algo), env)
     if entry.needs_integral and not algo.integral_input:
         fail("algo.integral_input", False, f"algo={algo.name} reads [e, sigma]: must be true")
     if entry.section is not None and getattr(algo, entry.section, None) is None:
@@ -190,7 +203,8 @@ def _check_rounds(asked: list[tuple[str, int, Any]], num_envs: int, envs_key: st
     """Each (key, value, shown) of `asked` reached within ROUND_TOLERANCE (by rounds of num_envs episodes, or by
     batches where one holds more than an episode per env)."""
     by_batch = horizon > 0 and steps_per_env > horizon
-    spe, h = (steps_per_env, horizon) if horizon > 0 else (1, 1)  # unknown: rounds of num_envs
+    spe, h = (steps_per_env, horizon) if horizon > 0 and steps_per_env > 0 else (1, 1)  # unknown or nothing
+    # collected (an algorithm evaluated as built): rounds of num_envs
     for key, value, shown in asked:
         check_positive(key, value)  # before any rounding: a nearest value is then always positive, never refused
         reached, below = _reached(value, num_envs, spe, h)
@@ -237,7 +251,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     validate_algo(cfg.algo, cfg.env)
     validate_net(cfg.net)
     validate_rounds(cfg.scale, cfg.env.num_envs,  # first: `scale.episodes=8` is refused for what it is
-                    cfg.algo.frames_per_batch // cfg.env.num_envs, cfg.env.train_horizon)
+                    cfg.steps_per_env, cfg.env.train_horizon)
     validate_scale(cfg.scale, cfg.job)
     validate_audit(cfg.audit)
     validate_landscape(cfg.landscape)
@@ -259,7 +273,9 @@ def validate(cfg: RunConfig) -> RunConfig:
 
 
 def from_dict(data: dict[str, Any]) -> RunConfig:
-    """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated."""
+    """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated; the
+    learner keys its algorithm does not read are dropped (a PI cell written when every algo section held PPO's
+    settings reads as one written now)."""
     from omegaconf import OmegaConf
 
-    return validate(OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), data)))
+    return validate(OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), without_unread(data))))

@@ -17,7 +17,7 @@ from peglab.cli import compose
 from peglab.env import PegEnv
 from peglab.jobs import run_cell
 from peglab.policy import build_actor, build_critic, gaussian_head
-from peglab.ppo import make_loss
+from peglab.ppo import make_loss, settings
 from peglab.rollout import rollout
 from peglab.sim import PegSim
 
@@ -91,7 +91,7 @@ def test_reference_loss_and_gradients_equal_clip_ppo_loss(collected):
             p.add_(0.1 * torch.randn_like(p))
     _load_peglab_weights(ref, actor, critic)
     flat = batch.reshape(-1)
-    idx = torch.randperm(flat.shape[0])[: cfg.algo.minibatch_size]
+    idx = torch.randperm(flat.shape[0])[: settings(cfg).minibatch_size]
     mb = flat[idx]
     out = loss_module(mb.unsqueeze(0))  # a group of one: per-sample losses [1, m]
     out = out.set("loss_objective", out["loss_objective"].mean()).set("loss_critic", out["loss_critic"].mean())

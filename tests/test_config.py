@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from peglab.algos import LEARNERS
 from peglab.cli import CONF_DIR, compose
 from peglab.config import RunConfig
 
@@ -35,7 +36,8 @@ def test_defaults_are_the_papers_settings():
     assert (cfg.algo.name, cfg.net.actor, cfg.net.depth, cfg.seed) == ("ppo_tc", 32, 3, 0)
     assert (a.entropy_coeff, a.lr, a.vf_coef, a.max_grad_norm, a.gamma, a.lmbda) == (0.0, 1e-4, 1.0, 0.5, 0.99, 0.95)
     assert (a.num_minibatches, a.clip_epsilon, a.num_epochs, a.frames_per_batch) == (4, 0.1, 10, 2048)
-    assert cfg.steps_per_env == 128 and a.minibatch_size == 512 and a.critic_coeff == 0.5
+    ppo = LEARNERS["ppo"].settings_of(a)  # PPO's settings, typed: their derived values
+    assert cfg.steps_per_env == 128 and ppo.minibatch_size == 512 and ppo.critic_coeff == 0.5
     assert (cfg.env.train_horizon, cfg.env.test_horizon, cfg.env.dt) == (4000, 8000, 0.002)
 
 
@@ -115,4 +117,6 @@ def test_every_algo_option_has_a_registry_entry_and_back():
         cfg = compose([f"algo={name}"])
         assert cfg.algo.name == name
         assert not entry.needs_integral or cfg.algo.integral_input
-        assert (cfg.algo.constraint is not None) == entry.constrained
+        assert (cfg.algo.constraint is not None) == (entry.certified is not None)
+        given = {k for k in LEARNERS["ppo"].keys if getattr(cfg.algo, k) is not None}  # PPO's keys only where PPO
+        assert given == (set(LEARNERS["ppo"].keys) if entry.learner == "ppo" else set()), name

@@ -24,7 +24,7 @@ from peglab.algos import ALGOS
 from peglab.algos.cppo_mean import StackedConstrainedMean
 from peglab.cli import compose
 from peglab.config import solo
-from peglab.jobs import run_group, train
+from peglab.jobs import run_group
 from peglab.jobs.health import TrainingHealthError
 from peglab.replicas import StackedMLP, StackedModule, stack
 from peglab.store import CellFiles
@@ -85,14 +85,14 @@ def test_a_seed_trains_the_same_alone_and_in_any_group(tmp_path, extra):
 
 def test_advantages_normalised_over_the_group_couple_the_seeds(tmp_path, monkeypatch):
     alone = two_iterations(tmp_path / "a", [2])
-    real = train.make_loss
+    real = ppo.make_loss
 
     def group_normalised(cfg, actor, critic):
         loss, gae = real(cfg, actor, critic)
         loss.normalize_advantage_exclude_dims = ()
         return loss, gae
 
-    monkeypatch.setattr(train, "make_loss", group_normalised)
+    monkeypatch.setattr(ppo, "make_loss", group_normalised)
     assert max_rel_diff(two_iterations(tmp_path / "g", [0, 1, 2]), alone) > 100 * RTOL
 
 

@@ -351,9 +351,9 @@ def test_cli_prints_one_line_and_exits_2(tmp_path):
 
 # --------------------------------------------------------------------------------- training health
 def test_a_nan_in_the_loss_fails_the_cell_saying_where(tiny_cfg, tmp_path, monkeypatch):
-    import peglab.jobs.train as train
+    import peglab.ppo as ppo
 
-    real = train.make_loss
+    real = ppo.make_loss
     calls = {"n": 0}
 
     def poisoned(cfg, actor, critic):
@@ -370,7 +370,7 @@ def test_a_nan_in_the_loss_fails_the_cell_saying_where(tiny_cfg, tmp_path, monke
         loss.forward = nan_after_two_iterations
         return loss, gae
 
-    monkeypatch.setattr(train, "make_loss", poisoned)
+    monkeypatch.setattr(ppo, "make_loss", poisoned)
     with pytest.raises(TrainingHealthError, match=r"non-finite loss_objective = nan in the PPO update at iteration 3"):
         run_cell(tiny_cfg(), tmp_path / "cell")
     prov = json.loads((tmp_path / "cell" / names.PROVENANCE_FILE).read_text())

@@ -78,12 +78,12 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
     import json
 
     import peglab.jobs as jobs
-    import peglab.jobs.train as train
+    import peglab.ppo as ppo
     import peglab.protocol as protocol
     from peglab import names
 
     seen = {}
-    real_eval, real_update, real_rollout = protocol._evaluate_group, train.ppo_update, protocol.rollout
+    real_eval, real_update, real_rollout = protocol._evaluate_group, ppo.ppo_update, protocol.rollout
 
     def spy_eval(*args, **kwargs):
         seen.setdefault("evaluate", set()).add(torch.get_num_threads())
@@ -98,7 +98,7 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
         return real_update(*args, **kwargs)
 
     monkeypatch.setattr(protocol, "_evaluate_group", spy_eval)
-    monkeypatch.setattr(train, "ppo_update", spy_update)
+    monkeypatch.setattr(ppo, "ppo_update", spy_update)
     monkeypatch.setattr(protocol, "rollout", spy_rollout)
     monkeypatch.setattr(jobs, "cell_threads", lambda *a, **k: CellThreads(train=1, evaluate=2, rollout=3))
     before = torch.get_num_threads()

@@ -5,11 +5,10 @@
 # |1 - kappa kp_c dt/(tau_c - dt)| per step. Position: kp_x = 10 gives 0.52. Force: kp_f = 0.125 gives
 # 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 at the nominal tau_z (with tau_z halved,
 # up to K_sur = 28: the audit finds ~3% of the shifted range unstable).
-defaults:
-  - ppo_tc
-  - _self_
+# Not trained, so no learner settings: PPO's keys (algo.lr, ...) are null here and refused if set.
 
 name: pi
+integral_input: true  # its input [e, sigma]
 pi:
   kp: [10.0, 0.125]  # proportional gains (x, f)
   ki: [239.8, 15.625]  # integral gains (x, f) = lam_c kp_c, lam_x = 23.98, lam_z = 125

@@ -19,8 +19,9 @@ class ConstraintConfig:
     """C-PPO's constrained actor (design §6): per channel u_c = b_c + H_c(e_c + lam_c sigma_c), h_lo <= H_c' <= h_hi.
 
     The one section whose values live here rather than in YAML: two consumers read them, `algo=cppo` (its
-    `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every other policy, which
-    checks against C-PPO's certified set (`certified_set`) without an algo config to read it from."""
+    `constraint: {}` takes them, cppo_robust overrides two) and the stability audit of every policy whose algorithm
+    certifies nothing, which checks against C-PPO's default set (`certified_set` with no section, reached through
+    the registry: `registry.audit_reference`) without a constraint section to read it from."""
 
     certify_for: str = "train"  # train: K_sur <= K_sur_range max, nominal tau | shifted: the generalisation test's
     # range

@@ -1,5 +1,6 @@
-"""The classical PI controller (SPEC §3), torch-free: its gains `algo.pi` and their checks. Not trained: it goes
-through the same evaluation, audit and files as the trained policies, at mark 0 (`peglab.algos.pi_mean`)."""
+"""The classical PI controller (SPEC §3), torch-free: its gains `algo.pi` and their checks. Not trained (no
+learner, so no learner settings in its `algo` section): it goes through the same evaluation, audit and files as the
+trained policies, at mark 0 (`peglab.algos.pi_mean`)."""
 
 from __future__ import annotations
 
@@ -30,4 +31,4 @@ def validate(algo: Any, env: Any) -> None:
 
 
 PI = register(Algorithm("pi", "the classical PI controller, not trained", mean="peglab.algos.pi_mean:build",
-                        trained=False, needs_integral=True, section=SECTION, validate=validate), PIGains)
+                        learner=None, needs_integral=True, section=SECTION, validate=validate), PIGains)

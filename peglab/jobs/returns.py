@@ -82,7 +82,7 @@ def cell_activity(cell_dir: Path | str, *, distribution: str = "train", device: 
     training distribution, drawn from the cell's seed); none for a cell whose algorithm certifies nothing."""
     cell = load_cell(cell_dir)
     cfg = cell.config
-    if not spec(cfg.algo.name).constrained:
+    if spec(cfg.algo.name).certified is None:
         return []
     bounds, n = audit_bounds(cfg), ACTIVITY_TRAJECTORIES
     width = max(cfg.net.actor, cfg.net.critic)

@@ -1,8 +1,8 @@
-"""Job `cell`: train a replicate group (one or more seeds of a cell) with PPO, evaluating at the scale's marks and
-checkpointing so that it resumes exactly.
+"""Job `cell`: train a replicate group (one or more seeds of a cell) with its algorithm's learner (PPO:
+peglab.ppo), evaluating at the scale's marks and checkpointing so that it resumes exactly.
 
-    configs -> PegEnv of K x num_envs -> stacked actor/critic -> Collector -> GAE on [K envs, time]
-            -> ppo_update per seed -> each seed's cell files
+    configs -> PegEnv of K x num_envs -> stacked actor/critic -> Collector -> the learner's update (PPO: GAE on
+            [K envs, time], then ppo_update per seed) -> each seed's cell files
 
 Every seed of the group is an independent replicate (peglab.replicas, peglab.ppo): its own generators (init,
 trajectories, exploration noise, minibatch order), advantage normalisation, gradient clip, Adam state, files and
@@ -29,6 +29,7 @@ import torch
 from torchrl.collectors import Collector
 
 from peglab import budget, names
+from peglab.algos.registry import learner_of
 from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
 from peglab.env import PegEnv
@@ -38,7 +39,7 @@ from peglab.jobs.health import Health
 from peglab.loggers import make_mirror
 from peglab.logs import LOG
 from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
-from peglab.ppo import UpdateStep, finished_episodes, make_loss, minibatches_per_update, ppo_update
+from peglab.ppo import finished_episodes
 from peglab.progress import Progress, start_line
 from peglab.protocol import curve_rows, evaluate_group, summarize
 from peglab.store import CellFiles
@@ -75,18 +76,16 @@ class GroupRun:
     group: Group
     env: PegEnv
     params: list[torch.Tensor]
-    optim: torch.optim.Adam
     collector: Collector
-    gae: Any
-    update: UpdateStep
+    update: Any  # the learner's update (peglab.algos.registry.Learner): `optim`, called with each batch
     counters: Counters
     running: torch.Tensor  # each env's return so far in its current episode, [K x num_envs]
     resumed: bool
 
 
 def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, compiled: bool) -> GroupRun:
-    """Build the group's networks, env, optimiser, collector and loss; resumed, every one of them is restored from
-    the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
+    """Build the group's networks, env, collector and its learner's update (optimiser, loss); resumed, every one of
+    them is restored from the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
     k, cfg = len(cfgs), cfgs[0]
     checkpoint = common_checkpoint(files)
     states = [fresh_or_resumed(f, checkpoint) for f in files]
@@ -94,11 +93,11 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     group = build_group(cfgs, device, states if resumed else None)
     env = PegEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
     params = group.params()
-    # fused: Adam's update in one kernel, the same formula as foreach's and faster (docs/performance.md)
-    optim = torch.optim.Adam(params, lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)
+    learner = learner_of(cfg.algo.name)
+    if learner is None:
+        raise ValueError(f"algo={cfg.algo.name} has no learner: it is evaluated as built (evaluate_only)")
     counters, running = Counters(), torch.zeros(k * cfg.env.num_envs, device=device)
     if resumed:
-        optim.load_state_dict(stack_adam([s["optim"] for s in states]))
         env.load_blocks([s["env"] for s in states])
         counters = Counters(**states[0]["counters"])
         running = torch.cat([s["running_return"] for s in states]).to(device)
@@ -114,11 +113,10 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                               track_traj_ids=False)  # nothing reads ("collector", "traj_ids"); ~15% of collection
     for g, st in zip(group.generators, saved_rng, strict=True):
         g.set_state(st)
-    loss_module, gae = make_loss(cfg, group.actor, group.critic)
-    loss_module.to(device)  # its coefficient buffers live with the networks
-    update = UpdateStep(loss_module, optim, params, cfg.algo.max_grad_norm, compile=compiled,
-                        warmup=minibatches_per_update(cfg))  # full guards for one whole update
-    return GroupRun(group, env, params, optim, collector, gae, update, counters, running, resumed)
+    update = learner.build_update(cfg, group, device, compiled)  # its optimiser, loss and update step
+    if resumed:
+        update.optim.load_state_dict(stack_adam([s["optim"] for s in states]))
+    return GroupRun(group, env, params, collector, update, counters, running, resumed)
 
 
 def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
@@ -156,7 +154,7 @@ def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles
     """Each live seed's checkpoint: its networks, its slice of the optimiser, its envs and generator, the counters;
     returns the first one written."""
     c, n_envs, saved = run.counters, cfgs[0].env.num_envs, None
-    optim_state = run.optim.state_dict()  # once per checkpoint, sliced per seed
+    optim_state = run.update.optim.state_dict()  # once per checkpoint, sliced per seed
     for i in range(len(cfgs)):
         if not alive[i]:
             continue
@@ -197,11 +195,9 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
             c.frames += batch.numel() // k
             where = f"at iteration {c.iteration} (episodes {c.episodes}, frames {c.frames})"
             batch = health.check_actions(batch, where)
-            # GAE: advantages and value targets along each env's time axis
-            with torch.no_grad():
-                run.gae(batch)
-            # update: PPO on each seed's own minibatches (peglab.ppo); a non-finite number stops that seed
-            stats = ppo_update(batch.reshape(k, -1), run.update, cfg, run.group.generators)
+            # update: the learner's, on each seed's own frames (PPO: GAE, then its minibatches, peglab.ppo); a
+            # non-finite number stops that seed
+            stats = run.update(batch, run.group.generators)
             health.check_update(stats, run.params, where)
             stats[names.ACTION_STD] = action_std(run.group.actor)
             # marks: the curve's rows, the evaluation protocol, checkpoints
