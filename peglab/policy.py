@@ -42,7 +42,9 @@ class GaussianHead(nn.Module):
 
 
 def build_actor(cfg: RunConfig, device: torch.device) -> ProbabilisticActor:
-    head = GaussianHead(spec(cfg.algo.name).build_mean(cfg), cfg.algo.init_log_std, task(cfg.env.name).actions)
+    # an algorithm evaluated as built (no learner: PI) has no algo.init_log_std; its head is never sampled
+    log_std = 0.0 if cfg.algo.init_log_std is None else cfg.algo.init_log_std
+    head = GaussianHead(spec(cfg.algo.name).build_mean(cfg), log_std, task(cfg.env.name).actions)
     return _wrap_actor(head, cfg, device)
 
 

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from peglab import names
-from peglab.algos.cppo import certified_set
+from peglab.algos import spec
 from peglab.config import DISTRIBUTIONS, RunConfig
 from peglab.envs import task
 from peglab.failures import CLASSES as FAILURE_CLASSES
@@ -41,11 +41,12 @@ def audit_seed(cfg: RunConfig, distribution: str) -> int:
 
 
 def audit_bounds(cfg: RunConfig) -> CertifiedBounds | None:
-    """The certified set the audit checks against: the policy's own, or C-PPO's default (training range); none on a
-    task that has no certified set derived."""
+    """The certified set the audit checks against, through the registry: the policy's algorithm's own, or, where
+    it certifies nothing, the reference algorithm's default (C-PPO's, training range: `registry.audit_reference`);
+    none on a task that has no certified set derived (`Task.certifies`)."""
     if not task(cfg.env.name).certifies:
         return None
-    return certified_set(cfg.env, getattr(cfg.algo, "constraint", None))
+    return spec(cfg.algo.name).certified_set(cfg.env, cfg.algo)
 
 
 Metrics = dict[str, float]  # a policy's headline numbers at one mark, "<metric>/<distribution>" -> value
