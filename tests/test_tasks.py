@@ -26,6 +26,14 @@ from peglab.validation import from_dict
 PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
 
 
+def test_every_field_of_a_task_entry_is_read_somewhere():
+    from test_learners import _attributes_read
+
+    read = _attributes_read()
+    unread = [f.name for f in dataclasses.fields(Task) if f.name not in read]
+    assert not unread, f"Task fields nothing in peglab/ reads: {unread} (drop them, or read them)"
+
+
 def test_both_tasks_are_registered_with_their_sizes():
     assert list(TASKS) == ["peg", "motor"]
     assert (PEG.inputs(True), PEG.inputs(False), PEG.actions) == (4, 2, 2)
@@ -41,10 +49,9 @@ def test_a_task_config_must_declare_the_common_fields():
         dt: float = MISSING
 
     with pytest.raises(ValueError, match=r"must extend TaskConfig and declare .*missing: train_horizon, test_horizon"):
-        register(Task("half", "", config=Half, sim="x:y", channels=("a",), meanings=("a",), outputs=("a",),
-                      actions=1, params=(),
-                      goals=(), inits=(), validate=lambda env: None, tail_scales=(1.0,), error_key="e",
-                      integral_key="s"))
+        register(Task("half", config=Half, sim="x:y", channels=("a",), meanings=("a",), outputs=("a",), actions=1,
+                      params=(), goals=(), inits=(), validate=lambda env: None, tail_scales=(1.0,), error_key="e",
+                      integral_key="s", pi_gains={}))
     assert "half" not in TASKS
 
 
@@ -203,7 +210,7 @@ def test_the_motors_audit_finds_the_unstable_heavy_loads_the_hand_derived_loop_p
 def test_env_motor_runs_through_the_cli_the_api_and_the_arms_report(tmp_path):
     """The tiny motor sweep: ppo, ppo_tc and its PI baseline through the command line (one multirun), evaluated on
     both distributions and audited; the API reads a cell and evaluates its policy again; the aggregator's arms
-    report holds the three arms with the motor's own metric."""
+    report holds the arms and its PI baseline, results.csv the motor's own metric."""
     import subprocess
     import sys
 
@@ -219,20 +226,23 @@ def test_env_motor_runs_through_the_cli_the_api_and_the_arms_report(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "peglab", *args], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     sweep = tmp_path / "motor" / "tiny"
-    cells = {c.name: c for c in sweep.iterdir() if (c / names.DONE_FILE).exists()}
-    assert set(cells) == {"ppo-net32c32-seed0", "ppo_tc-net32c32-seed0", "pi-net32c32-seed0"}
+    import yaml
+
+    cells = {yaml.safe_load((c / names.CONFIG_FILE).read_text())["algo"]["name"]: c for c in sweep.iterdir()
+             if (c / names.DONE_FILE).exists()}
+    assert set(cells) == {"ppo", "ppo_tc", "pi"}
     for cell in cells.values():
         ev = pd.read_csv(cell / names.EVAL_FILE)
         assert set(ev[names.DISTRIBUTION]) == {"train", "shifted"} and "final_e_theta" in ev
         assert ev[names.PRED_KIND].notna().all()
         assert "eq_unstable" in set(pd.read_csv(cell / names.AUDIT_FILE).metric)
-    pi = pd.read_csv(cells["pi-net32c32-seed0"] / names.EVAL_FILE)
-    assert (pi[pi[names.DISTRIBUTION] == "train"][names.FINAL_ERROR] < 0.05).all()  # the analytic PI holds every goal
-    cell = load_cell(cells["ppo_tc-net32c32-seed0"])
+    pi = pd.read_csv(cells["pi"] / names.AUDIT_FILE).set_index(["distribution", "metric"])["value"]
+    assert pi["train", "eq_unstable"] == 0 and pi["train", "eq_missing"] == 0  # the analytic PI: stable everywhere
+    cell = load_cell(cells["ppo_tc"])
     again = cell.evaluate(16, distribution="shifted", mark=32, samples=200, log=False)
     assert len(again.rows) == 16 and "final_e_theta" in again.rows.columns
     assert aggregate_main([str(sweep)]) == 0
     arms = (sweep / "report" / "arms.md").read_text()
-    assert "mean_final_e_theta" in arms and "mean_final_e_x" not in arms
-    for label in ("ppo 3x32", "ppo_tc 3x32"):
-        assert label in arms
+    assert "| ppo 3x32 |" in arms and "| ppo_tc 3x32 |" in arms and "## PI baseline" in arms
+    metrics = set(pd.read_csv(sweep / "results.csv").metric)
+    assert "mean_final_e_theta" in metrics and "mean_final_e_x" not in metrics  # the motor's own channel

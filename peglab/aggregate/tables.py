@@ -321,11 +321,14 @@ def pi_rows(pool: Pool) -> list[dict]:
         return rows
     for dist, g in pool.pi_eval.groupby(names.DISTRIBUTION):
         n = len(g)
+        peg = names.FINAL_E_X in g  # the paper's task: its horizon and its generalisation thresholds
         row = {"distribution": dist, "trajectories": n,
-               "return (first 4000 steps)": f"{g[names.RETURN_TRAIN_HORIZON].mean():.4g}"}
+               "return (first 4000 steps)" if peg else "return (a training episode's steps)":
+               f"{g[names.RETURN_TRAIN_HORIZON].mean():.4g}"}
         for thr in (0.4, 0.2):
             row[f"error > {thr}"] = wilson(int((g[names.FINAL_ERROR] > thr).sum()), n).format(percent=True)
-        miss = (g[names.FINAL_E_F] > FORCE_TOL) | (g[names.FINAL_E_X] > POSITION_TOL)
-        row["misses force 0.1 / position 0.01"] = wilson(int(miss.sum()), n).format(percent=True)
+        if peg:
+            miss = (g[names.FINAL_E_F] > FORCE_TOL) | (g[names.FINAL_E_X] > POSITION_TOL)
+            row["misses force 0.1 / position 0.01"] = wilson(int(miss.sum()), n).format(percent=True)
         rows.append(row)
     return rows

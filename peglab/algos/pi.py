@@ -11,13 +11,14 @@ from omegaconf import MISSING
 
 from peglab.algos.registry import Algorithm, register
 from peglab.checks import fail
+from peglab.envs import task
 
 SECTION = "pi"
 
 
 @dataclass
 class PIGains:
-    """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, channels (x, f)."""
+    """The classical PI controller u_c = bias_c + kp_c e_c + ki_c sigma_c, one channel c per channel of the task."""
 
     kp: list[float] = MISSING
     ki: list[float] = MISSING
@@ -25,9 +26,11 @@ class PIGains:
 
 
 def validate(algo: Any, env: Any) -> None:
+    channels = task(env.name).channels
     for key in ("kp", "ki", "bias"):
-        if len(getattr(algo.pi, key)) != 2:
-            fail(f"algo.pi.{key}", getattr(algo.pi, key), "must give one value per channel (x, f)")
+        if len(getattr(algo.pi, key)) != len(channels):
+            fail(f"algo.pi.{key}", getattr(algo.pi, key),
+                 f"must give one value per channel of env={env.name} ({', '.join(channels)})")
 
 
 PI = register(Algorithm("pi", "the classical PI controller, not trained", mean="peglab.algos.pi_mean:build",

@@ -10,6 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from peglab import identity, names
 from peglab.cli.compose import cell_identity, plain, quote_numeric_choices
+from peglab.envs import task
 from peglab.locations import CONF_DIR
 from peglab.validation import check_name
 
@@ -70,8 +71,14 @@ def _checked_out_dir(out_dir: str) -> str:
     return str(out_dir)
 
 
+def _pi_gains(key: str, env_name: str) -> list[float]:
+    """conf/algo/pi.yaml's gains: the task's PI baseline (`peglab.envs.Task.pi_gains`)."""
+    return [float(v) for v in task(env_name).pi_gains[key]]
+
+
 if not OmegaConf.has_resolver("peglab_cell"):
     OmegaConf.register_new_resolver("peglab_cell", _cell_folder)
+    OmegaConf.register_new_resolver("peglab_pi", _pi_gains)
     OmegaConf.register_new_resolver("peglab_name", _checked_name)
     OmegaConf.register_new_resolver("peglab_out", _checked_out_dir)
 

@@ -35,7 +35,6 @@ COMMON_FIELDS = ("name", "dt", "train_horizon", "test_horizon", "num_envs")
 @dataclass(frozen=True)
 class Task:
     name: str  # conf/env/<name>.yaml and env.name
-    summary: str  # one line for help texts
     config: type  # the `env` section's dataclass (a TaskConfig with COMMON_FIELDS and the task's own)
     # its batched simulator, "module:Class" (torch, imported on first use): `Class(cfg, n, seed=, distribution=,
     # device=, trajectories=)` with `.state` (`.error`, `.error_integral` [N, channels]), `.traj`, `.plant`,
@@ -55,10 +54,12 @@ class Task:
     tail_scales: tuple[float, ...]
     error_key: str  # the observation of the tracking error e_k
     integral_key: str  # the observation of its integral sigma_k
-    distributions: tuple[str, ...] = ("train", "shifted")
+    # the classical PI baseline's gains (algo=pi), {"kp": ..., "ki": ..., "bias": ...}, one value per channel each:
+    # conf/algo/pi.yaml reads them
+    pi_gains: dict[str, tuple[float, ...]]
     # its own audit metrics at states near the goal, "module:function" (torch), beside the equilibria every task's
     # audit computes (peglab.stability.audit): the peg's frozen Jacobians, Jury conditions and certified set
-    local_audit: str | None = None  # what `scale.eval_distributions` may name
+    local_audit: str | None = None
     # the config sections of the certified algorithms whose set is derived for this plant (C-PPO's `constraint`):
     # an algorithm with a certified set runs on a task only if it lists that algorithm's section
     certifies: tuple[str, ...] = ()

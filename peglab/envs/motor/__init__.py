@@ -15,9 +15,11 @@ GOALS = ("theta_d",)
 INITS = ("theta0",)
 
 MOTOR = register(Task(
-    "motor", "DC motor shaft angle under a ten-fold varying load inertia, with an actuator lag",
-    config=MotorConfig, sim="peglab.envs.motor.sim:MotorSim", channels=("theta",), meanings=("angle",),
+    "motor", config=MotorConfig, sim="peglab.envs.motor.sim:MotorSim", channels=("theta",), meanings=("angle",),
     outputs=("theta",), actions=1,
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="angle_error",
     integral_key="angle_error_integral",
-    tail_scales=(0.002,)))  # rad: a fifth of the 0.01 that matters, as the peg's position channel
+    tail_scales=(0.002,),  # rad: a fifth of the 0.01 that matters, as the peg's position channel
+    # kp = ki = 8: the discrete closed loop's spectral radius at most 0.998 over the training inertias, marginally
+    # above 1 at the shifted distribution's extreme (heavy, little friction, slow actuator); docs/tasks.md
+    pi_gains={"kp": (8.0,), "ki": (8.0,), "bias": (0.0,)}))

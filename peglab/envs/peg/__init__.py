@@ -10,11 +10,15 @@ GOALS = ("x_d", "f_d")
 INITS = ("x0", "z0")
 
 PEG = register(Task(
-    "peg", "peg touching a surface of varying stiffness: position and contact force (the paper's task)",
-    config=PegConfig, sim="peglab.envs.peg.sim:PegSim", channels=("x", "f"),
+    "peg", config=PegConfig, sim="peglab.envs.peg.sim:PegSim", channels=("x", "f"),
     meanings=("position", "force"), outputs=("x", "z"), actions=2,
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="error", integral_key="error_integral",
     certifies=("constraint",), local_audit="peglab.envs.peg.audit:near_goal",
+    # ki_c = lam_c kp_c with lam_c = 1/(tau_c - dt) (a pole-zero cancellation), which makes the auxiliary error
+    # r_c = e_c + lam_c sigma_c contract by |1 - kappa kp_c dt/(tau_c - dt)| per step. Position: kp_x = 10 gives
+    # 0.52. Force: kp_f = 0.125 gives 0.97 at K_sur = 1 and 0.03 at K_sur = 31, stable up to K_sur = 64 at the
+    # nominal tau_z (with tau_z halved, up to K_sur = 28: some of the shifted range is unstable)
+    pi_gains={"kp": (10.0, 0.125), "ki": (239.8, 15.625), "bias": (2.0, 0.0)},
     # 0.002 is a fifth of the 0.01 position error that matters; 0.02 is 1% of the largest |f_d| (2) and a fifth
     # of the smallest (0.1): oscillations above ~0.0028 / ~0.028 of amplitude, trends of 0.001 m/s, 0.01 N/s
     # over a window of 1000 steps at dt = 0.002
