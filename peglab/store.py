@@ -29,6 +29,8 @@ from peglab.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's f
 from peglab.csvtable import Table
 from peglab.envs import task
 
+FIRST_TASK = "peg"  # what a folder without config.yaml's env.name holds (the only task before peglab.envs)
+
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
 RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
                 "scale.seeds", "scale.generalization_episode", "scale.arms")
@@ -141,12 +143,9 @@ class CellFiles:
     def eval(self) -> Table:
         """eval.csv, with its task's columns (names.eval_columns)."""
         name = self._task
-        if name is None:
-            if not self.config.exists():
-                raise FileNotFoundError(f"{self.config} is missing: the folder's eval.csv columns depend on its task "
-                                        "(env.name)")
-            name = self.read_config().get("env", {}).get("name")
-        t = task(name)
+        if name is None and self.config.exists():
+            name = (self.read_config().get("env") or {}).get("name")
+        t = task(name or FIRST_TASK)  # a folder that does not say: the peg, every cell's task before the registry
         return Table(self.root / names.EVAL_FILE, names.eval_columns(t), added=len(names.added_eval_columns(t)))
 
     def prepare(self, config: dict[str, Any], runtime_keys: Sequence[str] = RUNTIME_KEYS, *,

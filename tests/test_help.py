@@ -39,7 +39,7 @@ def test_groups_list_their_options_in_natural_order_with_each_files_first_commen
     assert "net: 16, 32, 64, 128, 256, 512, 512c32  (default: 32)" in lines
     assert "algo: cppo, cppo_lam, cppo_robust, pi, ppo, ppo_tc  (default: ppo_tc)" in lines
     assert "scale: paper, paper5000, quick, tiny, workstation  (default: tiny)" in lines
-    assert "env: peg  (default: peg)" in lines
+    assert "env: motor, peg  (default: peg)" in lines
     assert "experiment: generalization, landscape, overfitting, stability, terminal_constraint  (default: none)" \
         in lines
     text = flat(help_text)

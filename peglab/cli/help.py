@@ -205,7 +205,10 @@ def option_entries(option: Option, groups: dict[str, dict[str, Option]]) -> dict
 def _unset_sections(group: str, choice: str, groups: dict[str, dict[str, Option]]) -> dict[str, Entry]:
     """The sections (and optional keys) other options of the group set and this one leaves null in the schema
     (`algo.constraint` is C-PPO's, `algo.pi` the PI controller's, `scale.arms` workstation's), each naming the
-    options that set it."""
+    options that set it. The env group's options are tasks, each with its own schema: another's keys are not null
+    in this one's, they do not exist."""
+    if group == "env":
+        return {}
     mine = {k.split(".")[0] for k in option_entries(groups[group][choice], groups)}
     setters: dict[str, list[str]] = {}
     for name, opt in groups[group].items():
