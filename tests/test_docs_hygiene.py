@@ -14,15 +14,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# Being rewritten on another branch (moved to peglab/envs/); their SPEC citations go with that move.
-PENDING = {"peglab/sim.py", "peglab/env.py"}
 CITATIONS = ("SPEC §", "SPEC.md", "design §", "design/cppo.md", "design note", "../shared")
 DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b")
 
 
 def sources(*globs: str) -> list[Path]:
-    return sorted(p for g in globs for p in ROOT.glob(g)
-                  if p.is_file() and p.relative_to(ROOT).as_posix() not in PENDING)
+    return sorted(p for g in globs for p in ROOT.glob(g) if p.is_file())
 
 
 def hits(files: list[Path], match) -> list[str]:
