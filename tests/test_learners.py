@@ -225,6 +225,10 @@ def test_a_toy_certified_algorithm_is_audited_against_its_own_set(tiny_cfg, tmp_
     narrow = lambda env, section: certified_bounds(env, ConstraintConfig(theta=[0.2, 0.9]))  # noqa: E731
     pi = spec("pi")
     monkeypatch.setitem(REGISTRY, "pi_narrow", dataclasses.replace(pi, name="pi_narrow", certified=narrow))
+    from peglab.envs import TASKS
+
+    peg = TASKS["peg"]  # the peg task declares the toy's set derived for it (its section), as C-PPO's is
+    monkeypatch.setitem(TASKS, "peg", dataclasses.replace(peg, certifies=(*peg.certifies, pi.section)))
     base = tiny_cfg("algo=pi")
     cfg = validate(dataclasses.replace(base, algo=dataclasses.replace(base.algo, name="pi_narrow")))
     assert audit_bounds(cfg).h_hi[0] < 10 < audit_bounds(base).h_hi[0]
