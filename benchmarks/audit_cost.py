@@ -23,8 +23,8 @@ import torch
 def measure(cell_dir: str, trajectories: int, steps: int | None, rounds: int) -> dict:
     from peglab.api import load_cell
     from peglab.envs.peg.sim import sample_trajectories
-    from peglab.protocol import eval_seed
-    from peglab.rollout import rollout
+    from peglab.evaluation.protocol import eval_seed
+    from peglab.evaluation.rollout import rollout
     from peglab.stability.equilibrium import solve_equilibrium
 
     cell = load_cell(cell_dir)

@@ -17,8 +17,8 @@ each window's number being (frames of the timed iterations) / (their wall time),
 It reports the median over `--windows` windows with min-max, and the ratios peglab/reference and peglab/sb3 as the
 median (min-max) of the per-round ratios (windows of one round run back to back, so drift cancels).
 
-Also: the evaluation protocol (`peglab.rollout.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32, with
-failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), and a
+Also: the evaluation protocol (`peglab.evaluation.rollout.rollout`, `--eval-n` trajectories x `--eval-h` steps, W=32,
+with failure tails) against an eager pure-torch rollout of the same computation written here (`eager_rollout`), and a
 group of 5 policies in one batched rollout against one policy, each in its own process, with its peak RSS; the
 audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`); the peak RSS of a W=32 training cell (its
 real path, with an evaluation mark and the audit), of a group of 5 such cells and of the reference; and, for the
@@ -298,10 +298,10 @@ def bench_training(args, impls: list[str], log) -> list[dict]:
 def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int, final_window: int = 5,
                   tail_window: int = 0) -> dict[str, torch.Tensor]:
     """The evaluation protocol in plain eager torch: the same trajectories, physics, metrics and failure tails as
-    `peglab.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
+    `peglab.evaluation.rollout.rollout` with [e, sigma] input (absolute commands), on `net(cat(e, sigma))`."""
     from peglab.envs.peg import PEG
     from peglab.envs.peg.sim import sample_trajectories
-    from peglab.failures import classify_tails, thresholds_for
+    from peglab.evaluation.failures import classify_tails, thresholds_for
 
     if env.action_mode != "absolute" or env.du_penalty != "norm":
         raise ValueError("eager_rollout implements absolute commands with the norm penalty (peglab's defaults)")
@@ -346,8 +346,8 @@ def eager_rollout(net: torch.nn.Module, env, *, n: int, horizon: int, seed: int,
 
 
 def _peglab_rollout(args, policy, cfg, replicas: int = 1, compile: bool = False, horizon: int | None = None) -> None:
-    from peglab.protocol import eval_seed
-    from peglab.rollout import rollout
+    from peglab.evaluation.protocol import eval_seed
+    from peglab.evaluation.rollout import rollout
 
     h = args.eval_h if horizon is None else horizon
     rollout(policy, cfg.env, n=args.eval_n, horizon=h, seed=eval_seed(cfg, "train"), distribution="train",
@@ -356,7 +356,7 @@ def _peglab_rollout(args, policy, cfg, replicas: int = 1, compile: bool = False,
 
 
 def eval_peglab(args, compile: bool = False) -> dict:
-    from peglab.policy import build_actor, mean_module
+    from peglab.learning.policy import build_actor, mean_module
 
     cfg = compose_cfg(32, args.threads)
     torch.manual_seed(0)
@@ -374,11 +374,11 @@ def eval_peglab_compiled(args) -> dict:
 
 
 def eval_group(args, batched: bool | None = None, compile: bool = False) -> dict:
-    """The evaluation rollouts of a replicate group of 5 policies as peglab.protocol.evaluate_group runs them on
-    this device (`batched` None): one batched rollout (GPU) or one rollout per policy (CPU)."""
+    """The evaluation rollouts of a replicate group of 5 policies as peglab.evaluation.protocol.evaluate_group runs them
+    on this device (`batched` None): one batched rollout (GPU) or one rollout per policy (CPU)."""
     from peglab.config import solo
-    from peglab.policy import build_group, gaussian_head
-    from peglab.protocol import batched_rollouts
+    from peglab.evaluation.protocol import batched_rollouts
+    from peglab.learning.policy import build_group, gaussian_head
 
     cpu = torch.device("cpu")
     batched = batched_rollouts(cpu) if batched is None else batched
@@ -451,8 +451,8 @@ def train_reference_rss(args) -> dict:
 
 
 def audit_once(args) -> float:
-    from peglab.policy import build_actor, mean_module
-    from peglab.protocol import audit_bounds, audit_seed
+    from peglab.evaluation.protocol import audit_bounds, audit_seed
+    from peglab.learning.policy import build_actor, mean_module
     from peglab.stability.audit import audit_policy
 
     cfg = compose_cfg(32, args.threads, f"audit.samples={args.audit_samples}")

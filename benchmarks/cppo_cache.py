@@ -16,8 +16,8 @@ import torch
 from peglab.algos import cppo_mean
 from peglab.cli.compose import compose
 from peglab.config import solo
-from peglab.policy import build_group, gaussian_head
-from peglab.rollout import rollout
+from peglab.evaluation.rollout import rollout
+from peglab.learning.policy import build_group, gaussian_head
 
 
 def time_rollout(cfg, mean, n: int, horizon: int) -> float:
@@ -30,9 +30,9 @@ def time_training(width: int, iterations: int, cache: bool) -> float:
     """Seconds of `iterations` training iterations of a C-PPO group of 2 (16 envs), after one untimed."""
     import tempfile
 
-    from peglab.frozen import frozen_batches
+    from peglab.cells.store import CellFiles
     from peglab.jobs.train import start_group
-    from peglab.store import CellFiles
+    from peglab.learning.frozen import frozen_batches
 
     cppo_mean.CACHE_WEIGHTS = cache
     cfg = compose(["algo=cppo", f"net={width}", "scale.wide=null", "progress=none", "threads=1"])

@@ -1,5 +1,6 @@
 """Whether an evaluation rollout is faster compiled or eager, compile time included: the rule behind
-`compile=auto` for evaluations (peglab.compiling.resolve) and the rollout's thread rule (peglab.threads).
+`compile=auto` for evaluations (peglab.runtime.compiling.resolve) and the rollout's thread rule
+(peglab.runtime.threads).
 
 For each test-trajectory count, in a fresh process each (inductor's compile is paid once per process and shape):
 the eager rollout over `--steps` steps, and the compiled one (its compile, then the same steps), of a 3x32 ppo_tc
@@ -21,9 +22,9 @@ import sys
 CHILD = r"""
 import json, sys, time, torch
 from peglab.api import compose
-from peglab.checkpoints import policy_at
-from peglab.policy import mean_module
-from peglab.rollout import rollout
+from peglab.cells.checkpoints import policy_at
+from peglab.learning.policy import mean_module
+from peglab.evaluation.rollout import rollout
 n, steps, compiled, threads = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1", int(sys.argv[4])
 torch.set_num_threads(threads)
 cfg = compose(["scale=tiny", "algo=ppo_tc", "net=32", "threads=1"])

@@ -2,8 +2,8 @@
 (and a section of `make bench`).
 
 For each (algo, net) of `--arms`, one cell is built on peglab's real path (`peglab.jobs.train.start_group`: its
-networks, loss, optimiser and collector), one batch is collected and GAE'd, and then `peglab.ppo.ppo_update` (every
-epoch and minibatch of one batch: what training spends per batch beside the collection) is timed `--reps` times
+networks, loss, optimiser and collector), one batch is collected and GAE'd, and then `peglab.learning.ppo.ppo_update`
+(every epoch and minibatch of one batch: what training spends per batch beside the collection) is timed `--reps` times
 on that batch, compiled or eager as `--compile` says, after one untimed update (the compile, the warm-up). Beside
 it, in the same process and rounds:
 
@@ -50,10 +50,10 @@ class Arm:
     """One (algo, net) cell's update, built once, timed on one collected batch."""
 
     def __init__(self, algo: str, net: str, compile: bool, folder: Path):
+        from peglab.cells.store import CellFiles
         from peglab.cli import compose
         from peglab.jobs.train import start_group
-        from peglab.ppo import minibatches_per_update
-        from peglab.store import CellFiles
+        from peglab.learning.ppo import minibatches_per_update
 
         self.label = f"{algo} {net_label(net)}"
         # scale=workstation: the scale these widths train at (tiny's wide budget would collect on 2 envs)
@@ -70,7 +70,7 @@ class Arm:
         self.update()  # the compile (or eager warm-up), untimed
 
     def update(self) -> float:
-        from peglab.ppo import ppo_update
+        from peglab.learning.ppo import ppo_update
 
         t0 = time.perf_counter()
         ppo_update(self.batch, self.run.update.step, self.cfg, self.run.group.generators)
@@ -80,7 +80,7 @@ class Arm:
         """Matmul FLOPs of one update (forward + backward of every minibatch) per frame of the batch."""
         from torch.utils.flop_counter import FlopCounterMode
 
-        from peglab.ppo import forward_backward, loss_keys, settings
+        from peglab.learning.ppo import forward_backward, loss_keys, settings
 
         loss = self.run.update.step.loss_module
         mb = self.batch.select(*loss_keys(loss))[:, :settings(self.cfg).minibatch_size]

@@ -205,9 +205,9 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
     import torch
 
     from peglab.cli import compose
-    from peglab.failures import CLASSES
-    from peglab.protocol import eval_seed
-    from peglab.rollout import rollout
+    from peglab.evaluation.failures import CLASSES
+    from peglab.evaluation.protocol import eval_seed
+    from peglab.evaluation.rollout import rollout
 
     torch.set_num_threads(1)
     cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}"])

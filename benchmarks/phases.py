@@ -4,7 +4,7 @@
 A group of `--group` seeds at 3x`--width` runs peglab's real training path (`peglab.jobs.run_group`) for `--warmup`
 + `--iters` iterations, eager and compiled (`compile=false|true`) in alternating rounds (`--rounds`), with three
 phases timed from outside the code they time: collection (each batch the Collector yields), the PPO update
-(`peglab.ppo.ppo_update`: GAE excluded, every epoch and minibatch included) and the rest of an iteration
+(`peglab.learning.ppo.ppo_update`: GAE excluded, every epoch and minibatch included) and the rest of an iteration
 (GAE, health checks, curve rows, progress). Each is reported in ms per 1000 frames (summed over the seeds), the
 median over rounds, with the iteration's total; then the evaluation of the group's policies (`--eval-n` x
 `--eval-h`, one policy after the other as a CPU group runs them, compiled after a two-step warm-up rollout so that
@@ -25,7 +25,7 @@ from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, windo
 
 def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int) -> dict[str, float]:
     import peglab.jobs.train as train
-    import peglab.ppo as ppo
+    import peglab.learning.ppo as ppo
     from peglab.config import solo
     from peglab.jobs import run_group
 
@@ -77,9 +77,9 @@ def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int
 def _evaluation(width: int, group: int, n: int, h: int, compile: bool) -> tuple[float, float]:
     """(one policy's rollout, the group's rollouts one after the other), seconds, compile excluded."""
     from peglab.config import solo
-    from peglab.policy import build_group, gaussian_head
-    from peglab.protocol import eval_seed
-    from peglab.rollout import rollout
+    from peglab.evaluation.protocol import eval_seed
+    from peglab.evaluation.rollout import rollout
+    from peglab.learning.policy import build_group, gaussian_head
 
     cfg = compose_cfg(width, 1)
     g = build_group([solo(cfg, s) for s in range(group)], torch.device("cpu"))

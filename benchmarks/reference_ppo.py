@@ -1,7 +1,7 @@
 """A compact pure-torch PPO: the yardstick of `benchmarks/bench.py`. Not used by peglab.
 
 It implements, with nothing but torch (no TorchRL, no tensordict), the algorithm and settings of peglab's PPO cell
-(`peglab/jobs/train.py`, `peglab/ppo.py`, `conf/algo/ppo_tc.yaml`), so that the benchmark can say how far
+(`peglab/jobs/train.py`, `peglab/learning/ppo.py`, `conf/algo/ppo_tc.yaml`), so that the benchmark can say how far
 peglab's training loop is from the eager-torch limit of the same work:
 
 - env: `peglab.envs.peg.sim.PegSim` itself, `env.num_envs` (16) trajectories stepped as one batch, truncated after
@@ -10,7 +10,8 @@ peglab's training loop is from the eager-torch limit of the same work:
 - randomness: the global torch generator, consumed in peglab's order (network init; per step one normal draw for
   the action; per epoch one `randperm`), and the trajectories of the env's generator from its second draw, as
   peglab's collector sees them: the same seed gives the same run (to float rounding, the test checks it);
-- networks: as `peglab.policy` builds them, built in the same order after `torch.manual_seed(seed)` (so the same
+- networks: as `peglab.learning.policy` builds them, built in the same order after `torch.manual_seed(seed)` (so the
+same
   seed gives the same initial weights): `depth` x `width` tanh MLPs for the actor's mean and the critic, a
   state-independent log-std (`algo.init_log_std`), an unsquashed Gaussian sampled as `loc + std * N(0, 1)`;
   initialised as baselines PPO2 (`net.init=orthogonal`: hidden weights orthogonal with gain sqrt 2, the mean's

@@ -1,4 +1,4 @@
-"""Batched matmuls (peglab.replicas.StackedMLP) vs vmap of functional_call (StackedModule) for a group's MLP:
+"""Batched matmuls (peglab.learning.replicas.StackedMLP) vs vmap of functional_call (StackedModule) for a group's MLP:
 forward + backward of one minibatch per seed, K seeds, one thread; medians of repeated timings, as ratios.
 
     .venv/bin/python benchmarks/stacking.py [--k 5] [--rows 512]
@@ -12,8 +12,8 @@ import time
 
 import torch
 
-from peglab.nets import ConcatMLP
-from peglab.replicas import StackedMLP, StackedModule
+from peglab.learning.nets import ConcatMLP
+from peglab.learning.replicas import StackedMLP, StackedModule
 
 
 def timed(module, x, reps):

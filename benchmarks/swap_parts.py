@@ -17,11 +17,11 @@ from pathlib import Path
 import torch
 import yaml
 
-from peglab.policy import build_actor, gaussian_head
-from peglab.protocol import eval_seed
-from peglab.rollout import rollout
-from peglab.store import CellFiles
-from peglab.validation import from_dict
+from peglab.cells.store import CellFiles
+from peglab.evaluation.protocol import eval_seed
+from peglab.evaluation.rollout import rollout
+from peglab.learning.policy import build_actor, gaussian_head
+from peglab.schema.validation import from_dict
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,16 +13,16 @@ defaults:
 job: cell  # cell: train (algo=pi: only evaluate) one cell | generalize: evaluate a trained cell's checkpoint on the
   # shifted distribution (experiment=generalization sets it) | landscape: experiment=landscape sets it
 seed: 0  # training seed: network init, exploration noise, minibatch order and the training trajectories | a list
-  # ([0,1,2]): a replicate group, every seed's cell trained side by side in one process (peglab/replicas.py), each
-  # seed from its own generators; the presets set it to scale.seeds (there is no `seeds` key)
+  # ([0,1,2]): a replicate group, every seed's cell trained side by side in one process (peglab/learning/replicas.py),
+  # each seed from its own generators; the presets set it to scale.seeds (there is no `seeds` key)
 eval_seed: 1000000000  # evaluation trajectories, disjoint from every training seed; the shifted test uses eval_seed + 1
 final_window: 5  # final error = mean of ||e_k|| over the last this-many steps of a test trajectory (docs/protocol.md)
 device: cpu  # cpu, cuda or cuda:N
 threads: auto  # torch threads of a job (a cell or a replicate group) | auto: its share of the cores (all for a lone
   # job, 1 each with as many jobs as cores in parallel, read from the launcher) for training and the audit from width
   # 128 on and for evaluation rollouts from 1000 test trajectories on, else 1 (smaller ops gain nothing from a second
-  # thread) | N: N threads throughout | 0: torch's default (peglab.threads; docs/performance.md)
-compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab/compiling.py):
+  # thread) | N: N threads throughout | 0: torch's default (peglab.runtime.threads; docs/performance.md)
+compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab/runtime/compiling.py):
   # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize, peglab evaluate) of >= 4000 x 8000
   # trajectory-steps (never at scale=tiny) | true | false. Same functions, another float order; each process
   # compiles once (its cost: docs/performance.md)
@@ -32,7 +32,7 @@ logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training
 progress: auto  # auto (a bar on a terminal, log lines otherwise) | bar | log | none
 objective: eval_return/train  # what a cell returns to an optimising sweeper (hydra/sweeper=optuna, README): the last
   # mark's eval_return/<dist> (maximise) or frac_final_error_gt_0.4|0.2/<dist> (minimise), or
-  # train_return_last_10pct; a replicate group's mean over its seeds (peglab/objective.py)
+  # train_return_last_10pct; a replicate group's mean over its seeds (peglab/cells/objective.py)
 restart: false  # true: a cell folder holding another config is moved aside (<folder>.replaced-<time>) and rerun
 audit:  # the stability audit at every evaluation mark (docs/protocol.md; peglab/stability/audit.py)
   samples: 20000  # (mu, goal) draws, one sampled state each
@@ -54,7 +54,8 @@ landscape:  # job=landscape (experiment=landscape): the PI force-gain grid of th
 
 hydra:
   run:  # one cell: outputs/<name>/<scale>/<algo>-net<actor>c<critic>-seed<seed>[-<overrides>], no timestamps; the
-    # suffix names what differs from the groups' defaults (peglab/identity.py), so every sweep gives distinct cells
+    # suffix names what differs from the groups' defaults (peglab/cells/identity.py), so every sweep gives distinct
+    # cells
     dir: ${peglab_out:${out_dir}}/${peglab_name:${name}}/${scale.name}/${peglab_cell:}
   sweep:  # -m: one folder per sweep, one subfolder per cell, named as above
     dir: ${peglab_out:${out_dir}}/${peglab_name:${name}}/${scale.name}
@@ -62,13 +63,13 @@ hydra:
   callbacks:
     sweep_status:  # records each sweep under <sweep dir>/sweeps/, prints its status table at the end (exit 1
       _target_: peglab.cli.sweep.SweepStatus  # unless every cell is done); python -m peglab.status reads it
-  job_logging:  # every line names its cell (peglab/logs.py); the file handler fills the cell's peglab.log
+  job_logging:  # every line names its cell (peglab/runtime/logs.py); the file handler fills the cell's peglab.log
     formatters:
       simple:
         format: "[%(asctime)s][%(cell)s][%(levelname)s] %(message)s"
     filters:
-      cell: {"()": peglab.logs.CellFilter}
-      console: {"()": peglab.logs.ConsoleFilter}
+      cell: {"()": peglab.runtime.logs.CellFilter}
+      console: {"()": peglab.runtime.logs.ConsoleFilter}
     handlers:
       console: {filters: [console], stream: "ext://sys.stderr"}
       file: {filters: [cell]}

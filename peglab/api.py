@@ -37,7 +37,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
     from peglab.cli.folders import group_cell_dirs
     from peglab.config import Job
     from peglab.jobs import run_job
-    from peglab.logs import set_cell
+    from peglab.runtime.logs import set_cell
 
     job = compose_job(overrides)
     run_cfg, config, choices, folder = job.config, job.resolved, job.choices, job.run_dir
@@ -57,7 +57,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), *, log: bool = True) -> lis
 def _logging(cell_dirs: list[Path], console: bool):
     """The cell's lines to each cell folder's peglab.log (as the command line's), and to stderr when `console`
     and the peglab logger has nowhere else to go."""
-    from peglab.logs import CellFilter, cell_log_files
+    from peglab.runtime.logs import CellFilter, cell_log_files
 
     logger = logging.getLogger("peglab")
     fmt = logging.Formatter("[%(asctime)s][%(cell)s][%(levelname)s] %(message)s")
@@ -91,8 +91,8 @@ class Cell:
     Reading never writes; `evaluate` writes its rows under `<cell>/evaluations/` only (peglab.jobs.evaluate)."""
 
     def __init__(self, path: Path | str):
-        from peglab.checkpoints import cell_config
-        from peglab.store import CellFiles
+        from peglab.cells.checkpoints import cell_config
+        from peglab.cells.store import CellFiles
 
         self.path = Path(path)
         self._files = CellFiles(self.path)
@@ -103,7 +103,7 @@ class Cell:
 
     @property
     def status(self) -> str:
-        """done | running | interrupted | failed | pending (peglab.store.CellFiles.status)."""
+        """done | running | interrupted | failed | pending (peglab.cells.store.CellFiles.status)."""
         return self._files.status()[0]
 
     @property
@@ -130,10 +130,10 @@ class Cell:
         """The policy at checkpoint `mark` (None: the latest; the PI baseline: as built). deterministic: the mean
         action as an `nn.Module` of the error (and, with the integral input, its integral) tensors; else the
         TorchRL actor that samples the exploration noise."""
-        from peglab.checkpoints import policy_at
-        from peglab.device import resolve_device
+        from peglab.cells.checkpoints import policy_at
         from peglab.jobs.evaluate import checkpoint_for
-        from peglab.policy import mean_module
+        from peglab.learning.policy import mean_module
+        from peglab.runtime.device import resolve_device
 
         ckpt, _ = checkpoint_for(self._files, self.config, mark)
         actor = policy_at(self.config, ckpt, resolve_device(device))

@@ -5,7 +5,7 @@ Types live here, values and their one-line comments live in `conf/*.yaml`, once:
 `algos.cppo.ConstraintConfig` (its docstring says why) and the learners' settings (null where an algorithm's learner
 does not read them: `AlgoConfig`). Each algorithm's own section and each learner's settings come from their
 registry modules (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
-type fails at composition); `peglab.validation.validate()` then checks the cross-field rules and raises a
+type fails at composition); `peglab.schema.validation.validate()` then checks the cross-field rules and raises a
 `ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
 module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
 """
@@ -24,9 +24,9 @@ from omegaconf import MISSING
 from peglab import names
 from peglab.algos import LEARNERS, SECTIONS
 from peglab.algos.registry import without_unread
-from peglab.checks import fail, plain
 from peglab.envs import TaskConfig
-from peglab.presets import PRESETS
+from peglab.schema.checks import fail, plain
+from peglab.schema.presets import PRESETS
 
 # Choice keys are StrEnums: Hydra refuses a typo when it composes the config (`--cfg job` included), naming the
 # allowed values, and each member compares and formats as its string.
@@ -75,8 +75,8 @@ class NetConfig:
 
 @dataclass
 class WideBudget:
-    """A scale's smaller budget for its widest cells (peglab.budget): scale=tiny's, so that the smoke test's 3x128 ..
-    3x512 cells cost about what its 3x32 ones do."""
+    """A scale's smaller budget for its widest cells (peglab.schema.budget): scale=tiny's, so that the smoke test's
+    3x128 .. 3x512 cells cost about what its 3x32 ones do."""
     min_width: int = MISSING  # a cell whose actor or critic has at least this many units per layer runs it
     episodes: int = MISSING  # scale.episodes for those cells
     marks: list[int] = MISSING  # their scale.checkpoint_marks and scale.eval_marks (and generalization_episode)
@@ -95,11 +95,11 @@ class ScaleConfig:
     eval_distributions: list[Distribution] = MISSING
     seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
-    failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.failures)
-    # the presets `make reproduce-paper` runs at this scale (peglab.presets.PRESETS, run in that order); default all
-    # (cells written before the key existed read as such)
+    failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.evaluation.failures)
+    # the presets `make reproduce-paper` runs at this scale (peglab.schema.presets.PRESETS, run in that order); default
+    # all (cells written before the key existed read as such)
     presets: list[str] = field(default_factory=lambda: list(PRESETS))
-    wide: Optional[WideBudget] = None  # noqa: UP045  the widest cells' budget (peglab.budget); none: every cell
+    wide: Optional[WideBudget] = None  # noqa: UP045  the widest cells' budget (peglab.schema.budget); none: every cell
     # runs the values above
     arms: Optional[list[str]] = None  # noqa: UP045  "algo:net" entries of the presets' grids, in the order
     # `peglab reproduce` runs them (and the only arms its report expects); none: every arm of each preset
@@ -141,14 +141,14 @@ class RunConfig:
     eval_seed: int = MISSING
     final_window: int = MISSING
     device: str = MISSING
-    threads: str = MISSING  # auto or a count: peglab.threads
-    compile: str = "false"  # auto, true or false: peglab.compiling (cells written before the key read as eager)
+    threads: str = MISSING  # auto or a count: peglab.runtime.threads
+    compile: str = "false"  # auto, true or false: peglab.runtime.compiling (cells written before the key read as eager)
     name: str = MISSING
     out_dir: str = MISSING
     logger: Logger = MISSING
     progress: ProgressMode = MISSING
     restart: bool = MISSING  # true: move a cell folder that holds another config aside and start the cell afresh
-    objective: str = "eval_return/train"  # what a cell returns to an optimising sweeper (peglab.objective); cells
+    objective: str = "eval_return/train"  # what a cell returns to an optimising sweeper (peglab.cells.objective); cells
     # written before the key read the default
 
     @property
@@ -159,7 +159,7 @@ class RunConfig:
 
 def group_seeds(cfg: RunConfig) -> list[int]:
     """The seeds `cfg.seed` names: `seed=3` one cell, `seed=[0,1,2]` a replicate group of three cells trained in
-    one process (peglab.replicas); ValueError naming the key for anything else."""
+    one process (peglab.learning.replicas); ValueError naming the key for anything else."""
     raw = cfg.seed
     values = list(raw) if isinstance(raw, (list, tuple)) else [raw]
     if not values or any(isinstance(v, bool) or not isinstance(v, int) for v in values):

@@ -89,8 +89,8 @@ def final_output(output: str) -> str:
 FINAL_E_X, FINAL_E_F = final_error("x"), final_error("f")  # the peg's channels: its report's position and force
 RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
 RETURN = "return"  # sum of rewards over the whole test horizon
-FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.failures classifies a failing trajectory's tail
-FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.failures); for a trajectory
+FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.evaluation.failures classifies a failing trajectory's tail
+FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.evaluation.failures); for a trajectory
 # that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
 # the audit's prediction of the same trajectory from its (mu, goal) alone (peglab.stability.equilibrium): the closed
 # loop's equilibrium near the goal, its kind (stable | windup | cycle | oscillating | drifting | none), the spectral
@@ -157,13 +157,13 @@ LANDSCAPE_FIG_PDF = "landscape.pdf"
 # ---- the aggregator
 CELLS_FILE = "cells.csv"  # one row per cell found under the aggregated folder, with its status
 
-# ---- the unconstrained networks' initialisation schemes (net.init; peglab.nets.init_mlp)
+# ---- the unconstrained networks' initialisation schemes (net.init; peglab.learning.nets.init_mlp)
 NET_INITS = ("orthogonal", "torch_default")  # baselines PPO2's ortho_init, or PyTorch's nn.Linear default
 KNOBS_FILE = "knobs.csv"  # in a sweep folder: `peglab knobs` writes it, the aggregator draws it
 PI_SOURCE = "pi"  # the PI baseline's label as an arm and as the source of audit rows
 
-# peglab returns (issue 33): the return's four parts (<= 0) and the settling thresholds (peglab.returns writes
-# them, peglab.aggregate.returns reads them)
+# peglab returns (issue 33): the return's four parts (<= 0) and the settling thresholds (peglab.evaluation.returns
+# writes them, peglab.aggregate.returns reads them)
 RETURN_PARTS = ("error_transient", "error_steady", "du_transient", "du_steady")
 SETTLE_THRESHOLDS = (0.2, 0.05)
 SETTLE_COLUMNS = tuple(f"settle_{thr}" for thr in SETTLE_THRESHOLDS)

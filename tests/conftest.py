@@ -9,8 +9,8 @@ import os
 import pytest
 import torch
 
-from peglab import interrupts
 from peglab.cli import compose
+from peglab.runtime import interrupts
 
 # A cell small enough for unit tests: 256-step episodes, 4 batches of 2048 frames, a short evaluation.
 TINY = ["env.train_horizon=256", "env.test_horizon=512", "scale.episodes=32", "scale.checkpoint_marks=[16,32]",
@@ -33,7 +33,7 @@ def _restore_torch_state():
 
 @pytest.fixture(autouse=True)
 def _forget_stops():
-    """A test that signals itself leaves no remembered stop behind (peglab.interrupts)."""
+    """A test that signals itself leaves no remembered stop behind (peglab.runtime.interrupts)."""
     yield
     interrupts._FIRST, interrupts._REMEMBER = None, False
 

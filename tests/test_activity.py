@@ -1,14 +1,15 @@
-"""Where a policy's slopes sit against the certified bounds (peglab.activity), on policies whose slope is known."""
+"""Where a policy's slopes sit against the certified bounds (peglab.evaluation.activity), on policies whose slope is
+known."""
 
 from __future__ import annotations
 
 import torch
 from conftest import defaults
 
-from peglab.activity import slope_activity, visited_states
 from peglab.algos.cppo import certified_set
 from peglab.algos.pi_mean import PIController
 from peglab.envs.peg.sim import sample_trajectories, tracking_error
+from peglab.evaluation.activity import slope_activity, visited_states
 
 
 def test_the_states_kept_are_every_kth_the_policy_reads_and_noise_changes_the_path_not_the_start():

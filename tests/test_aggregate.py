@@ -15,8 +15,8 @@ from peglab.aggregate.criteria import REPRODUCED
 from peglab.aggregate.data import load_pool
 from peglab.aggregate.paper import claims
 from peglab.aggregate.tables import final_returns, pi_rows, stability_table
-from peglab.presets import preset_arms
-from peglab.store import CellFiles
+from peglab.cells.store import CellFiles
+from peglab.schema.presets import preset_arms
 
 SCALE = {"name": "tiny", "episodes": 20, "eval_marks": [10, 20], "eval_trajectories": 4, "seeds": [0, 1],
          "generalization_episode": 10, "checkpoint_marks": [10, 20]}
@@ -139,12 +139,12 @@ def test_claims_table_has_a_row_per_claim(pool_dir):
 
 
 def test_one_rule_for_a_cells_first_and_last_tenth_of_returns(tmp_path):
-    """summary.json (peglab.protocol.summarize), final_returns and results.csv average the same episodes,
+    """summary.json (peglab.evaluation.protocol.summarize), final_returns and results.csv average the same episodes,
     names.tenth's: of 25 episodes returning -1 .. -25, the first 2 (-1.5) and the last 2 ((-24 - 25) / 2)."""
     from types import SimpleNamespace
 
     from peglab.aggregate.results import results_table
-    from peglab.protocol import summarize
+    from peglab.evaluation.protocol import summarize
 
     assert [names.tenth(n) for n in (0, 1, 9, 10, 19, 20, 25, 99, 100)] == [1, 1, 1, 1, 1, 2, 2, 9, 10]
     sweep = tmp_path / "paper" / "tiny"
@@ -311,7 +311,7 @@ def test_every_preset_has_its_experiment_module():
     and each has its YAML: a preset without its figure and claims would be reported as nothing."""
     from peglab import conf_dir
     from peglab.aggregate.experiments import EXPERIMENTS
-    from peglab.presets import PRESETS
+    from peglab.schema.presets import PRESETS
 
     assert set(EXPERIMENTS) == set(PRESETS)
     for name, module in EXPERIMENTS.items():

@@ -18,9 +18,9 @@ import torch
 
 import peglab
 from peglab import names
+from peglab.cells.store import CellFiles
 from peglab.cli.evaluate import main as evaluate_main
 from peglab.envs.peg import PEG
-from peglab.store import CellFiles
 
 CELL = ["algo=cppo", "scale=tiny", "scale.episodes=16", "scale.eval_marks=[16]", "scale.checkpoint_marks=[16]",
         "audit.samples=2000", "progress=none"]
@@ -248,7 +248,7 @@ def test_an_evaluation_on_disk_is_read_not_redone_unless_forced(trained, caplog)
 
 
 def test_an_evaluation_says_its_cost_first_and_its_progress_while_it_runs(trained, caplog, monkeypatch):
-    import peglab.rollout as rollout_mod
+    import peglab.evaluation.rollout as rollout_mod
 
     monkeypatch.setattr(rollout_mod, "PROGRESS_EVERY_S", 0.0)  # a line every step of this short rollout
     cell = peglab.load_cell(trained[1][0].path)
@@ -262,7 +262,7 @@ def test_an_evaluation_says_its_cost_first_and_its_progress_while_it_runs(traine
 
 
 def test_the_evaluation_cost_model_by_hand():
-    from peglab import costs
+    from peglab.evaluation import costs
 
     # eager: 8000 steps x (0.24 ms + 64 x 0.7 us) = 8000 x 0.2848 ms = 2.2784 s; audit 20000 x 25 us = 0.5 s
     assert costs.rollout_seconds(32, 64, 8000, compiled=False) == pytest.approx(2.2784)
@@ -280,8 +280,8 @@ def test_returns_takes_a_cell_apart_on_its_own_test_trajectories(trained, tmp_pa
     import pandas as pd
 
     from peglab.cli.returns import main as returns_main
-    from peglab.protocol import audit_bounds
-    from peglab.returns import PARTS
+    from peglab.evaluation.protocol import audit_bounds
+    from peglab.evaluation.returns import PARTS
 
     cell = trained[1][0]
     assert returns_main([str(cell.path), str(tmp_path), "--trajectories", "64"]) == 0

@@ -91,9 +91,9 @@ def test_the_cycle_finder_finds_a_cycle():
 def test_the_import_reader_sees_function_level_and_relative_imports(tmp_path):
     src = tmp_path / "mod.py"
     src.write_text("import os\nfrom peglab import names\n\ndef f():\n    from peglab.aggregate import stats\n"
-                   "    import peglab.store\n")
-    known = {"peglab", "peglab.names", "peglab.aggregate", "peglab.aggregate.stats", "peglab.store"}
-    assert imports_of("peglab.x", src, known) == {"peglab.names", "peglab.aggregate.stats", "peglab.store"}
+                   "    import peglab.cells.store\n")
+    known = {"peglab", "peglab.names", "peglab.aggregate", "peglab.aggregate.stats", "peglab.cells.store"}
+    assert imports_of("peglab.x", src, known) == {"peglab.names", "peglab.aggregate.stats", "peglab.cells.store"}
 
 
 def test_no_import_cycles_among_peglab_modules():
@@ -149,6 +149,6 @@ def test_the_registries_stay_torch_free_at_every_depth():
     graph = import_graph()
     top_level_torch = re.compile(r"^(import torch|from torch)", re.M)  # function-level imports run only when called
     torch_modules = {m for m, p in modules().items() if top_level_torch.search(p.read_text())}
-    for start in ("peglab.config", "peglab.validation", "peglab.algos", "peglab.presets"):
+    for start in ("peglab.config", "peglab.schema.validation", "peglab.algos", "peglab.schema.presets"):
         bad = sorted(reachable(graph, start) & torch_modules)
         assert not bad, f"{start} reaches torch through {bad}"

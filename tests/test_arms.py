@@ -16,7 +16,7 @@ from peglab.aggregate.cells import find_cells
 from peglab.aggregate.data import load_pool
 from peglab.aggregate.paper import write_paper
 from peglab.aggregate.sweep_kind import split_sweep
-from peglab.store import CellFiles
+from peglab.cells.store import CellFiles
 from tests.test_aggregate import make_cell
 
 DEFAULT_LR, HIGH_LR = 0.0001, 0.0003  # conf/algo/ppo_tc.yaml's lr, and the swept value

@@ -16,10 +16,10 @@ from benchmarks.reference_ppo import ReferencePPO, gae
 from peglab.cli import compose
 from peglab.envs.env import TaskEnv
 from peglab.envs.peg.sim import PegSim
+from peglab.evaluation.rollout import rollout
 from peglab.jobs import run_cell
-from peglab.policy import build_actor, build_critic, gaussian_head
-from peglab.ppo import make_loss, settings
-from peglab.rollout import rollout
+from peglab.learning.policy import build_actor, build_critic, gaussian_head
+from peglab.learning.ppo import make_loss, settings
 
 CPU = torch.device("cpu")
 # 16 envs x 16 steps, episodes of 8 steps: two truncations inside the batch, one on its last step

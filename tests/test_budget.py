@@ -1,5 +1,5 @@
-"""The widest cells' budget (`scale.wide`, peglab.budget): scale=tiny gives its 3x128 .. 3x512 cells 2 episodes on 2
-envs, one mark, 16 test trajectories and 2000 audit draws; every other cell, and a wide cell whose command line set
+"""The widest cells' budget (`scale.wide`, peglab.schema.budget): scale=tiny gives its 3x128 .. 3x512 cells 2 episodes
+on 2 envs, one mark, 16 test trajectories and 2000 audit draws; every other cell, and a wide cell whose command line set
 one of those keys, runs the scale's values. What ran is what the cell's config.yaml says, and the aggregator pools
 wide and narrow cells of one scale."""
 
@@ -14,9 +14,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from peglab import budget, names
+from peglab import names
 from peglab.aggregate.data import _shared_scale
 from peglab.cli import compose
+from peglab.schema import budget
 
 ROOT = Path(__file__).resolve().parents[1]
 

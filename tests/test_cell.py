@@ -13,10 +13,10 @@ import torch
 import yaml
 
 from peglab import names
+from peglab.cells.store import CellFiles
 from peglab.cli import cell_dir
 from peglab.envs.peg import PEG
 from peglab.jobs import run_cell
-from peglab.store import CellFiles
 
 
 class Stop(KeyboardInterrupt):
@@ -111,7 +111,7 @@ def test_a_done_cell_is_not_rerun_and_a_changed_config_is_refused(tiny_cfg, tmp_
 def test_cli_sweep_writes_one_folder_per_cell(tmp_path):
     from conftest import TINY
 
-    from peglab.logs import short_tag
+    from peglab.runtime.logs import short_tag
 
     cmd = [sys.executable, "-m", "peglab", "-m", "seed=0,1", "net=16", *TINY, "scale.episodes=16",
            "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]", f"out_dir={tmp_path}"]

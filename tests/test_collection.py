@@ -10,8 +10,8 @@ from torchrl.objectives import ClipPPOLoss
 
 from peglab.cli import compose
 from peglab.envs.env import TaskEnv
-from peglab.policy import build_actor, build_critic, collection_policy, noise_generator
-from peglab.ppo import loss_keys, make_loss
+from peglab.learning.policy import build_actor, build_critic, collection_policy, noise_generator
+from peglab.learning.ppo import loss_keys, make_loss
 
 
 def _batches(cfg, fused: bool, n: int = 2):

@@ -1,4 +1,4 @@
-"""The compiled path (`compile=true`, peglab.compiling) and the fast tanh (peglab.activations).
+"""The compiled path (`compile=true`, peglab.runtime.compiling) and the fast tanh (peglab.learning.activations).
 
 Compiled code computes the same functions in another float order: a compiled group must agree with the eager group
 after two iterations within the tolerance tests/test_groups.py allows for a seed alone against the seed in a group,
@@ -18,11 +18,12 @@ import torch
 from test_groups import RTOL, max_rel_diff, two_iterations
 from test_reliability import KILL_CELL, _cell, _start, _wait_for_rows
 
-from peglab import compiling, names
-from peglab.activations import Tanh, tanh
+from peglab import names
 from peglab.cli import compose
-from peglab.policy import build_actor, mean_module
-from peglab.rollout import rollout
+from peglab.evaluation.rollout import rollout
+from peglab.learning.activations import Tanh, tanh
+from peglab.learning.policy import build_actor, mean_module
+from peglab.runtime import compiling
 
 
 # ------------------------------------------------------------------------------------------------ the fast tanh

@@ -101,7 +101,7 @@ def test_cli_shows_the_composed_config():
 
 def test_the_config_and_the_aggregator_import_no_torch():
     """The schema, its validation, the algorithm registry and the aggregator are torch-free (STYLE.md)."""
-    code = ("import sys, peglab.config, peglab.algos, peglab.identity, peglab.aggregate.__main__; "
+    code = ("import sys, peglab.config, peglab.algos, peglab.cells.identity, peglab.aggregate.__main__; "
             "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr

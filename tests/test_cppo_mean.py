@@ -16,8 +16,8 @@ from peglab.algos.cppo_mean import MonotoneMLP1D, StackedConstrainedMean
 from peglab.algos.cppo_mean import build as constrained_mean
 from peglab.cli import compose
 from peglab.config import solo
-from peglab.frozen import frozen_weights
 from peglab.jobs import run_group
+from peglab.learning.frozen import frozen_weights
 
 
 def uncached(module, *inputs, monkeypatch):

@@ -11,7 +11,7 @@ from peglab.aggregate.curve_rules import per_batch
 from peglab.aggregate.data import Pool
 from peglab.aggregate.plots import PALETTE_SIZE, arm_colours
 from peglab.aggregate.tables import CURVE_BINS, seed_curves
-from peglab.presets import Arm
+from peglab.schema.presets import Arm
 
 ARM = Arm("ppo_tc", 32, 32)
 

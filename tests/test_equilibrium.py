@@ -12,7 +12,7 @@ from conftest import defaults
 from peglab.algos.pi_mean import PIController
 from peglab.envs.peg import PEG
 from peglab.envs.peg.sim import PegSim, sample_trajectories, surface
-from peglab.rollout import rollout
+from peglab.evaluation.rollout import rollout
 from peglab.stability.equilibrium import KINDS, solve_equilibrium
 from peglab.stability.loop import ClosedLoop, as_float64, plant_of
 
@@ -151,9 +151,9 @@ def test_reaudit_gives_an_older_cell_the_audit_and_predictions_a_new_run_writes(
 
     from peglab import names
     from peglab.aggregate.__main__ import main as aggregate_main
+    from peglab.cells.store import CellFiles
     from peglab.cli.reaudit import main as reaudit_main
     from peglab.jobs import run_cell
-    from peglab.store import CellFiles
 
     cfg = tiny_cfg()
     run_cell(cfg, tmp_path / "sweep" / "cell")
@@ -198,7 +198,7 @@ def test_a_force_gain_past_the_flip_boundary_settles_onto_the_period_two_cycle_t
     assert int(cyc.sum()) >= 10
     out = rollout(policy, env, n=300, horizon=8000, seed=2, distribution="train", integral_input=False,
                   trajectories=t, tail_window=1000)
-    assert (out["failure_class"][cyc] == 0).all()  # peglab.failures: oscillating
+    assert (out["failure_class"][cyc] == 0).all()  # peglab.evaluation.failures: oscillating
     a, b = eq.cycle[cyc, 0], eq.cycle[cyc, 1]
     lo, hi = torch.minimum(3 * a + 2 * b, 2 * a + 3 * b) / 5, torch.maximum(3 * a + 2 * b, 2 * a + 3 * b) / 5
     measured = out["final_error"][cyc].double()

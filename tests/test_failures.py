@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from peglab.envs.peg import PEG
-from peglab.failures import (
+from peglab.evaluation.failures import (
     CLASSES,
     DRIFTING,
     OSCILLATING,

@@ -1,4 +1,4 @@
-"""Replicate groups (peglab.replicas): seeds trained side by side in one process are independent replicates.
+"""Replicate groups (peglab.learning.replicas): seeds trained side by side in one process are independent replicates.
 
 Seed 2 trained alone, in the group [0, 1, 2] and in the group [2, 7] must give the same losses and parameters; a
 deliberate coupling (advantages normalised over the group, one gradient clip over all seeds) must break that.
@@ -19,15 +19,16 @@ import pytest
 import torch
 from conftest import TINY
 
-from peglab import names, ppo
+from peglab import names
 from peglab.algos import ALGOS
 from peglab.algos.cppo_mean import StackedConstrainedMean
+from peglab.cells.store import CellFiles
 from peglab.cli import compose
 from peglab.config import solo
 from peglab.jobs import run_group
 from peglab.jobs.health import TrainingHealthError
-from peglab.replicas import StackedMLP, StackedModule, stack
-from peglab.store import CellFiles
+from peglab.learning import ppo
+from peglab.learning.replicas import StackedMLP, StackedModule, stack
 
 SMALL = [*TINY, "env.num_envs=4", "algo.frames_per_batch=256", "algo.num_minibatches=2", "algo.num_epochs=2"]
 STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
@@ -150,7 +151,7 @@ def test_a_group_trains_only_its_unfinished_seeds_and_records_the_group(tmp_path
 def test_stacked_modules_compute_each_solo_module():
     torch.manual_seed(0)
     from peglab.algos.cppo_mean import build as constrained_mean
-    from peglab.nets import ConcatMLP
+    from peglab.learning.nets import ConcatMLP
 
     mlps = [ConcatMLP(4, 2, 8, 2, "tanh", "orthogonal", 0.01) for _ in range(3)]
     cppo = compose(["algo=cppo"])
@@ -228,9 +229,10 @@ def test_a_scale_runs_its_presets_stability_first():
 
 
 def test_a_groups_batched_rollout_writes_what_one_rollout_per_policy_writes(tmp_path):
-    """The batched path (GPUs) and the per-policy path (CPUs, peglab.protocol.batched_rollouts) are one protocol."""
-    from peglab.policy import build_group, gaussian_head
-    from peglab.protocol import evaluate_group
+    """The batched path (GPUs) and the per-policy path (CPUs, peglab.evaluation.protocol.batched_rollouts) are one
+    protocol."""
+    from peglab.evaluation.protocol import evaluate_group
+    from peglab.learning.policy import build_group, gaussian_head
 
     cfg = compose([*SHORT, "scale.eval_distributions=[train,shifted]", "audit.samples=200",
                    "audit.distributions=[train]"])

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from peglab import conf_dir, identity
+from peglab import conf_dir
+from peglab.cells import identity
 from peglab.cli import help as cli_help
 from peglab.cli.compose import group_defaults
 from peglab.cli.main import SUBCOMMANDS

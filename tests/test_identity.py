@@ -1,10 +1,10 @@
-"""Cell identity (peglab.identity): a folder per config, readable where short, runtime keys never split a cell."""
+"""Cell identity (peglab.cells.identity): a folder per config, readable where short, runtime keys never split a cell."""
 
 from __future__ import annotations
 
 import pytest
 
-from peglab import identity
+from peglab.cells import identity
 from peglab.cli import cell_dir
 
 
@@ -81,9 +81,9 @@ def test_distinct_overrides_of_a_small_grid_give_distinct_names():
 def test_a_folder_named_by_the_previous_suffix_is_still_the_cell(tmp_path):
     """Cells named before issue 23 (more than two overrides: `-cfg<hash>`) are found under their old name as
     long as their config is this cell's: resumed there, never retrained under the new name."""
+    from peglab.cells.store import CellFiles
     from peglab.cli import compose
     from peglab.config import to_dict
-    from peglab.store import CellFiles
 
     overrides = ["algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
     new = cell_dir(overrides)
@@ -101,9 +101,9 @@ def test_a_folder_named_by_the_previous_suffix_is_still_the_cell(tmp_path):
 
 
 def test_an_old_hash_folder_holding_another_config_is_not_the_cell(tmp_path):
+    from peglab.cells.store import CellFiles
     from peglab.cli import compose
     from peglab.config import to_dict
-    from peglab.store import CellFiles
 
     overrides = ["algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
     new = cell_dir(overrides)
@@ -116,11 +116,11 @@ def test_an_old_hash_folder_holding_another_config_is_not_the_cell(tmp_path):
 def test_generalize_finds_the_training_cell_under_its_old_hash_name(tmp_path):
     """peglab.jobs.generalize.training_cell_dir and the replicate group's folders agree with the training
     cell's folder, old names included."""
-    from peglab import identity as ident
+    from peglab.cells import identity as ident
+    from peglab.cells.store import CellFiles
     from peglab.cli import compose
     from peglab.config import to_dict
     from peglab.jobs.generalize import training_cell_dir
-    from peglab.store import CellFiles
 
     overrides = ["name=paper", "algo.lr=3e-4", "env.dt=0.001", "scale.episodes=64", f"out_dir={tmp_path}"]
     over = {"algo.lr": 0.0003, "env.dt": 0.001, "scale.episodes": 64}
@@ -152,9 +152,9 @@ def test_a_cell_written_before_a_key_was_added_still_matches_its_config():
     """algo.constraint.lam_range (cppo_lam) came after C-PPO cells were written: an old config.yaml without it is
     the same cell as today's config, whose value is the old behaviour (lam fixed); another value is a change."""
     from peglab.algos.cppo import ConstraintConfig
+    from peglab.cells.store import ADDED_KEYS, config_diff
     from peglab.cli import compose
     from peglab.config import to_dict
-    from peglab.store import ADDED_KEYS, config_diff
 
     assert ADDED_KEYS["algo.constraint.lam_range"] == ConstraintConfig().lam_range
     new = to_dict(compose(["algo=cppo"]))

@@ -10,7 +10,7 @@ from torch import nn
 
 from benchmarks.reference_ppo import ReferencePPO
 from peglab.cli import compose
-from peglab.policy import build_actor, build_critic, gaussian_head
+from peglab.learning.policy import build_actor, build_critic, gaussian_head
 
 CPU = torch.device("cpu")
 

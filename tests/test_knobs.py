@@ -11,7 +11,7 @@ import torch
 from peglab import names
 from peglab.cli import knobs
 from peglab.jobs import run_cell
-from peglab.policy import build_actor, gaussian_head
+from peglab.learning.policy import build_actor, gaussian_head
 
 
 def test_cppo_knobs_are_its_parameters(tiny_cfg):

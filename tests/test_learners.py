@@ -20,14 +20,14 @@ from peglab import names
 from peglab.algos import LEARNERS, REGISTRY, Algorithm, Learner, register, register_learner, spec
 from peglab.algos.cppo import ConstraintConfig
 from peglab.algos.registry import audit_reference, unread_keys, without_unread
+from peglab.cells.store import CellFiles, config_diff
 from peglab.cli import compose
 from peglab.cli.compose import compose_job
 from peglab.config import to_dict
+from peglab.evaluation.protocol import audit_bounds
 from peglab.jobs import run_cell
-from peglab.protocol import audit_bounds
+from peglab.schema.validation import from_dict, validate
 from peglab.stability.bounds import certified_bounds
-from peglab.store import CellFiles, config_diff
-from peglab.validation import from_dict, validate
 
 PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "main-d58fa7a"
@@ -58,7 +58,7 @@ def test_each_algorithm_names_its_learner():
     assert {name: a.learner for name, a in REGISTRY.items()} == {
         "ppo": "ppo", "ppo_tc": "ppo", "cppo": "ppo", "cppo_robust": "ppo", "cppo_lam": "ppo", "pi": None}
     assert [a.trained for a in REGISTRY.values()] == [a.learner is not None for a in REGISTRY.values()]
-    assert LEARNERS["ppo"].update == "peglab.ppo:build_update"
+    assert LEARNERS["ppo"].update == "peglab.learning.ppo:build_update"
 
 
 def test_an_algorithm_with_an_unknown_learner_is_refused():
@@ -97,7 +97,7 @@ class ToyUpdate:
 
     def __call__(self, batch, generators):
         ToyUpdate.calls += 1
-        from peglab.policy import gaussian_head
+        from peglab.learning.policy import gaussian_head
 
         frames = batch.reshape(len(generators), -1)  # [K, frames]: each seed's own rows, as the group's nets take
         loc, _ = gaussian_head(self.actor)(*(frames.get(k) for k in self.actor.in_keys))

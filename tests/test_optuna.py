@@ -1,5 +1,5 @@
 """Hyperparameter search with Hydra's Optuna sweeper (the `optuna` extra): each trial is a cell that returns its
-`objective` (peglab.objective), and the sweep's status table lists the cells the sweeper chose."""
+`objective` (peglab.cells.objective), and the sweep's status table lists the cells the sweeper chose."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from peglab import names
-from peglab.objective import allowed, cell_value, check
+from peglab.cells.objective import allowed, cell_value, check
 
 FAST = ["env.train_horizon=256", "env.test_horizon=512", "scale.episodes=16", "scale.checkpoint_marks=[16]",
         "scale.eval_marks=[16]", "scale.eval_trajectories=16", "audit.samples=500", "progress=none", "threads=1"]
@@ -54,7 +54,7 @@ def test_the_objective_key_is_checked_and_read_from_the_cells_tables(tmp_path):
                                          r"values are train_return_last_10pct, eval_return/train"):
         check("eval_return/shifted", ["train"])
     assert math.isnan(cell_value(tmp_path, "eval_return/train"))  # no DONE: nothing to return
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
     files = CellFiles(tmp_path / "cell")
     files.prepare({"seed": 0})

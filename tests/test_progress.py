@@ -13,12 +13,13 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from peglab import names, progress
+from peglab import names
+from peglab.cells.store import CellFiles
 from peglab.config import solo
-from peglab.policy import build_group, gaussian_head
-from peglab.progress import Progress, duration, start_line
-from peglab.protocol import evaluate_group, format_summary, smoke_note
-from peglab.store import CellFiles
+from peglab.evaluation.protocol import evaluate_group, format_summary, smoke_note
+from peglab.learning.policy import build_group, gaussian_head
+from peglab.runtime import progress
+from peglab.runtime.progress import Progress, duration, start_line
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -211,7 +212,7 @@ def test_a_cell_without_a_terminal_says_what_it_does(tmp_path):
 
 
 def test_a_long_cell_name_is_a_short_tag_on_each_line_and_whole_once(caplog):
-    from peglab.logs import TAG_MAX, CellFilter, set_cell, short_tag
+    from peglab.runtime.logs import TAG_MAX, CellFilter, set_cell, short_tag
 
     long = "ppo_tc-net32c32-seed0-algo.lr=0.0003-algo.ent_coef=0.01-algo.clip_epsilon=0.2-env.num_envs=8"
     other = long.replace("0.0003", "0.0001")

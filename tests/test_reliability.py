@@ -19,14 +19,15 @@ import torch
 import yaml
 from conftest import TINY
 
-from peglab import interrupts, names
+from peglab import names
 from peglab.aggregate.__main__ import main as aggregate_main
+from peglab.cells.store import CellFiles
 from peglab.cli import compose
 from peglab.envs.peg import PEG
-from peglab.interrupts import CellInterrupted
 from peglab.jobs import run_cell
 from peglab.jobs.health import TrainingHealthError
-from peglab.store import CellFiles
+from peglab.runtime import interrupts
+from peglab.runtime.interrupts import CellInterrupted
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT_FILES = (names.CURVE_FILE, names.EVAL_FILE, names.AUDIT_FILE, names.SUMMARY_FILE, names.DONE_FILE)
@@ -164,7 +165,7 @@ def test_cuda_without_cuda_is_refused(tmp_path):
     (["env.x0_range=[0.5,3.0]"], "env.x0_range"), (["env.z0_range=[0.05,2.0]"], "env.z0_range"),
     (["env.f_d_range=[-5.0,-0.1]"], "env.f_d_range")])
 def test_initial_states_and_goals_outside_the_clip_box_are_warned_about_once(overrides, key):
-    from peglab import checks, validation
+    from peglab.schema import checks, validation
 
     checks.WARNED.discard(key)
     with pytest.warns(checks.ConfigWarning, match=f"config key '{key}'"):
@@ -248,7 +249,7 @@ def test_an_eval_table_written_before_its_added_columns_reads_and_grows_in_place
     """eval.csv gained columns at its end (the final position, the audit's prediction): a cell written before them
     reads with those fields empty, and a newer peglab resuming it rewrites the header (its rows kept) before it
     appends; a header that is not the table's own, older or not, is still refused."""
-    from peglab.store import Table
+    from peglab.cells.store import Table
 
     old = names.eval_columns(PEG)[:-len(names.added_eval_columns(PEG))]
     path = tmp_path / names.EVAL_FILE
@@ -352,7 +353,7 @@ def test_cli_prints_one_line_and_exits_2(tmp_path):
 
 # --------------------------------------------------------------------------------- training health
 def test_a_nan_in_the_loss_fails_the_cell_saying_where(tiny_cfg, tmp_path, monkeypatch):
-    import peglab.ppo as ppo
+    import peglab.learning.ppo as ppo
 
     real = ppo.make_loss
     calls = {"n": 0}
@@ -495,8 +496,8 @@ def test_interruption_in_process_raises_cell_interrupted(tiny_cfg, tmp_path):
 
 STOPS = """
 import os, signal, sys, time
-from peglab import interrupts
-from peglab.interrupts import CellInterrupted, StopRequests
+from peglab.runtime import interrupts
+from peglab.runtime.interrupts import CellInterrupted, StopRequests
 from peglab.jobs import run_group
 interrupts.record_stops()  # as a sweep's worker between cells
 with StopRequests() as stop:
@@ -554,7 +555,7 @@ def test_a_stale_lock_left_by_a_killed_process_is_taken_over(tiny_cfg, tmp_path)
 
 
 def test_a_live_lock_makes_the_second_run_skip(tiny_cfg, tmp_path):
-    from peglab.store import CellBusy
+    from peglab.cells.store import CellBusy
 
     files = CellFiles(tmp_path / "cell")
     with files.lock():

@@ -1,5 +1,5 @@
-"""The return taken apart (peglab.returns): its parts sum to the evaluation's return, a constant command's only
-action-change cost is its first step's, and the settling times read off the kept trajectories."""
+"""The return taken apart (peglab.evaluation.returns): its parts sum to the evaluation's return, a constant command's
+only action-change cost is its first step's, and the settling times read off the kept trajectories."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import torch
 from conftest import defaults
 
 from peglab.algos.pi_mean import PIController
-from peglab.returns import PARTS, decompose
-from peglab.rollout import rollout
+from peglab.evaluation.returns import PARTS, decompose
+from peglab.evaluation.rollout import rollout
 
 
 class Constant(torch.nn.Module):

@@ -16,7 +16,7 @@ from peglab import names
 from peglab.algos.cppo import ConstraintConfig
 from peglab.algos.cppo_mean import ConstrainedPegMean
 from peglab.algos.pi_mean import PIController
-from peglab.rollout import rollout
+from peglab.evaluation.rollout import rollout
 from peglab.stability.audit import audit_policy
 from peglab.stability.boundaries import (
     channel_jacobian,
@@ -143,11 +143,11 @@ def test_the_autograd_jacobian_through_the_physics_equals_the_formula(algo, dist
     """peglab.stability.jacobian.autograd_closed_loop_jacobian (jacrev of the policy composed with sim.advance,
     under vmap) against the hand-derived formula on 512 random states, clipped commands included: float64
     policies agree to 1e-10 of the matrix's size, the float32 ones the audit runs to 1e-5 (up to 4.3e-6 seen)."""
-    from peglab.checkpoints import policy_at
+    from peglab.cells.checkpoints import policy_at
     from peglab.cli import compose
     from peglab.envs.peg.audit import _clip_mask
     from peglab.envs.peg.sim import PegSim, Plant, surface_slope, tracking_error
-    from peglab.policy import mean_module
+    from peglab.learning.policy import mean_module
     from peglab.stability.audit import as_state_fn
     from peglab.stability.jacobian import autograd_closed_loop_jacobian
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from peglab import identity, names
+from peglab import names
+from peglab.cells import identity
 from peglab.cli import cell_dir
 from peglab.cli.sweep import CellState, find_sweeps, format_states, status_main
 

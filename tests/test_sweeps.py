@@ -21,7 +21,7 @@ from hydra import initialize_config_dir
 from peglab import names
 from peglab.cli import CONF_DIR, cell_dir, compose, one_line, quote_numeric_choices
 from peglab.cli.sweep import expand
-from peglab.threads import usable_cores
+from peglab.runtime.threads import usable_cores
 
 ROOT = Path(__file__).resolve().parents[1]
 # 256-step training episodes, a 512-step test horizon: a cell takes a few seconds
@@ -30,7 +30,7 @@ FAST = ["env.train_horizon=256", "env.test_horizon=512", "scale.eval_trajectorie
 
 
 def cell(*overrides: str) -> str:
-    """The folder name (peglab.identity) of the cell these overrides give (`-m` dropped)."""
+    """The folder name (peglab.cells.identity) of the cell these overrides give (`-m` dropped)."""
     last = {o.split("=", 1)[0]: o for o in overrides if o != "-m" and not o.startswith("hydra")}  # the last wins
     return cell_dir(list(last.values())).name
 
@@ -124,7 +124,7 @@ def test_killed_sweep_resumes_and_skips_finished_cells_then_aggregates(tmp_path)
             "scale.checkpoint_marks=[16,32,48,64]", "scale.eval_marks=[32,64]", "scale.generalization_episode=32"]
     sweep = tmp_path / "paper" / "tiny"
     order = [cell(*args, f"algo={a}", f"seed={s}") for a in ("ppo_tc", "cppo") for s in (0, 1)]
-    # FAST etc.: seven overrides, the first four by key readable, then a hash of all seven (peglab.identity)
+    # FAST etc.: seven overrides, the first four by key readable, then a hash of all seven (peglab.cells.identity)
     assert order[0].startswith("ppo_tc-net32c32-seed0-audit.samples=500,env.test_horizon=512,env.train_horizon=256,"
                                "scale.checkpoint_marks=[16,32,48,64],cfg") and len(set(order)) == 4
     victim = sweep / order[2]

@@ -21,7 +21,7 @@ from peglab.envs.motor import MOTOR
 from peglab.envs.motor.config import MotorConfig
 from peglab.envs.motor.sim import MotorSim
 from peglab.envs.peg import PEG
-from peglab.validation import from_dict
+from peglab.schema.validation import from_dict
 
 PACKAGE = Path(__file__).resolve().parents[1] / "peglab"
 

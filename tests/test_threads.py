@@ -1,4 +1,4 @@
-"""threads=auto: a cell's share of the cores, for training only from width 128 on (peglab.threads)."""
+"""threads=auto: a cell's share of the cores, for training only from width 128 on (peglab.runtime.threads)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from peglab.cli import compose
-from peglab.threads import CellThreads, cell_threads, parse, torch_threads, usable_cores
+from peglab.runtime.threads import CellThreads, cell_threads, parse, torch_threads, usable_cores
 
 
 @pytest.mark.parametrize("threads,width,parallel,cores,expected", [
@@ -77,9 +77,9 @@ def test_a_cell_records_and_uses_its_threads(tiny_cfg, tmp_path, monkeypatch):
     count; provenance says all three."""
     import json
 
+    import peglab.evaluation.protocol as protocol
     import peglab.jobs.group as jobs
-    import peglab.ppo as ppo
-    import peglab.protocol as protocol
+    import peglab.learning.ppo as ppo
     from peglab import names
 
     seen = {}

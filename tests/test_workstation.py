@@ -7,10 +7,10 @@ import subprocess as sp
 
 import pytest
 
+from peglab.cells.store import config_diff
 from peglab.cli import compose
 from peglab.cli import reproduce as rp
-from peglab.presets import Arm, arm_of, selected_arms
-from peglab.store import config_diff
+from peglab.schema.presets import Arm, arm_of, selected_arms
 
 
 def test_the_workstation_scale_lists_its_arms_in_the_claims_order():

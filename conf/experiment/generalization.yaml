@@ -7,7 +7,7 @@
 # to ~2.5 force / ~0.25 position; C-PPO on 8 of 8000 (0.01%).
 name: paper  # the shared pool of cells (see terminal_constraint.yaml)
 job: generalize
-seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.replicas); `-m seed=0,1`
+seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.learning.replicas); `-m seed=0,1`
   # runs one process per seed instead (the slower way)
 hydra:
   run:  # a single generalization run (e.g. algo=pi) lands where the sweep's would

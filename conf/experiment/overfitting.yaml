@@ -4,7 +4,7 @@
 # Paper: PPO collapses from 3x256 (after an initial rise to ~-100, near episode 2000); C-PPO is unstable at
 # 512/512 but learns with 512/32; PPO fails there too.
 name: paper  # the shared pool of cells (see terminal_constraint.yaml)
-seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.replicas); `-m seed=0,1`
+seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.learning.replicas); `-m seed=0,1`
   # runs one process per seed instead (the slower way)
 hydra:
   sweeper:

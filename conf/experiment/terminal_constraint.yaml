@@ -5,7 +5,7 @@
 # replaces the preset's sweep of that key; `+net=...` does not: it appends a second net and is refused).
 # Paper: return ~-1000 without the integral, ~-100 with it, similar for all widths.
 name: paper  # every preset shares one pool of cells (outputs/paper/<scale>/): a cell is never trained twice
-seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.replicas); `-m seed=0,1`
+seed: ${scale.seeds}  # every seed of the scale in one job: a replicate group (peglab.learning.replicas); `-m seed=0,1`
   # runs one process per seed instead (the slower way)
 hydra:
   sweeper:

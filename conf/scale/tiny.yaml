@@ -12,7 +12,8 @@ seeds: [0, 1]  # the seeds an experiment preset sweeps
 generalization_episode: 16  # experiment=generalization evaluates this checkpoint (paper: 5000 of 9000)
 failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
 presets: [terminal_constraint, stability, overfitting, generalization]  # what `make reproduce-paper SCALE=tiny` runs
-wide:  # the budget of the widest cells (peglab.budget; recorded in their config.yaml) | null: every cell runs the above
+wide:  # the budget of the widest cells (peglab.schema.budget; recorded in their config.yaml) | null: every cell runs
+  # the above
   min_width: 128  # a cell whose actor or critic has at least this many units per layer runs the values below,
   # unless its command line sets one of the keys they replace (then the values above and yours run)
   episodes: 2  # its scale.episodes: one round of its 2 envs (8000 frames per seed)

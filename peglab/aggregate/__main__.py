@@ -40,7 +40,7 @@ from peglab.aggregate.paper import CLAIMS_FILE, write_paper
 from peglab.aggregate.results import RESULTS_FILE, results_table
 from peglab.aggregate.sweep_kind import Split, split_sweep
 from peglab.aggregate.tables import AUDIT_CSV
-from peglab.store import atomic_write
+from peglab.cells.store import atomic_write
 
 REPORT_DIR = "report"  # under each sweep folder
 

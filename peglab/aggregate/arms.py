@@ -2,7 +2,7 @@
 arms.png / .pdf (torch-free).
 
 An arm is the cells that differ only in seed: the same algo, net widths and identity overrides (provenance.json's
-`identity`, peglab.identity), beyond those every trained cell of the folder shares. Its label names its algo, its
+`identity`, peglab.cells.identity), beyond those every trained cell of the folder shares. Its label names its algo, its
 net and every swept key (a key some arm overrides): the value the arm sets, or, for an arm that does not set it,
 the default its own config.yaml holds, marked `(default)`: `ppo_tc 3x32 algo.lr=0.0001 (default)` beside
 `ppo_tc 3x32 algo.lr=0.0003`.
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from peglab import budget, names
+from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.confusion import CONFUSION_CSV, confusion_summary, confusion_table
 from peglab.aggregate.data import Pool, _is_general, _trained, arm_words, common_overrides, swept_keys
@@ -37,8 +37,9 @@ from peglab.aggregate.metrics import evaluate
 from peglab.aggregate.plots import _count, _plot, _save, _title, arm_colours
 from peglab.aggregate.sweep_kind import Split, arm_key, beyond_shared
 from peglab.aggregate.tables import arm_rows, final_returns, pi_rows, seed_curves
-from peglab.identity import flatten, format_value, label
-from peglab.presets import Arm
+from peglab.cells.identity import flatten, format_value, label
+from peglab.schema import budget
+from peglab.schema.presets import Arm
 
 ARMS_MD, ARMS_CSV, ARMS_SEEDS_CSV, ARMS_FIGURE = "arms.md", "arms.csv", "arms_seeds.csv", "arms"
 EVAL_VALUES = (names.EVAL_RETURN, names.FRAC_ERR_GT_04, names.FRAC_ERR_GT_02)
@@ -221,7 +222,7 @@ def arm_scale(pool: Pool, a: ArmCells) -> Pool:
 
 def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], shared: dict, swept: list[str],
                   table: pd.DataFrame, confusion: pd.DataFrame) -> Path:
-    from peglab.store import atomic_write
+    from peglab.cells.store import atomic_write
 
     training, marks = md_rows(table)
     extra = {id(c) for c in split.extra}
@@ -276,7 +277,7 @@ def paper_note() -> str:
 def pointer_report(out: Path, split: Split, paper_files: list[str]) -> Path:
     """report.md of a folder that gets no paper report: why, and where the comparison is. `paper_files`: the
     paper report's files, named as stale where an earlier aggregation left them."""
-    from peglab.store import atomic_write
+    from peglab.cells.store import atomic_write
 
     stale = [f for f in paper_files if (out / f).exists()]
     why = (f"This folder is a preset sweep ({split.why}), but the paper's report could not be made of it "

@@ -15,8 +15,8 @@ import pandas as pd
 import yaml
 
 from peglab import names
-from peglab.identity import label
-from peglab.store import sha256_file
+from peglab.cells.identity import label
+from peglab.cells.store import sha256_file
 
 CORRUPT = "corrupt"
 CELL_COLUMNS = ("cell", "status", "algo", "net_actor", "net_critic", "seed", "overrides", "scale", "episodes",
@@ -30,7 +30,7 @@ class Cell:
     config: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
     problem: str = ""
-    identity: dict = field(default_factory=dict)  # the overrides that name the cell (peglab.identity); {}: defaults
+    identity: dict = field(default_factory=dict)  # the overrides that name the cell (peglab.cells.identity); {}: defaults
 
     @property
     def overrides(self) -> str:

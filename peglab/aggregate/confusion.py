@@ -1,5 +1,5 @@
 """The audit's per-trajectory predictions against the rollouts, per point (cell, mark, distribution) and pooled per
-arm: the report's and the arms report's confusion matrices (the counting itself: peglab.confusion).
+arm: the report's and the arms report's confusion matrices (the counting itself: peglab.evaluation.confusion).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pandas as pd
 from peglab import names
 from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.tables import pct
-from peglab.confusion import COLUMNS, COUNTS, THRESHOLDS, confusion, has_predictions
+from peglab.evaluation.confusion import COLUMNS, COUNTS, THRESHOLDS, confusion, has_predictions
 
 KEYS = ["source", "arm", "seed", names.EVAL_MARK, names.DISTRIBUTION]
 CONFUSION_COLUMNS = [*KEYS, *COLUMNS]

@@ -14,14 +14,15 @@ from pathlib import Path
 
 import pandas as pd
 
-from peglab import budget, names
+from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.outcomes import DEFAULT_BOX
 from peglab.aggregate.stats import dedupe_rows
 from peglab.algos import ALGOS
-from peglab.confusion import BOX_EDGE, box_edge
-from peglab.identity import flatten, format_value, label
-from peglab.presets import Arm, selected_arms
+from peglab.cells.identity import flatten, format_value, label
+from peglab.evaluation.confusion import BOX_EDGE, box_edge
+from peglab.schema import budget
+from peglab.schema.presets import Arm, selected_arms
 
 
 @dataclass
@@ -41,7 +42,7 @@ class Pool:
     knobs: pd.DataFrame = field(default_factory=pd.DataFrame)  # <sweep>/knobs.csv (`peglab knobs`), done cells'
     partial: dict[str, int] = field(default_factory=dict)  # unfinished cells read (--partial): folder -> episodes
     reached: int | None = None  # the fewest training episodes among the trained cells read (None: none read)
-    wide: dict | None = None  # the budget the widest cells ran (peglab.budget), if any cell read ran one
+    wide: dict | None = None  # the budget the widest cells ran (peglab.schema.budget), if any cell read ran one
     varies: tuple[str, ...] = ()  # scale keys the cells read do not share (a pool of arms only, `mixed_scale`)
     swept: tuple[str, ...] = ()  # identity keys some trained cell overrides beyond `common` (`variant_of`)
 
@@ -178,7 +179,7 @@ def load_knobs(pool: Pool, path: Path) -> None:
 
 def _shared_scale(done: list[Cell], mixed: bool = False) -> tuple[dict, dict | None, tuple[str, ...]]:
     """(The scale section the cells share, the budget the widest of them ran or None, the keys they do not share).
-    The widest cells, which run a scale's own budget for them (peglab.budget), share all of it but the keys that
+    The widest cells, which run a scale's own budget for them (peglab.schema.budget), share all of it but the keys that
     budget sets; the scale given is then the other cells'. Cells that differ otherwise are a ValueError, unless
     `mixed` (an arms report: each arm runs its own cells' scale): then the scale is the keys and values every cell
     holds alike, and the third item names the others."""

@@ -16,7 +16,7 @@ import pandas as pd
 from peglab import names
 from peglab.aggregate.data import Pool
 from peglab.envs import TASKS
-from peglab.presets import Arm
+from peglab.schema.presets import Arm
 
 
 @dataclass(frozen=True)

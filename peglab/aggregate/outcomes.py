@@ -17,7 +17,7 @@ from __future__ import annotations
 import pandas as pd
 
 from peglab import names
-from peglab.confusion import EDGE_TOL, box_edge
+from peglab.evaluation.confusion import EDGE_TOL, box_edge
 
 FAIL_THRESHOLD, FAIL_SHARE, EDGE_SHARE = 0.4, 0.5, 0.5
 REACHED, EDGE, ELSEWHERE = "reached the goal", "stopped at a box edge", "failed elsewhere"

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from peglab import budget, names
+from peglab import names
 from peglab.aggregate.claims import NO_DATA, Claim, Claims
 from peglab.aggregate.confusion import CONFUSION_CSV, confusion_summary, confusion_table
 from peglab.aggregate.criteria import NOT_REPRODUCED, REPRODUCED
@@ -38,8 +38,9 @@ from peglab.aggregate.tables import (
     pct,
     pi_rows,
 )
-from peglab.identity import label
-from peglab.presets import evaluates_checkpoints
+from peglab.cells.identity import label
+from peglab.schema import budget
+from peglab.schema.presets import evaluates_checkpoints
 
 REPORT_FILE = "report.md"
 CLAIMS_FILE = "claims.csv"
@@ -161,7 +162,7 @@ def partial_rows(pool: Pool) -> list[dict]:
 
 
 def write_report(pool: Pool, out: Path, cl: list[Claim], note: str = "") -> Path:
-    from peglab.store import atomic_write
+    from peglab.cells.store import atomic_write
 
     sc = pool.scale
     counts: dict[str, int] = {}

@@ -2,7 +2,7 @@
 both (torch-free, Hydra-free: it reads the sweep records as YAML).
 
 - A *preset sweep* is a folder where a record under `sweeps/` names an experiment preset
-  (`sweeps/<preset>-<hash>.yaml`, peglab.presets.PRESETS; peglab.cli.sweep writes them), or the presets' own
+  (`sweeps/<preset>-<hash>.yaml`, peglab.schema.presets.PRESETS; peglab.cli.sweep writes them), or the presets' own
   folder `<out_dir>/paper/<scale>` (every preset's `name: paper`; this also covers a folder without records: a
   copy, cells run one at a time). It gets the paper's report over its *preset cells*: the PI and generalization
   cells, and the trained cells of an (algo, net) in some preset's grid that override nothing beyond what the
@@ -26,7 +26,7 @@ import yaml
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _is_general, _trained, common_overrides
-from peglab.presets import PRESETS, preset_arms
+from peglab.schema.presets import PRESETS, preset_arms
 
 PRESET_FOLDER = "paper"  # every preset's `name`: outputs/paper/<scale>
 _ABSENT = object()

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from peglab.algos.registry import Algorithm, register
-from peglab.checks import check_positive, fail
+from peglab.schema.checks import check_positive, fail
 from peglab.stability.bounds import CertifiedBounds, certified_bounds
 
 SECTION = "constraint"

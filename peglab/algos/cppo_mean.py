@@ -5,7 +5,7 @@ monotone MLP with 0 < N_c' <= 1 everywhere (non-negative weights, tanh, output d
 m_c = sigmoid(mix_c) in (0, 1). Hence du_c/de_c in [h_lo, h_hi], du_c/dsigma_c = lam_c du_c/de_c, and the cross
 terms are exactly zero, whatever the parameters: PPO's updates can never leave the certified set. With a lam range
 (cppo_lam) lam_c = lam_lo + (lam_hi - lam_lo) sigmoid(lam_mix_c) is a parameter too, starting at the nominal lam.
-Its group form is `StackedConstrainedMean` (`ConstrainedPegMean.stacked`, peglab.replicas).
+Its group form is `StackedConstrainedMean` (`ConstrainedPegMean.stacked`, peglab.learning.replicas).
 """
 
 from __future__ import annotations
@@ -14,20 +14,20 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from peglab.activations import tanh
 from peglab.algos.cppo import certified_set
-from peglab.frozen import current_scope
-from peglab.replicas import Stacked, blocks
+from peglab.learning.activations import tanh
+from peglab.learning.frozen import current_scope
+from peglab.learning.replicas import Stacked, blocks
 from peglab.stability.bounds import CertifiedBounds
 
-CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.frozen)
+CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.learning.frozen)
 
 
 class WeightCache:
     """The monotone nets' derived weights (softplus of the raw ones and the path sum) kept between the calls of one
-    `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at wide
-    nets the softplus of the weights costs more per call than the matmuls (docs/performance.md). Never used outside a
-    scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
+    `peglab.learning.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at
+    wide nets the softplus of the weights costs more per call than the matmuls (docs/performance.md). Never used outside
+    a scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
     compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py)."""
 
     def __init__(self):

@@ -10,8 +10,8 @@ from typing import Any
 from omegaconf import MISSING
 
 from peglab.algos.registry import Algorithm, register
-from peglab.checks import fail
 from peglab.envs import task
+from peglab.schema.checks import fail
 
 SECTION = "pi"
 

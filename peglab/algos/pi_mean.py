@@ -1,5 +1,5 @@
 """The PI controller as a policy mean: u_c = bias_c + kp_c e_c + ki_c sigma_c, no parameters (its group form:
-vmap of the solo module, peglab.replicas.StackedModule)."""
+vmap of the solo module, peglab.learning.replicas.StackedModule)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """PPO (paper Table I; the rest as OpenAI baselines PPO2), torch-free: the `ppo` learner (its settings
 `PPOSettings`, flat keys of the `algo` section of every algorithm it trains, their checks, and its update,
-`peglab.ppo.build_update`) and the two PPO variants: `ppo` reads the error e, `ppo_tc` also its integral sigma (the
-soft terminal constraint). Their actor mean is an MLP (`peglab.algos.ppo_mean`)."""
+`peglab.learning.ppo.build_update`) and the two PPO variants: `ppo` reads the error e, `ppo_tc` also its integral sigma
+(the soft terminal constraint). Their actor mean is an MLP (`peglab.algos.ppo_mean`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 from omegaconf import MISSING
 
 from peglab.algos.registry import Algorithm, Learner, register, register_learner
-from peglab.checks import check_positive, check_within, fail
+from peglab.schema.checks import check_positive, check_within, fail
 
 INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
 
@@ -65,7 +65,7 @@ def validate_settings(algo: PPOSettings, env: Any) -> None:
              f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
 
 
-LEARNER = register_learner(Learner("ppo", PPOSettings, update="peglab.ppo:build_update", validate=validate_settings))
+LEARNER = register_learner(Learner("ppo", PPOSettings, update="peglab.learning.ppo:build_update", validate=validate_settings))
 PPO = register(Algorithm("ppo", "PPO on the error e (no integral input)", mean="peglab.algos.ppo_mean:build"))
 PPO_TC = register(Algorithm("ppo_tc", "PPO with the integral of the error (the soft terminal constraint), input "
                             "[e, sigma]", mean="peglab.algos.ppo_mean:build"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from torch import nn
 
 from peglab.envs import task
-from peglab.nets import MEAN_OUTPUT_GAIN, ConcatMLP
+from peglab.learning.nets import MEAN_OUTPUT_GAIN, ConcatMLP
 
 
 def build(cfg) -> nn.Module:

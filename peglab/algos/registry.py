@@ -6,8 +6,8 @@ its names (`conf/algo/<name>.yaml`), holding its config section (a dataclass the
 its `validate`, its learner (`learner=`: a `LEARNERS` name, or None for a policy evaluated as built) and, where it
 has one, its certified set; its networks live in a torch module named by `mean` ("module:function", imported only
 when a policy is built, so that the schema and the aggregator stay torch-free). A mean module may carry, as class
-attributes, its group form (`stacked`: a `peglab.replicas.Stacked` subclass built from K solo means; absent: vmap
-of the solo module) and `knobs()` (extra controller readings for `peglab knobs`).
+attributes, its group form (`stacked`: a `peglab.learning.replicas.Stacked` subclass built from K solo means; absent:
+vmap of the solo module) and `knobs()` (extra controller readings for `peglab knobs`).
 
 A learner (`register_learner(Learner(...))`) brings its settings, a dataclass whose fields are flat keys of the
 `algo` section (`algo.lr`, `algo.clip_epsilon`, ...: the schema holds each, null for an algorithm whose learner does

@@ -12,13 +12,14 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from peglab import budget, identity
+from peglab.cells import identity
+from peglab.cells.loggers import check_logger
 from peglab.cli.errors import one_line, section_error
 from peglab.config import RunConfig
 from peglab.envs import TASKS
 from peglab.locations import CONF_DIR
-from peglab.loggers import check_logger
-from peglab.validation import validate, validate_wide
+from peglab.schema import budget
+from peglab.schema.validation import validate, validate_wide
 
 ConfigStore.instance().store(name="peglab_schema", node=RunConfig)
 for _task in TASKS.values():  # each task's `env` section: conf/env/<name>.yaml names it in its defaults
@@ -50,7 +51,7 @@ def plain(cfg: DictConfig) -> dict:
 
 
 def cell_identity(config: dict, choices: dict) -> dict:
-    """The identity overrides (peglab.identity) of a resolved config composed with these group choices."""
+    """The identity overrides (peglab.cells.identity) of a resolved config composed with these group choices."""
     key = tuple((g, str(choices[g])) for g in identity.GROUPS if choices.get(g) is not None)
     return identity.overrides(config, group_defaults(key))
 
@@ -85,7 +86,7 @@ def flags_first(args: list[str]) -> list[str]:
 def to_run_config(cfg: DictConfig, choices: Any = None) -> RunConfig:
     """The typed, validated config of a composed Hydra config (without its `hydra` node; `choices`, Hydra's
     runtime.choices, its group options), as its cell runs it: a scale's budget for the widest cells applied
-    (peglab.budget), unless the command line set one of its keys. Raises ValueError on a cross-field rule."""
+    (peglab.schema.budget), unless the command line set one of its keys. Raises ValueError on a cross-field rule."""
     run_cfg = OmegaConf.to_object(cfg)
     assert isinstance(run_cfg, RunConfig)
     validate_wide(run_cfg.scale.wide)  # under its own keys, whether or not it applies: a narrow cell drops it

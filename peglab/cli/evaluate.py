@@ -25,8 +25,8 @@ def format_evaluation(ev) -> str:
              f"  deterministic return (first train_horizon steps, mean): {ev.metrics[names.EVAL_RETURN]:.1f}",
              "  final error " + ", ".join(f"> {thr}: {100 * ev.metrics[m]:.2f}%"
                                           for m, thr in names.ERROR_THRESHOLDS.items())]
-    from peglab.confusion import COUNTS
-    from peglab.protocol import audit_legend
+    from peglab.evaluation.confusion import COUNTS
+    from peglab.evaluation.protocol import audit_legend
 
     BOX = "box_edge_failures"
 

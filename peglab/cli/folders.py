@@ -8,11 +8,12 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import identity, names
+from peglab import names
+from peglab.cells import identity
 from peglab.cli.compose import cell_identity, plain, quote_numeric_choices
 from peglab.envs import task
 from peglab.locations import CONF_DIR
-from peglab.validation import check_name
+from peglab.schema.validation import check_name
 
 
 def cells_parent(config: dict) -> Path:
@@ -32,7 +33,7 @@ def group_cell_dirs(config: dict, over: dict) -> list[Path] | None:
 
 def _cell_folder(*, _root_: DictConfig) -> str:
     """`${peglab_cell:}` in conf/config.yaml's hydra.run.dir and hydra.sweep.subdir: the cell's folder name, or a
-    replicate group's (`seed` a list: `groups/...`, peglab.identity.group_name)."""
+    replicate group's (`seed` a list: `groups/...`, peglab.cells.identity.group_name)."""
     config = plain(_root_)
     over = cell_identity(config, _root_.hydra.runtime.choices)
     if isinstance(config["seed"], list):
@@ -55,7 +56,7 @@ def _checked_out_dir(out_dir: str) -> str:
     import os
     import tempfile
 
-    from peglab.checks import fail
+    from peglab.schema.checks import fail
 
     path = Path(str(out_dir)).expanduser()
     for folder in (path, *path.parents):

@@ -28,10 +28,10 @@ import yaml
 
 from peglab import names
 from peglab.algos import spec
-from peglab.checkpoints import load_weights
-from peglab.policy import build_actor, gaussian_head
-from peglab.store import CellFiles, atomic_write
-from peglab.validation import from_dict
+from peglab.cells.checkpoints import load_weights
+from peglab.cells.store import CellFiles, atomic_write
+from peglab.learning.policy import build_actor, gaussian_head
+from peglab.schema.validation import from_dict
 
 COLUMNS = ("cell", "algo", "actor", "critic", "seed", "episode", "knob", "value")
 

@@ -15,8 +15,9 @@ def parallel_cells() -> int:
     """How many cells run at once on this machine, read from the Hydra launcher; `threads=auto` gives each cell its
     share of the cores. One for a single run and for the basic launcher (cells one after the other); joblib's
     `n_jobs` (-1: all cores, -2: all but one, as joblib counts); one for SLURM, whose job sees only its own
-    allocation (peglab.threads.usable_cores); as many as cores (one thread each) for submitit_local and others."""
-    from peglab.threads import usable_cores
+    allocation (peglab.runtime.threads.usable_cores); as many as cores (one thread each) for submitit_local and
+    others."""
+    from peglab.runtime.threads import usable_cores
 
     if not _in_multirun():
         return 1

@@ -12,7 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from peglab import interrupts, names
+from peglab import names
 from peglab.cli import sweep
 from peglab.cli.compose import (
     MULTIRUN_FLAGS,
@@ -27,15 +27,16 @@ from peglab.cli.help import HELP_FLAGS
 from peglab.cli.launcher import _in_multirun, parallel_cells
 from peglab.config import Job
 from peglab.locations import CONF_DIR
-from peglab.logs import LOG, set_cell
+from peglab.runtime import interrupts
+from peglab.runtime.logs import LOG, set_cell
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def _hydra_main(cfg: DictConfig) -> float | None:
     """One cell. In a sweep a failing cell is reported and the sweep goes on (the status table says what failed).
     Under an optimising sweeper (not Hydra's basic one: `hydra/sweeper=optuna`) it returns the cell's `objective`
-    (peglab.objective; NaN where the cell has none, which Optuna records as a failed trial)."""
-    from peglab.store import CellBusy
+    (peglab.cells.objective; NaN where the cell has none, which Optuna records as a failed trial)."""
+    from peglab.cells.store import CellBusy
 
     cell_dir = Path(HydraConfig.get().runtime.output_dir)
     set_cell(cell_dir.name if cell_dir.parent.name != names.GENERALIZATION_DIR
@@ -54,7 +55,7 @@ def _hydra_main(cfg: DictConfig) -> float | None:
                 LOG.info(run_job(run_cfg, cell_dir, parallel_cells=parallel_cells(), identity=over,
                                  cell_dirs=cell_dirs))
             if _optimising():
-                from peglab import objective
+                from peglab.cells import objective
 
                 value = objective.value([Path(d) for d in cell_dirs or [cell_dir]], run_cfg.objective)
                 LOG.info(f"objective {run_cfg.objective} = {value:.6g} (returned to the sweeper)")
@@ -91,7 +92,7 @@ def _optimising() -> bool:
 def _cell_logs(cell_dirs: list[Path]):
     """A replicate group's log lines also go to each seed's own `peglab.log` (Hydra's file handler writes the
     group folder's), so that every cell folder holds the same files as a lone cell's."""
-    from peglab.logs import cell_log_files
+    from peglab.runtime.logs import cell_log_files
 
     source = next((h for h in logging.getLogger().handlers if isinstance(h, logging.FileHandler)), None)
     return cell_log_files(cell_dirs, logging.getLogger(), source.formatter if source else None,

@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from peglab.algos import spec
-from peglab.store import CellFiles, atomic_write, checkpoint_episodes
+from peglab.cells.store import CellFiles, atomic_write, checkpoint_episodes
 
 KEPT = ("version", "counters")  # beside the networks: the checkpoint's format and where training stood
 

@@ -20,9 +20,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import logging
 
+    from peglab.cells.store import CellBusy
     from peglab.cli.sweep import find_cell_folders
     from peglab.jobs.reaudit import reaudit_cell
-    from peglab.store import CellBusy
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # each cell's line as it is done (stderr)
     cells = find_cell_folders(args.folder) if args.folder.is_dir() else []

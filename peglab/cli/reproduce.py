@@ -1,7 +1,7 @@
 """`make reproduce-paper SCALE=tiny|quick|workstation|paper`: every preset of the paper, then the aggregator.
 
 Runs, through the command line (`python -m peglab ... -m`), the scale's `presets` in the order of
-`peglab.presets.PRESETS`, which trains each (algo, net, seed) cell once: the training presets, smallest grid
+`peglab.schema.presets.PRESETS`, which trains each (algo, net, seed) cell once: the training presets, smallest grid
 first (their shared cells are skipped as done), then generalization (reads the trained cells' checkpoints), the
 PI baseline on both distributions, then `peglab knobs` (each policy's gains per checkpoint) and
 `python -m peglab.aggregate`. A scale with `arms` (scale=workstation) runs only those arms of its training
@@ -26,11 +26,20 @@ from pathlib import Path
 
 import yaml
 
-from peglab import budget, interrupts
 from peglab.algos import spec
-from peglab.compiling import AUTO_MIN_EPISODES, AUTO_MIN_EVAL_STEPS
-from peglab.costs import EVAL_COMPILE_GAIN, EVAL_SECONDS_PER_MILLION_STEPS
-from peglab.presets import CONF_DIR, PRESETS, arm_of, evaluates_checkpoints, preset_arms, selected_arms, trained_by
+from peglab.evaluation.costs import EVAL_COMPILE_GAIN, EVAL_SECONDS_PER_MILLION_STEPS
+from peglab.runtime import interrupts
+from peglab.runtime.compiling import AUTO_MIN_EPISODES, AUTO_MIN_EVAL_STEPS
+from peglab.schema import budget
+from peglab.schema.presets import (
+    CONF_DIR,
+    PRESETS,
+    arm_of,
+    evaluates_checkpoints,
+    preset_arms,
+    selected_arms,
+    trained_by,
+)
 
 ORDER = PRESETS  # a scale's `presets` run in this order (those reading checkpoints last)
 # The cost model's measured inputs (where and when each was measured: docs/architecture.md, "Cost model"):
@@ -42,7 +51,7 @@ SECONDS_PER_EPISODE = {16: 0.43, 32: 0.45, 64: 0.53, 128: 0.74, 256: 1.3, 512: 4
 GROUP_GAIN = {32: 3.6, 256: 1.5, 512: 1.0}
 GAIN_OF_WIDTH = {16: 32, 32: 32, 64: 32, 128: 256, 256: 256, 512: 512}
 # compile=auto compiles runs of >= compiling.AUTO_MIN_EPISODES episodes (quick, paper): a compiled group of 5's
-# throughput over the eager group's, by width (the evaluation's costs: peglab.costs).
+# throughput over the eager group's, by width (the evaluation's costs: peglab.evaluation.costs).
 COMPILE_GAIN = {32: 1.45, 256: 1.10, 512: 1.12}
 
 

@@ -3,10 +3,11 @@
 Every cell at or below FOLDER (a sweep, a results folder, `peglab policies`' output) at mark M (default: each
 cell's last; PI as built) on N test trajectories (the evaluation's draws for N; default 500) over the training
 horizon: each trajectory's return as its error and action-change parts, in the first second and after, and its
-settling times within 0.2 and 0.05 (peglab/returns.py). Writes OUT/returns.csv (per trajectory),
+settling times within 0.2 and 0.05 (peglab/evaluation/returns.py). Writes OUT/returns.csv (per trajectory),
 OUT/returns_trace.csv (one typical trajectory per cell, whole), then OUT/returns_summary.csv, returns.md and
 returns.png (per cell and per arm, with the seeds' spread); for a certified cell (C-PPO) OUT/activity.csv: where
-its slopes sit against their bounds at each of its marks, on test and on training states (peglab/activity.py).
+its slopes sit against their bounds at each of its marks, on test and on training states
+(peglab/evaluation/activity.py).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ looked up in their folders without launching anything:
     invalid   the cell's config is refused (the message says why)
 
 `peglab status DIR` (or `python -m peglab.status DIR`) prints this table, with each cell's identity overrides
-(peglab.identity), for every sweep recorded at or below DIR (`outputs/` finds them all), then one for the cell
+(peglab.cells.identity), for every sweep recorded at or below DIR (`outputs/` finds them all), then one for the cell
 folders no sweep record names (a plain run's, the Python API's); a multirun prints its own when it ends and exits
 1 unless every cell is done. Part of the CLI layer: it composes configs with Hydra.
 """
@@ -42,7 +42,7 @@ from peglab import names
 from peglab.locations import CONF_DIR
 
 if TYPE_CHECKING:
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
 PENDING, CHANGED, INVALID = names.PENDING, "changed", "invalid"
 STATUS_ORDER = (names.DONE, names.FAILED, names.RUNNING, names.INTERRUPTED, PENDING, CHANGED, INVALID)
@@ -53,7 +53,7 @@ class CellState:
     subdir: str  # the cell's folder, relative to the sweep dir
     status: str
     detail: str = ""
-    overrides: str = ""  # the cell's identity overrides (peglab.identity.label), '' for its groups' defaults
+    overrides: str = ""  # the cell's identity overrides (peglab.cells.identity.label), '' for its groups' defaults
 
 
 def expand(overrides: list[str], params: dict[str, str]) -> list[list[str]]:
@@ -67,7 +67,7 @@ def expand(overrides: list[str], params: dict[str, str]) -> list[list[str]]:
 
 def write_record(config: DictConfig) -> Path:
     """Save the sweep's definition under <sweep dir>/sweeps/ (the same definition keeps its file)."""
-    from peglab.store import atomic_write, now
+    from peglab.cells.store import atomic_write, now
 
     overrides = [str(o) for o in config.hydra.overrides.task]
     raw = config.hydra.sweeper.get("params")  # None for a plain sweep: no preset, only the command line's lists
@@ -97,7 +97,7 @@ def jobs_dir(record: Path) -> Path:
 
 def record_job(record: Path, overrides: list[str]) -> None:
     """One launched job of a sweep that chooses its jobs, a file of its own (parallel jobs never share one)."""
-    from peglab.store import atomic_write
+    from peglab.cells.store import atomic_write
 
     text = json.dumps(list(overrides))
     atomic_write(jobs_dir(record) / f"{hashlib.sha256(text.encode()).hexdigest()[:12]}.yaml",
@@ -116,11 +116,11 @@ def _compose(overrides: list[str]) -> DictConfig:
 def cell_states(sweep_dir: Path, job_overrides: list[str]) -> list[CellState]:
     """Compose one job of a sweep and read its cells' folders (one, or each seed's of a replicate group): never
     launches, never writes."""
-    from peglab import identity
+    from peglab.cells import identity
+    from peglab.cells.store import CellFiles, config_diff
     from peglab.cli.compose import cell_identity, to_run_config
     from peglab.cli.folders import group_cell_dirs
     from peglab.config import group_seeds, solo, to_dict
-    from peglab.store import CellFiles, config_diff
 
     try:
         cfg = _compose(job_overrides)
@@ -175,7 +175,7 @@ def _recorded_identity(files: CellFiles, over: dict[str, Any]) -> dict[str, Any]
 
 def folder_state(root: Path, subdir: str) -> CellState:
     """The status of a cell folder from its DONE marker, its lock and provenance.json (CellFiles.status)."""
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
     status, detail = CellFiles(root).status()
     return CellState(subdir, status, detail)
@@ -197,7 +197,7 @@ def find_sweeps(root: Path) -> list[Path]:
     (they hold a config.yaml and no record), `sweeps/` itself and hidden folders are not searched."""
     import os
 
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
     found = []
     for folder, subdirs, _ in os.walk(root):
@@ -216,7 +216,7 @@ def find_cell_folders(root: Path) -> list[Path]:
     checkpoints and `evaluations/` hold no cell), nor `sweeps/` and hidden folders."""
     import os
 
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
     found = []
     for folder, subdirs, _ in os.walk(root):
@@ -302,8 +302,8 @@ def status_main(argv: list[str] | None = None) -> int:
     Exit 0 iff every cell found is done, 1 otherwise, 2 when DIR holds no cell and no sweep record."""
     import argparse
 
-    from peglab import identity
-    from peglab.store import CellFiles
+    from peglab.cells import identity
+    from peglab.cells.store import CellFiles
 
     ap = argparse.ArgumentParser(prog="peglab status", description=status_main.__doc__)
     ap.add_argument("folder", type=Path, help="a sweep folder (outputs/<name>/<scale>), a cell folder, or any "

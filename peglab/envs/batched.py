@@ -7,7 +7,7 @@ functions of tensors (`sample`, `initial`, `advance`, `outputs`: the evaluation 
 the policy) and a state dataclass with `error`, `error_integral` and `step` among its fields; `peglab.envs.env`
 adapts it to TorchRL, the evaluation rollout drives it directly.
 
-`seed` a list of K seeds: a replicate group's env (peglab.replicas), N / K trajectories per seed in seed-major
+`seed` a list of K seeds: a replicate group's env (peglab.learning.replicas), N / K trajectories per seed in seed-major
 blocks, block k drawn from seed k's own generator, so each block is the very env a lone cell of that seed steps.
 `block_state(k)` / `from_blocks` carry one seed's part in and out of its own checkpoint.
 """

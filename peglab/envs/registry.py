@@ -17,7 +17,7 @@ from typing import Any
 
 from omegaconf import MISSING
 
-from peglab.checks import fail
+from peglab.schema.checks import fail
 
 
 @dataclass
@@ -50,7 +50,7 @@ class Task:
     inits: tuple[str, ...]  # its initial state (eval.csv columns)
     validate: Callable[[Any], None]  # its own rules on its env section: None or a ValueError naming the key
     # per channel, a fifth of the error that matters: the failure classes' oscillation amplitude and drift across
-    # the tail (peglab.failures.FailureThresholds)
+    # the tail (peglab.evaluation.failures.FailureThresholds)
     tail_scales: tuple[float, ...]
     error_key: str  # the observation of the tracking error e_k
     integral_key: str  # the observation of its integral sigma_k

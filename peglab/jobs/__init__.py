@@ -17,8 +17,8 @@ from typing import Any
 
 from peglab import names
 from peglab.config import Job, RunConfig, group_seeds, solo
+from peglab.evaluation.protocol import format_summary
 from peglab.jobs.group import run_cell, run_group
-from peglab.protocol import format_summary
 
 __all__ = ["run_cell", "run_group", "run_job"]
 

@@ -1,14 +1,14 @@
 """Evaluating a cell after the fact (`peglab evaluate`, `Cell.evaluate`, `peglab audit`, `Cell.audit`): the
-evaluation protocol (peglab.protocol) on the deterministic policy of any cell folder at one of its checkpoint marks,
-on either distribution, with any number of test trajectories.
+evaluation protocol (peglab.evaluation.protocol) on the deterministic policy of any cell folder at one of its checkpoint
+marks, on either distribution, with any number of test trajectories.
 
 The cell's own tables are never touched: an evaluation's rows go to
 `<cell>/evaluations/<distribution>-ep<episodes>-n<trajectories>/` (eval.csv, audit.csv, summary.json with the
 checkpoint read and its sha256), written in a `.partial` folder first and renamed when complete, so a stopped
 evaluation leaves the previous one whole. An evaluation already on disk of the same checkpoint (its sha256),
 distribution, test trajectories and audit draws is read, not redone (the same rows would come back: the test
-trajectories are peglab.protocol.eval_seed's); `force=True` (`--force`) redoes it and replaces it. An untrained
-policy (the PI baseline) is evaluated as built, at episode 0.
+trajectories are peglab.evaluation.protocol.eval_seed's); `force=True` (`--force`) redoes it and replaces it. An
+untrained policy (the PI baseline) is evaluated as built, at episode 0.
 """
 
 from __future__ import annotations
@@ -21,19 +21,20 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from peglab import compiling, names
+from peglab import names
 from peglab.algos import spec
-from peglab.checkpoints import cell_config, policy_at
+from peglab.cells.checkpoints import cell_config, policy_at
+from peglab.cells.store import CellFiles, atomic_write, checkpoint_episodes, now, sha256_file
 from peglab.config import DISTRIBUTIONS, RunConfig
-from peglab.costs import evaluation_seconds
-from peglab.device import resolve_device
-from peglab.logs import LOG
-from peglab.policy import mean_module
-from peglab.progress import duration
-from peglab.protocol import audit_bounds, audit_seed, evaluate_policy
+from peglab.evaluation.costs import evaluation_seconds
+from peglab.evaluation.protocol import audit_bounds, audit_seed, evaluate_policy
+from peglab.learning.policy import mean_module
+from peglab.runtime import compiling
+from peglab.runtime.device import resolve_device
+from peglab.runtime.logs import LOG
+from peglab.runtime.progress import duration
+from peglab.runtime.threads import cell_threads
 from peglab.stability.audit import audit_policy
-from peglab.store import CellFiles, atomic_write, checkpoint_episodes, now, sha256_file
-from peglab.threads import cell_threads
 
 
 @dataclass
@@ -59,8 +60,8 @@ class Evaluation:
     def confusion(self):
         """The audit's per-trajectory predictions against the measured final errors, one row per threshold (0.2,
         0.4): TP, FP, FN, TN, precision, recall, the recall over failures not at the box edge and per failure kind
-        (peglab.confusion); no rows for an evaluation written before the predictions."""
-        from peglab.confusion import confusions
+        (peglab.evaluation.confusion); no rows for an evaluation written before the predictions."""
+        from peglab.evaluation.confusion import confusions
 
         env = cell_config(CellFiles(self.path.parent.parent)).env
         box = [list(env.u_x_clip), list(env.u_z_clip)] if hasattr(env, "u_x_clip") else [None, None]  # the peg's
@@ -124,7 +125,7 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
     `trajectories` test trajectories (None: the cell's scale.eval_trajectories) of `distribution`, and the stability
     audit with `samples` draws (None: the cell's audit.samples); rows written beside the cell's, or read from there
     unless `force` (module docstring). `threads`: as the config key (auto: one thread below 1000
-    trajectories and width 128, peglab.threads.cell_threads)."""
+    trajectories and width 128, peglab.runtime.threads.cell_threads)."""
     _check_distribution(distribution)
     _positive("trajectories", trajectories)
     _positive("samples", samples)
@@ -153,7 +154,7 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
                  f"({'compiled' if compiled else 'eager'}, {cell.rollouts} thread{'s' * (cell.rollouts != 1)}) and "
                  f"{cfg.audit.samples} audit draws, expected ~"
                  f"{duration(evaluation_seconds(width, n, horizon, cfg.audit.samples, compiled))} on an idle core "
-                 "(peglab.costs)")
+                 "(peglab.evaluation.costs)")
     actor = policy_at(cfg, ckpt, dev)
     t0 = time.perf_counter()
     metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial, task=cfg.env.name), cell,

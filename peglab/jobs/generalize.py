@@ -1,6 +1,6 @@
 """Job `generalize` (the paper's V-E-2): a trained cell's policy at `scale.generalization_episode`, read from its
 checkpoint (never retrained), evaluated and audited on the shifted distribution. The training cell is found by
-identity (peglab.identity): same overrides, same sweep folder. algo=pi (no checkpoint) is evaluated as built.
+identity (peglab.cells.identity): same overrides, same sweep folder. algo=pi (no checkpoint) is evaluated as built.
 docs/protocol.md, "The tests", says what the test measures."""
 
 from __future__ import annotations
@@ -13,14 +13,14 @@ import torch
 
 from peglab import names
 from peglab.algos import spec
-from peglab.checkpoints import load_weights
+from peglab.cells.checkpoints import load_weights
+from peglab.cells.identity import folder_name
+from peglab.cells.store import CellFiles, config_diff, sha256_file
 from peglab.config import RunConfig, to_dict
-from peglab.identity import folder_name
-from peglab.logs import LOG
-from peglab.policy import build_actor
-from peglab.protocol import curve_rows, evaluate_policy, summarize
-from peglab.store import CellFiles, config_diff, sha256_file
-from peglab.threads import CellThreads
+from peglab.evaluation.protocol import curve_rows, evaluate_policy, summarize
+from peglab.learning.policy import build_actor
+from peglab.runtime.logs import LOG
+from peglab.runtime.threads import CellThreads
 
 
 def training_cell_dir(cfg: RunConfig, over: dict[str, Any]) -> Path:

@@ -14,17 +14,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from peglab import compiling, interrupts, names
+from peglab import names
 from peglab.algos import spec
+from peglab.cells.store import CellBusy, CellFiles
 from peglab.config import Job, RunConfig, to_dict
-from peglab.device import resolve_device
-from peglab.interrupts import CellInterrupted, StopRequests
 from peglab.jobs.generalize import generalize
 from peglab.jobs.health import TrainingHealthError
 from peglab.jobs.train import CellEvent, evaluate_only, train_group
-from peglab.logs import LOG
-from peglab.store import CellBusy, CellFiles
-from peglab.threads import cell_threads, torch_threads
+from peglab.runtime import compiling, interrupts
+from peglab.runtime.device import resolve_device
+from peglab.runtime.interrupts import CellInterrupted, StopRequests
+from peglab.runtime.logs import LOG
+from peglab.runtime.threads import cell_threads, torch_threads
 
 
 def run_cell(cfg: RunConfig, cell_dir: Path | str, *, callback: Callable[[CellEvent], None] | None = None,
@@ -44,18 +45,19 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
               callback: Callable[[CellEvent], None] | None = None, parallel_cells: int = 1,
               identity: dict[str, Any] | None = None) -> list[dict[str, Any] | None]:
     """Train, evaluate and write a replicate group: seed k's cell (`cfgs[k]`, equal but for `seed`) into
-    `cell_dirs[k]`, all in one process (peglab.replicas); each resumes from its latest checkpoint if it has one.
+    `cell_dirs[k]`, all in one process (peglab.learning.replicas); each resumes from its latest checkpoint if it has
+    one.
 
     `parallel_cells`: how many jobs run at once on this machine (the CLI reads it from the Hydra launcher); with
-    `threads=auto` it sets this job's share of the cores (peglab.threads). `identity`: the overrides that name the
-    cells (peglab.identity; the CLI computes them), recorded in provenance.json with the group's seeds, and used
-    to find a generalize job's training cell. Every cell's lock is held while the group runs; a cell already done
+    `threads=auto` it sets this job's share of the cores (peglab.runtime.threads). `identity`: the overrides that name
+    the cells (peglab.cells.identity; the CLI computes them), recorded in provenance.json with the group's seeds, and
+    used to find a generalize job's training cell. Every cell's lock is held while the group runs; a cell already done
     is not rerun, one that another live process runs is left to it (CellBusy if that is every cell); the others
-    train as one group from the latest checkpoint they all hold (peglab.checkpoints.common_checkpoint). A seed
+    train as one group from the latest checkpoint they all hold (peglab.cells.checkpoints.common_checkpoint). A seed
     that fails (non-finite numbers) is marked failed and the others go on; the group then raises
     TrainingHealthError.
     Returns each cell's summary (also written to its summary.json), None for a failed or busy one. A process
-    asked to stop before it began runs nothing (CellInterrupted: peglab.interrupts)."""
+    asked to stop before it began runs nothing (CellInterrupted: peglab.runtime.interrupts)."""
     _refuse_after_a_stop()
     identity = dict(identity or {})
     files = [CellFiles(d) for d in cell_dirs]

@@ -15,12 +15,12 @@ import torch
 
 from peglab import names
 from peglab.algos.pi_mean import PIController
+from peglab.cells.store import Table, atomic_write, now
 from peglab.config import RunConfig
-from peglab.device import resolve_device
 from peglab.envs.peg.sim import sample_trajectories
-from peglab.rollout import rollout
-from peglab.store import Table, atomic_write, now
-from peglab.threads import cell_threads, torch_threads
+from peglab.evaluation.rollout import rollout
+from peglab.runtime.device import resolve_device
+from peglab.runtime.threads import cell_threads, torch_threads
 
 POINT_COLUMNS = ("p", "q", "trajectories", "mean_return", "frac_final_error_gt_0.2", "frac_unsettled")
 UNSETTLED = 1e-3  # final error above this: the trajectory did not settle at the goal

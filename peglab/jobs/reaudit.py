@@ -20,16 +20,16 @@ import torch
 
 from peglab import names
 from peglab.algos import spec
-from peglab.checkpoints import cell_config, policy_at
+from peglab.cells.checkpoints import cell_config, policy_at
+from peglab.cells.store import CellFiles, git_state, now, sha256_file
 from peglab.config import RunConfig
-from peglab.device import resolve_device
 from peglab.envs import task
-from peglab.logs import LOG
-from peglab.policy import mean_module
-from peglab.protocol import audit_bounds, audit_seed, predict
+from peglab.evaluation.protocol import audit_bounds, audit_seed, predict
+from peglab.learning.policy import mean_module
+from peglab.runtime.device import resolve_device
+from peglab.runtime.logs import LOG
 from peglab.stability.audit import audit_policy
 from peglab.stability.equilibrium import KINDS
-from peglab.store import CellFiles, git_state, now, sha256_file
 
 
 def _checkpoint(files: CellFiles, cfg: RunConfig, mark: int) -> Path | None:

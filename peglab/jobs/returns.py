@@ -1,7 +1,7 @@
 """Every cell's return taken apart (`peglab returns`, issue 33): per test trajectory, the error and action-change
 parts of its return over the training horizon, in the first second and after, and its settling times
-(peglab.returns), and the whole of one typical trajectory per cell (the one whose return is the median), written as
-tidy files for the aggregator (peglab.aggregate.returns tabulates and draws them).
+(peglab.evaluation.returns), and the whole of one typical trajectory per cell (the one whose return is the median),
+written as tidy files for the aggregator (peglab.aggregate.returns tabulates and draws them).
 
 The trajectories are the evaluation's draws (`eval_seed`), so every cell is taken apart on the same ones; with n
 equal to the cell's scale.eval_trajectories they are its eval.csv's (`traj` the same index).
@@ -13,17 +13,17 @@ import csv
 import io
 from pathlib import Path
 
-from peglab.activity import CHANNELS, slope_activity, visited_states
 from peglab.algos import spec
 from peglab.api import load_cell
-from peglab.atomic import atomic_write
+from peglab.cells.atomic import atomic_write
 from peglab.config import Job
 from peglab.envs.peg.sim import PegSim
+from peglab.evaluation.activity import CHANNELS, slope_activity, visited_states
+from peglab.evaluation.protocol import audit_bounds, eval_seed
+from peglab.evaluation.returns import PARTS, TRACE, decompose
+from peglab.learning.policy import gaussian_head
 from peglab.names import SETTLE_COLUMNS
-from peglab.policy import gaussian_head
-from peglab.protocol import audit_bounds, eval_seed
-from peglab.returns import PARTS, TRACE, decompose
-from peglab.threads import cell_threads, torch_threads
+from peglab.runtime.threads import cell_threads, torch_threads
 
 RETURNS_FILE, TRACE_FILE, ACTIVITY_FILE = "returns.csv", "returns_trace.csv", "activity.csv"
 KEYS = ("cell", "algo", "net_actor", "net_critic", "seed", "mark", "distribution")

@@ -1,11 +1,11 @@
 """Job `cell`: train a replicate group (one or more seeds of a cell) with its algorithm's learner (PPO:
-peglab.ppo), evaluating at the scale's marks and checkpointing so that it resumes exactly.
+peglab.learning.ppo), evaluating at the scale's marks and checkpointing so that it resumes exactly.
 
     configs -> TaskEnv of K x num_envs -> stacked actor/critic -> Collector -> the learner's update (PPO: GAE on
             [K envs, time], then ppo_update per seed) -> each seed's cell files
 
-Every seed of the group is an independent replicate (peglab.replicas, peglab.ppo): its own generators (init,
-trajectories, exploration noise, minibatch order), advantage normalisation, gradient clip, Adam state, files and
+Every seed of the group is an independent replicate (peglab.learning.replicas, peglab.learning.ppo): its own generators
+(init, trajectories, exploration noise, minibatch order), advantage normalisation, gradient clip, Adam state, files and
 checkpoints; a lone cell is a group of one. A seed whose numbers go non-finite is marked failed, saying where, and
 the others go on.
 
@@ -28,22 +28,30 @@ from typing import Any
 import torch
 from torchrl.collectors import Collector
 
-from peglab import budget, names
+from peglab import names
 from peglab.algos.registry import learner_of
-from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
+from peglab.cells.checkpoints import (
+    CHECKPOINT_VERSION,
+    Counters,
+    common_checkpoint,
+    fresh_or_resumed,
+    solo_adam,
+    stack_adam,
+)
+from peglab.cells.loggers import make_mirror
+from peglab.cells.store import CellFiles
 from peglab.config import RunConfig, to_dict
 from peglab.envs.env import TaskEnv
-from peglab.frozen import frozen_batches
-from peglab.interrupts import CellInterrupted, StopRequests
+from peglab.evaluation.protocol import curve_rows, evaluate_group, summarize
 from peglab.jobs.health import Health
-from peglab.loggers import make_mirror
-from peglab.logs import LOG
-from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
-from peglab.ppo import finished_episodes
-from peglab.progress import Progress, start_line
-from peglab.protocol import curve_rows, evaluate_group, summarize
-from peglab.store import CellFiles
-from peglab.threads import CellThreads
+from peglab.learning.frozen import frozen_batches
+from peglab.learning.policy import Group, action_std, build_group, collection_policy, gaussian_head
+from peglab.learning.ppo import finished_episodes
+from peglab.runtime.interrupts import CellInterrupted, StopRequests
+from peglab.runtime.logs import LOG
+from peglab.runtime.progress import Progress, start_line
+from peglab.runtime.threads import CellThreads
+from peglab.schema import budget
 
 
 @dataclass
@@ -52,7 +60,7 @@ class CellEvent:
 
     counters: Counters
     checkpoint: Path | None  # the first live seed's checkpoint written at this iteration, if any
-    group: Any = None  # the group's networks (peglab.policy.Group), for tests that poison one seed
+    group: Any = None  # the group's networks (peglab.learning.policy.Group), for tests that poison one seed
 
 
 def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
@@ -174,7 +182,7 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     """Train the seeds of `cfgs` (one config per seed, equal but for `seed`) as one group, from the latest
     checkpoint they all hold; `files[k]` is seed k's cell. A seed that goes non-finite is reported through
     `on_failed(k, message)` and dropped; `compiled`: the update and the evaluation rollout run compiled
-    (peglab.compiling). Returns each seed's summary (None for a failed one)."""
+    (peglab.runtime.compiling). Returns each seed's summary (None for a failed one)."""
     k, cfg, n_envs = len(cfgs), cfgs[0], cfgs[0].env.num_envs
     run = start_group(cfgs, files, device, compiled)
     c, health = run.counters, Health(k, on_failed)
@@ -189,13 +197,13 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
                         frames_per_episode=cfg.env.train_horizon, eval_marks=eval_marks, seeds=k)
     try:
         for batch in frozen_batches(run.collector) if c.episodes < cfg.scale.episodes else ():
-            # (each batch collected with the weights fixed: peglab.frozen)
+            # (each batch collected with the weights fixed: peglab.learning.frozen)
             # collect: K seeds x num_envs x steps_per_env transitions
             c.iteration += 1
             c.frames += batch.numel() // k
             where = f"at iteration {c.iteration} (episodes {c.episodes}, frames {c.frames})"
             batch = health.check_actions(batch, where)
-            # update: the learner's, on each seed's own frames (PPO: GAE, then its minibatches, peglab.ppo); a
+            # update: the learner's, on each seed's own frames (PPO: GAE, then its minibatches, peglab.learning.ppo); a
             # non-finite number stops that seed
             stats = run.update(batch, run.group.generators)
             health.check_update(stats, run.params, where)

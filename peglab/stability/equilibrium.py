@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from peglab.envs import TaskConfig, task
-from peglab.frozen import frozen_weights
+from peglab.learning.frozen import frozen_weights
 from peglab.stability.goal import solve_goal_equilibrium
 from peglab.stability.jacobian import spectral_radius
 from peglab.stability.loop import ClosedLoop, TwoSteps, as_float64, newton, plant_of
@@ -218,7 +218,8 @@ def solve_equilibrium(policy: nn.Module, env: TaskConfig, traj: dict[str, torch.
     goal, goal_u = sim.goal(t64)
     rows = torch.arange(n, device=device)
     zeros = torch.zeros(n, c, dtype=torch.float64, device=device)
-    # the copy's weights are fixed for the whole solve: a module may keep what it derives from them (peglab.frozen)
+    # the copy's weights are fixed for the whole solve: a module may keep what it derives from them
+    # (peglab.learning.frozen)
     with torch.no_grad(), frozen_weights():
         if integral_input:  # the first start: the goal, at the integral state where the policy commands it
             u_star = sim.clip(goal_u, plant)

@@ -22,9 +22,9 @@ from torch import nn
 
 from peglab.algos.pi_mean import PIController
 from peglab.cli import compose
-from peglab.protocol import eval_seed
-from peglab.returns import PARTS, decompose
 from peglab.envs.peg.sim import PegSim
+from peglab.evaluation.protocol import eval_seed
+from peglab.evaluation.returns import PARTS, decompose
 
 N = 500
 COLUMNS = ("h_x", "lam_x_rel", "h_z", "lam_z_rel", "b_z")

@@ -6,7 +6,7 @@
 - optionally `report(pool) -> list[str]`: its own sections of report.md (markdown blocks).
 
 Every module of this folder is one: adding a preset is its YAML and its module (docs/architecture.md); the
-presets `make reproduce-paper` runs (`peglab.presets.PRESETS`, read from the YAML) and these name the same
+presets `make reproduce-paper` runs (`peglab.schema.presets.PRESETS`, read from the YAML) and these name the same
 experiments (tests/test_aggregate.py checks it).
 """
 

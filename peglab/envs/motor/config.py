@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 from omegaconf import MISSING
 
-from peglab.checks import check_positive, check_range, fail
 from peglab.envs.registry import TaskConfig
+from peglab.schema.checks import check_positive, check_range, fail
 
 
 @dataclass
@@ -35,7 +35,7 @@ class MotorConfig(TaskConfig):
 
 
 def validate(env: MotorConfig) -> None:
-    """The motor's own rules (the common ones, horizons and envs, are peglab.validation's)."""
+    """The motor's own rules (the common ones, horizons and envs, are peglab.schema.validation's)."""
     for key in ("b", "tau_m"):
         check_positive(f"env.{key}", getattr(env, key))
     if env.tau_m <= env.dt:

@@ -7,8 +7,8 @@ from enum import StrEnum
 
 from omegaconf import MISSING
 
-from peglab.checks import check_positive, check_range, fail, warn
 from peglab.envs.registry import TaskConfig
+from peglab.schema.checks import check_positive, check_range, fail, warn
 
 # Choice keys are StrEnums: Hydra refuses a typo when it composes the config, naming the allowed values
 ActionMode = StrEnum("ActionMode", ["absolute", "incremental"])
@@ -47,7 +47,7 @@ class PegConfig(TaskConfig):
 
 
 def validate(env: PegConfig) -> None:
-    """The peg's own rules (the common ones, horizons and envs, are peglab.validation's)."""
+    """The peg's own rules (the common ones, horizons and envs, are peglab.schema.validation's)."""
     for key in ("tau_x", "tau_z"):
         check_positive(f"env.{key}", getattr(env, key))
     if env.w_du < 0:

@@ -115,7 +115,8 @@ class Plant:
 def advance(s: SimState, t: dict[str, torch.Tensor], u: torch.Tensor, p: Plant) -> tuple[SimState, torch.Tensor]:
     """One dt of every trajectory under commands u [N, 2]: the next state and the rewards r_k [N] (docs/protocol.md).
 
-    A pure function of tensors (the evaluation rollout compiles it together with the policy: peglab.rollout)."""
+    A pure function of tensors (the evaluation rollout compiles it together with the policy:
+    peglab.evaluation.rollout)."""
     y = torch.stack([s.x, s.z], dim=-1)
     command = u if p.action_mode == "absolute" else y + u
     command = torch.maximum(torch.minimum(command, p.u_hi), p.u_lo)
@@ -147,7 +148,8 @@ class PegSim(BatchedSim):
     @staticmethod
     def initial(t: dict[str, torch.Tensor], n: int, dt: float, device: torch.device) -> SimState:
         # x and z as views of one [N, 2] tensor, strided as `advance` returns them: a compiled rollout
-        # (peglab.rollout) then builds one graph, not a second for the state's new strides after the first step
+        # (peglab.evaluation.rollout) then builds one graph, not a second for the state's new strides after the first
+        # step
         x, z = torch.stack([t["x0"], t["z0"]], dim=-1).unbind(-1)
         error = tracking_error(x, z, t)
         return SimState(x=x, z=z, error=error, error_integral=dt * error, u_prev=torch.stack([x, z], dim=-1),

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from peglab.atomic import atomic_write, sha256_file
+from peglab.cells.atomic import atomic_write, sha256_file
 
 
 class Table:

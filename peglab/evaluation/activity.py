@@ -15,7 +15,7 @@ from torch import nn
 
 from peglab.envs.peg.config import PegConfig
 from peglab.envs.peg.sim import PegSim, advance
-from peglab.frozen import frozen_weights
+from peglab.learning.frozen import frozen_weights
 from peglab.stability.audit import as_state_fn
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.goal import policy_jacobian

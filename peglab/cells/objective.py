@@ -30,7 +30,7 @@ def check(objective: str, distributions: Sequence[str]) -> None:
 
 def cell_value(cell_dir: Path, objective: str) -> float:
     """The objective of one cell folder from its tables (NaN where the cell has none: not finished, or failed)."""
-    from peglab.store import CellFiles
+    from peglab.cells.store import CellFiles
 
     files = CellFiles(cell_dir)
     if not files.done.exists():

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
-from peglab.nets import ConcatMLP
+from peglab.learning.nets import ConcatMLP
 
 
 def blocks(x: torch.Tensor, k: int) -> torch.Tensor:

@@ -2,11 +2,11 @@
 
 What is compiled, each once per process (a resumed cell is a new process and compiles once more):
 
-    update      the PPO minibatch step: ClipPPOLoss forward, backward, per-seed gradient clip (peglab.ppo)
-    rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.rollout)
+    update      the PPO minibatch step: ClipPPOLoss forward, backward, per-seed gradient clip (peglab.learning.ppo)
+    rollout     the evaluation rollout's step: the deterministic policy and the physics (peglab.evaluation.rollout)
 
 The collection policy stays eager: compiled, a 3x32 group's collection measured slower in place
-(peglab.policy.collection_policy).
+(peglab.learning.policy.collection_policy).
 
 `auto` compiles when the run is long enough to repay the time inductor spends on its graphs: a training run
 from `AUTO_MIN_EPISODES` episodes on (scale=quick and paper; never scale=tiny, 32 episodes, nor the unit tests),
@@ -72,7 +72,7 @@ EXPECTED_GRAPHS = {"update": 2, "rollout": 1}
 
 
 def _log(message: str) -> None:
-    from peglab.logs import LOG
+    from peglab.runtime.logs import LOG
 
     LOG.info(message)
 

@@ -1,8 +1,8 @@
 """The PPO update, as baselines PPO2 does it (docs/ppo-vs-baselines.md): TorchRL's ClipPPOLoss over shuffled
 minibatches of a GAE-processed batch, Adam on actor and critic together, one gradient-norm clip over both.
 
-For a replicate group of K seeds (peglab.replicas) every step is per seed: the batch is [K, frames], each seed's
-rows are shuffled by its own generator, the loss module (one ClipPPOLoss, `reduction="none"`) normalises the
+For a replicate group of K seeds (peglab.learning.replicas) every step is per seed: the batch is [K, frames], each
+seed's rows are shuffled by its own generator, the loss module (one ClipPPOLoss, `reduction="none"`) normalises the
 advantages per seed (`normalize_advantage_exclude_dims=(0,)`), each seed's loss is its own minibatch mean and the
 group's loss their sum (so seed k's gradient is its solo loss's), the gradient norm is clipped per seed, and Adam,
 being elementwise on the stacked parameters, is K independent optimisers. A lone cell is a group of one.
@@ -24,9 +24,9 @@ from torchrl.objectives.value import GAE
 
 from peglab import names
 from peglab.algos.ppo import LEARNER, PPOSettings
-from peglab.compiling import Trusted, maybe_compile
 from peglab.config import RunConfig
-from peglab.policy import gaussian_head
+from peglab.learning.policy import gaussian_head
+from peglab.runtime.compiling import Trusted, maybe_compile
 
 
 class PegPPOLoss(ClipPPOLoss):
@@ -112,15 +112,15 @@ def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -
 
 class UpdateStep:
     """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
-    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (fused: one kernel, faster
-    than foreach's, and compiling it gained nothing: docs/performance.md).
+    (`forward_backward`, compiled with `compile`: peglab.runtime.compiling), then Adam's step, eager (fused: one kernel,
+    faster than foreach's, and compiling it gained nothing: docs/performance.md).
 
     The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
     that a compiled step returns a single output and never syncs with the host."""
 
     def __init__(self, loss_module: PegPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
                  max_grad_norm: float, compile: bool = False, warmup: int = 1):
-        """`warmup`: the calls made with dynamo's full guards before trusting them (peglab.compiling.Trusted):
+        """`warmup`: the calls made with dynamo's full guards before trusting them (peglab.runtime.compiling.Trusted):
         one whole update (every minibatch shape a batch has)."""
         self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]

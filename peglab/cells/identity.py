@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from peglab import names
-from peglab.store import RUNTIME_KEYS, CellFiles, config_diff
+from peglab.cells.store import RUNTIME_KEYS, CellFiles, config_diff
 
 # the keys a run may change on resumption (store.RUNTIME_KEYS), and those the folder's path or name already holds
 NOT_IDENTITY = (*RUNTIME_KEYS, "name", "job", "seed", "algo.name", "net.actor", "net.critic", "scale.name")
@@ -159,7 +159,7 @@ def folder_name(parent: Path, config: dict[str, Any], over: dict[str, Any]) -> s
         old = CellFiles(parent / old_name)
         if old.config.exists():
             try:
-                # scale.wide aside: `config` is the composed one, the folder's what ran (peglab.budget), and the
+                # scale.wide aside: `config` is the composed one, the folder's what ran (peglab.schema.budget), and the
                 # old folders were written before the key; a wide cell's budget still differs, as it should
                 if not config_diff(old.read_config(), config, (*RUNTIME_KEYS, "scale.wide")):
                     return old_name

@@ -5,8 +5,8 @@ The reward is r_k = -(||e_k+1|| + w_du c(u_k - u_k-1)) (peglab.envs.peg.sim.adva
 is the sum of an error part and an action-change part; each is split at `transient_steps` (the first second by
 default). A trajectory settles within a threshold at the first time after which ||e|| stays at or below it to the
 horizon's end (inf where it ends above). `trace` keeps whole trajectories (positions, commands, errors) of a few
-of them, for a figure. The rollout is `peglab.rollout`'s step, eager: the same numbers as the evaluation's first
-`horizon` steps.
+of them, for a figure. The rollout is `peglab.evaluation.rollout`'s step, eager: the same numbers as the evaluation's
+first `horizon` steps.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from torch import nn
 from peglab.envs.peg import GOALS
 from peglab.envs.peg.config import PegConfig
 from peglab.envs.peg.sim import PegSim, advance
-from peglab.frozen import frozen_weights
+from peglab.learning.frozen import frozen_weights
 from peglab.names import RETURN_PARTS, SETTLE_THRESHOLDS
 
 PARTS = RETURN_PARTS  # the four parts of the return (<= 0)

@@ -13,11 +13,11 @@ import torch
 import yaml
 
 from peglab import names
+from peglab.cells.store import CellFiles
 from peglab.config import RunConfig
-from peglab.logs import LOG
-from peglab.policy import build_actor
-from peglab.store import CellFiles
-from peglab.validation import from_dict
+from peglab.learning.policy import build_actor
+from peglab.runtime.logs import LOG
+from peglab.schema.validation import from_dict
 
 
 def cell_config(files: CellFiles) -> RunConfig:

@@ -1,5 +1,5 @@
-"""A cell's files on disk: atomic writes (peglab.atomic), append-only tidy tables (peglab.csvtable), provenance,
-checkpoints and the done marker.
+"""A cell's files on disk: atomic writes (peglab.cells.atomic), append-only tidy tables (peglab.cells.csvtable),
+provenance, checkpoints and the done marker.
 
 Every file that marks progress is written to a temporary name and renamed, so a crash never leaves a half-written
 file that a later run trusts. Tables are appended and flushed row by row, so a partial run still loads; on resume
@@ -25,8 +25,8 @@ from typing import Any
 
 from peglab import names
 from peglab.algos.registry import without_unread
-from peglab.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's files' home re-exports them)
-from peglab.csvtable import Table
+from peglab.cells.atomic import atomic_write, sha256_file  # noqa: F401  (the cell's files' home re-exports them)
+from peglab.cells.csvtable import Table
 from peglab.envs import task
 
 FIRST_TASK = "peg"  # what a folder without config.yaml's env.name holds (the only task before peglab.envs)

@@ -16,11 +16,11 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
-from peglab import replicas
 from peglab.algos import spec
 from peglab.config import RunConfig
 from peglab.envs import task
-from peglab.nets import VALUE_OUTPUT_GAIN, ConcatMLP
+from peglab.learning import replicas
+from peglab.learning.nets import VALUE_OUTPUT_GAIN, ConcatMLP
 
 
 def policy_in_keys(cfg: RunConfig) -> list[str]:
@@ -55,7 +55,7 @@ def build_critic(cfg: RunConfig, device: torch.device) -> ValueOperator:
 
 
 class GroupGaussianHead(nn.Module):
-    """K seeds' Gaussian heads as one module (peglab.replicas): the stacked means and a [K, actions] log-std.
+    """K seeds' Gaussian heads as one module (peglab.learning.replicas): the stacked means and a [K, actions] log-std.
 
     Parameters in the solo head's order (the mean's, then log_std), each stacked over seeds."""
 

@@ -50,7 +50,7 @@ class Mirror:
 
 def _flat(config: dict) -> dict:
     """{"algo": {"lr": 1e-4}} -> {"algo.lr": 1e-4}; lists as strings (TensorBoard's hparams take scalars)."""
-    from peglab.identity import flatten
+    from peglab.cells.identity import flatten
 
     return {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in flatten(config).items()}
 
@@ -58,7 +58,7 @@ def _flat(config: dict) -> dict:
 def _cut_csv_scalars(folder: Path, frames: int) -> None:
     """TorchRL's CSV logger appends to `<metric>.csv` (step,value lines): on a resume, drop the steps after the
     checkpoint the run resumes from, which the resumed run writes again."""
-    from peglab.store import atomic_write
+    from peglab.cells.store import atomic_write
 
     for path in sorted(folder.glob("*.csv")) if folder.is_dir() else []:
         kept = [ln for ln in path.read_text().splitlines() if ln and int(ln.split(",", 1)[0]) <= frames]

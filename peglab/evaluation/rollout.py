@@ -13,12 +13,12 @@ import time
 import torch
 from torch import nn
 
-from peglab.compiling import Trusted, maybe_compile
 from peglab.envs import TaskConfig, task
-from peglab.failures import TailRecorder, classify_tails, thresholds_for
-from peglab.frozen import frozen_weights
-from peglab.logs import LOG
+from peglab.evaluation.failures import TailRecorder, classify_tails, thresholds_for
+from peglab.learning.frozen import frozen_weights
 from peglab.names import FAILURE_CLASS, FINAL_ERROR, RETURN, RETURN_TRAIN_HORIZON, final_error, final_output
+from peglab.runtime.compiling import Trusted, maybe_compile
+from peglab.runtime.logs import LOG
 
 PROGRESS_EVERY_S = 10.0  # a rollout longer than this says how far it got, about this often
 
@@ -53,10 +53,10 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     """Run `policy` deterministically on n fresh trajectories (or the given ones) for `horizon` steps.
 
     Returns per-trajectory metrics and the trajectories' parameters, goals and initial states; with
-    `tail_window` > 0 also FAILURE_CLASS, the index in peglab.failures.CLASSES of each trajectory's final
-    `tail_window` steps. `replicas` K > 1: `policy` is a replicate group's (peglab.replicas) and all K policies
+    `tail_window` > 0 also FAILURE_CLASS, the index in peglab.evaluation.failures.CLASSES of each trajectory's final
+    `tail_window` steps. `replicas` K > 1: `policy` is a replicate group's (peglab.learning.replicas) and all K policies
     run on the same n trajectories in one batch of K n (seed k's block k); every output is [K n]. `compile`: each
-    step's policy and physics run as one compiled function (peglab.compiling), the same numbers in another float
+    step's policy and physics run as one compiled function (peglab.runtime.compiling), the same numbers in another float
     order.
     """
     if horizon < final_window:
@@ -79,7 +79,7 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     tail = TailRecorder(n, tail_window, sim.device, len(t.channels)) if tail_window else None
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile, name="rollout")  # trusted after 2 steps
     plant, advance = sim.plant, sim_class.advance
-    with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.frozen)
+    with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.learning.frozen)
         progress = _Progress(horizon, n)
         for k in range(horizon):
             sim.state, reward = tick(policy, integral_input, advance, sim.state, sim.traj, plant)

@@ -7,11 +7,9 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from peglab import presets
 from peglab.algos import pi, spec
 from peglab.algos.registry import learner_of, unread_keys, without_unread
-from peglab.checks import check_finite, check_marks, check_positive, check_range, check_within, fail
-from peglab.compiling import parse as parse_compile
+from peglab.cells.objective import check as check_objective
 from peglab.config import (
     MAX_SEED,
     NAME_PATTERN,
@@ -26,9 +24,11 @@ from peglab.config import (
     group_seeds,
 )
 from peglab.envs import TASKS, TaskConfig, task
-from peglab.objective import check as check_objective
-from peglab.presets import PRESETS
-from peglab.threads import parse as parse_threads
+from peglab.runtime.compiling import parse as parse_compile
+from peglab.runtime.threads import parse as parse_threads
+from peglab.schema import presets
+from peglab.schema.checks import check_finite, check_marks, check_positive, check_range, check_within, fail
+from peglab.schema.presets import PRESETS
 
 
 def check_name(name: str) -> None:
@@ -39,7 +39,7 @@ def check_name(name: str) -> None:
 
 def check_device(device: str) -> None:
     """`device` names a torch device peglab runs on: cpu, cuda or cuda:N (whether this machine has it is checked
-    when a cell starts: peglab.device.resolve_device)."""
+    when a cell starts: peglab.runtime.device.resolve_device)."""
     if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         fail("device", device, "allowed values are cpu, cuda or cuda:N")
 
@@ -137,8 +137,8 @@ ROUND_TOLERANCE = 0.05  # a budget or mark may be reached up to 5% after it (sca
 
 
 def validate_wide(wide: WideBudget | None) -> None:
-    """`scale.wide`, the widest cells' budget (peglab.budget), checked under its own keys whether or not it applies
-    to this cell (a cell it applies to then passes validate_rounds)."""
+    """`scale.wide`, the widest cells' budget (peglab.schema.budget), checked under its own keys whether or not it
+    applies to this cell (a cell it applies to then passes validate_rounds)."""
     if wide is None:
         return
     for key in ("min_width", "episodes", "num_envs", "eval_trajectories", "audit_samples"):

@@ -1,6 +1,6 @@
 """The unconstrained networks: MLPs with the fast tanh, their initialisation, and `ConcatMLP` (an MLP over its
-inputs concatenated), PPO's actor mean and every critic. A leaf (torch, peglab.activations and names), so the stacked
-(group) forms in peglab.replicas import it without importing the policy."""
+inputs concatenated), PPO's actor mean and every critic. A leaf (torch, peglab.learning.activations and names), so the
+stacked (group) forms in peglab.learning.replicas import it without importing the policy."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import torch
 from torch import nn
 
 from peglab import names
-from peglab.activations import Tanh
+from peglab.learning.activations import Tanh
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh}  # peglab.activations: the fast tanh
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh}  # peglab.learning.activations: the fast tanh
 
 
 def mlp(in_dim: int, out_dim: int, width: int, depth: int, activation: str) -> nn.Sequential:

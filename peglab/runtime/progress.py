@@ -17,7 +17,7 @@ from collections.abc import Iterator, Sequence
 from tqdm import tqdm
 
 from peglab.config import RunConfig
-from peglab.logs import LOG
+from peglab.runtime.logs import LOG
 
 LOG_EVERY_S = 30.0  # seconds between plain log lines
 

@@ -16,18 +16,18 @@ from torch import nn
 
 from peglab import names
 from peglab.algos import spec
+from peglab.cells.store import CellFiles
 from peglab.config import DISTRIBUTIONS, RunConfig
 from peglab.envs import task
-from peglab.failures import CLASSES as FAILURE_CLASSES
-from peglab.logs import LOG
-from peglab.policy import mean_module
-from peglab.rollout import rollout
+from peglab.evaluation.failures import CLASSES as FAILURE_CLASSES
+from peglab.evaluation.rollout import rollout
+from peglab.learning.policy import mean_module
+from peglab.runtime.logs import LOG
+from peglab.runtime.threads import CellThreads, torch_threads
 from peglab.stability.audit import audit_policy
 from peglab.stability.bounds import CertifiedBounds
 from peglab.stability.equilibrium import KINDS as EQUILIBRIUM_KINDS
 from peglab.stability.equilibrium import Equilibrium, solve_equilibrium
-from peglab.store import CellFiles
-from peglab.threads import CellThreads, torch_threads
 
 
 def eval_seed(cfg: RunConfig, distribution: str) -> int:
@@ -80,11 +80,11 @@ def evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.Mo
                    mark: int, files: list[CellFiles | None], threads: int | CellThreads = 0,
                    batched: bool | None = None, compile: bool = False) -> list[Metrics | None]:
     """Evaluate and audit a replicate group's K deterministic policies at one mark, all on the same test
-    trajectories: one batched rollout of all K (`group_policy`, peglab.replicas) or one rollout per policy
+    trajectories: one batched rollout of all K (`group_policy`, peglab.learning.replicas) or one rollout per policy
     (`policies[k]`, seed k's solo mean module; `batched` None: `batched_rollouts(device)`), and each policy's
     audit. Seed k's eval and audit rows go to `files[k]`; its metrics come back as the k-th entry. A seed whose
     `files[k]` is None (failed) is neither written nor returned. `compile`: the rollouts run compiled
-    (peglab.compiling)."""
+    (peglab.runtime.compiling)."""
     batched = batched_rollouts(device) if batched is None else batched
     if not isinstance(threads, CellThreads):
         threads = CellThreads(train=threads, evaluate=threads)

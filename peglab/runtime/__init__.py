@@ -1,0 +1,2 @@
+"""How a cell runs on this machine, whatever it trains: its device, torch threads, torch.compile, log
+lines, progress and graceful stops (docs/architecture.md). The config's parsing of each stays torch-free."""
