@@ -95,7 +95,8 @@ class ScaleConfig:
     eval_distributions: list[Distribution] = MISSING
     seeds: list[int] = MISSING  # the seeds a preset sweeps (`seed` is one cell's)
     generalization_episode: int = MISSING  # experiment=generalization evaluates the checkpoint of this episode
-    failure_window: int = MISSING  # steps of the test trajectory's tail kept to classify a failure (peglab.evaluation.failures)
+    # steps of the test trajectory's tail kept to classify a failure (peglab.evaluation.failures)
+    failure_window: int = MISSING
     # the presets `make reproduce-paper` runs at this scale (peglab.schema.presets.PRESETS, run in that order); default
     # all (cells written before the key existed read as such)
     presets: list[str] = field(default_factory=lambda: list(PRESETS))

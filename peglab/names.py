@@ -89,9 +89,9 @@ def final_output(output: str) -> str:
 FINAL_E_X, FINAL_E_F = final_error("x"), final_error("f")  # the peg's channels: its report's position and force
 RETURN_TRAIN_HORIZON = "return_train_horizon"  # sum of rewards over the first train_horizon steps
 RETURN = "return"  # sum of rewards over the whole test horizon
-FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.evaluation.failures classifies a failing trajectory's tail
-FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.evaluation.failures); for a trajectory
-# that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
+FAILURE_CLASSES = ("oscillating", "drifting", "stuck")  # peglab.evaluation.failures classifies a failing tail
+FAILURE_CLASS = "failure_class"  # oscillating | drifting | stuck, from the tail (peglab.evaluation.failures); for a
+# trajectory that settled it reads stuck (at ~zero error): count it only where final_error is above the threshold
 # the audit's prediction of the same trajectory from its (mu, goal) alone (peglab.stability.equilibrium): the closed
 # loop's equilibrium near the goal, its kind (stable | windup | cycle | oscillating | drifting | none), the spectral
 # radius of the closed loop there, and the final error it predicts (||e|| where it settles, a period-2 cycle's mean

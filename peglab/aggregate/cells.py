@@ -30,7 +30,8 @@ class Cell:
     config: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
     problem: str = ""
-    identity: dict = field(default_factory=dict)  # the overrides that name the cell (peglab.cells.identity); {}: defaults
+    # the overrides that name the cell (peglab.cells.identity); {}: defaults
+    identity: dict = field(default_factory=dict)
 
     @property
     def overrides(self) -> str:

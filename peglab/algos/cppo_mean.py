@@ -20,7 +20,8 @@ from peglab.learning.frozen import current_scope
 from peglab.learning.replicas import Stacked, blocks
 from peglab.stability.bounds import CertifiedBounds
 
-CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.learning.frozen)
+# reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.learning.frozen)
+CACHE_WEIGHTS = True
 
 
 class WeightCache:

@@ -65,7 +65,8 @@ def validate_settings(algo: PPOSettings, env: Any) -> None:
              f"must divide algo.frames_per_batch={algo.frames_per_batch} into equal minibatches")
 
 
-LEARNER = register_learner(Learner("ppo", PPOSettings, update="peglab.learning.ppo:build_update", validate=validate_settings))
+LEARNER = register_learner(Learner("ppo", PPOSettings, update="peglab.learning.ppo:build_update",
+                                   validate=validate_settings))
 PPO = register(Algorithm("ppo", "PPO on the error e (no integral input)", mean="peglab.algos.ppo_mean:build"))
 PPO_TC = register(Algorithm("ppo_tc", "PPO with the integral of the error (the soft terminal constraint), input "
                             "[e, sigma]", mean="peglab.algos.ppo_mean:build"))

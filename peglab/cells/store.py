@@ -48,7 +48,7 @@ def now() -> str:
 
 def git_state() -> dict[str, Any]:
     """SHA and dirty flag of the git checkout peglab runs from (None where it is not a checkout)."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]  # the checkout: peglab/cells/store.py's third parent
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True, timeout=10).stdout.strip()

@@ -79,7 +79,8 @@ def rollout(policy: nn.Module, cfg: TaskConfig, *, n: int, horizon: int, seed: i
     tail = TailRecorder(n, tail_window, sim.device, len(t.channels)) if tail_window else None
     tick = Trusted(maybe_compile(_tick, "rollout", compile), 2, compile, name="rollout")  # trusted after 2 steps
     plant, advance = sim.plant, sim_class.advance
-    with frozen_weights():  # the policy is fixed for the whole rollout: it may keep what it derives (peglab.learning.frozen)
+    # the policy is fixed for the whole rollout: it may keep what it derives (peglab.learning.frozen)
+    with frozen_weights():
         progress = _Progress(horizon, n)
         for k in range(horizon):
             sim.state, reward = tick(policy, integral_input, advance, sim.state, sim.traj, plant)
