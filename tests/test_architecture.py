@@ -152,3 +152,42 @@ def test_the_registries_stay_torch_free_at_every_depth():
     for start in ("peglab.config", "peglab.schema.validation", "peglab.algos", "peglab.schema.presets"):
         bad = sorted(reachable(graph, start) & torch_modules)
         assert not bad, f"{start} reaches torch through {bad}"
+
+
+# The layout (docs/architecture.md, "The map"): the top level holds the front doors and the shared vocabulary; every
+# other module sits in its room. A new top-level module goes into a room, or here with the reason it stays.
+TOP_LEVEL = {
+    "__init__", "__main__", "api",  # the front doors (`import peglab`, `python -m peglab`, the Python API)
+    "config", "names",  # the vocabulary every room imports: the schema, the files', columns' and metrics' names
+    "locations",  # its own path finds conf/ (an installed wheel's copy or the checkout's)
+    "reproduce", "status",  # the `python -m peglab.reproduce` and `python -m peglab.status` aliases
+}
+ROOMS = {"aggregate", "algos", "cells", "cli", "envs", "evaluation", "jobs", "learning", "runtime", "schema",
+         "stability"}
+
+
+def test_the_top_level_reads_as_the_flow():
+    modules_here = {p.stem for p in PACKAGE.glob("*.py")}
+    packages_here = {p.parent.name for p in PACKAGE.glob("*/__init__.py")} - {"conf"}
+    assert modules_here == TOP_LEVEL, f"top-level modules outside a room: {sorted(modules_here - TOP_LEVEL)}"
+    assert packages_here == ROOMS, f"rooms the map does not show: {sorted(packages_here ^ ROOMS)}"
+
+
+def test_a_room_imports_nothing_on_entry():
+    """Each room's __init__ of the layout is its docstring only, so that a torch-free module of a torch room
+    (evaluation/confusion.py, runtime/threads.py, cells/store.py, ...) imports without the room's torch."""
+    for room in ("cells", "evaluation", "learning", "runtime", "schema"):
+        tree = ast.parse((PACKAGE / room / "__init__.py").read_text())
+        assert all(isinstance(n, ast.Expr) for n in tree.body), f"peglab/{room}/__init__.py runs code"
+
+
+def test_the_torch_free_modules_of_torch_rooms_import_no_torch():
+    import subprocess
+    import sys
+
+    free = ["peglab.schema.validation", "peglab.schema.budget", "peglab.cells.store", "peglab.cells.identity",
+            "peglab.cells.objective", "peglab.evaluation.confusion", "peglab.evaluation.costs",
+            "peglab.runtime.threads", "peglab.runtime.compiling", "peglab.runtime.logs"]
+    code = f"import sys, {', '.join(free)}; sys.exit('torch' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr or f"one of {free} imports torch"
