@@ -24,7 +24,9 @@ audit's time (`peglab.stability.audit.audit_policy`, `--audit-samples`); the pea
 real path, with an evaluation mark and the audit), of a group of 5 such cells and of the reference; and, for the
 learning-regression check (`--learning`, on by default except with `--quick`), the training return after
 `--learning-episodes` episodes of peglab and the reference with the same seeds, and of each of those seeds
-trained in one group (against its solo run).
+trained in one group (against its solo run). Its sections: where a group's time goes (`benchmarks.phases`,
+`--phases`), the wide nets' update against the matmul limit (`benchmarks.flops`, `--flops`), and each speed-up of
+peglab.speedups on and off (`benchmarks.speedups`, `--speedups`).
 
 It prints the table (Markdown) with the machine, load average, torch threads and versions, and writes it as
 CSV and Markdown to `--out` (default benchmarks/results/, git-ignored). Timings are noisy: compare only numbers
@@ -49,8 +51,8 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import flops, phases
-from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, window_cfg
+from benchmarks import flops, phases, speedups
+from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, throughput, window_cfg, window_group
 
 REPO = Path(__file__).resolve().parents[1]
 IMPLS = ("peglab", "reference", "sb3")
@@ -88,6 +90,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--flops", action=argparse.BooleanOptionalAction, default=True,
                    help="the wide nets' update against this machine's sgemm rate (benchmarks/flops.py; default on)")
     flops.add_arguments(p)
+    p.add_argument("--speedups", action=argparse.BooleanOptionalAction, default=True,
+                   help="each speed-up's switch on and off (benchmarks/speedups.py; default on)")
+    speedups.add_arguments(p)
     p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=None,
                    help="run the evaluation and the memory probes in child processes and report their peak RSS "
                    "(default: on); --no-rss times the evaluation in this process")
@@ -166,10 +171,6 @@ def loadavg() -> str:
 
 
 # ------------------------------------------------------------------------------------------------ training
-def _throughput(stamps: list[float], warmup: int, iters: int, frames_per_batch: int) -> float:
-    return iters * frames_per_batch / (stamps[warmup + iters - 1] - stamps[warmup - 1])
-
-
 def window_peglab(cfg, warmup: int, iters: int) -> float:
     """One window of peglab's real training loop (`run_cell`), timestamped by its per-iteration callback."""
     from peglab.jobs import run_cell
@@ -189,37 +190,13 @@ def window_peglab(cfg, warmup: int, iters: int) -> float:
             pass
     if len(stamps) < warmup + iters:
         raise RuntimeError(f"the peglab cell ended after {len(stamps)} iterations, before its window")
-    return _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
-
-
-def window_group(cfg, warmup: int, iters: int, size: int) -> float:
-    """One window of a replicate group of `size` seeds (`run_group`, one process): env-steps/s summed over seeds."""
-    from peglab.config import solo
-    from peglab.jobs import run_group
-    from peglab.jobs.train import CellEvent
-
-    stamps: list[float] = []
-
-    def callback(event: CellEvent) -> None:
-        stamps.append(time.perf_counter())
-        if event.counters.iteration >= warmup + iters:
-            raise WindowDone
-
-    seeds = [cfg.seed + 1000 * k for k in range(size)]
-    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
-        try:
-            run_group([solo(cfg, s) for s in seeds], [Path(tmp) / f"seed{s}" for s in seeds], callback=callback)
-        except WindowDone:
-            pass
-    if len(stamps) < warmup + iters:
-        raise RuntimeError(f"the peglab group ended after {len(stamps)} iterations, before its window")
-    return size * _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
+    return throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
 
 
 def window_reference(cfg, warmup: int, iters: int) -> float:
     from benchmarks.reference_ppo import ReferencePPO
 
-    return _throughput(ReferencePPO(cfg).train(warmup + iters), warmup, iters, cfg.algo.frames_per_batch)
+    return throughput(ReferencePPO(cfg).train(warmup + iters), warmup, iters, cfg.algo.frames_per_batch)
 
 
 def window_sb3(cfg, warmup: int, iters: int) -> float:
@@ -227,7 +204,7 @@ def window_sb3(cfg, warmup: int, iters: int) -> float:
 
     model = sb3_ppo.make_ppo(cfg, cfg.seed)
     stamps = sb3_ppo.train_timed(model, warmup + iters, cfg.algo.frames_per_batch)
-    return _throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
+    return throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
 
 
 WINDOWS = {"peglab": window_peglab, "reference": window_reference, "sb3": window_sb3}
@@ -691,17 +668,22 @@ def main(argv: list[str] | None = None) -> dict:
     if args.flops:
         log("the update against the matmul limit (benchmarks/flops.py):")
         rows += flops.bench_flops(args, log)
+    if args.speedups:
+        log("each speed-up on and off (benchmarks/speedups.py):")
+        rows += speedups.bench_speedups(args, log)
     if args.learning:
         log("learning regression:")
         rows += bench_learning(args, log)
     info = {"date": started.strftime("%Y-%m-%d %H:%M UTC"), **machine(),
             "load average (start, end)": f"{load_start}; {loadavg()}", "wall time": f"{time.perf_counter() - t0:.0f} s",
             "settings": ", ".join(f"{k}={v}" for k, v in settings.items())}
-    table = markdown([r for r in rows if r["section"] not in ("phases", "flops")], info, notes)
+    table = markdown([r for r in rows if r["section"] not in ("phases", "flops", "speedups")], info, notes)
     if args.phases:
         table += "\n## Where a group's time goes (benchmarks/phases.py)\n\n" + phases.markdown(rows)
     if args.flops:
         table += "\n## The update against the matmul limit (benchmarks/flops.py)\n\n" + flops.markdown(rows)
+    if args.speedups:
+        table += "\n## Each speed-up on and off (benchmarks/speedups.py)\n\n" + speedups.markdown(rows)
     print("\n" + table)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"bench-{started.strftime('%Y%m%d-%H%M%S')}"

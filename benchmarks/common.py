@@ -1,5 +1,5 @@
-"""What the benchmarks share (bench.py, phases.py): a composed config, a measurement's row, a training window
-that stops itself, and a row's table cell. A leaf: it imports no other benchmark module."""
+"""What the benchmarks share (bench.py, phases.py, speedups.py): a composed config, a measurement's row, a training
+window that stops itself (a group's, timed), and a row's table cell. A leaf: it imports no other benchmark module."""
 
 from __future__ import annotations
 
@@ -30,6 +30,39 @@ def window_cfg(width: int, threads: int, seed: int, warmup: int, iters: int, *ex
     episodes = 16 * (frames // 4000 + 2)  # beyond the window at the default 16 envs x 4000-step episodes
     return compose_cfg(width, threads, f"seed={seed}", f"scale.episodes={episodes}", "scale.checkpoint_marks=[]",
                        "scale.eval_marks=[]", *extra)
+
+
+def throughput(stamps: list[float], warmup: int, iters: int, frames_per_batch: int) -> float:
+    """Env-steps/s of the `iters` iterations after `warmup`, from per-iteration time stamps."""
+    return iters * frames_per_batch / (stamps[warmup + iters - 1] - stamps[warmup - 1])
+
+
+def window_group(cfg, warmup: int, iters: int, size: int) -> float:
+    """One window of a replicate group of `size` seeds (`run_group`, one process): env-steps/s summed over seeds."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from peglab.config import solo
+    from peglab.jobs import run_group
+    from peglab.jobs.train import CellEvent
+
+    stamps: list[float] = []
+
+    def callback(event: CellEvent) -> None:
+        stamps.append(time.perf_counter())
+        if event.counters.iteration >= warmup + iters:
+            raise WindowDone
+
+    seeds = [cfg.seed + 1000 * k for k in range(size)]
+    with tempfile.TemporaryDirectory(prefix="peglab-bench-") as tmp:
+        try:
+            run_group([solo(cfg, s) for s in seeds], [Path(tmp) / f"seed{s}" for s in seeds], callback=callback)
+        except WindowDone:
+            pass
+    if len(stamps) < warmup + iters:
+        raise RuntimeError(f"the peglab group ended after {len(stamps)} iterations, before its window")
+    return size * throughput(stamps, warmup, iters, cfg.algo.frames_per_batch)
 
 
 def _fmt(value: float, unit: str) -> str:

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from peglab.algos import cppo_mean
+from peglab import speedups
 from peglab.cli.compose import compose
 from peglab.config import solo
 from peglab.policy import build_group, gaussian_head
@@ -26,7 +26,7 @@ def time_rollout(cfg, mean, n: int, horizon: int) -> float:
     return time.perf_counter() - t
 
 
-def time_training(width: int, iterations: int, cache: bool) -> float:
+def time_training(width: int, iterations: int) -> float:
     """Seconds of `iterations` training iterations of a C-PPO group of 2 (16 envs), after one untimed."""
     import tempfile
 
@@ -34,7 +34,6 @@ def time_training(width: int, iterations: int, cache: bool) -> float:
     from peglab.jobs.train import start_group
     from peglab.store import CellFiles
 
-    cppo_mean.CACHE_WEIGHTS = cache
     cfg = compose(["algo=cppo", f"net={width}", "scale.wide=null", "progress=none", "threads=1"])
     cfgs = [solo(cfg, s) for s in (0, 1)]
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,15 +69,14 @@ def main(argv: list[str] | None = None) -> None:
         times: dict[tuple[str, bool], list[float]] = {}
         for _ in range(args.rounds):
             for cache in (False, True):
-                cppo_mean.CACHE_WEIGHTS = cache
-                times.setdefault(("eval", cache), []).append(time_rollout(cfg, mean, args.eval_n, args.eval_h))
-                times.setdefault(("train", cache), []).append(time_training(width, args.iterations, cache))
+                with speedups.applied({"weight_cache": cache}):  # the switch (peglab.speedups)
+                    times.setdefault(("eval", cache), []).append(time_rollout(cfg, mean, args.eval_n, args.eval_h))
+                    times.setdefault(("train", cache), []).append(time_training(width, args.iterations))
         for what in ("eval", "train"):
             off, on = times[(what, False)], times[(what, True)]
             ratios = [a / b for a, b in zip(off, on, strict=True)]
             rows.append((width, what, statistics.median(off), statistics.median(on), statistics.median(ratios),
                          min(ratios), max(ratios)))
-    cppo_mean.CACHE_WEIGHTS = True
     print("| width | phase | no cache (s) | cache (s) | speed-up median (range) |")
     print("|---|---|---|---|---|")
     for width, what, off, on, med, lo, hi in rows:

@@ -19,6 +19,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from peglab import speedups
+
 
 def _tanh_value(x: torch.Tensor) -> torch.Tensor:
     return torch.sigmoid(2 * x) * 2 - 1
@@ -56,7 +58,10 @@ class _TanhTransformable(torch.autograd.Function):
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
-    """tanh(x), as 2 sigmoid(2x) - 1 with tanh's backward (module docstring)."""
+    """tanh(x), as 2 sigmoid(2x) - 1 with tanh's backward (module docstring); torch.tanh with the speed-up
+    `speedups.sigmoid_tanh` off."""
+    if not speedups.active().sigmoid_tanh:
+        return torch.tanh(x)
     if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active():
         return _TanhTransformable.apply(x)
     if not (torch.is_grad_enabled() and x.requires_grad):

@@ -3,11 +3,11 @@
 Types live here, values and their one-line comments live in `conf/*.yaml`, once: a field without a YAML value is
 `MISSING` (composition fails naming it), so schema and YAML cannot disagree; the exceptions are C-PPO's
 `algos.cppo.ConstraintConfig` (its docstring says why) and the learners' settings (null where an algorithm's learner
-does not read them: `AlgoConfig`). Each algorithm's own section and each learner's settings come from their
-registry modules (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong
-type fails at composition); `peglab.validation.validate()` then checks the cross-field rules and raises a
-`ValueError` naming the key, the value and what is allowed, before any work starts. Nothing below this
-module imports Hydra: code takes a `RunConfig` (or one of its parts) and explicit paths.
+does not read them: `AlgoConfig`). Each algorithm's own section and each learner's settings come from their registry
+modules (`peglab.algos`). Hydra composes the YAML onto `RunConfig` (so a typo'd key or a wrong type fails at
+composition); `peglab.validation.validate()` then checks the cross-field rules and raises a `ValueError` naming the key,
+the value and what is allowed, before any work starts. Nothing below this module imports Hydra: code takes a `RunConfig`
+(or one of its parts) and explicit paths.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from peglab.algos.registry import without_unread
 from peglab.checks import fail, plain
 from peglab.envs import TaskConfig
 from peglab.presets import PRESETS
+from peglab.speedups import Speedups
 
 # Choice keys are StrEnums: Hydra refuses a typo when it composes the config (`--cfg job` included), naming the
 # allowed values, and each member compares and formats as its string.
@@ -143,6 +144,8 @@ class RunConfig:
     device: str = MISSING
     threads: str = MISSING  # auto or a count: peglab.threads
     compile: str = "false"  # auto, true or false: peglab.compiling (cells written before the key read as eager)
+    # each speed-up's switch (peglab.speedups); cells written before the section read as all on, which they ran
+    speedups: Speedups = field(default_factory=Speedups)
     name: str = MISSING
     out_dir: str = MISSING
     logger: Logger = MISSING

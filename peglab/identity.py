@@ -14,12 +14,12 @@ values never hold `,` or `=` outside a list's brackets, a string value is a bare
 null), and the hash token `cfg<8 hex>` holds no `=`: two different overrides never make one name. Folders named
 the earlier ways (no suffix; at most two overrides readable, else a hash) are still found (`folder_name`).
 
-Keys that never change a cell's results, or that the folder's path already holds, never split a cell
-(`NOT_IDENTITY`): threads, progress, logger and device are how a cell runs, not what it computes (a run may resume
-on another device: the float-level difference between devices is recorded per run in provenance.json, not made a
-second cell); name, out_dir and scale.name are the path above the cell; seed, algo.name and the widths are in the
-name; job puts its folder elsewhere (generalization/); restart, scale.seeds and scale.generalization_episode
-steer what runs, not what a cell computes. The CLI computes the defaults by composing the groups alone.
+Keys that never change a cell's results, or that the folder's path already holds, never split a cell (`NOT_IDENTITY`):
+threads, compile, the speed-ups' switches, progress, logger and device are how a cell runs, not what it computes (a run
+may resume on another device: the float-level difference between devices is recorded per run in provenance.json, not
+made a second cell); name, out_dir and scale.name are the path above the cell; seed, algo.name and the widths are in the
+name; job puts its folder elsewhere (generalization/); restart, scale.seeds and scale.generalization_episode steer what
+runs, not what a cell computes. The CLI computes the defaults by composing the groups alone.
 """
 
 from __future__ import annotations
@@ -60,7 +60,12 @@ def overrides(config: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any
     """The dotted keys (sorted) whose value in `config` differs from `defaults`, identity keys only."""
     have, base = flatten(config), flatten(defaults)
     keys = sorted(set(have) | set(base))
-    return {k: have.get(k) for k in keys if k not in NOT_IDENTITY and have.get(k) != base.get(k)}
+    return {k: have.get(k) for k in keys if not _runtime(k) and have.get(k) != base.get(k)}
+
+
+def _runtime(key: str) -> bool:
+    """Whether a dotted key is one of NOT_IDENTITY or inside one (`speedups.fused_adam` inside `speedups`)."""
+    return any(key == n or key.startswith(n + ".") for n in NOT_IDENTITY)
 
 
 def format_value(value: Any) -> str:

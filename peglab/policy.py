@@ -16,7 +16,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
-from peglab import replicas
+from peglab import replicas, speedups
 from peglab.algos import spec
 from peglab.config import RunConfig
 from peglab.envs import task
@@ -78,6 +78,15 @@ class GroupGaussianHead(nn.Module):
         return state
 
 
+def seed_noise(loc: torch.Tensor, generators: list[torch.Generator]) -> torch.Tensor:
+    """Standard normal noise shaped as `loc`, seed k's block of rows from `generators[k]`."""
+    if len(generators) == 1:
+        return torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_(generator=generators[0])
+    per_seed = replicas.blocks(loc, len(generators))
+    return torch.cat([torch.empty(per_seed.shape[1:], dtype=loc.dtype, device=loc.device).normal_(generator=g)
+                      for g in generators]).reshape(loc.shape)
+
+
 class GaussianSample(nn.Module):
     """The actor's exploration step fused into one module: (loc, scale, action, log-prob) from the policy's inputs.
 
@@ -93,13 +102,7 @@ class GaussianSample(nn.Module):
 
     def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         loc, scale = self.head(*inputs)
-        if len(self.generators) == 1:
-            eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_(generator=self.generators[0])
-        else:
-            per_seed = replicas.blocks(loc, len(self.generators))
-            eps = torch.cat([torch.empty(per_seed.shape[1:], dtype=loc.dtype, device=loc.device).normal_(
-                generator=g) for g in self.generators]).reshape(loc.shape)
-        action = loc + eps * scale
+        action = loc + seed_noise(loc, self.generators) * scale
         log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
         return loc, scale, action, log_prob.sum(-1)
 
@@ -127,7 +130,28 @@ def collection_policy(actor: ProbabilisticActor, cfg: RunConfig, generators: lis
     eager, drawn from each seed's generator) made the collection slower, a compiled call's overhead outweighing the
     80-row matmuls it fuses (docs/performance.md)."""
     out_keys = ["loc", "scale", "action", actor.log_prob_keys[0]]
+    if not speedups.on("fused_exploration"):
+        return PlainExploration(actor, generators, out_keys)
     return CollectionPolicy(GaussianSample(gaussian_head(actor), generators), policy_in_keys(cfg), out_keys)
+
+
+class PlainExploration(TensorDictModuleBase):
+    """The collection policy's plain path (`speedups.fused_exploration` off): the actor's Gaussian head as its
+    TensorDictModule, the noisy action loc + eps scale (seed k's eps from `generators[k]`, as `GaussianSample`'s),
+    its log-prob from IndependentNormal, as ProbabilisticActor computes it."""
+
+    def __init__(self, actor: ProbabilisticActor, generators: list[torch.Generator], out_keys: list[str]):
+        super().__init__()
+        self.head = actor.module[0]  # TensorDictModule(GaussianHead): the policy's inputs -> loc, scale
+        self.generators, self.in_keys, self.out_keys = generators, list(self.head.in_keys), list(out_keys)
+
+    def forward(self, tensordict):
+        tensordict = self.head(tensordict)
+        loc, scale = tensordict.get("loc"), tensordict.get("scale")
+        action = loc + seed_noise(loc, self.generators) * scale
+        tensordict.set("action", action)
+        tensordict.set(self.out_keys[-1], IndependentNormal(loc, scale).log_prob(action))
+        return tensordict
 
 
 def _wrap_actor(head: nn.Module, cfg: RunConfig, device: torch.device) -> ProbabilisticActor:

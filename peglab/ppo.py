@@ -22,7 +22,7 @@ from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from peglab import names
+from peglab import names, speedups
 from peglab.algos.ppo import LEARNER, PPOSettings
 from peglab.compiling import Trusted, maybe_compile
 from peglab.config import RunConfig
@@ -30,7 +30,8 @@ from peglab.policy import gaussian_head
 
 
 class PegPPOLoss(ClipPPOLoss):
-    """ClipPPOLoss reading the current policy's log-prob straight from the actor's Gaussian head.
+    """ClipPPOLoss reading the current policy's log-prob straight from the actor's Gaussian head (the speed-up
+    `speedups.head_log_prob`; off, ClipPPOLoss's own path through ProbabilisticActor.get_dist).
 
     `_get_cur_log_prob` is the hook TorchRL's PPO losses name for custom log-prob logic. This one builds the very
     distribution `ProbabilisticActor.get_dist` builds (IndependentNormal(loc, scale) of the head's outputs), so the
@@ -40,13 +41,15 @@ class PegPPOLoss(ClipPPOLoss):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self.head_log_prob = speedups.on("head_log_prob")
         if self.clip_value is not None:  # a Python float, not ClipPPOLoss's 0-d buffer: `if self.clip_value:` in
             clip = float(self.clip_value)  # loss_critic is then no data-dependent branch, which torch.compile
             del self._buffers["clip_value"]  # cannot trace (same numbers: clamp casts it to the tensor's dtype)
             self.clip_value = clip
 
     def _get_cur_log_prob(self, tensordict, params=None):
-        if params is not None or self.functional:  # a functional copy or target parameters: TorchRL's own path
+        # the plain path (speedups.head_log_prob off), a functional copy or target parameters: TorchRL's own
+        if not self.head_log_prob or params is not None or self.functional:
             return super()._get_cur_log_prob(tensordict, params)
         action = tensordict.get(self.tensor_keys.action)
         if action.requires_grad:
@@ -81,8 +84,8 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
         clip_value=a.clip_epsilon if a.clip_value else None,
-        functional=False,  # the modules' parameters, no functional copy: same numbers, cheaper (docs/performance.md)
-        log_explained_variance=False,  # nothing reads it, and computing it costs each minibatch (docs/performance.md)
+        functional=not speedups.on("shared_loss_params"),  # the modules' own parameters: same numbers, cheaper
+        log_explained_variance=not speedups.on("no_explained_variance"),  # nothing reads it; it costs each minibatch
         reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
         normalize_advantage_exclude_dims=(0,),  # dim 0 is the seed: advantages normalised per seed
     )
@@ -124,7 +127,8 @@ class UpdateStep:
         one whole update (every minibatch shape a batch has)."""
         self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
         self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
-        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup, compile,
+        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup,
+                                         compile and speedups.on("trusted_guards"),
                                          name="update", before_retry=lambda: optim.zero_grad(set_to_none=True))
 
     def __call__(self, minibatch) -> torch.Tensor:
@@ -187,8 +191,8 @@ class PPOUpdate:
     def __init__(self, cfg: RunConfig, group, device: torch.device, compiled: bool):
         a, self.cfg = settings(cfg), cfg
         self.params = group.params()
-        # fused: Adam's update in one kernel, the same formula as foreach's and faster (docs/performance.md)
-        self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps, fused=True)
+        # fused: Adam's update in one kernel, the same formula as foreach's (the plain path), faster
+        self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps, fused=speedups.on("fused_adam") or None)
         loss_module, self.gae = make_loss(cfg, group.actor, group.critic)
         loss_module.to(device)  # its coefficient buffers live with the networks
         self.step = UpdateStep(loss_module, self.optim, self.params, a.max_grad_norm, compile=compiled,

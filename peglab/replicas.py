@@ -22,6 +22,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
+from peglab import speedups
 from peglab.nets import ConcatMLP
 
 
@@ -123,11 +124,14 @@ class StackedModule(Stacked):
 
 def stack(solos: list[nn.Module]) -> Stacked:
     """The group module of these solo modules: batched matmuls where peglab has them (its MLPs; a mean class's
-    `stacked`: C-PPO's), vmap of the solo module otherwise (the PI controller, any new mean)."""
+    `stacked`: C-PPO's; the speed-up `speedups.batched_matmuls`), vmap of the solo module otherwise (the PI
+    controller, any new mean, and every module with that switch off)."""
     kind = type(solos[0])
     if any(type(s) is not kind for s in solos):
         kinds = sorted({type(s).__name__ for s in solos})
         raise ValueError(f"a replicate group stacks modules of one kind, not {kinds}")
+    if not speedups.on("batched_matmuls"):  # the plain path: vmap of the solo module, whatever it is
+        return StackedModule(solos)
     if kind is ConcatMLP:
         return StackedMLP(solos)
     group_form = getattr(kind, "stacked", None)  # a mean's own batched form (C-PPO's)

@@ -32,8 +32,8 @@ from peglab.envs import task
 FIRST_TASK = "peg"  # what a folder without config.yaml's env.name holds (the only task before peglab.envs)
 
 # Keys that may change between a run and its resumption, and that do not belong to a cell's identity.
-RUNTIME_KEYS = ("device", "threads", "compile", "logger", "progress", "out_dir", "restart", "objective",
-                "scale.seeds", "scale.generalization_episode", "scale.arms")
+RUNTIME_KEYS = ("device", "threads", "compile", "speedups", "logger", "progress", "out_dir", "restart",
+                "objective", "scale.seeds", "scale.generalization_episode", "scale.arms")
 # keys the schema gained after cells were written, each with the value that is the old behaviour: an old
 # config.yaml without one reads as holding that value, so the cells it describes still resume and still match.
 # (Keys it lost for some algorithms: the learner settings an algorithm does not read, which a PI cell's config.yaml

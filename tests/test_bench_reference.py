@@ -172,7 +172,9 @@ def test_bench_smoke_writes_the_table(tmp_path):
     res = bench.main(["--quick", "--widths", "32", "--windows", "1", "--iters-per-window", "1", "--warmup", "1",
                       "--eval-n", "32", "--eval-h", "100", "--audit-samples", "500", "--no-rss", "--no-learning",
                       "--no-phases", "--groups-w32", "", "--flops-arms", "ppo_tc:32,cppo:32", "--flops-rounds", "1",
-                      "--flops-reps", "1", "--no-flops-compile", "--out", str(tmp_path)])
+                      "--flops-reps", "1", "--no-flops-compile", "--speedups-names", "fused_adam,weight_cache",
+                      "--speedups-rounds", "1", "--speedups-iters", "1", "--speedups-warmup", "1",
+                      "--speedups-group", "2", "--out", str(tmp_path)])
     by = {(r["metric"], r["impl"]): r for r in res["rows"]}
     expected = ["peglab", "reference", "peglab/reference"] + (["sb3", "peglab/sb3"] if sb3_ppo.AVAILABLE else [])
     for impl in expected:
@@ -190,6 +192,12 @@ def test_bench_smoke_writes_the_table(tmp_path):
     assert 0 < by["ppo_tc 3x32", "share of sgemm"]["center"] < 1.5 and by["sgemm 512^3", "torch.mm, one thread"]
     assert by["cppo 3x32", "time vs ppo_tc"]["center"] > 0
     assert "| arm | FLOPs per env-step | update env-steps/s | achieved | share of sgemm |" in res["table"]
+    # each switch on and off, on its workload (C-PPO for the weight cache), and every plain path at once
+    for switch in ("fused_adam", "weight_cache", "all (the plain path)"):
+        assert by[switch, "on"]["center"] > 0 and by[switch, "off"]["center"] > 0
+        assert by[switch, "on / off"]["center"] == by[switch, "on"]["center"] / by[switch, "off"]["center"]
+    assert by["weight_cache", "on"]["workload"].startswith("cppo 3x32, group of 2")
+    assert "| switch | off runs | workload | on | off | on / off | exact |" in res["table"]
     with open(res["csv"], newline="") as f:
         rows = list(csv.DictReader(f))
     assert {r["impl"] for r in rows if r["metric"] == "training W=32"} == set(expected)

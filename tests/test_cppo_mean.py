@@ -5,12 +5,13 @@ without it."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import torch
 from conftest import TINY
 
-from peglab import names
+from peglab import names, speedups
 from peglab.algos import cppo_mean
 from peglab.algos.cppo_mean import MonotoneMLP1D, StackedConstrainedMean
 from peglab.algos.cppo_mean import build as constrained_mean
@@ -21,8 +22,7 @@ from peglab.jobs import run_group
 
 
 def uncached(module, *inputs, monkeypatch):
-    with monkeypatch.context() as m:
-        m.setattr(cppo_mean, "CACHE_WEIGHTS", False)
+    with speedups.applied({"weight_cache": False}):
         return module(*inputs)
 
 
@@ -114,10 +114,10 @@ def test_a_cppo_group_writes_the_same_tables_with_and_without_the_cache(tmp_path
 
     monkeypatch.setattr(cppo_mean.WeightCache, "get", counting_get)
     for cache in (True, False):
-        monkeypatch.setattr(cppo_mean, "CACHE_WEIGHTS", cache)
         served.clear()
         folders = [tmp_path / str(cache) / f"seed{s}" for s in (0, 1)]
-        run_group([solo(cfg, s) for s in (0, 1)], folders)
+        switched = dataclasses.replace(cfg, speedups=speedups.Speedups(weight_cache=cache))
+        run_group([solo(switched, s) for s in (0, 1)], folders)  # the job applies its config's switches
         tables[cache] = [_tables(f) for f in folders]
         if cache:  # most calls (the collector's steps, the rollouts') were served from the cache
             assert sum(served) > 0.9 * len(served), (sum(served), len(served))

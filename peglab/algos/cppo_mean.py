@@ -14,13 +14,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from peglab import speedups
 from peglab.activations import tanh
 from peglab.algos.cppo import certified_set
 from peglab.frozen import current_scope
 from peglab.replicas import Stacked, blocks
 from peglab.stability.bounds import CertifiedBounds
-
-CACHE_WEIGHTS = True  # reuse the monotone nets' softplus'd weights within a frozen-weights scope (peglab.frozen)
 
 
 class WeightCache:
@@ -28,7 +27,8 @@ class WeightCache:
     `peglab.frozen.frozen_weights` scope (a rollout, a collector batch), derived afresh in each new scope: at wide
     nets the softplus of the weights costs more per call than the matmuls (docs/performance.md). Never used outside a
     scope, where autograd records (the PPO loss), under torch.func transforms (the audit's Jacobians) or while
-    compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py)."""
+    compiling. The same function of the same tensors, so the same numbers (tests/test_cppo_mean.py); the speed-up
+    `speedups.weight_cache`."""
 
     def __init__(self):
         self._key: tuple | None = None
@@ -37,7 +37,7 @@ class WeightCache:
     @staticmethod
     def scope() -> int | None:
         """The frozen scope to cache in, or None where the cache is not used."""
-        if (not CACHE_WEIGHTS or torch.is_grad_enabled() or torch.compiler.is_compiling()
+        if (not speedups.on("weight_cache") or torch.is_grad_enabled() or torch.compiler.is_compiling()
                 or torch._C._functorch.maybe_current_level() is not None):
             return None
         return current_scope()

@@ -12,6 +12,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from peglab import speedups
 from peglab.envs.registry import TaskConfig, task
 
 
@@ -31,6 +32,7 @@ class TaskEnv(EnvBase):
         self.task = task(cfg.name)
         self.sim = self.task.simulator()(cfg, n, seed=seed, distribution=distribution, device=self.device)
         self._resume_pending = False
+        self._unchecked = speedups.on("unchecked_tensordicts")
         shape = (n, len(self.task.channels))
         self.observation_spec = Composite(
             {k: Unbounded(shape, device=self.device) for k in self.task.observation_keys(True)},
@@ -63,7 +65,8 @@ class TaskEnv(EnvBase):
         truncated = (self.sim.state.step >= self.horizon).unsqueeze(-1)
         # _new_unsafe: every entry is a fresh tensor of this batch size on this device, so TensorDict's per-key
         # validation (a measurable share of a 16-env step) is skipped; tests/test_env.py checks the output
-        return TensorDict._new_unsafe({
+        build = TensorDict._new_unsafe if self._unchecked else TensorDict  # speedups.unchecked_tensordicts
+        return build({
             **self._observation(), "reward": reward.unsqueeze(-1), "done": truncated.clone(),
             "terminated": torch.zeros_like(truncated), "truncated": truncated,
         }, batch_size=self.batch_size, device=self.device)

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from peglab import compiling, names
+from peglab import compiling, names, speedups
 from peglab.algos import spec
 from peglab.checkpoints import cell_config, policy_at
 from peglab.config import DISTRIBUTIONS, RunConfig
@@ -154,10 +154,10 @@ def evaluate_cell(cell_dir: Path | str, *, mark: int | None = None, distribution
                  f"{cfg.audit.samples} audit draws, expected ~"
                  f"{duration(evaluation_seconds(width, n, horizon, cfg.audit.samples, compiled))} on an idle core "
                  "(peglab.costs)")
-    actor = policy_at(cfg, ckpt, dev)
     t0 = time.perf_counter()
-    metrics = evaluate_policy(cfg, actor, dev, episodes, CellFiles(partial, task=cfg.env.name), cell,
-                              compile=compiled)
+    with speedups.applied(cfg.speedups):  # the switches the cell ran with
+        metrics = evaluate_policy(cfg, policy_at(cfg, ckpt, dev), dev, episodes,
+                                  CellFiles(partial, task=cfg.env.name), cell, compile=compiled)
     audit = {r["metric"]: float(r["value"]) for r in CellFiles(partial, task=cfg.env.name).audit.read()}
     summary = {
         "cell_dir": str(files.root), "mark": episodes, "distribution": distribution, "trajectories": n,
@@ -195,10 +195,11 @@ def audit_cell(path: Path | str, *, mark: int | None = None, samples: int | None
     if samples is not None:
         cfg = dataclasses.replace(cfg, audit=dataclasses.replace(cfg.audit, samples=samples))
     dev = resolve_device(device)
-    policy, bounds = mean_module(policy_at(cfg, ckpt, dev)), audit_bounds(cfg)
     out = {}
-    for dist in distributions:
-        res = audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
-                           distribution=dist, seed=audit_seed(cfg, dist), device=dev)
+    with speedups.applied(cfg.speedups):  # the switches the cell ran with
+        policy, bounds = mean_module(policy_at(cfg, ckpt, dev)), audit_bounds(cfg)
+        results = {d: audit_policy(policy, cfg.env, cfg.audit, integral_input=cfg.algo.integral_input, bounds=bounds,
+                                   distribution=d, seed=audit_seed(cfg, d), device=dev) for d in distributions}
+    for dist, res in results.items():
         out[dist] = {m: res.fractions[m] for m in names.AUDIT_METRICS if m in res.fractions} | {"n": cfg.audit.samples}
     return out

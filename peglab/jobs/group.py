@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from peglab import compiling, interrupts, names
+from peglab import compiling, interrupts, names, speedups
 from peglab.algos import spec
 from peglab.config import Job, RunConfig, to_dict
 from peglab.device import resolve_device
@@ -91,7 +91,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             files[i].start(str(device), threads=cfgs[i].threads, parallel_cells=parallel_cells,
                            torch_threads={"train": threads.train, "evaluate": threads.evaluate,
                                           "rollout": threads.rollout},
-                           compile=cfgs[i].compile, compiled=compiled)
+                           compile=cfgs[i].compile, compiled=compiled,
+                           speedups_off=speedups.off(cfgs[i].speedups))
             files[i].write_provenance(identity=identity, group=seeds)
         unfinished = set(pending)
 
@@ -102,7 +103,7 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             failures.append(f"{files[i].root.name}: {message}")
 
         try:
-            with StopRequests() as stop, torch_threads(threads.train):
+            with StopRequests() as stop, torch_threads(threads.train), speedups.applied(cfgs[0].speedups):
                 for part in _parts(cfgs, pending):
                     summaries = _run_part([cfgs[i] for i in part], [files[i] for i in part], device, threads,
                                           callback, stop, identity,

@@ -28,7 +28,7 @@ from typing import Any
 import torch
 from torchrl.collectors import Collector
 
-from peglab import budget, names
+from peglab import budget, names, speedups
 from peglab.algos.registry import learner_of
 from peglab.checkpoints import CHECKPOINT_VERSION, Counters, common_checkpoint, fresh_or_resumed, solo_adam, stack_adam
 from peglab.config import RunConfig, to_dict
@@ -110,7 +110,8 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
         collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
                               frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
                               auto_register_policy_transforms=False,
-                              track_traj_ids=False)  # unread ("collector", "traj_ids"), and costly: docs/performance.md
+                              # ("collector", "traj_ids"): unread, and costly to number each step
+                              track_traj_ids=not speedups.on("untracked_trajectories"))
     for g, st in zip(group.generators, saved_rng, strict=True):
         g.set_state(st)
     update = learner.build_update(cfg, group, device, compiled)  # its optimiser, loss and update step

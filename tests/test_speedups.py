@@ -1,0 +1,143 @@
+"""Each speed-up's switch (peglab.speedups): off, its plain path runs (checked where the switch acts), and a
+replicate group trains the same cell, bit for bit where the switch is `exact`, to float rounding otherwise."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+
+import pytest
+import torch
+from conftest import TINY
+from tensordict import TensorDict
+
+from peglab import activations, names, replicas, speedups
+from peglab.algos.cppo_mean import WeightCache
+from peglab.cli import compose
+from peglab.config import solo
+from peglab.envs.env import TaskEnv
+from peglab.frozen import frozen_weights
+from peglab.jobs import run_group
+from peglab.jobs.train import start_group
+from peglab.policy import CollectionPolicy, PlainExploration, build_group, collection_policy, policy_in_keys
+from peglab.ppo import PPOUpdate
+from peglab.store import CellFiles
+
+SMALL = [*TINY, "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_marks=[16]",
+         "scale.eval_trajectories=8", "algo.num_epochs=2", "audit.samples=200"]
+
+
+def test_the_switches_are_the_config_section_and_a_typo_is_refused():
+    cfg = compose(["speedups.fused_adam=false"])
+    assert speedups.off(cfg.speedups) == ["fused_adam"]
+    assert speedups.off(compose([]).speedups) == []  # all on by default
+    with pytest.raises(ValueError, match="speedups.fused_adm.*the switches are"):
+        speedups.only_off("fused_adm")
+    with speedups.applied({"sigmoid_tanh": False}):
+        assert not speedups.on("sigmoid_tanh") and speedups.on("fused_adam")
+        with speedups.applied(speedups.all_off()):
+            assert not any(speedups.on(n) for n in speedups.NAMES)
+        assert speedups.on("fused_adam")
+    assert speedups.on("sigmoid_tanh")
+
+
+def _site(name: str, tmp_path) -> object:
+    """What the code builds or computes where switch `name` acts (the value tells the two paths apart)."""
+    algo = "algo=cppo" if name == "weight_cache" else "algo=ppo_tc"
+    cfg = compose([*SMALL, algo])
+    cfgs = [solo(cfg, s) for s in (0, 1)]
+    if name in ("fused_adam", "head_log_prob", "shared_loss_params", "no_explained_variance", "trusted_guards"):
+        update = PPOUpdate(cfg, build_group(cfgs, torch.device("cpu")), torch.device("cpu"), compiled=True)
+        loss = update.step.loss_module
+        return {"fused_adam": bool(update.optim.defaults["fused"]), "head_log_prob": loss.head_log_prob,
+                "shared_loss_params": not loss.functional,
+                "no_explained_variance": not loss.log_explained_variance,
+                "trusted_guards": update.step._forward_backward.enabled}[name]
+    if name == "untracked_trajectories":
+        run = start_group(cfgs, [CellFiles(tmp_path / f"s{s}") for s in (0, 1)], torch.device("cpu"), False)
+        try:
+            batch = next(iter(run.collector))
+        finally:
+            run.collector.shutdown()
+        return ("collector", "traj_ids") not in batch.keys(True)
+    group = build_group(cfgs, torch.device("cpu"))
+    if name == "fused_exploration":
+        return isinstance(collection_policy(group.actor, cfg, group.generators), CollectionPolicy)
+    if name == "batched_matmuls":
+        return not isinstance(group.critic.module, replicas.StackedModule)
+    if name == "weight_cache":
+        with torch.no_grad(), frozen_weights():
+            return WeightCache.scope() is not None
+    if name == "sigmoid_tanh":
+        x = torch.linspace(-4, 4, 1001)
+        return not torch.equal(activations.tanh(x), torch.tanh(x))
+    if name == "unchecked_tensordicts":
+        env = TaskEnv(cfg.env, seed=0)
+        return env._unchecked
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize("name", speedups.NAMES)
+def test_each_switch_reaches_its_site_and_off_takes_the_plain_path(name, tmp_path):
+    assert _site(name, tmp_path / "on") is True
+    with speedups.applied(speedups.only_off(name)):
+        assert _site(name, tmp_path / "off") is False
+
+
+def test_the_plain_exploration_writes_what_the_fused_policy_writes():
+    cfg = compose([*SMALL, "algo=ppo_tc"])
+    group = build_group([solo(cfg, s) for s in (0, 1)], torch.device("cpu"))
+    obs = TensorDict({k: torch.randn(32, 2) for k in policy_in_keys(cfg)}, batch_size=[32])
+    out = {}
+    for fused in (True, False):
+        state = [g.get_state() for g in group.generators]
+        with speedups.applied({"fused_exploration": fused}):
+            policy = collection_policy(group.actor, cfg, group.generators)
+            assert isinstance(policy, CollectionPolicy if fused else PlainExploration)
+            with torch.no_grad():
+                out[fused] = policy(obs.clone())
+        for g, st in zip(group.generators, state, strict=True):
+            g.set_state(st)
+    for key in ("loc", "scale", "action", group.actor.log_prob_keys[0]):
+        assert torch.equal(out[True].get(key), out[False].get(key)), key
+
+
+def _curve(folder) -> dict[tuple, float]:
+    with open(folder / names.CURVE_FILE) as f:
+        return {(r["iteration"], r["episodes"], r["metric"]): float(r["value"]) for r in csv.DictReader(f)}
+
+
+def _train(tmp_path, algo: str, switches) -> list[tuple[bytes, dict, dict]]:
+    cfg = compose([*SMALL, f"algo={algo}"])
+    cfg = dataclasses.replace(cfg, speedups=switches)
+    folders = [tmp_path / f"seed{s}" for s in (0, 1)]
+    run_group([solo(cfg, s) for s in (0, 1)], folders)  # the job applies its config's switches
+    out = []
+    for f in folders:
+        ckpt = CellFiles.load_checkpoint(CellFiles(f).latest_checkpoint())
+        out.append(((f / names.CURVE_FILE).read_bytes() + (f / names.EVAL_FILE).read_bytes(), _curve(f),
+                    {**ckpt["actor"], **{f"critic.{k}": v for k, v in ckpt["critic"].items()}}))
+    return out
+
+
+_BASE: dict[str, list] = {}
+
+
+@pytest.mark.parametrize("name", [n for n in speedups.NAMES if n != "trusted_guards"])  # that one acts compiled
+def test_each_switch_off_trains_the_same_group(name, tmp_path):
+    algo = "cppo" if name in ("weight_cache",) else "ppo_tc"
+    if algo not in _BASE:
+        _BASE[algo] = _train(tmp_path / "on", algo, speedups.Speedups())
+    on, off = _BASE[algo], _train(tmp_path / "off", algo, speedups.only_off(name))
+    assert on[0][0] != on[1][0]  # the seeds differ: a comparison that can fail
+    for (tables_on, curve_on, params_on), (tables_off, curve_off, params_off) in zip(on, off, strict=True):
+        if speedups.BY_NAME[name].exact:
+            assert tables_off == tables_on
+            assert all(torch.equal(params_on[k], params_off[k]) for k in params_on)
+            continue
+        assert curve_off.keys() == curve_on.keys()
+        for key, v in curve_on.items():
+            assert math.isclose(curve_off[key], v, rel_tol=1e-3, abs_tol=1e-4), (key, v, curve_off[key])
+        for k, p in params_on.items():
+            assert torch.allclose(params_off[k], p, rtol=1e-4, atol=1e-5), k
