@@ -73,7 +73,7 @@ class Arm:
         from peglab.ppo import ppo_update
 
         t0 = time.perf_counter()
-        ppo_update(self.batch, self.run.update.step, self.cfg, self.run.group.generators)
+        ppo_update(self.batch, self.run.update, self.run.group.generators)
         return time.perf_counter() - t0
 
     def flops_per_env_step(self) -> float:
@@ -82,7 +82,7 @@ class Arm:
 
         from peglab.ppo import forward_backward, loss_keys, settings
 
-        loss = self.run.update.step.loss_module
+        loss = self.run.update.loss_module
         mb = self.batch.select(*loss_keys(loss))[:, :settings(self.cfg).minibatch_size]
         with FlopCounterMode(display=False) as counter:
             forward_backward(loss, self.run.params, self.cfg.algo.max_grad_norm, mb)

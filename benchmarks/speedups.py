@@ -6,8 +6,9 @@ For every switch a training window of a replicate group (`run_group`, `--speedup
 and one with all of them off (the plain path throughout); each window times `--speedups-iters` iterations after
 `--speedups-warmup` untimed ones (no evaluation, audit or checkpoint inside). Its workload is where the switch acts:
 ppo_tc eager for most, C-PPO for `weight_cache`, ppo_tc compiled for `trusted_guards` (a compiled window's first
-iterations compile: the warm-up takes them). A round runs every window once, all-on first for each workload; the
-speed-up of a switch is its round's all-on throughput over its switch-off one (> 1: the speed-up pays), the median
+iterations compile: the warm-up takes them). A round runs, for each switch in turn, its all-on window and its
+switch-off window back to back (on first in odd rounds, off first in even ones, so that drift cancels); the
+speed-up of a switch is the pair's all-on throughput over its switch-off one (> 1: the speed-up pays), the median
 (min-max) over `--speedups-rounds` rounds.
 """
 
@@ -41,28 +42,26 @@ def bench_speedups(args, log) -> list[dict]:
         speedups.check_name(n)
     width, k, warmup, iters = args.speedups_width, args.speedups_group, args.speedups_warmup, args.speedups_iters
     cases = [(n, workload(n), speedups.only_off(n)) for n in names] + [(ALL_OFF, DEFAULT_WORKLOAD, speedups.all_off())]
-    loads = list(dict.fromkeys(w for _, w, _ in cases))
 
     def window(load: tuple[str, bool], switches) -> float:
         algo, compiled = load
         cfg = window_cfg(width, 1, 0, warmup, iters, f"algo={algo}", f"compile={str(compiled).lower()}")
         return window_group(dataclasses.replace(cfg, speedups=switches), warmup, iters, k)
 
-    on: dict[tuple, list[float]] = {w: [] for w in loads}
+    on: dict[str, list[float]] = {n: [] for n, _, _ in cases}
     off: dict[str, list[float]] = {n: [] for n, _, _ in cases}
     for r in range(args.speedups_rounds):
-        for w in loads:
-            on[w].append(window(w, speedups.Speedups()))
-        for n, w, switches in cases:
-            off[n].append(window(w, switches))
+        for n, w, switches in cases:  # a pair of windows back to back, in alternating order: drift cancels
+            for is_on in ((True, False) if r % 2 == 0 else (False, True)):
+                (on if is_on else off)[n].append(window(w, speedups.Speedups() if is_on else switches))
         log(f"  speedups round {r + 1}/{args.speedups_rounds}: " + ", ".join(
-            f"{n} {on[w][-1] / off[n][-1]:.2f}x" for n, w, _ in cases))
+            f"{n} {on[n][-1] / off[n][-1]:.2f}x" for n, _, _ in cases))
     rows = []
     for n, w, _ in cases:
-        ratios = [a / b for a, b in zip(on[w], off[n], strict=True)]
+        ratios = [a / b for a, b in zip(on[n], off[n], strict=True)]
         common = dict(section="speedups", metric=n, workload=_label(*w, width, k),
                       exact="" if n == ALL_OFF else speedups.BY_NAME[n].exact)
-        rows.append(dict(common, impl="on", unit="env-steps/s", **summary(on[w])))
+        rows.append(dict(common, impl="on", unit="env-steps/s", **summary(on[n])))
         rows.append(dict(common, impl="off", unit="env-steps/s", **summary(off[n])))
         rows.append(dict(common, impl="on / off", unit="ratio", **summary(ratios)))
     return rows
@@ -97,7 +96,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedups-names", default="", help="switches to measure, comma-separated (default: all)")
     p.add_argument("--speedups-width", type=int, default=32, help="the nets' width (3xW; default 32)")
     p.add_argument("--speedups-group", type=int, default=5, help="seeds of the group (default 5)")
-    p.add_argument("--speedups-rounds", type=int, default=3, help="rounds over the switches (default 3)")
+    p.add_argument("--speedups-rounds", type=int, default=4, help="rounds over the switches (default 4)")
     p.add_argument("--speedups-iters", type=int, default=3, help="timed iterations per window (default 3)")
     p.add_argument("--speedups-warmup", type=int, default=2, help="untimed iterations per window, >= 1 (default 2)")
 

@@ -1,6 +1,14 @@
 """The PPO update, as baselines PPO2 does it (docs/ppo-vs-baselines.md): TorchRL's ClipPPOLoss over shuffled
 minibatches of a GAE-processed batch, Adam on actor and critic together, one gradient-norm clip over both.
 
+One iteration of training, top to bottom, is four files: peglab/jobs/train.py (`train_group`'s loop: collect,
+update, marks), this one (GAE and the update, in the order they run: `PPOUpdate.__call__`, `ppo_update`,
+`forward_backward`), peglab/policy.py (the actor, the critic and the exploration step the collector runs) and the
+task's simulator (peglab/envs/<task>/sim.py: one step of the physics). Each speed-up on this path sits behind a
+switch of peglab.speedups, its plain path beside it (here: `fused_adam`, `head_log_prob` (`PegPPOLoss`),
+`shared_loss_params`, `no_explained_variance`, `trusted_guards`); with all of them off and `compile=false` the
+update is TorchRL's ClipPPOLoss and GAE, torch's Adam and the per-seed clip below, nothing else.
+
 For a replicate group of K seeds (peglab.replicas) every step is per seed: the batch is [K, frames], each seed's
 rows are shuffled by its own generator, the loss module (one ClipPPOLoss, `reduction="none"`) normalises the
 advantages per seed (`normalize_advantage_exclude_dims=(0,)`), each seed's loss is its own minibatch mean and the
@@ -27,6 +35,118 @@ from peglab.algos.ppo import LEARNER, PPOSettings
 from peglab.compiling import Trusted, maybe_compile
 from peglab.config import RunConfig
 from peglab.policy import gaussian_head
+
+
+class PPOUpdate:
+    """PPO's update of a replicate group, as peglab.jobs.train calls it with each collected batch [K x num_envs,
+    time]: GAE on it, then `ppo_update` on each seed's frames. It holds Adam over the group's stacked parameters
+    (`optim`, checkpointed per seed), the loss and GAE (`make_loss`) and the minibatch step (`forward_backward`,
+    compiled with `compile`: peglab.compiling)."""
+
+    def __init__(self, cfg: RunConfig, group, device: torch.device, compiled: bool):
+        self.cfg, self.settings = cfg, settings(cfg)
+        a = self.settings
+        self.params = group.params()
+        # fused: Adam's step in one kernel, the same formula as the default step (the plain path), faster
+        self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps, fused=speedups.on("fused_adam") or None)
+        self.loss_module, self.gae = make_loss(cfg, group.actor, group.critic)
+        self.loss_module.to(device)  # its coefficient buffers live with the networks
+        self.names = [*STATS, *([names.LOSS_ENTROPY] if self.loss_module.entropy_bonus else [])]
+        # compiled, called with dynamo's full guards for one whole update (every minibatch shape a batch has),
+        # then trusting them (peglab.compiling.Trusted); eager: `forward_backward` itself
+        self.forward_backward = Trusted(maybe_compile(forward_backward, "update", compiled),
+                                        minibatches_per_update(cfg), compiled and speedups.on("trusted_guards"),
+                                        name="update", before_retry=lambda: self.optim.zero_grad(set_to_none=True))
+
+    def __call__(self, batch, generators: list[torch.Generator]) -> dict[str, list[float]]:
+        # GAE: advantages and value targets along each env's time axis
+        with torch.no_grad():
+            self.gae(batch)
+        # update: PPO on each seed's own minibatches; the caller stops a seed whose numbers go non-finite
+        return ppo_update(batch.reshape(len(generators), -1), self, generators)
+
+
+def ppo_update(data, update: PPOUpdate, generators: list[torch.Generator]) -> dict[str, list[float]]:
+    """`num_epochs` passes over the [K, frames] batch in `num_minibatches` minibatches of each seed, its rows
+    shuffled by its own generator (`generators[k]`); each minibatch: the loss, its backward and the per-seed clip
+    (`forward_backward`), then Adam's step (eager: compiling it gained nothing). Returns each statistic's mean per
+    seed (a list of K)."""
+    a = update.settings
+    k, n = data.shape
+    sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
+    steps = 0
+    data = data.select(*loss_keys(update.loss_module))  # only what the loss reads: fewer tensors to gather
+    rows = torch.arange(k, device=data.device).unsqueeze(1)
+    for _ in range(a.num_epochs):
+        perm = torch.stack([torch.randperm(n, generator=g, device=data.device) for g in generators])
+        # one gather per epoch; seed s's minibatch j is its rows [j m, (j + 1) m) of it, as perm.split(m)
+        shuffled = data.apply(lambda x, perm=perm: x[rows, perm], batch_size=[k, n])
+        for start in range(0, n, a.minibatch_size):
+            update.optim.zero_grad(set_to_none=True)
+            step_stats = update.forward_backward(update.loss_module, update.params, a.max_grad_norm,
+                                                 shuffled[:, start:start + a.minibatch_size])
+            update.optim.step()
+            step_stats = step_stats.double()  # [statistics, K]
+            sums = step_stats if sums is None else sums + step_stats
+            steps += 1
+    return dict(zip(update.names, (sums / steps).tolist(), strict=True))
+
+
+STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
+
+
+def forward_backward(loss_module: PegPPOLoss, params: list[torch.nn.Parameter], max_grad_norm: float, minibatch
+                     ) -> torch.Tensor:
+    """The loss of one minibatch of every seed, its backward and the per-seed gradient clip: the statistics as one
+    [statistics, K] tensor (`STATS` order, the entropy last when there is one: `PPOUpdate.names`), so that a
+    compiled step returns a single output and never syncs with the host. A module-level function, so that one
+    compiled graph serves every group of a process (dynamo guards on the modules' structure, not on which objects
+    they are)."""
+    out = loss_module(minibatch)
+    losses = [out["loss_objective"].mean(-1), out["loss_critic"].mean(-1)]  # each seed's minibatch mean, [K]
+    if loss_module.entropy_bonus:
+        losses.append(out["loss_entropy"].mean(-1))
+    sum(losses).sum().backward()  # seed k's gradient is its own loss's
+    grad_norm = clip_grad_norm_per_seed(params, max_grad_norm)
+    clip_fraction, kl = loss_module.per_seed_diagnostics()
+    stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
+    return torch.stack([v.detach() for v in stats])
+
+
+def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """`torch.nn.utils.clip_grad_norm_` for each seed of stacked parameters ([K, ...] each): seed k's gradients,
+    over all parameters, scaled by min(1, max_norm / (||g_k|| + 1e-6)). Returns the norms before clipping, [K]."""
+    grads = [p.grad for p in params if p.grad is not None]
+    k = grads[0].shape[0]
+    norms = torch.stack([g.reshape(k, -1).pow(2).sum(-1) for g in grads]).sum(0).sqrt()
+    coef = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
+    return norms
+
+
+def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
+    a = settings(cfg)
+    loss = PegPPOLoss(
+        actor, critic, clip_epsilon=a.clip_epsilon, entropy_bonus=a.entropy_coeff > 0,
+        entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
+        loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
+        clip_value=a.clip_epsilon if a.clip_value else None,
+        functional=not speedups.on("shared_loss_params"),  # the modules' own parameters: same numbers, cheaper
+        log_explained_variance=not speedups.on("no_explained_variance"),  # nothing reads it; it costs each minibatch
+        reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
+        normalize_advantage_exclude_dims=(0,),  # dim 0 is the seed: advantages normalised per seed
+    )
+    gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
+    return loss, gae
+
+
+def loss_keys(loss_module: ClipPPOLoss) -> list:
+    """The batch entries a ClipPPOLoss reads when the advantage is precomputed (GAE ran on the batch)."""
+    tk = loss_module.tensor_keys
+    modules = (loss_module.actor_network, loss_module.critic_network)
+    return list(dict.fromkeys([*(k for m in modules for k in m.in_keys), tk.action, tk.sample_log_prob,
+                               tk.advantage, tk.value_target, tk.value]))
 
 
 class PegPPOLoss(ClipPPOLoss):
@@ -77,149 +197,12 @@ def settings(cfg: RunConfig) -> PPOSettings:
     return LEARNER.settings_of(cfg.algo)
 
 
-def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
-    a = settings(cfg)
-    loss = PegPPOLoss(
-        actor, critic, clip_epsilon=a.clip_epsilon, entropy_bonus=a.entropy_coeff > 0,
-        entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
-        loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
-        clip_value=a.clip_epsilon if a.clip_value else None,
-        functional=not speedups.on("shared_loss_params"),  # the modules' own parameters: same numbers, cheaper
-        log_explained_variance=not speedups.on("no_explained_variance"),  # nothing reads it; it costs each minibatch
-        reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
-        normalize_advantage_exclude_dims=(0,),  # dim 0 is the seed: advantages normalised per seed
-    )
-    gae = GAE(gamma=a.gamma, lmbda=a.lmbda, value_network=critic, average_gae=False)
-    return loss, gae
-
-
-def loss_keys(loss_module: ClipPPOLoss) -> list:
-    """The batch entries a ClipPPOLoss reads when the advantage is precomputed (GAE ran on the batch)."""
-    tk = loss_module.tensor_keys
-    modules = (loss_module.actor_network, loss_module.critic_network)
-    return list(dict.fromkeys([*(k for m in modules for k in m.in_keys), tk.action, tk.sample_log_prob,
-                               tk.advantage, tk.value_target, tk.value]))
-
-
-def clip_grad_norm_per_seed(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
-    """`torch.nn.utils.clip_grad_norm_` for each seed of stacked parameters ([K, ...] each): seed k's gradients,
-    over all parameters, scaled by min(1, max_norm / (||g_k|| + 1e-6)). Returns the norms before clipping, [K]."""
-    grads = [p.grad for p in params if p.grad is not None]
-    k = grads[0].shape[0]
-    norms = torch.stack([g.reshape(k, -1).pow(2).sum(-1) for g in grads]).sum(0).sqrt()
-    coef = (max_norm / (norms + 1e-6)).clamp(max=1.0)
-    for g in grads:
-        g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
-    return norms
-
-
-class UpdateStep:
-    """One minibatch update of the group: the loss forward, backward and the per-seed gradient clip as one function
-    (`forward_backward`, compiled with `compile`: peglab.compiling), then Adam's step, eager (fused: one kernel, faster
-    than foreach's, and compiling it gained nothing: docs/performance.md).
-
-    The statistics come back as one [statistics, K] tensor (`STATS` order, the entropy last when there is one), so
-    that a compiled step returns a single output and never syncs with the host."""
-
-    def __init__(self, loss_module: PegPPOLoss, optim: torch.optim.Optimizer, params: list[torch.nn.Parameter],
-                 max_grad_norm: float, compile: bool = False, warmup: int = 1):
-        """`warmup`: the calls made with dynamo's full guards before trusting them (peglab.compiling.Trusted):
-        one whole update (every minibatch shape a batch has)."""
-        self.loss_module, self.optim, self.params, self.max_grad_norm = loss_module, optim, params, max_grad_norm
-        self.names = [*STATS, *([names.LOSS_ENTROPY] if loss_module.entropy_bonus else [])]
-        self._forward_backward = Trusted(maybe_compile(forward_backward, "update", compile), warmup,
-                                         compile and speedups.on("trusted_guards"),
-                                         name="update", before_retry=lambda: optim.zero_grad(set_to_none=True))
-
-    def __call__(self, minibatch) -> torch.Tensor:
-        self.optim.zero_grad(set_to_none=True)
-        stats = self._forward_backward(self.loss_module, self.params, self.max_grad_norm, minibatch)
-        self.optim.step()
-        return stats
-
-
-STATS = (names.LOSS_OBJECTIVE, names.LOSS_CRITIC, names.KL_APPROX, names.CLIP_FRACTION, names.GRAD_NORM)
-
-
-def forward_backward(loss_module: PegPPOLoss, params: list[torch.nn.Parameter], max_grad_norm: float, minibatch
-                     ) -> torch.Tensor:
-    """The loss of one minibatch of every seed, its backward and the per-seed gradient clip: the statistics as one
-    [statistics, K] tensor (`UpdateStep.names`). A module-level function, so that one compiled graph serves every
-    group of a process (dynamo guards on the modules' structure, not on which objects they are)."""
-    out = loss_module(minibatch)
-    losses = [out["loss_objective"].mean(-1), out["loss_critic"].mean(-1)]  # each seed's minibatch mean, [K]
-    if loss_module.entropy_bonus:
-        losses.append(out["loss_entropy"].mean(-1))
-    sum(losses).sum().backward()  # seed k's gradient is its own loss's
-    grad_norm = clip_grad_norm_per_seed(params, max_grad_norm)
-    clip_fraction, kl = loss_module.per_seed_diagnostics()
-    stats = [losses[0], losses[1], kl, clip_fraction, grad_norm, *losses[2:]]
-    return torch.stack([v.detach() for v in stats])
-
-
 def minibatches_per_update(cfg: RunConfig) -> int:
-    """The UpdateStep calls of one `ppo_update` (its epochs times its minibatch slices of a seed's frames)."""
+    """The minibatch steps of one `ppo_update` (its epochs times its minibatch slices of a seed's frames)."""
     a = settings(cfg)
     return a.num_epochs * math.ceil(a.frames_per_batch / a.minibatch_size)
-
-
-def ppo_update(data, step: UpdateStep, cfg: RunConfig, generators: list[torch.Generator]) -> dict[str, list[float]]:
-    """`num_epochs` passes over the [K, frames] batch in `num_minibatches` minibatches of each seed, its rows
-    shuffled by its own generator (`generators[k]`); returns each statistic's mean per seed (a list of K)."""
-    a = settings(cfg)
-    k, n = data.shape
-    sums = None  # float64 running sums, on the batch's device: no host sync per minibatch (one at the end)
-    steps = 0
-    data = data.select(*loss_keys(step.loss_module))  # only what the loss reads: fewer tensors to gather
-    rows = torch.arange(k, device=data.device).unsqueeze(1)
-    for _ in range(a.num_epochs):
-        perm = torch.stack([torch.randperm(n, generator=g, device=data.device) for g in generators])
-        # one gather per epoch; seed s's minibatch j is its rows [j m, (j + 1) m) of it, as perm.split(m)
-        shuffled = data.apply(lambda x, perm=perm: x[rows, perm], batch_size=[k, n])
-        for start in range(0, n, a.minibatch_size):
-            step_stats = step(shuffled[:, start:start + a.minibatch_size]).double()  # [statistics, K]
-            sums = step_stats if sums is None else sums + step_stats
-            steps += 1
-    return dict(zip(step.names, (sums / steps).tolist(), strict=True))
-
-
-class PPOUpdate:
-    """PPO's update of a replicate group, as peglab.jobs.train calls it: Adam over the group's stacked parameters
-    (`optim`, checkpointed per seed), the loss and GAE (`make_loss`), one `UpdateStep` per minibatch; called with
-    a collected batch [K x num_envs, time], it computes GAE on it and runs `ppo_update` on each seed's frames."""
-
-    def __init__(self, cfg: RunConfig, group, device: torch.device, compiled: bool):
-        a, self.cfg = settings(cfg), cfg
-        self.params = group.params()
-        # fused: Adam's update in one kernel, the same formula as foreach's (the plain path), faster
-        self.optim = torch.optim.Adam(self.params, lr=a.lr, eps=a.adam_eps, fused=speedups.on("fused_adam") or None)
-        loss_module, self.gae = make_loss(cfg, group.actor, group.critic)
-        loss_module.to(device)  # its coefficient buffers live with the networks
-        self.step = UpdateStep(loss_module, self.optim, self.params, a.max_grad_norm, compile=compiled,
-                               warmup=minibatches_per_update(cfg))  # full guards for one whole update
-
-    def __call__(self, batch, generators: list[torch.Generator]) -> dict[str, list[float]]:
-        # GAE: advantages and value targets along each env's time axis
-        with torch.no_grad():
-            self.gae(batch)
-        # update: PPO on each seed's own minibatches; the caller stops a seed whose numbers go non-finite
-        return ppo_update(batch.reshape(len(generators), -1), self.step, self.cfg, generators)
 
 
 def build_update(cfg: RunConfig, group, device: torch.device, compiled: bool) -> PPOUpdate:
     """The `ppo` learner's update (peglab.algos.registry.Learner.update)."""
     return PPOUpdate(cfg, group, device, compiled)
-
-
-def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
-    """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
-    returns: list[float] = []
-    cum = reward.cumsum(dim=1)
-    base = torch.zeros_like(running)
-    ends = done.nonzero().tolist()
-    for env_idx, t in sorted(ends, key=lambda e: (e[1], e[0])):
-        returns.append(float(running[env_idx] + cum[env_idx, t] - base[env_idx]))
-        running[env_idx] = 0.0
-        base[env_idx] = cum[env_idx, t]
-    running += cum[:, -1] - base
-    return returns

@@ -5,8 +5,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
+from peglab.jobs.train import finished_episodes
 from peglab.policy import build_actor, build_critic
-from peglab.ppo import finished_episodes, make_loss
+from peglab.ppo import make_loss
 
 
 def reference_gae(r, v, v_next, done, terminated, gamma, lmbda):

@@ -49,11 +49,11 @@ def _site(name: str, tmp_path) -> object:
     cfgs = [solo(cfg, s) for s in (0, 1)]
     if name in ("fused_adam", "head_log_prob", "shared_loss_params", "no_explained_variance", "trusted_guards"):
         update = PPOUpdate(cfg, build_group(cfgs, torch.device("cpu")), torch.device("cpu"), compiled=True)
-        loss = update.step.loss_module
+        loss = update.loss_module
         return {"fused_adam": bool(update.optim.defaults["fused"]), "head_log_prob": loss.head_log_prob,
                 "shared_loss_params": not loss.functional,
                 "no_explained_variance": not loss.log_explained_variance,
-                "trusted_guards": update.step._forward_backward.enabled}[name]
+                "trusted_guards": update.forward_backward.enabled}[name]
     if name == "untracked_trajectories":
         run = start_group(cfgs, [CellFiles(tmp_path / f"s{s}") for s in (0, 1)], torch.device("cpu"), False)
         try:

@@ -39,7 +39,6 @@ from peglab.jobs.health import Health
 from peglab.loggers import make_mirror
 from peglab.logs import LOG
 from peglab.policy import Group, action_std, build_group, collection_policy, gaussian_head
-from peglab.ppo import finished_episodes
 from peglab.progress import Progress, start_line
 from peglab.protocol import curve_rows, evaluate_group, summarize
 from peglab.store import CellFiles
@@ -118,6 +117,20 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     if resumed:
         update.optim.load_state_dict(stack_adam([s["optim"] for s in states]))
     return GroupRun(group, env, params, collector, update, counters, running, resumed)
+
+
+def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
+    """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
+    returns: list[float] = []
+    cum = reward.cumsum(dim=1)
+    base = torch.zeros_like(running)
+    ends = done.nonzero().tolist()
+    for env_idx, t in sorted(ends, key=lambda e: (e[1], e[0])):
+        returns.append(float(running[env_idx] + cum[env_idx, t] - base[env_idx]))
+        running[env_idx] = 0.0
+        base[env_idx] = cum[env_idx, t]
+    running += cum[:, -1] - base
+    return returns
 
 
 def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
