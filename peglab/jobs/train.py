@@ -13,6 +13,9 @@ Training is indexed by episodes (one `train_horizon`-step trajectory per env). A
 cell saves everything needed to continue exactly (networks, optimiser, env state and generator, every RNG,
 counters); rerunning the cell resumes from its latest checkpoint and cuts its tables back to it, so a resumed run
 writes the same rows as one run straight through. An untrained algorithm (the PI baseline) is evaluated once.
+
+Read top to bottom: `train_group`'s loop (collect, update, marks) first, then what it calls in that order
+(`start_group`, `training_rows`, `save_checkpoints`); the update itself is peglab.ppo's, read the same way.
 """
 
 from __future__ import annotations
@@ -52,134 +55,6 @@ class CellEvent:
     counters: Counters
     checkpoint: Path | None  # the first live seed's checkpoint written at this iteration, if any
     group: Any = None  # the group's networks (peglab.policy.Group), for tests that poison one seed
-
-
-def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
-                  compiled: bool = False) -> list[dict[str, Any]]:
-    """Policies that are not trained (the PI baseline): evaluated and audited once, at mark 0, as one group."""
-    for f in files:
-        f.clear_tables()
-    group = build_group(cfgs, device)
-    means = [gaussian_head(a).mean for a in group.solo_actors]
-    metrics = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, files, threads,
-                             compile=compiled)
-    for f, m in zip(files, metrics, strict=True):
-        f.curve.append(curve_rows(m, 0, 0, 0))
-    return [summarize(c, f) for c, f in zip(cfgs, files, strict=True)]
-
-
-@dataclass
-class GroupRun:
-    """What a replicate group trains with, fresh or resumed from the latest checkpoint all its seeds hold."""
-
-    group: Group
-    env: TaskEnv
-    params: list[torch.Tensor]
-    collector: Collector
-    update: Any  # the learner's update (peglab.algos.registry.Learner): `optim`, called with each batch
-    counters: Counters
-    running: torch.Tensor  # each env's return so far in its current episode, [K x num_envs]
-    resumed: bool
-
-
-def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, compiled: bool) -> GroupRun:
-    """Build the group's networks, env, collector and its learner's update (optimiser, loss); resumed, every one of
-    them is restored from the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
-    k, cfg = len(cfgs), cfgs[0]
-    checkpoint = common_checkpoint(files)
-    states = [fresh_or_resumed(f, checkpoint) for f in files]
-    resumed = checkpoint is not None
-    group = build_group(cfgs, device, states if resumed else None)
-    env = TaskEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
-    params = group.params()
-    learner = learner_of(cfg.algo.name)
-    if learner is None:
-        raise ValueError(f"algo={cfg.algo.name} has no learner: it is evaluated as built (evaluate_only)")
-    counters, running = Counters(), torch.zeros(k * cfg.env.num_envs, device=device)
-    if resumed:
-        env.load_blocks([s["env"] for s in states])
-        counters = Counters(**states[0]["counters"])
-        running = torch.cat([s["running_return"] for s in states]).to(device)
-        for g, s in zip(group.generators, states, strict=True):
-            g.set_state(s["rng"]["noise"])
-    # The collector probes its policy once when built: the generators are restored after, so the probe's draw is
-    # not on any seed's stream.
-    saved_rng = [g.get_state() for g in group.generators]
-    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-        collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
-                              frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
-                              auto_register_policy_transforms=False,
-                              # ("collector", "traj_ids"): unread, and costly to number each step
-                              track_traj_ids=not speedups.on("untracked_trajectories"))
-    for g, st in zip(group.generators, saved_rng, strict=True):
-        g.set_state(st)
-    update = learner.build_update(cfg, group, device, compiled)  # its optimiser, loss and update step
-    if resumed:
-        update.optim.load_state_dict(stack_adam([s["optim"] for s in states]))
-    return GroupRun(group, env, params, collector, update, counters, running, resumed)
-
-
-def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
-    """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
-    returns: list[float] = []
-    cum = reward.cumsum(dim=1)
-    base = torch.zeros_like(running)
-    ends = done.nonzero().tolist()
-    for env_idx, t in sorted(ends, key=lambda e: (e[1], e[0])):
-        returns.append(float(running[env_idx] + cum[env_idx, t] - base[env_idx]))
-        running[env_idx] = 0.0
-        base[env_idx] = cum[env_idx, t]
-    running += cum[:, -1] - base
-    return returns
-
-
-def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
-                  ) -> tuple[list[list[tuple]], list[float]]:
-    """This iteration's curve rows per seed (each finished episode's return, the batch's mean and spread of them,
-    then the update's diagnostics, at the episodes now reached) and the live seeds' finished returns; advances the
-    episode counter."""
-    k, c = len(alive), run.counters
-    rows: list[list[tuple]] = [[] for _ in range(k)]
-    batch_returns: list[list[float]] = [[] for _ in range(k)]
-    all_returns: list[float] = []
-    reward, done = batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1)
-    finished = 0
-    for i in range(k):
-        block = slice(i * n_envs, (i + 1) * n_envs)
-        returns = finished_episodes(reward[block], done[block], run.running[block])
-        finished = len(returns)  # every seed's envs finish together (the same horizon)
-        if alive[i]:
-            all_returns += returns
-            batch_returns[i] = returns
-            rows[i] += [(c.iteration, c.frames, c.episodes + j + 1, names.TRAIN_RETURN, r)
-                        for j, r in enumerate(returns)]
-    c.episodes += finished
-    for i in range(k):
-        if batch_returns[i]:
-            at = (c.iteration, c.frames, c.episodes)
-            rows[i] += [(*at, names.TRAIN_RETURN_MEAN, statistics.fmean(batch_returns[i])),
-                        (*at, names.TRAIN_RETURN_STD, statistics.pstdev(batch_returns[i]))]
-        rows[i] += [(c.iteration, c.frames, c.episodes, name, v[i]) for name, v in stats.items()]
-    return rows, all_returns
-
-
-def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles], alive: list[bool]
-                     ) -> Path | None:
-    """Each live seed's checkpoint: its networks, its slice of the optimiser, its envs and generator, the counters;
-    returns the first one written."""
-    c, n_envs, saved = run.counters, cfgs[0].env.num_envs, None
-    optim_state = run.update.optim.state_dict()  # once per checkpoint, sliced per seed
-    for i in range(len(cfgs)):
-        if not alive[i]:
-            continue
-        actor, critic = run.group.sync_solo(i)
-        path = files[i].save_checkpoint(c.episodes, c.iteration, {
-            "version": CHECKPOINT_VERSION, "actor": actor.state_dict(), "critic": critic.state_dict(),
-            "optim": solo_adam(optim_state, i), "env": run.env.block_state(i), "counters": dataclasses.asdict(c),
-            "running_return": run.running[i * n_envs:(i + 1) * n_envs].cpu(),
-            "rng": {"noise": run.group.generators[i].get_state()}, "group": [cf.seed for cf in cfgs]})
-        saved = saved or path
-    return saved
 
 
 def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
@@ -255,3 +130,126 @@ def train_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
             m.close()
         run.collector.shutdown()
     return [summarize(cf, f) if health.alive[i] else None for i, (cf, f) in enumerate(zip(cfgs, files, strict=True))]
+
+
+@dataclass
+class GroupRun:
+    """What a replicate group trains with, fresh or resumed from the latest checkpoint all its seeds hold."""
+
+    group: Group
+    env: TaskEnv
+    params: list[torch.Tensor]
+    collector: Collector
+    update: Any  # the learner's update (peglab.algos.registry.Learner): `optim`, called with each batch
+    counters: Counters
+    running: torch.Tensor  # each env's return so far in its current episode, [K x num_envs]
+    resumed: bool
+
+def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, compiled: bool) -> GroupRun:
+    """Build the group's networks, env, collector and its learner's update (optimiser, loss); resumed, every one of
+    them is restored from the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
+    k, cfg = len(cfgs), cfgs[0]
+    checkpoint = common_checkpoint(files)
+    states = [fresh_or_resumed(f, checkpoint) for f in files]
+    resumed = checkpoint is not None
+    group = build_group(cfgs, device, states if resumed else None)
+    env = TaskEnv(cfg.env, seed=[c.seed for c in cfgs], device=device)
+    params = group.params()
+    learner = learner_of(cfg.algo.name)
+    if learner is None:
+        raise ValueError(f"algo={cfg.algo.name} has no learner: it is evaluated as built (evaluate_only)")
+    counters, running = Counters(), torch.zeros(k * cfg.env.num_envs, device=device)
+    if resumed:
+        env.load_blocks([s["env"] for s in states])
+        counters = Counters(**states[0]["counters"])
+        running = torch.cat([s["running_return"] for s in states]).to(device)
+        for g, s in zip(group.generators, states, strict=True):
+            g.set_state(s["rng"]["noise"])
+    # The collector probes its policy once when built: the generators are restored after, so the probe's draw is
+    # not on any seed's stream.
+    saved_rng = [g.get_state() for g in group.generators]
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        collector = Collector(env, collection_policy(group.actor, cfg, group.generators),
+                              frames_per_batch=cfg.algo.frames_per_batch * k, total_frames=-1, device=device,
+                              auto_register_policy_transforms=False,
+                              # ("collector", "traj_ids"): unread, and costly to number each step
+                              track_traj_ids=not speedups.on("untracked_trajectories"))
+    for g, st in zip(group.generators, saved_rng, strict=True):
+        g.set_state(st)
+    update = learner.build_update(cfg, group, device, compiled)  # its optimiser, loss and update step
+    if resumed:
+        update.optim.load_state_dict(stack_adam([s["optim"] for s in states]))
+    return GroupRun(group, env, params, collector, update, counters, running, resumed)
+
+def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
+                  ) -> tuple[list[list[tuple]], list[float]]:
+    """This iteration's curve rows per seed (each finished episode's return, the batch's mean and spread of them,
+    then the update's diagnostics, at the episodes now reached) and the live seeds' finished returns; advances the
+    episode counter."""
+    k, c = len(alive), run.counters
+    rows: list[list[tuple]] = [[] for _ in range(k)]
+    batch_returns: list[list[float]] = [[] for _ in range(k)]
+    all_returns: list[float] = []
+    reward, done = batch["next", "reward"].squeeze(-1), batch["next", "done"].squeeze(-1)
+    finished = 0
+    for i in range(k):
+        block = slice(i * n_envs, (i + 1) * n_envs)
+        returns = finished_episodes(reward[block], done[block], run.running[block])
+        finished = len(returns)  # every seed's envs finish together (the same horizon)
+        if alive[i]:
+            all_returns += returns
+            batch_returns[i] = returns
+            rows[i] += [(c.iteration, c.frames, c.episodes + j + 1, names.TRAIN_RETURN, r)
+                        for j, r in enumerate(returns)]
+    c.episodes += finished
+    for i in range(k):
+        if batch_returns[i]:
+            at = (c.iteration, c.frames, c.episodes)
+            rows[i] += [(*at, names.TRAIN_RETURN_MEAN, statistics.fmean(batch_returns[i])),
+                        (*at, names.TRAIN_RETURN_STD, statistics.pstdev(batch_returns[i]))]
+        rows[i] += [(c.iteration, c.frames, c.episodes, name, v[i]) for name, v in stats.items()]
+    return rows, all_returns
+
+def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
+    """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
+    returns: list[float] = []
+    cum = reward.cumsum(dim=1)
+    base = torch.zeros_like(running)
+    ends = done.nonzero().tolist()
+    for env_idx, t in sorted(ends, key=lambda e: (e[1], e[0])):
+        returns.append(float(running[env_idx] + cum[env_idx, t] - base[env_idx]))
+        running[env_idx] = 0.0
+        base[env_idx] = cum[env_idx, t]
+    running += cum[:, -1] - base
+    return returns
+
+def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles], alive: list[bool]
+                     ) -> Path | None:
+    """Each live seed's checkpoint: its networks, its slice of the optimiser, its envs and generator, the counters;
+    returns the first one written."""
+    c, n_envs, saved = run.counters, cfgs[0].env.num_envs, None
+    optim_state = run.update.optim.state_dict()  # once per checkpoint, sliced per seed
+    for i in range(len(cfgs)):
+        if not alive[i]:
+            continue
+        actor, critic = run.group.sync_solo(i)
+        path = files[i].save_checkpoint(c.episodes, c.iteration, {
+            "version": CHECKPOINT_VERSION, "actor": actor.state_dict(), "critic": critic.state_dict(),
+            "optim": solo_adam(optim_state, i), "env": run.env.block_state(i), "counters": dataclasses.asdict(c),
+            "running_return": run.running[i * n_envs:(i + 1) * n_envs].cpu(),
+            "rng": {"noise": run.group.generators[i].get_state()}, "group": [cf.seed for cf in cfgs]})
+        saved = saved or path
+    return saved
+
+def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
+                  compiled: bool = False) -> list[dict[str, Any]]:
+    """Policies that are not trained (the PI baseline): evaluated and audited once, at mark 0, as one group."""
+    for f in files:
+        f.clear_tables()
+    group = build_group(cfgs, device)
+    means = [gaussian_head(a).mean for a in group.solo_actors]
+    metrics = evaluate_group(cfgs[0], gaussian_head(group.actor).mean, means, device, 0, files, threads,
+                             compile=compiled)
+    for f, m in zip(files, metrics, strict=True):
+        f.curve.append(curve_rows(m, 0, 0, 0))
+    return [summarize(c, f) for c, f in zip(cfgs, files, strict=True)]
