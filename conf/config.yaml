@@ -7,6 +7,7 @@ defaults:
   - algo: ppo_tc
   - net: "32"
   - scale: tiny
+  - speedups: fast  # every speed-up on | plain: every one off (conf/speedups/; peglab/speedups.py)
   - _self_
   - experiment: null  # a preset (conf/experiment/*.yaml) applied over everything above
 
@@ -26,20 +27,6 @@ compile: auto  # torch.compile the PPO update and the evaluation rollout (peglab
   # auto: training runs of >= 500 episodes, evaluation-only jobs (PI, generalize, peglab evaluate) of >= 4000 x 8000
   # trajectory-steps (never at scale=tiny) | true | false. Same functions, another float order; each process
   # compiles once (its cost: docs/performance.md)
-speedups:  # each speed-up behind a switch (peglab/speedups.py): false runs its plain path instead. Either way a cell
-  # computes the same (bit for bit, or in another float order where marked): how it runs, not what (`make bench`
-  # measures each on and off)
-  fused_adam: true  # Adam's step as one fused kernel | false: torch's default step (another float order)
-  head_log_prob: true  # the loss's log-prob from the Gaussian head | false: ClipPPOLoss's own path (get_dist)
-  shared_loss_params: true  # ClipPPOLoss on the modules' parameters | false: TorchRL's functional copy
-  no_explained_variance: true  # skip the loss's unread explained variance | false: computed each minibatch
-  trusted_guards: true  # compiled calls skip dynamo's guards after a warm-up | false: full guards every call
-  untracked_trajectories: true  # the collector numbers no trajectories (unread) | false: traj_ids each step
-  fused_exploration: true  # the collector's policy as one module call | false: TensorDictModule + IndependentNormal
-  batched_matmuls: true  # a group's MLPs as batched matmuls (baddbmm) | false: vmap of the solo module
-  weight_cache: true  # C-PPO's softplus'd weights kept within a collected batch or a rollout | false: every call
-  sigmoid_tanh: true  # tanh as 2 sigmoid(2x) - 1 | false: torch.tanh (another float order)
-  unchecked_tensordicts: true  # the env's step output without TensorDict's per-key checks | false: with them
 name: default  # the folder under out_dir that holds this run's cells
 out_dir: outputs  # root of all cell folders
 logger: none  # none | csv | tensorboard | wandb (offline): mirrors the training curve; the cell files stay the truth

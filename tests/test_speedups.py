@@ -31,7 +31,14 @@ SMALL = [*TINY, "scale.episodes=16", "scale.checkpoint_marks=[16]", "scale.eval_
 def test_the_switches_are_the_config_section_and_a_typo_is_refused():
     cfg = compose(["speedups.fused_adam=false"])
     assert speedups.off(cfg.speedups) == ["fused_adam"]
-    assert speedups.off(compose([]).speedups) == []  # all on by default
+    assert speedups.off(compose([]).speedups) == []  # all on by default (speedups=fast)
+    assert speedups.off(compose(["speedups=plain"]).speedups) == list(speedups.NAMES)  # every plain path
+    assert speedups.off(compose(["speedups=plain", "speedups.fused_adam=true"]).speedups) == list(speedups.NAMES[1:])
+    import yaml
+
+    from peglab.locations import CONF_DIR
+    fast = yaml.safe_load((CONF_DIR / "speedups" / "fast.yaml").read_text())
+    assert list(fast) == list(speedups.NAMES) and all(v is True for v in fast.values())  # each switch, commented
     with pytest.raises(ValueError, match="speedups.fused_adm.*the switches are"):
         speedups.only_off("fused_adm")
     with speedups.applied({"sigmoid_tanh": False}):

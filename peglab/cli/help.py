@@ -23,7 +23,8 @@ import yaml
 from peglab.locations import conf_dir
 
 HELP_FLAGS = ("--help", "-h")
-SECTION_ORDER = ("env", "algo", "net", "scale")  # after the top-level keys; then config.yaml's own sections
+# after the top-level keys; then config.yaml's own sections
+SECTION_ORDER = ("env", "algo", "net", "scale", "speedups")
 EXAMPLES = (
     ("peglab algo=cppo net=64 seed=3", "one cell: outputs/default/tiny/cppo-net64c64-seed3/"),
     ("peglab -m seed=0,1 algo.lr=1e-4,3e-4", "a sweep: 4 cells, one folder each, then their status table"),
