@@ -131,15 +131,17 @@ def _train(tmp_path, algo: str, switches) -> list[tuple[bytes, dict, dict]]:
 _BASE: dict[str, list] = {}
 
 
-@pytest.mark.parametrize("name", [n for n in speedups.NAMES if n != "trusted_guards"])  # that one acts compiled
+@pytest.mark.parametrize("name", [*(n for n in speedups.NAMES if n != "trusted_guards"),  # it acts compiled
+                                  "plain:ppo_tc", "plain:cppo"])  # every switch off at once
 def test_each_switch_off_trains_the_same_group(name, tmp_path):
-    algo = "cppo" if name in ("weight_cache",) else "ppo_tc"
+    plain = name.startswith("plain:")
+    algo = name.split(":")[1] if plain else "cppo" if name == "weight_cache" else "ppo_tc"
     if algo not in _BASE:
         _BASE[algo] = _train(tmp_path / "on", algo, speedups.Speedups())
-    on, off = _BASE[algo], _train(tmp_path / "off", algo, speedups.only_off(name))
+    on, off = _BASE[algo], _train(tmp_path / "off", algo, speedups.all_off() if plain else speedups.only_off(name))
     assert on[0][0] != on[1][0]  # the seeds differ: a comparison that can fail
     for (tables_on, curve_on, params_on), (tables_off, curve_off, params_off) in zip(on, off, strict=True):
-        if speedups.BY_NAME[name].exact:
+        if not plain and speedups.BY_NAME[name].exact:
             assert tables_off == tables_on
             assert all(torch.equal(params_on[k], params_off[k]) for k in params_on)
             continue
