@@ -49,7 +49,7 @@ unpack: ## restore it under the folder it came from, then rerun the same command
 	@test -f "$(FROM)" -a -n "$(DIR)" || { echo "make unpack: give FROM=<archive.tar.xz> DIR=<parent folder>"; exit 2; }
 	mkdir -p $(DIR) && tar -xJf $(FROM) -C $(DIR)
 
-bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases (ARGS="--windows 3 --widths 32" for one width; durations: docs/performance.md)
+bench: $(STAMP) ## benchmarks: peglab eager and compiled (lone cells, groups) vs a pure-torch PPO vs SB3, eval, audit, RSS, phases, each speed-up on/off (ARGS="--windows 3 --widths 32" for one width; durations: docs/performance.md)
 	$(PY) -m benchmarks.bench $(ARGS)
 
 bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 episodes, beside reference + SB3 (a long run; durations: docs/performance.md)
