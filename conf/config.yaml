@@ -7,6 +7,7 @@ defaults:
   - algo: ppo_tc
   - net: "32"
   - scale: tiny
+  - speedups: fast  # every speed-up on | plain: every one off (conf/speedups/; peglab/runtime/speedups.py)
   - _self_
   - experiment: null  # a preset (conf/experiment/*.yaml) applied over everything above
 

@@ -5,6 +5,7 @@ without it."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import torch
@@ -18,11 +19,11 @@ from peglab.cli import compose
 from peglab.config import solo
 from peglab.jobs import run_group
 from peglab.learning.frozen import frozen_weights
+from peglab.runtime import speedups
 
 
 def uncached(module, *inputs, monkeypatch):
-    with monkeypatch.context() as m:
-        m.setattr(cppo_mean, "CACHE_WEIGHTS", False)
+    with speedups.applied({"weight_cache": False}):
         return module(*inputs)
 
 
@@ -114,10 +115,10 @@ def test_a_cppo_group_writes_the_same_tables_with_and_without_the_cache(tmp_path
 
     monkeypatch.setattr(cppo_mean.WeightCache, "get", counting_get)
     for cache in (True, False):
-        monkeypatch.setattr(cppo_mean, "CACHE_WEIGHTS", cache)
         served.clear()
         folders = [tmp_path / str(cache) / f"seed{s}" for s in (0, 1)]
-        run_group([solo(cfg, s) for s in (0, 1)], folders)
+        switched = dataclasses.replace(cfg, speedups=speedups.Speedups(weight_cache=cache))
+        run_group([solo(switched, s) for s in (0, 1)], folders)  # the job applies its config's switches
         tables[cache] = [_tables(f) for f in folders]
         if cache:  # most calls (the collector's steps, the rollouts') were served from the cache
             assert sum(served) > 0.9 * len(served), (sum(served), len(served))

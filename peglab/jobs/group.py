@@ -21,7 +21,7 @@ from peglab.config import Job, RunConfig, to_dict
 from peglab.jobs.generalize import generalize
 from peglab.jobs.health import TrainingHealthError
 from peglab.jobs.train import CellEvent, evaluate_only, train_group
-from peglab.runtime import compiling, interrupts
+from peglab.runtime import compiling, interrupts, speedups
 from peglab.runtime.device import resolve_device
 from peglab.runtime.interrupts import CellInterrupted, StopRequests
 from peglab.runtime.logs import LOG
@@ -93,7 +93,8 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             files[i].start(str(device), threads=cfgs[i].threads, parallel_cells=parallel_cells,
                            torch_threads={"train": threads.train, "evaluate": threads.evaluate,
                                           "rollout": threads.rollout},
-                           compile=cfgs[i].compile, compiled=compiled)
+                           compile=cfgs[i].compile, compiled=compiled,
+                           speedups_off=speedups.off(cfgs[i].speedups))
             files[i].write_provenance(identity=identity, group=seeds)
         unfinished = set(pending)
 
@@ -104,7 +105,7 @@ def run_group(cfgs: list[RunConfig], cell_dirs: list[Path | str], *,
             failures.append(f"{files[i].root.name}: {message}")
 
         try:
-            with StopRequests() as stop, torch_threads(threads.train):
+            with StopRequests() as stop, torch_threads(threads.train), speedups.applied(cfgs[0].speedups):
                 for part in _parts(cfgs, pending):
                     summaries = _run_part([cfgs[i] for i in part], [files[i] for i in part], device, threads,
                                           callback, stop, identity,
