@@ -56,10 +56,11 @@ bench-learning: $(STAMP) ## does PPO learn? ppo_tc, cppo 3x32, seeds 0-2, 800 ep
 	$(PY) -m benchmarks.learning $(ARGS)
 
 identical: $(STAMP) ## results byte-identical to REV's (a git revision) on a tiny sweep: make identical REV=a992997
-	rm -rf .identical-before /tmp/peglab-identical
+	rm -rf .identical-before
 	git worktree add -f --detach .identical-before $(REV)
-	benchmarks/identical.sh .identical-before . /tmp/peglab-identical; rc=$$?; \
-	git worktree remove --force .identical-before; exit $$rc
+	out=$$(mktemp -d /tmp/peglab-identical.XXXXXX); benchmarks/identical.sh .identical-before . $$out; rc=$$?; \
+	git worktree remove --force .identical-before; \
+	if [ $$rc -eq 0 ]; then rm -rf $$out; else echo "the two sweeps and their logs: $$out"; fi; exit $$rc
 
 lint: $(STAMP) ## ruff over the package, the tests and the benchmarks
 	$(PY) -m ruff check peglab tests benchmarks

@@ -231,6 +231,7 @@ def test_an_evaluation_on_disk_is_read_not_redone_unless_forced(trained, caplog)
     first = cell.evaluate(trajectories=8, samples=300, log=False)
     summary = first.path / names.SUMMARY_FILE
     written = summary.read_text()
+    caplog.clear()  # only the second call's lines (the first's are caught too where the logger is at INFO already)
     with caplog.at_level(logging.INFO, logger="peglab"):
         again = cell.evaluate(trajectories=8, samples=300, log=False)
     assert summary.read_text() == written  # its time stamp too: read, not redone
