@@ -101,9 +101,11 @@ def seeds_table(pool: Pool, arms: list[ArmCells]) -> pd.DataFrame:
     distribution's `<metric>/<distribution>` and `audit/<metric>/<distribution>` (NaN where the seed has none)."""
     audit = pool.audit[pool.audit["source"] == "training"] if not pool.audit.empty else pool.audit
     eval_dists, audit_dists = _distributions(pool.eval), _distributions(audit)
+    # the audit metrics these cells' tasks write (the motor's audit has no certified set: no not_certified)
+    shown = [m for m in names.AUDIT_SHOWN if audit.empty or m in set(audit["metric"])]
     columns = [*ID_COLUMNS, "seed", "cell", "status", "episodes", names.TRAIN_RETURN_LAST, "mark",
                *(f"{m}/{d}" for d in eval_dists for m in EVAL_VALUES),
-               *(f"audit/{m}/{d}" for d in audit_dists for m in names.AUDIT_SHOWN)]
+               *(f"audit/{m}/{d}" for d in audit_dists for m in shown)]
     rows = []
     for a in arms:
         returns = final_returns(pool, a.arm)
@@ -192,7 +194,8 @@ def md_rows(table: pd.DataFrame) -> tuple[list[dict], list[dict]]:
                    "deterministic return": _spread(r, f"{names.EVAL_RETURN}/{d}", False),
                    "final error > 0.4": _spread(r, f"{names.FRAC_ERR_GT_04}/{d}", True),
                    "final error > 0.2": _spread(r, f"{names.FRAC_ERR_GT_02}/{d}", True)}
-            row |= {f"audit {m}": _spread(r, f"audit/{m}/{d}", True) for m in names.AUDIT_SHOWN}
+            row |= {f"audit {m}": _spread(r, f"audit/{m}/{d}", True) for m in names.AUDIT_SHOWN
+                    if any(c.startswith(f"audit/{m}/") for c in table.columns)}
             marks.append(row)
     return training, marks
 
