@@ -26,7 +26,7 @@ learning-regression check (`--learning`, on by default except with `--quick`), t
 `--learning-episodes` episodes of peglab and the reference with the same seeds, and of each of those seeds
 trained in one group (against its solo run). Its sections: where a group's time goes (`benchmarks.phases`,
 `--phases`), the wide nets' update against the matmul limit (`benchmarks.flops`, `--flops`), and each speed-up of
-peglab.speedups on and off (`benchmarks.speedups`, `--speedups`).
+peglab.speedups on and off (`benchmarks.switches`, `--speedups`).
 
 It prints the table (Markdown) with the machine, load average, torch threads and versions, and writes it as
 CSV and Markdown to `--out` (default benchmarks/results/, git-ignored). Timings are noisy: compare only numbers
@@ -51,7 +51,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import flops, phases, speedups
+from benchmarks import flops, phases, switches
 from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, throughput, window_cfg, window_group
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,9 +59,9 @@ IMPLS = ("peglab", "reference", "sb3")
 DEFAULT_OUT = REPO / "benchmarks" / "results"
 FULL = dict(widths="32,256,512", windows=5, iters_per_window=5, warmup=2, eval_n=8000, eval_h=8000,
             eval_repeats=1, audit_samples=20000, audit_repeats=3, learning=True, learning_episodes=64,
-            learning_seeds="0,1,2", rss=True, groups="5", groups_w32="5,10")
+            learning_seeds="0,1,2", rss=True, groups="5", groups_w32="5,10", **switches.DEFAULTS)
 QUICK = dict(FULL, widths="32,256", windows=2, iters_per_window=3, warmup=1, eval_n=1000, eval_h=2000,
-             audit_repeats=1, learning=False)
+             audit_repeats=1, learning=False, **switches.QUICK)
 
 
 # ------------------------------------------------------------------------------------------------ helpers
@@ -91,8 +91,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="the wide nets' update against this machine's sgemm rate (benchmarks/flops.py; default on)")
     flops.add_arguments(p)
     p.add_argument("--speedups", action=argparse.BooleanOptionalAction, default=True,
-                   help="each speed-up's switch on and off (benchmarks/speedups.py; default on)")
-    speedups.add_arguments(p)
+                   help="each speed-up's switch on and off (benchmarks/switches.py; default on)")
+    switches.add_arguments(p)
     p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=None,
                    help="run the evaluation and the memory probes in child processes and report their peak RSS "
                    "(default: on); --no-rss times the evaluation in this process")
@@ -669,8 +669,8 @@ def main(argv: list[str] | None = None) -> dict:
         log("the update against the matmul limit (benchmarks/flops.py):")
         rows += flops.bench_flops(args, log)
     if args.speedups:
-        log("each speed-up on and off (benchmarks/speedups.py):")
-        rows += speedups.bench_speedups(args, log)
+        log("each speed-up on and off (benchmarks/switches.py):")
+        rows += switches.bench_speedups(args, log)
     if args.learning:
         log("learning regression:")
         rows += bench_learning(args, log)
@@ -683,7 +683,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.flops:
         table += "\n## The update against the matmul limit (benchmarks/flops.py)\n\n" + flops.markdown(rows)
     if args.speedups:
-        table += "\n## Each speed-up on and off (benchmarks/speedups.py)\n\n" + speedups.markdown(rows)
+        table += "\n## Each speed-up on and off (benchmarks/switches.py)\n\n" + switches.markdown(rows)
     print("\n" + table)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"bench-{started.strftime('%Y%m%d-%H%M%S')}"

@@ -35,6 +35,8 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from peglab import speedups
+
 AUTO = "auto"
 ALLOWED = "auto, true or false"
 AUTO_MIN_EPISODES = 500  # auto compiles training runs of at least this many episodes
@@ -123,8 +125,9 @@ UNSAFE_RECOMPILE = "Recompilation triggered with skip_guard_eval_unsafe stance"
 
 
 class Trusted:
-    """`fn` (compiled) called with full guards for its first `warmup` calls, then trusting them (module docstring).
-    One instance per run of calls of one kind; `fn` itself when not compiled.
+    """`fn` (compiled) called with full guards for its first `warmup` calls, then trusting them (module docstring;
+    the speed-up `speedups.trusted_guards`). One instance per run of calls of one kind; `fn` itself when not
+    compiled.
 
     A trusted call that takes a path the warm-up never took (a data-dependent branch inside the compiled code, e.g.
     a loss's first clipped minibatch) makes dynamo refuse to compile under the unsafe stance: that call is made
@@ -134,7 +137,9 @@ class Trusted:
 
     def __init__(self, fn: Callable, warmup: int, enabled: bool = True, name: str = "",
                  before_retry: Callable[[], None] | None = None):
-        self.fn, self.warmup, self.enabled, self.calls = fn, warmup, enabled, 0
+        # with the switch off (the plain path), dynamo's full guards on every call
+        self.fn, self.warmup, self.calls = fn, warmup, 0
+        self.enabled = enabled and speedups.on("trusted_guards")
         self.name, self.before_retry, self.retries = name, before_retry, 0
 
     def __call__(self, *args):

@@ -55,7 +55,7 @@ class PPOUpdate:
         # compiled, called with dynamo's full guards for one whole update (every minibatch shape a batch has),
         # then trusting them (peglab.compiling.Trusted); eager: `forward_backward` itself
         self.forward_backward = Trusted(maybe_compile(forward_backward, "update", compiled),
-                                        minibatches_per_update(cfg), compiled and speedups.on("trusted_guards"),
+                                        minibatches_per_update(cfg), compiled,
                                         name="update", before_retry=lambda: self.optim.zero_grad(set_to_none=True))
 
     def __call__(self, batch, generators: list[torch.Generator]) -> dict[str, list[float]]:

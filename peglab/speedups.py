@@ -1,20 +1,22 @@
 """The speed-ups of peglab's training and evaluation, each behind a named switch with its plain path beside it.
 
     python -m peglab speedups.fused_adam=false            one speed-up off: its plain path runs instead
-    python -m peglab speedups.fused_adam=false compile=false ...
+    python -m peglab speedups=plain compile=false         every one off (conf/speedups/plain.yaml)
 
-Every switch is on by default (what every cell written before the switches existed ran). Each one changes how a
-step is computed, never what: its plain path is the textbook or library call, the speed-up the same function in
-fewer calls or kernels. `exact` switches give the very same bits on and off (tests/test_speedups.py trains with each
-one off and compares the parameters bit for bit); the others compute the same formula in another float order
-(compared to rounding there), as `compile` does. So, like `compile`, they are how a cell runs, not what it
-computes: they never split a cell (peglab.identity) and a run may resume with other ones (peglab.store.RUNTIME_KEYS).
-`make bench` measures each one on and off (benchmarks/speedups.py; the numbers: docs/performance.md).
+Every switch is on by default (speedups=fast: what every cell written before the switches existed ran). Each one changes
+how a step is computed, never what: its plain path is the textbook or library call, the speed-up the same function in
+fewer calls or kernels. `exact` switches give the very same bits on and off (tests/test_speedups.py trains with each one
+off, but `trusted_guards` which acts only compiled, and compares the tables and weights bit for bit); the others compute
+the same formula in another float order (compared to rounding there), as `compile` does. So, like `compile`, they are
+how a cell runs, not what it computes: they never split a cell (peglab.identity) and a run may resume with other ones
+(peglab.store.RUNTIME_KEYS). `make bench` measures each one on and off (benchmarks/switches.py; the numbers:
+docs/performance.md).
 
-`compile` (a top-level key: peglab.compiling) is the one speed-up with a choice of `auto`; the switches below sit
-beside it. The job sets the switches of its config for the process while it runs (`applied`, in
-peglab.jobs.group.run_group and the evaluation of a cell on disk); code that builds a network, a loss or an env
-reads them (`on`) when it builds, the monotone nets' cache and the tanh when they run. Torch-free.
+`compile` (a top-level key: peglab.compiling) is the one speed-up with a choice of `auto`; the switches below sit beside
+it. The job sets the switches of its config for the process while it runs (`applied`, in peglab.jobs.group.run_group,
+the evaluation and re-audit of a cell on disk); a resumed run's Adam takes this run's kernel, not the checkpoint's
+(peglab.jobs.train.start_group); code that builds a network, a loss or an env reads them (`on`) when it builds, the
+monotone nets' cache and the tanh when they run. Torch-free.
 """
 
 from __future__ import annotations
@@ -28,39 +30,29 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class Switch:
     name: str
-    where: str  # the module that holds both paths
-    speedup: str  # what the switch's `true` does
-    plain: str  # what `false` runs instead
+    where: str  # the module that reads the switch (tests/test_speedups.py checks it), under peglab/
+    plain: str  # what `false` runs instead (benchmarks/switches.py's table)
     exact: bool  # the same bits on and off (else the same formula in another float order)
 
 
-SWITCHES = (
-    Switch("fused_adam", "ppo.py", "Adam's step as one fused kernel (`fused=True`)",
-           "torch.optim.Adam's default step (a loop over the parameters on a CPU)", exact=False),
-    Switch("head_log_prob", "ppo.py", "the loss reads the current log-prob from the Gaussian head's (loc, scale)",
-           "ClipPPOLoss's own path through ProbabilisticActor.get_dist", exact=True),
-    Switch("shared_loss_params", "ppo.py", "ClipPPOLoss on the modules' own parameters (`functional=False`)",
-           "TorchRL's default: a functional copy of the parameters (`functional=True`)", exact=True),
-    Switch("no_explained_variance", "ppo.py", "the loss does not compute the explained variance, which nothing "
-           "reads (`log_explained_variance=False`)", "TorchRL's default: computed each minibatch", exact=True),
-    Switch("trusted_guards", "compiling.py", "compiled functions skip dynamo's guards after a warm-up (`Trusted`)",
-           "dynamo's full guards on every call (only with compile)", exact=True),
-    Switch("untracked_trajectories", "jobs/train.py", "the collector does not number trajectories, which nothing "
-           "reads (`track_traj_ids=False`)", "TorchRL's default: ('collector', 'traj_ids') each step", exact=True),
-    Switch("fused_exploration", "policy.py", "the collector's policy is one module call (`GaussianSample` in "
-           "`CollectionPolicy`): loc, scale, the noisy action and its log-prob",
-           "TensorDictModule of the Gaussian head, then IndependentNormal's log_prob of the noisy action "
-           "(each seed's noise from its own generator either way)", exact=True),
-    Switch("batched_matmuls", "replicas.py", "a replicate group's MLPs (and C-PPO's monotone nets) as batched "
-           "matmuls (`StackedMLP`, `torch.baddbmm`)", "`torch.func.vmap` of the solo module (`StackedModule`)",
+SWITCHES = (  # what each one speeds up: its comment in conf/speedups/fast.yaml
+    Switch("fused_adam", "ppo.py", "torch.optim.Adam's default step (a loop over the parameters on a CPU)",
+           exact=False),
+    Switch("head_log_prob", "ppo.py", "ClipPPOLoss's own log-prob through ProbabilisticActor.get_dist", exact=True),
+    Switch("shared_loss_params", "ppo.py", "TorchRL's default: a functional copy of the parameters "
+           "(`functional=True`; the loss then takes TorchRL's log-prob path too)", exact=True),
+    Switch("no_explained_variance", "ppo.py", "TorchRL's default: the explained variance computed each minibatch",
            exact=True),
-    Switch("weight_cache", "algos/cppo_mean.py", "C-PPO's monotone nets keep their softplus'd weights within a "
-           "frozen-weights scope (a collected batch, a rollout)", "the softplus of the weights at every call",
+    Switch("trusted_guards", "compiling.py", "dynamo's full guards on every call (only with compile)", exact=True),
+    Switch("untracked_trajectories", "jobs/train.py", "TorchRL's default: ('collector', 'traj_ids') each step",
            exact=True),
-    Switch("sigmoid_tanh", "activations.py", "tanh as 2 sigmoid(2x) - 1 with tanh's own backward",
-           "torch.tanh (nn.Tanh)", exact=False),
-    Switch("unchecked_tensordicts", "envs/env.py", "the env's step output built without TensorDict's per-key "
-           "checks (`TensorDict._new_unsafe`)", "TensorDict(...) with its checks", exact=True),
+    Switch("fused_exploration", "policy.py", "TensorDictModule of the Gaussian head, then IndependentNormal's "
+           "log_prob of the noisy action (each seed's noise from its own generator either way)", exact=True),
+    Switch("batched_matmuls", "replicas.py", "`torch.func.vmap` of the solo module (`StackedModule`; under vmap "
+           "C-PPO's weight cache is idle and the sigmoid tanh runs through its vmap rule)", exact=True),
+    Switch("weight_cache", "algos/cppo_mean.py", "C-PPO's softplus of the weights at every call", exact=True),
+    Switch("sigmoid_tanh", "activations.py", "torch.tanh", exact=False),
+    Switch("unchecked_tensordicts", "envs/env.py", "TensorDict(...) with its per-key checks", exact=True),
 )
 NAMES = tuple(s.name for s in SWITCHES)
 BY_NAME = {s.name: s for s in SWITCHES}

@@ -21,17 +21,17 @@ from peglab.frozen import frozen_weights
 from peglab.jobs import run_group
 
 
-def uncached(module, *inputs, monkeypatch):
+def uncached(module, *inputs):
     with speedups.applied({"weight_cache": False}):
         return module(*inputs)
 
 
 @torch.no_grad()
-def test_cached_weights_give_the_fresh_numbers_and_each_scope_derives_them_again(monkeypatch):
+def test_cached_weights_give_the_fresh_numbers_and_each_scope_derives_them_again():
     torch.manual_seed(0)
     net = MonotoneMLP1D((8, 8), in_scale=5.0)
     r = torch.randn(16)
-    fresh = uncached(net, r, monkeypatch=monkeypatch)
+    fresh = uncached(net, r)
     net(r)
     assert net._weights._key is None  # outside a frozen scope nothing is kept
     with frozen_weights():
@@ -51,17 +51,17 @@ def test_cached_weights_give_the_fresh_numbers_and_each_scope_derives_them_again
     with frozen_weights():
         after_step = net(r)
     assert not torch.equal(after_step, fresh)
-    assert torch.equal(after_step, uncached(net, r, monkeypatch=monkeypatch))
+    assert torch.equal(after_step, uncached(net, r))
 
     other = MonotoneMLP1D((8, 8), in_scale=5.0)  # a loaded state dict
     net.load_state_dict(other.state_dict())
     with frozen_weights():
-        assert torch.equal(net(r), uncached(other, r, monkeypatch=monkeypatch))
+        assert torch.equal(net(r), uncached(other, r))
         net.double()  # another tensor in the parameter's place, even within a scope
-        assert torch.equal(net(r.double()), uncached(net, r.double(), monkeypatch=monkeypatch))
+        assert torch.equal(net(r.double()), uncached(net, r.double()))
 
 
-def test_the_cache_stays_out_of_autograd_and_torch_func(monkeypatch):
+def test_the_cache_stays_out_of_autograd_and_torch_func():
     torch.manual_seed(1)
     net = MonotoneMLP1D((8, 8))
     r = torch.randn(4, requires_grad=True)
@@ -77,7 +77,7 @@ def test_the_cache_stays_out_of_autograd_and_torch_func(monkeypatch):
 
 
 @torch.no_grad()
-def test_the_group_form_caches_per_channel_and_matches_each_solo(monkeypatch):
+def test_the_group_form_caches_per_channel_and_matches_each_solo():
     cfg = compose(["algo=cppo", "net=16"])
     torch.manual_seed(2)
     solos = [constrained_mean(cfg) for _ in range(3)]
@@ -86,11 +86,11 @@ def test_the_group_form_caches_per_channel_and_matches_each_solo(monkeypatch):
     with frozen_weights():
         first = group(e, s)
         assert torch.equal(group(e, s), first)
-    assert torch.equal(first, uncached(group, e, s, monkeypatch=monkeypatch))
+    assert torch.equal(first, uncached(group, e, s))
     for p in group.parameters():
         p.add_(0.01)  # an update between scopes
     with frozen_weights():
-        assert torch.equal(group(e, s), uncached(group, e, s, monkeypatch=monkeypatch))
+        assert torch.equal(group(e, s), uncached(group, e, s))
         assert not torch.equal(group(e, s), first)
 
 

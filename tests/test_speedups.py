@@ -6,21 +6,32 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 from conftest import TINY
 from tensordict import TensorDict
+from torchrl.modules import ProbabilisticActor
 
+import peglab
 from peglab import activations, names, replicas, speedups
-from peglab.algos.cppo_mean import WeightCache
+from peglab.algos.cppo_mean import StackedConstrainedMean, WeightCache
 from peglab.cli import compose
 from peglab.config import solo
 from peglab.envs.env import TaskEnv
 from peglab.frozen import frozen_weights
 from peglab.jobs import run_group
 from peglab.jobs.train import start_group
-from peglab.policy import CollectionPolicy, PlainExploration, build_group, collection_policy, policy_in_keys
+from peglab.policy import (
+    CollectionPolicy,
+    PlainExploration,
+    build_group,
+    collection_policy,
+    gaussian_head,
+    policy_in_keys,
+)
 from peglab.ppo import PPOUpdate
 from peglab.store import CellFiles
 
@@ -49,47 +60,93 @@ def test_the_switches_are_the_config_section_and_a_typo_is_refused():
     assert speedups.on("sigmoid_tanh")
 
 
-def _site(name: str, tmp_path) -> object:
-    """What the code builds or computes where switch `name` acts (the value tells the two paths apart)."""
+def _collected(cfgs, tmp_path):
+    """A group's run (peglab.jobs.train.start_group) and one batch its collector gave."""
+    run = start_group(cfgs, [CellFiles(tmp_path / f"s{s}") for s in (0, 1)], torch.device("cpu"), False)
+    try:
+        return run, next(iter(run.collector))
+    finally:
+        run.collector.shutdown()
+
+
+def _site(name: str, tmp_path, monkeypatch) -> object:
+    """What the code builds or does where switch `name` acts: True on the fast path, False on the plain one."""
     algo = "algo=cppo" if name == "weight_cache" else "algo=ppo_tc"
     cfg = compose([*SMALL, algo])
     cfgs = [solo(cfg, s) for s in (0, 1)]
-    if name in ("fused_adam", "head_log_prob", "shared_loss_params", "no_explained_variance", "trusted_guards"):
+    if name == "head_log_prob":  # does the loss go through ProbabilisticActor.get_dist (TorchRL's own path)?
+        run, batch = _collected(cfgs, tmp_path)
+        with torch.no_grad():
+            run.update.gae(batch)
+        calls, real = [], ProbabilisticActor.get_dist
+        with monkeypatch.context() as m:
+            m.setattr(ProbabilisticActor, "get_dist", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
+            run.update.loss_module(batch.reshape(2, -1)[:, :64])
+        return not calls
+    if name in ("fused_adam", "shared_loss_params", "no_explained_variance", "trusted_guards"):
         update = PPOUpdate(cfg, build_group(cfgs, torch.device("cpu")), torch.device("cpu"), compiled=True)
         loss = update.loss_module
-        return {"fused_adam": bool(update.optim.defaults["fused"]), "head_log_prob": loss.head_log_prob,
-                "shared_loss_params": not loss.functional,
+        return {"fused_adam": bool(update.optim.defaults["fused"]), "shared_loss_params": not loss.functional,
                 "no_explained_variance": not loss.log_explained_variance,
                 "trusted_guards": update.forward_backward.enabled}[name]
     if name == "untracked_trajectories":
-        run = start_group(cfgs, [CellFiles(tmp_path / f"s{s}") for s in (0, 1)], torch.device("cpu"), False)
-        try:
-            batch = next(iter(run.collector))
-        finally:
-            run.collector.shutdown()
-        return ("collector", "traj_ids") not in batch.keys(True)
+        return ("collector", "traj_ids") not in _collected(cfgs, tmp_path)[1].keys(True)
+    if name == "unchecked_tensordicts":  # does the env's step build its output with TensorDict._new_unsafe?
+        env = TaskEnv(cfg.env, seed=0)
+        td = env.reset().set("action", torch.zeros(cfg.env.num_envs, 2))
+        calls, real = [], TensorDict._new_unsafe
+        mine = sys.modules[TaskEnv.__module__].__file__
+
+        def counting(cls, *a, **k):
+            calls.append(sys._getframe(1).f_code.co_filename == mine)
+            return real(*a, **k)
+
+        with monkeypatch.context() as m:
+            m.setattr(TensorDict, "_new_unsafe", classmethod(counting))
+            env.step(td)
+        return any(calls)
     group = build_group(cfgs, torch.device("cpu"))
     if name == "fused_exploration":
         return isinstance(collection_policy(group.actor, cfg, group.generators), CollectionPolicy)
-    if name == "batched_matmuls":
-        return not isinstance(group.critic.module, replicas.StackedModule)
+    if name == "batched_matmuls":  # the critic, the actor's mean and C-PPO's mean: each batched, or each vmap'd
+        cppo = build_group([solo(compose([*SMALL, "algo=cppo"]), s) for s in (0, 1)], torch.device("cpu"))
+        modules = (group.critic.module, gaussian_head(group.actor).mean, gaussian_head(cppo.actor).mean)
+        vmapped = {isinstance(m, replicas.StackedModule) for m in modules}
+        assert isinstance(modules[2], StackedConstrainedMean) or vmapped == {True}, type(modules[2])
+        return "mixed" if len(vmapped) > 1 else not vmapped.pop()
     if name == "weight_cache":
         with torch.no_grad(), frozen_weights():
             return WeightCache.scope() is not None
     if name == "sigmoid_tanh":
         x = torch.linspace(-4, 4, 1001)
         return not torch.equal(activations.tanh(x), torch.tanh(x))
-    if name == "unchecked_tensordicts":
-        env = TaskEnv(cfg.env, seed=0)
-        return env._unchecked
     raise AssertionError(name)
 
 
 @pytest.mark.parametrize("name", speedups.NAMES)
-def test_each_switch_reaches_its_site_and_off_takes_the_plain_path(name, tmp_path):
-    assert _site(name, tmp_path / "on") is True
+def test_each_switch_reaches_its_site_and_off_takes_the_plain_path(name, tmp_path, monkeypatch):
+    assert _site(name, tmp_path / "on", monkeypatch) is True
     with speedups.applied(speedups.only_off(name)):
-        assert _site(name, tmp_path / "off") is False
+        assert _site(name, tmp_path / "off", monkeypatch) is False
+
+
+@pytest.mark.parametrize("name", speedups.NAMES)
+def test_each_switch_is_read_in_the_module_its_entry_names(name):
+    source = (Path(peglab.__file__).parent / speedups.BY_NAME[name].where).read_text()
+    assert f'"{name}"' in source or f".{name}" in source
+
+
+def test_a_run_resumed_with_fused_adam_flipped_steps_with_this_run_s_kernel(tmp_path):
+    cfg = compose([*SMALL, "algo=ppo_tc"])
+    cfgs = [solo(cfg, s) for s in (0, 1)]
+    files = [CellFiles(tmp_path / f"s{s}") for s in (0, 1)]
+    run_group(cfgs, [f.root for f in files])  # fused, a checkpoint at 16 episodes
+    for fused in (False, True):
+        with speedups.applied({"fused_adam": fused}):
+            run = start_group(cfgs, files, torch.device("cpu"), False)
+            run.collector.shutdown()
+        assert run.resumed and run.update.optim.state  # Adam's moments came from the checkpoint
+        assert all(bool(g["fused"]) is fused for g in run.update.optim.param_groups)
 
 
 def test_the_plain_exploration_writes_what_the_fused_policy_writes():

@@ -1,6 +1,7 @@
 # plain: every speed-up off, each switch's plain path (peglab/speedups.py): with compile=false, TorchRL's
-# collector, ClipPPOLoss and GAE, torch's Adam, vmap for a replicate group and torch.tanh, nothing else. The same
-# cell as speedups=fast computes (bit for bit, or in another float order: fused_adam, sigmoid_tanh).
+# collector, ClipPPOLoss and GAE, torch's default Adam, vmap for a replicate group and torch.tanh around what the
+# algorithm needs of peglab (per-seed noise, shuffle, clip). The same cell as speedups=fast computes (bit for bit,
+# or in another float order: fused_adam, sigmoid_tanh).
 defaults:
   - fast
   - _self_

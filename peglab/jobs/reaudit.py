@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from peglab import names
+from peglab import names, speedups
 from peglab.algos import spec
 from peglab.checkpoints import cell_config, policy_at
 from peglab.config import RunConfig
@@ -64,7 +64,7 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
     cfg = cell_config(files)
     dev = resolve_device(device)
     t0 = time.perf_counter()
-    with files.lock():
+    with files.lock(), speedups.applied(cfg.speedups):  # the switches the cell ran with
         evals, audits = files.eval.read(), files.audit.read()
         points = sorted({(int(r[names.EVAL_MARK]), r[names.DISTRIBUTION]) for r in evals + audits})
         new_audit: list[tuple] = []

@@ -145,6 +145,7 @@ class GroupRun:
     running: torch.Tensor  # each env's return so far in its current episode, [K x num_envs]
     resumed: bool
 
+
 def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, compiled: bool) -> GroupRun:
     """Build the group's networks, env, collector and its learner's update (optimiser, loss); resumed, every one of
     them is restored from the common checkpoint (`checkpoints.common_checkpoint`) and the tables are cut back to it."""
@@ -179,7 +180,10 @@ def start_group(cfgs: list[RunConfig], files: list[CellFiles], device: torch.dev
     update = learner.build_update(cfg, group, device, compiled)  # its optimiser, loss and update step
     if resumed:
         update.optim.load_state_dict(stack_adam([s["optim"] for s in states]))
+        for g in update.optim.param_groups:  # the loaded groups carry the saved run's Adam kernel: this run's
+            g["fused"], g["foreach"] = speedups.on("fused_adam") or None, None  # switch decides (fused_adam)
     return GroupRun(group, env, params, collector, update, counters, running, resumed)
+
 
 def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: list[bool], n_envs: int
                   ) -> tuple[list[list[tuple]], list[float]]:
@@ -210,6 +214,7 @@ def training_rows(run: GroupRun, batch, stats: dict[str, list[float]], alive: li
         rows[i] += [(c.iteration, c.frames, c.episodes, name, v[i]) for name, v in stats.items()]
     return rows, all_returns
 
+
 def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.Tensor) -> list[float]:
     """Returns of the episodes that ended in this [envs, time] batch, in (time, env) order; updates `running`."""
     returns: list[float] = []
@@ -222,6 +227,7 @@ def finished_episodes(reward: torch.Tensor, done: torch.Tensor, running: torch.T
         base[env_idx] = cum[env_idx, t]
     running += cum[:, -1] - base
     return returns
+
 
 def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles], alive: list[bool]
                      ) -> Path | None:
@@ -240,6 +246,7 @@ def save_checkpoints(run: GroupRun, cfgs: list[RunConfig], files: list[CellFiles
             "rng": {"noise": run.group.generators[i].get_state()}, "group": [cf.seed for cf in cfgs]})
         saved = saved or path
     return saved
+
 
 def evaluate_only(cfgs: list[RunConfig], files: list[CellFiles], device: torch.device, threads: CellThreads,
                   compiled: bool = False) -> list[dict[str, Any]]:

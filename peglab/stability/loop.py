@@ -29,15 +29,6 @@ def as_float64(policy: nn.Module) -> nn.Module:
     return copied
 
 
-_CHANNELS: dict[type, int] = {}  # the error's channels per simulator class: found once, not per loop built
-
-
-def _channels(sim: type, traj: dict[str, torch.Tensor]) -> int:
-    if sim not in _CHANNELS:
-        _CHANNELS[sim] = sim.error_of(sim.goal(traj)[0], traj).shape[-1]
-    return _CHANNELS[sim]
-
-
 class ClosedLoop:
     """F(xi) for N trajectories of `traj` ([N] tensors) of the task simulated by `sim`: one step of policy +
     physics on the loop state xi = (y, sigma_k-1) (peglab.envs.batched: y the plant's `loop_dims` values).
@@ -50,7 +41,7 @@ class ClosedLoop:
         self.sim, self.policy, self.integral_input, self.plant = sim, policy, integral_input, plant
         self.traj = dict(traj) if hold is None else {**traj, HOLD: hold}
         self.d = sim.loop_dims
-        self.c = _channels(sim, traj)
+        self.c = sim.error_of(sim.goal(traj)[0], traj).shape[-1]  # the error's channels
         self.dim = self.d + self.c if integral_input and hold is None else self.d
         self.keys = sorted(self.traj)
         self._jac = torch.vmap(jacrev(self._one))

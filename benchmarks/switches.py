@@ -1,5 +1,5 @@
-"""Each speed-up of peglab (peglab.speedups) on and off, side by side: `python -m benchmarks.speedups [options]`
-(and a section of `make bench`).
+"""Each speed-up's switch of peglab (peglab.speedups) on and off, side by side: `python -m benchmarks.switches
+[options]` (and a section of `make bench`).
 
 For every switch a training window of a replicate group (`run_group`, `--speedups-group` seeds in one process,
 3x`--speedups-width`, 16 envs x 128 steps per seed and batch) runs with every speed-up on and with that one off,
@@ -22,7 +22,7 @@ from benchmarks.common import summary, window_cfg, window_group
 # the workload each switch is measured on: (algo, compile)
 WORKLOADS = {"weight_cache": ("cppo", False), "trusted_guards": ("ppo_tc", True)}
 DEFAULT_WORKLOAD = ("ppo_tc", False)
-ALL_OFF = "all (the plain path)"
+ALL_OFF = "all (the plain path)"  # on ppo_tc eager, where weight_cache and trusted_guards do not act
 
 
 def workload(name: str) -> tuple[str, bool]:
@@ -41,6 +41,9 @@ def bench_speedups(args, log) -> list[dict]:
     for n in names:
         speedups.check_name(n)
     width, k, warmup, iters = args.speedups_width, args.speedups_group, args.speedups_warmup, args.speedups_iters
+    if warmup < 1 or iters < 1:
+        raise ValueError(f"--speedups-warmup {warmup} and --speedups-iters {iters}: each must be >= 1 (a window's "
+                         "throughput runs from the end of its warm-up)")
     cases = [(n, workload(n), speedups.only_off(n)) for n in names] + [(ALL_OFF, DEFAULT_WORKLOAD, speedups.all_off())]
 
     def window(load: tuple[str, bool], switches) -> float:
@@ -85,28 +88,37 @@ def markdown(rows: list[dict]) -> str:
     for metric in dict.fromkeys(r["metric"] for r in rows):
         by = {r["impl"]: r for r in rows if r["metric"] == metric}
         first = by["on"]
-        plain = speedups.BY_NAME[metric].plain if metric in speedups.BY_NAME else "every plain path"
+        plain = speedups.BY_NAME[metric].plain if metric in speedups.BY_NAME else \
+            "every plain path (weight_cache and trusted_guards do not act on this workload)"
         exact = {True: "yes", False: "no (float order)", "": ""}[first["exact"]]
         lines.append(f"| `{metric}` | {plain} | {first['workload']} | "
                      + " | ".join(cell_text(by.get(c)) for c in COLUMNS) + f" | {exact} |")
     return "\n".join(lines) + "\n"
 
 
+DEFAULTS = dict(speedups_width=32, speedups_group=5, speedups_rounds=4, speedups_iters=3, speedups_warmup=2)
+QUICK = dict(DEFAULTS, speedups_group=2, speedups_rounds=1, speedups_iters=2, speedups_warmup=1)  # bench --quick
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = DEFAULTS
     p.add_argument("--speedups-names", default="", help="switches to measure, comma-separated (default: all)")
-    p.add_argument("--speedups-width", type=int, default=32, help="the nets' width (3xW; default 32)")
-    p.add_argument("--speedups-group", type=int, default=5, help="seeds of the group (default 5)")
-    p.add_argument("--speedups-rounds", type=int, default=4, help="rounds over the switches (default 4)")
-    p.add_argument("--speedups-iters", type=int, default=3, help="timed iterations per window (default 3)")
-    p.add_argument("--speedups-warmup", type=int, default=2, help="untimed iterations per window, >= 1 (default 2)")
+    p.add_argument("--speedups-width", type=int, help=f"the nets' width (3xW; default {d['speedups_width']})")
+    p.add_argument("--speedups-group", type=int, help=f"seeds of the group (default {d['speedups_group']})")
+    p.add_argument("--speedups-rounds", type=int, help=f"rounds over the switches (default {d['speedups_rounds']})")
+    p.add_argument("--speedups-iters", type=int, help=f"timed iterations per window ({d['speedups_iters']})")
+    p.add_argument("--speedups-warmup", type=int, help=f"untimed iterations per window, >= 1 ({d['speedups_warmup']})")
 
 
 def main(argv: list[str] | None = None) -> None:
     import torch
 
-    p = argparse.ArgumentParser(prog="python -m benchmarks.speedups", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.switches", description=__doc__.split("\n\n")[0])
     add_arguments(p)
     args = p.parse_args(argv)
+    for key, value in DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     torch.set_num_threads(1)
     print(markdown(bench_speedups(args, print)))
 
