@@ -23,13 +23,20 @@ import torch
 from benchmarks.common import WindowDone, cell_text, compose_cfg, summary, window_cfg
 
 
-def _phase_window(width: int, group: int, compile: bool, warmup: int, iters: int) -> dict[str, float]:
+def phase_window(width: int, group: int, compile: bool, warmup: int, iters: int, *extra: str,
+                 switches=None) -> dict[str, float]:
+    """One window of a group's training (`extra` overrides, the speed-ups' `switches` if given): ms per 1000
+    frames of its collection, its update, the rest and the whole iteration."""
+    import dataclasses
+
     import peglab.jobs.train as train
     import peglab.ppo as ppo
     from peglab.config import solo
     from peglab.jobs import run_group
 
-    cfg = window_cfg(width, 1, 0, warmup, iters, f"compile={str(compile).lower()}")
+    cfg = window_cfg(width, 1, 0, warmup, iters, f"compile={str(compile).lower()}", *extra)
+    if switches is not None:
+        cfg = dataclasses.replace(cfg, speedups=switches)
     spent = {"collection": 0.0, "update": 0.0}
     stamps: list[float] = []
     real_update, real_collector = ppo.ppo_update, train.Collector
@@ -106,7 +113,7 @@ def bench_phases(args, log) -> list[dict]:
     per_mode: dict[bool, list[dict[str, float]]] = {False: [], True: []}
     for r in range(rounds):
         for mode in (False, True):
-            res = _phase_window(width, group, mode, args.phase_warmup, args.phase_iters)
+            res = phase_window(width, group, mode, args.phase_warmup, args.phase_iters)
             per_mode[mode].append(res)
             log(f"  phases W={width} group of {group} {'compiled' if mode else 'eager'} round {r + 1}/{rounds}: "
                 + ", ".join(f"{k} {v:.1f}" for k, v in res.items()) + " ms per 1000 frames")

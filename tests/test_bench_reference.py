@@ -193,11 +193,14 @@ def test_bench_smoke_writes_the_table(tmp_path):
     assert by["cppo 3x32", "time vs ppo_tc"]["center"] > 0
     assert "| arm | FLOPs per env-step | update env-steps/s | achieved | share of sgemm |" in res["table"]
     # each switch on and off, on its workload (C-PPO for the weight cache), and every plain path at once
-    for switch in ("fused_adam", "weight_cache", "all (the plain path)"):
-        assert by[switch, "on"]["center"] > 0 and by[switch, "off"]["center"] > 0
-        assert by[switch, "on / off"]["center"] == by[switch, "on"]["center"] / by[switch, "off"]["center"]
+    # (each at the phase where it acts: Adam in the update, the cache in the collection, all of them in the total)
+    for switch, phase in (("fused_adam", "update"), ("weight_cache", "collection"), ("all (the plain path)", "total")):
+        on, off = by[switch, "on"], by[switch, "off"]
+        assert on["center"] > 0 and off["center"] > 0 and on["phase"] == phase
+        assert by[switch, "phase off / on"]["center"] == pytest.approx(off["center"] / on["center"])
+        assert by[switch, "iteration off / on"]["center"] > 0
     assert by["weight_cache", "on"]["workload"].startswith("cppo 3x32, group of 2")
-    assert "| switch | off runs | workload | on | off | on / off | exact |" in res["table"]
+    assert "| switch | off runs | workload | phase | on | off | phase off / on | iteration off / on |" in res["table"]
     with open(res["csv"], newline="") as f:
         rows = list(csv.DictReader(f))
     assert {r["impl"] for r in rows if r["metric"] == "training W=32"} == set(expected)
