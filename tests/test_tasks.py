@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
@@ -79,22 +80,42 @@ def test_a_certified_algorithm_runs_only_where_its_set_is_derived():
 
 
 def test_the_motor_steps_by_hand():
-    """One step from rest of a hand-picked trajectory: lag, inertia, friction, load, clip, reward."""
+    """One step (dt = 0.01) from rest of a hand-picked trajectory: lag, inertia, friction, load, clip, reward. The
+    lag and the friction are stepped exactly for a held input: a = 1 - exp(-dt / tau_m), g = (1 - exp(-b dt / J)) / b,
+    both 1 - exp(-0.2) here."""
     cfg = compose(["env=motor"]).env
+    assert cfg.dt == 0.01
     traj = {"J": torch.tensor([0.05]), "b": torch.tensor([1.0]), "tau_m": torch.tensor([0.05]),
             "T_L": torch.tensor([0.2]), "theta_d": torch.tensor([0.5]), "theta0": torch.tensor([-0.5])}
     sim = MotorSim(cfg, 1, seed=0, trajectories=traj)
-    assert sim.state.error.tolist() == [[1.0]] and sim.state.error_integral.item() == pytest.approx(0.002)
+    assert sim.state.error.tolist() == [[1.0]] and sim.state.error_integral.item() == pytest.approx(0.01)
     r = sim.step(torch.tensor([[12.0]]))  # clipped to 10
-    torque = 0.002 / 0.05 * 10.0  # 0.4
-    omega = 0.002 / 0.05 * (torque - 0.2)  # 0.008
-    theta = -0.5 + 0.002 * omega
+    a = g = 1 - math.exp(-0.2)  # 0.18127
+    torque = a * 10.0  # 1.8127
+    omega = g * (torque - 0.2)  # 0.29234
+    theta = -0.5 + 0.01 * omega  # -0.49708
+    assert (torque, omega, theta) == (pytest.approx(1.8127, abs=1e-4), pytest.approx(0.29234, abs=1e-5),
+                                      pytest.approx(-0.49708, abs=1e-5))
     s = sim.state
     assert s.torque.item() == pytest.approx(torque) and s.omega.item() == pytest.approx(omega)
     assert s.theta.item() == pytest.approx(theta)
     assert s.error.item() == pytest.approx(0.5 - theta)
-    assert s.error_integral.item() == pytest.approx(0.002 + 0.002 * (0.5 - theta))
+    assert s.error_integral.item() == pytest.approx(0.01 + 0.01 * (0.5 - theta))
     assert r.item() == pytest.approx(-((0.5 - theta) + 0.1 * 12.0))  # the raw command's change from u_-1 = 0
+
+
+def test_the_motor_step_tends_to_eulers_as_dt_shrinks_and_keeps_the_light_loads_stable():
+    """The exact gains are Euler's dt / tau_m and dt / J to first order in dt; at dt = 0.01 Euler's friction factor
+    1 - b dt / J would be -2 at the lightest shifted load (J = 0.005, b = 1.5), the exact exp(-3) is 0.05."""
+    from peglab.envs.motor.sim import inertia_gain, lag_gain
+
+    t = {"J": torch.tensor([0.005, 0.1], dtype=torch.float64), "b": torch.tensor([1.5, 1.0], dtype=torch.float64),
+         "tau_m": torch.tensor([0.025, 0.05], dtype=torch.float64)}
+    dt = 1e-6
+    assert torch.allclose(lag_gain(t, dt), dt / t["tau_m"], rtol=1e-4)
+    assert torch.allclose(inertia_gain(t, dt), dt / t["J"], rtol=1e-3)
+    friction = 1 - t["b"] * inertia_gain(t, 0.01)  # the speed's factor per step with no torque
+    assert friction.tolist() == pytest.approx([math.exp(-3.0), math.exp(-0.1)])
 
 
 def test_the_motor_env_passes_torchrl_checks_and_draws_the_shifted_inertias():
@@ -117,18 +138,19 @@ def _p_control(cfg, kp: float, J: float, steps: int) -> torch.Tensor:
     for _ in range(steps):
         sim.step(kp * sim.state.error)
         errors.append(sim.state.error.abs().item())
-    return torch.tensor(errors[-500:])
+    return torch.tensor(errors[-200:])
 
 
 def test_the_heavier_load_loses_a_gain_the_lighter_one_keeps():
     """Routh's bound for u = kp e through the lag: kp < b / tau_m + b^2 / J, 20 + 100 = 120 at J = 0.01 and
-    20 + 10 = 30 at J = 0.1. kp = 40 settles the light load and oscillates the heavy one away from the goal (the
-    torque box then bounds the swing: a limit cycle); kp = 25 settles both."""
+    20 + 10 = 30 at J = 0.1 (the discrete loop's at dt = 0.01: ~232 and ~35, docs/tasks.md). kp = 40 settles the
+    light load within 6 s and oscillates the heavy one away from the goal (the torque box then bounds the swing: a
+    limit cycle); kp = 25 settles both."""
     cfg = compose(["env=motor"]).env
-    assert _p_control(cfg, 40.0, 0.01, 3000).max() < 1e-4
-    heavy = _p_control(cfg, 40.0, 0.1, 3000)
+    assert _p_control(cfg, 40.0, 0.01, 600).max() < 1e-4
+    heavy = _p_control(cfg, 40.0, 0.1, 600)
     assert heavy.max() > 0.05
-    assert _p_control(cfg, 25.0, 0.1, 6000).max() < 1e-3
+    assert _p_control(cfg, 25.0, 0.1, 1200).max() < 1e-3
 
 
 class _Linear(nn.Module):
@@ -143,9 +165,9 @@ class _Linear(nn.Module):
 def test_an_integral_holds_the_goal_against_the_load_through_torchrl():
     """A PI controller run by TorchRL's own rollout on the motor env: the load torque is held at zero error."""
     cfg = dataclasses.replace(compose(["env=motor"]).env, T_L_range=[0.4, 0.4], J_range=[0.02, 0.02])
-    env = TaskEnv(cfg, num_envs=4, seed=0, horizon=3000)
+    env = TaskEnv(cfg, num_envs=4, seed=0, horizon=1200)
     policy = TensorDictModule(_Linear(8.0, 8.0), in_keys=MOTOR.observation_keys(True), out_keys=["action"])
-    td = env.rollout(3000, policy, break_when_any_done=False)
+    td = env.rollout(1200, policy, break_when_any_done=False)
     assert td["next", "angle_error"][:, -1].abs().max() < 1e-3
 
 
@@ -172,12 +194,13 @@ def test_no_module_outside_a_tasks_folder_names_its_observation_keys(name):
 
 def _motor_jacobian(kp: float, ki: float, J: torch.Tensor, b: float, tau_m: float, dt: float) -> torch.Tensor:
     """The motor's closed-loop Jacobian under u = kp e + ki sigma (unclipped), derived by hand: state (theta,
-    omega, torque, sigma_k-1), sigma_k = sigma_k-1 + dt e_k, e = theta_d - theta; [N, 4, 4] for inertias J [N]."""
-    a, n = dt / tau_m, len(J)
+    omega, torque, sigma_k-1), sigma_k = sigma_k-1 + dt e_k, e = theta_d - theta; [N, 4, 4] for inertias J [N]. The
+    step's gains: a = 1 - exp(-dt / tau_m), g = (1 - exp(-b dt / J)) / b (peglab/envs/motor/sim.py)."""
+    a, n = 1 - math.exp(-dt / tau_m), len(J)
     du_dth, du_ds = -(kp + ki * dt), ki
     M = torch.zeros(n, 4, 4, dtype=torch.float64)
     M[:, 2, 0], M[:, 2, 2], M[:, 2, 3] = a * du_dth, 1 - a, a * du_ds  # torque' = torque + a (u - torque)
-    g = dt / J.double()  # omega' = omega + dt / J (torque' - b omega - T_L)
+    g = -torch.expm1(-b * dt / J.double()) / b  # omega' = omega + g (torque' - b omega - T_L)
     M[:, 1, 0], M[:, 1, 1], M[:, 1, 2], M[:, 1, 3] = g * M[:, 2, 0], 1 - g * b, g * M[:, 2, 2], g * M[:, 2, 3]
     M[:, 0] = dt * M[:, 1]  # theta' = theta + dt omega'
     M[:, 0, 0] += 1
@@ -192,7 +215,7 @@ def test_the_motors_audit_finds_the_unstable_heavy_loads_the_hand_derived_loop_p
     from peglab.stability.jacobian import spectral_radius
 
     cfg = compose(["env=motor", "algo=pi", "audit.samples=400"])
-    kp = ki = 40.0  # unstable from J ~ 0.048 on (Routh for the P part alone: 20 + 1 / J)
+    kp = ki = 40.0  # unstable for the heavier loads (the P part alone at dt = 0.01: from J ~ 0.074 on)
     res = audit_policy(_Linear(kp, ki), cfg.env, cfg.audit, integral_input=True, bounds=None, distribution="train",
                        seed=5, device="cpu")
     assert set(res.fractions) == {"pred_gt_0.2", "pred_gt_0.4", "eq_windup", "eq_missing", "eq_unstable",

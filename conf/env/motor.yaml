@@ -6,7 +6,7 @@ defaults:
   - _self_
 
 name: motor
-dt: 0.002  # s, 500 Hz sampling
+dt: 0.01  # s, 100 Hz sampling: gamma = 0.99 credits ~1 s, GAE's lambda ~0.17 s (docs/tasks.md, "Why dt = 0.01")
 J_range: [0.01, 0.1]  # kg m^2, the load's inertia: ten-fold across the training draws
 b: 1.0  # N m s / rad, viscous friction (fixed in training)
 tau_m: 0.05  # s, the actuator's lag from command to torque (fixed in training)
@@ -15,8 +15,9 @@ theta_d_range: [-1.0, 1.0]  # rad, desired angle
 theta0_range: [-1.0, 1.0]  # rad, initial angle (at rest, no torque)
 u_clip: [-10.0, 10.0]  # N m, the actuator clips the torque command to this box
 w_du: 0.1  # reward r_k = -(|e_k+1| + w_du |u_k - u_k-1|), u_-1 = 0; raw (unclipped) commands
-train_horizon: 1000  # steps per training trajectory (2 s); one "episode"; time limit = truncated, never terminated
-test_horizon: 3000  # steps per evaluation trajectory (6 s), long enough to see a slow oscillation grow
+train_horizon: 200  # steps per training trajectory (2 s); one "episode"; time limit = truncated, never terminated
+test_horizon: 1200  # steps per evaluation trajectory (12 s): a slow oscillation grows; the scales' failure_window
+  # (1000 steps) then sees its last 10 s, after the 2 s transient
 num_envs: 16  # parallel training envs
 shift:  # the shifted test distribution: nominal mu from training, then multiplicative shifts
   J_rel: 0.5  # J = J^n (1 + U[-J_rel, J_rel])

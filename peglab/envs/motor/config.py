@@ -38,8 +38,6 @@ def validate(env: MotorConfig) -> None:
     """The motor's own rules (the common ones, horizons and envs, are peglab.validation's)."""
     for key in ("b", "tau_m"):
         check_positive(f"env.{key}", getattr(env, key))
-    if env.tau_m <= env.dt:
-        fail("env.tau_m", env.tau_m, f"must exceed env.dt={env.dt} (Euler step of the actuator's lag)")
     if env.w_du < 0:
         fail("env.w_du", env.w_du, "must be >= 0")
     for key in ("J_range", "T_L_range", "theta_d_range", "theta0_range", "u_clip"):

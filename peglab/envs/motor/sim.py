@@ -1,13 +1,18 @@
 """The motor's physics in pure torch: its draws, its initial state and its step (peglab.envs.batched.BatchedSim).
 
-Per step of dt (semi-implicit Euler; tensors [N], or [N, 1] for the error, its integral and the command):
+Per step of dt (tensors [N], or [N, 1] for the error, its integral and the command):
 
-    torque_k+1 = torque_k + dt / tau_m (clip(u_k) - torque_k)
-    omega_k+1  = omega_k + dt / J (torque_k+1 - b omega_k - T_L)
+    torque_k+1 = torque_k + a (clip(u_k) - torque_k),             a = 1 - exp(-dt / tau_m)
+    omega_k+1  = omega_k + g (torque_k+1 - b omega_k - T_L),      g = (1 - exp(-b dt / J)) / b
     theta_k+1  = theta_k + dt omega_k+1
     e_k+1 = theta_d - theta_k+1,   sigma_k+1 = sigma_k + dt e_k+1
     r_k = -(|e_k+1| + w_du |u_k - u_k-1|),  u_-1 = 0 (the motor starts at rest, no torque)
 
+The lag and the friction are stepped exactly for an input held over the step (a and g are the exact solutions of
+tau_m torque' = u - torque and J omega' = torque - b omega - T_L; as dt -> 0 they are Euler's dt / tau_m and dt / J),
+the angle semi-implicitly. At dt = 0.01 Euler's 1 - b dt / J would leave the lightest shifted loads (J = 0.005,
+b = 1.5: -2) unstable with no command at all, an artefact of the step, not of the plant; the exact factor
+exp(-b dt / J) is in (0, 1) at every draw. docs/tasks.md says why dt = 0.01.
 The penalty uses the raw command the policy emitted, as the peg's.
 """
 
@@ -62,12 +67,22 @@ def sample(cfg: MotorConfig, n: int, gen: torch.Generator, distribution: str, de
     return out
 
 
+def lag_gain(t: dict[str, torch.Tensor], dt: float) -> torch.Tensor:
+    """a = 1 - exp(-dt / tau_m): the share of the command's gap the torque closes in one step."""
+    return -torch.expm1(-dt / t["tau_m"])
+
+
+def inertia_gain(t: dict[str, torch.Tensor], dt: float) -> torch.Tensor:
+    """g = (1 - exp(-b dt / J)) / b: the speed one step adds per unit of net torque."""
+    return -torch.expm1(-dt * t["b"] / t["J"]) / t["b"]
+
+
 def advance(s: MotorState, t: dict[str, torch.Tensor], u: torch.Tensor, p: MotorPlant
             ) -> tuple[MotorState, torch.Tensor]:
     """One dt of every trajectory under torque commands u [N, 1]: the next state and the rewards [N]."""
     command = u[..., 0].clamp(p.u_lo, p.u_hi)
-    torque = s.torque + p.dt / t["tau_m"] * (command - s.torque)
-    omega = s.omega + p.dt / t["J"] * (torque - t["b"] * s.omega - t["T_L"])
+    torque = s.torque + lag_gain(t, p.dt) * (command - s.torque)
+    omega = s.omega + inertia_gain(t, p.dt) * (torque - t["b"] * s.omega - t["T_L"])
     theta = s.theta + p.dt * omega
     error = (t["theta_d"] - theta).unsqueeze(-1)
     reward = -(error[..., 0].abs() + p.w_du * (u - s.u_prev)[..., 0].abs())
@@ -130,6 +145,6 @@ class MotorSim(BatchedSim):
 
     @staticmethod
     def rates(t: dict[str, torch.Tensor], p: MotorPlant) -> torch.Tensor:
-        """theta moves dt per unit of speed, omega dt / J per unit of net torque, the torque dt / tau_m per unit of
-        the command's gap."""
-        return torch.stack([torch.full_like(t["J"], p.dt), p.dt / t["J"], p.dt / t["tau_m"]], -1)
+        """theta moves dt per unit of speed, omega g per unit of net torque, the torque a per unit of the command's
+        gap (`inertia_gain`, `lag_gain`)."""
+        return torch.stack([torch.full_like(t["J"], p.dt), inertia_gain(t, p.dt), lag_gain(t, p.dt)], -1)
