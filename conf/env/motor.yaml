@@ -10,7 +10,8 @@ dt: 0.01  # s, 100 Hz sampling: gamma = 0.99 credits ~1 s, GAE's lambda ~0.17 s 
 J_range: [0.01, 0.1]  # kg m^2, the load's inertia: ten-fold across the training draws
 b: 1.0  # N m s / rad, viscous friction (fixed in training)
 tau_m: 0.05  # s, the actuator's lag from command to torque (fixed in training)
-T_L_range: [-0.5, 0.5]  # N m, a constant load torque per trajectory: only the integral holds the goal against it
+T_L_range: [-2.0, 2.0]  # N m, a constant load torque per trajectory: only the integral holds the goal against it
+  # (at [-0.5, 0.5] the learned P part left T_L / kp < 0.02 rad and PPO ignored the integral: docs/tasks.md)
 theta_d_range: [-1.0, 1.0]  # rad, desired angle
 theta0_range: [-1.0, 1.0]  # rad, initial angle (at rest, no torque)
 u_clip: [-10.0, 10.0]  # N m, the actuator clips the torque command to this box
