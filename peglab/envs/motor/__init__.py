@@ -20,6 +20,6 @@ MOTOR = register(Task(
     params=PARAMS, goals=GOALS, inits=INITS, validate=validate, error_key="angle_error",
     integral_key="angle_error_integral",
     tail_scales=(0.002,),  # rad: a fifth of the 0.01 that matters, as the peg's position channel
-    # kp = ki = 8: the discrete closed loop's spectral radius at most 0.998 over the training inertias, marginally
-    # above 1 at the shifted distribution's extreme (heavy, little friction, slow actuator); docs/tasks.md
+    # kp = ki = 8: the discrete closed loop's spectral radius (dt = 0.01) at most 0.989 over the training
+    # inertias, 1.003 at the shifted distribution's extreme (heavy, little friction, slow actuator); docs/tasks.md
     pi_gains={"kp": (8.0,), "ki": (8.0,), "bias": (0.0,)}))
