@@ -26,6 +26,7 @@ from peglab.config import RunConfig
 from peglab.envs import task
 from peglab.evaluation.protocol import audit_bounds, audit_seed, predict
 from peglab.learning.policy import mean_module
+from peglab.runtime import speedups
 from peglab.runtime.device import resolve_device
 from peglab.runtime.logs import LOG
 from peglab.stability.audit import audit_policy
@@ -64,7 +65,7 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
     cfg = cell_config(files)
     dev = resolve_device(device)
     t0 = time.perf_counter()
-    with files.lock():
+    with files.lock(), speedups.applied(cfg.speedups):  # the switches the cell ran with
         evals, audits = files.eval.read(), files.audit.read()
         points = sorted({(int(r[names.EVAL_MARK]), r[names.DISTRIBUTION]) for r in evals + audits})
         new_audit: list[tuple] = []
