@@ -244,9 +244,10 @@ def smoke_note(summary: dict) -> str | None:
             f"near 100% are expected; scale=quick trains it, ~2000 episodes)")
 
 
-def audit_legend(indent: str = "    ") -> str:
-    """What the summary's audit fractions mean, a line each, and where the audit is described."""
-    return "\n".join([*(f"{indent}{m}: {names.AUDIT_MEANINGS[m]}" for m in names.AUDIT_SHOWN),
+def audit_legend(indent: str = "    ", shown: tuple[str, ...] = names.AUDIT_SHOWN) -> str:
+    """What the summary's audit fractions mean, a line each (those `shown`: the task's), and where the audit is
+    described."""
+    return "\n".join([*(f"{indent}{m}: {names.AUDIT_MEANINGS[m]}" for m in shown),
                       f"{indent}(every audit fraction: {names.AUDIT_DOC})"])
 
 

@@ -267,5 +267,18 @@ def test_env_motor_runs_through_the_cli_the_api_and_the_arms_report(tmp_path):
     assert aggregate_main([str(sweep)]) == 0
     arms = (sweep / "report" / "arms.md").read_text()
     assert "| ppo 3x32 |" in arms and "| ppo_tc 3x32 |" in arms and "## PI baseline" in arms
+    assert "not_certified" not in arms  # the motor certifies nothing: no column of n/a
     metrics = set(pd.read_csv(sweep / "results.csv").metric)
     assert "mean_final_e_theta" in metrics and "mean_final_e_x" not in metrics  # the motor's own channel
+    # `peglab evaluate` prints the motor's audit metrics, `peglab knobs` reads its one-channel policies
+    out = subprocess.run([sys.executable, "-m", "peglab", "evaluate", str(cells["ppo_tc"]), "--trajectories", "8",
+                          "--samples", "100"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "eq_unstable" in out.stdout and "not_certified" not in out.stdout
+    out = subprocess.run([sys.executable, "-m", "peglab", "knobs", str(sweep)], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    knobs = pd.read_csv(sweep / "knobs.csv")
+    assert {"u0_theta", "kp_theta", "ki_theta", "std_theta", "cross"} <= set(knobs.knob)
+    assert set(knobs[knobs.knob == "cross"].value) == {0.0}  # one channel: no off-diagonal
+    assert aggregate_main([str(sweep)]) == 0  # a knobs.csv of the motor's knobs is read, not refused

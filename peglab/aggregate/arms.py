@@ -255,7 +255,9 @@ def write_arms_md(pool: Pool, out: Path, split: Split, arms: list[ArmCells], sha
              "last evaluation mark: the deterministic policy's return over the first train_horizon steps, the "
              "fractions of test trajectories with final error above 0.4 and 0.2, and the stability audit's "
              "fractions of (mu, goal) draws (`pred_gt_0.2` / `_0.4`: predicted final error above 0.2 / 0.4; "
-             "`eq_missing`, `eq_unstable`) and of sampled states (`not_certified`). "
+             "`eq_missing`, `eq_unstable`)"
+             + (" and of sampled states (`not_certified`). " if any(c.startswith("audit/not_certified/")
+                                                                    for c in table.columns) else ". ") +
              "Only done, verified cells are in the numbers (with `--partial` also the unfinished ones).\n",
              "## Training", md_table(training),
              "## At each arm's last mark", md_table(marks),

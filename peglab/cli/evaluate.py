@@ -30,10 +30,11 @@ def format_evaluation(ev) -> str:
 
     BOX = "box_edge_failures"
 
+    shown = tuple(m for m in names.AUDIT_SHOWN if m in ev.audit)  # the task's (the motor has no certified set)
     lines.append("  stability audit: " + ", ".join(
-        f"{m} {'n/a' if ev.audit.get(m) != ev.audit.get(m) else f'{100 * ev.audit[m]:.2f}%'}"
-        for m in names.AUDIT_SHOWN))
-    lines.append(audit_legend())
+        f"{m} {'n/a' if ev.audit[m] is None or ev.audit[m] != ev.audit[m] else f'{100 * ev.audit[m]:.2f}%'}"
+        for m in shown))
+    lines.append(audit_legend(shown=shown))
     for c in ev.confusion.to_dict("records"):  # the same audit, trajectory by trajectory
         c = {k: v if k == "threshold" else int(v) for k, v in c.items() if k in ("threshold", *COUNTS, BOX)}
         rate = lambda a, b: "n/a" if a + b == 0 else f"{100 * a / (a + b):.1f}%"  # noqa: E731

@@ -1,7 +1,8 @@
 """`peglab knobs FOLDER`: every trained cell's policy at each checkpoint mark, read as a controller (knobs.csv).
 
 For each done training cell under FOLDER and each of its checkpoints at `scale.checkpoint_marks`, the deterministic
-policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory settles to):
+policy at the goal with no integral, e = 0 and sigma = 0 (the state a trajectory settles to), named here for the
+peg (another task's: its outputs for the actions, its channels for the errors, e.g. the motor's u0_theta, kp_theta):
 - `u0_x`, `u0_z`: its action there (for C-PPO the biases b);
 - `kp_x`, `kp_f`: du_x/de_x and du_z/de_f, the proportional gains (the diagonal of the policy's Jacobian);
   `ki_x`, `ki_f`: du/dsigma on the same channels (absent for algo=ppo, which does not read sigma); `cross`: the
@@ -29,6 +30,7 @@ import yaml
 from peglab import names
 from peglab.algos import spec
 from peglab.checkpoints import load_weights
+from peglab.envs import task
 from peglab.policy import build_actor, gaussian_head
 from peglab.store import CellFiles, atomic_write
 from peglab.validation import from_dict
@@ -36,26 +38,35 @@ from peglab.validation import from_dict
 COLUMNS = ("cell", "algo", "actor", "critic", "seed", "episode", "knob", "value")
 
 
+def _off_diagonal(j: torch.Tensor) -> list[float]:
+    return [abs(float(j[a, c])) for a in range(j.shape[0]) for c in range(j.shape[1]) if a != c]
+
+
 @torch.no_grad()
-def policy_knobs(actor, integral: bool) -> dict[str, float]:
-    """The knobs above for one (solo) actor; `integral`: the policy reads sigma (algo.integral_input)."""
+def policy_knobs(actor, integral: bool, task_name: str = "peg") -> dict[str, float]:
+    """The knobs above for one (solo) actor of the task `task_name`, action i read against error channel i (the
+    peg: u_x, u_z against e_x, e_f); `integral`: the policy reads sigma (algo.integral_input). Actions are named
+    by the task's outputs (the peg's x, z), channels by its channels (x, f)."""
+    t = task(task_name)
+    acts = t.outputs if len(t.outputs) == t.actions else tuple(f"a{i}" for i in range(t.actions))
     head = gaussian_head(actor)
     mean = head.mean
-    zero = torch.zeros(1, 2)
+    zero = torch.zeros(1, len(t.channels))
     inputs = (zero, zero) if integral else (zero,)
     u0 = mean(*inputs)[0]
     with torch.enable_grad():
         jac = torch.func.jacrev(lambda *x: mean(*x)[0], argnums=tuple(range(len(inputs))))(*inputs)
-    je = jac[0][:, 0, :]  # [2 actions, 2 error channels]
-    out = {"u0_x": float(u0[0]), "u0_z": float(u0[1]), "kp_x": float(je[0, 0]), "kp_f": float(je[1, 1])}
-    cross = [abs(float(je[0, 1])), abs(float(je[1, 0]))]
+    je = jac[0][:, 0, :]  # [actions, error channels]
+    out = {f"u0_{a}": float(u0[i]) for i, a in enumerate(acts)}
+    out |= {f"kp_{c}": float(je[i, i]) for i, c in enumerate(t.channels)}
+    cross = _off_diagonal(je)
     if integral:
         js = jac[1][:, 0, :]
-        out |= {"ki_x": float(js[0, 0]), "ki_f": float(js[1, 1])}
-        cross += [abs(float(js[0, 1])), abs(float(js[1, 0]))]
-    out["cross"] = max(cross)
+        out |= {f"ki_{c}": float(js[i, i]) for i, c in enumerate(t.channels)}
+        cross += _off_diagonal(js)
+    out["cross"] = max(cross, default=0.0)
     std = head.log_std.detach().exp().reshape(-1)
-    out |= {"std_x": float(std[0]), "std_z": float(std[1])}
+    out |= {f"std_{a}": float(std[i]) for i, a in enumerate(acts)}
     if hasattr(mean, "knobs"):  # a mean's own readings (C-PPO's gain knobs: algos.cppo_mean)
         out |= mean.knobs()
     return out
@@ -81,7 +92,7 @@ def cell_knobs(root: Path, name: str) -> list[tuple]:
             continue
         load_weights(actor, path)
         rows += [(name, cfg.algo.name, cfg.net.actor, cfg.net.critic, cfg.seed, mark, k, v)
-                 for k, v in policy_knobs(actor, cfg.algo.integral_input).items()]
+                 for k, v in policy_knobs(actor, cfg.algo.integral_input, cfg.env.name).items()]
     return rows
 
 
