@@ -26,10 +26,39 @@ def test_the_workstation_scale_lists_its_arms_in_the_claims_order():
 @pytest.mark.parametrize("arms, match", [("[ppo_tc:77]", r"scale.arms\[0\].*net one of"),
                                          ("[ppo_tc]", r"scale.arms\[0\].*algo:net"),
                                          ("[ppo:256]", r"scale.arms\[0\].*in no grid"),
-                                         ("[ppo_tc:256,ppo_tc:256]", "distinct"), ("[]", "distinct")])
+                                         ("[ppo_tc:256,ppo_tc:256]", r"scale.arms\[1\].*seeds \[0, 1, 2\] an earlier"),
+                                         ("[ppo_tc:256@0+1,ppo_tc:256@1]", r"scale.arms\[1\].*seeds \[1\] an earlier"),
+                                         ("[ppo_tc:256@7]", r"scale.arms\[0\].*seeds \[7\] are not in scale.seeds"),
+                                         ("[ppo_tc:256@x]", r"scale.arms\[0\].*integers joined by \+"),
+                                         ("[ppo_tc:32@0]", r"scale.arms\[0\].*narrow arm.*from 128 units"),
+                                         ("[]", "non-empty")])
 def test_a_bad_arm_is_refused_naming_the_key(arms, match):
     with pytest.raises(ValueError, match=match):
         compose(["scale=workstation", f"scale.arms={arms}"])
+
+
+def test_an_entry_names_the_seeds_it_trains_and_the_report_expects_their_union():
+    from peglab.aggregate.data import Pool
+    from peglab.schema.presets import entry_seeds, planned_seeds
+
+    assert entry_seeds("cppo:512@2+0", [0, 1, 2]) == [0, 2] and entry_seeds("cppo:512", [0, 1, 2]) == [0, 1, 2]
+    assert arm_of("cppo:512@1+2") == ("cppo", "512", Arm("cppo", 512, 512))
+    arms = ["ppo_tc:32", "cppo:512@0", "ppo_tc:256@1", "cppo:512@2"]
+    assert planned_seeds(arms, [0, 1, 2]) == {("ppo_tc", 32, 32): [0, 1, 2], ("cppo", 512, 512): [0, 2],
+                                              ("ppo_tc", 256, 256): [1]}
+    cfg = compose(["scale=workstation", f"scale.arms=[{','.join(arms)}]"])  # valid: no (arm, seed) twice
+    jobs = rp.arm_jobs({**rp.scale_config("workstation"), "arms": list(cfg.scale.arms)}, [], 1)
+    assert [label for label, _, _ in jobs] == ["ppo_tc 3x32 seeds [0, 1, 2]", "cppo 3x512 seed 0",
+                                               "ppo_tc 3x256 seed 1", "cppo 3x512 seed 2"]
+    assert jobs[2][1][-1] == "seed=1"
+    pool = Pool(scale={"seeds": [0, 1, 2], "arms": arms})
+    assert pool.expected("overfitting") == [(Arm("ppo_tc", 32, 32), 0), (Arm("ppo_tc", 32, 32), 1),
+                                            (Arm("ppo_tc", 32, 32), 2), (Arm("ppo_tc", 256, 256), 1),
+                                            (Arm("cppo", 512, 512), 0), (Arm("cppo", 512, 512), 2)]
+    # the estimate counts the seeds the entries train: two cppo 3x512 seeds, one ppo_tc 3x256
+    by = {label: hours for label, _, hours in jobs}
+    assert rp.estimate_cpu_hours({**rp.scale_config("workstation"), "arms": arms})["overfitting"] == pytest.approx(
+        sum(by.values()))
 
 
 def test_arms_is_a_runtime_key_a_cell_written_without_it_resumes():
@@ -62,6 +91,9 @@ def test_the_queue_runs_each_arm_in_order_wide_seeds_apart():
     labels = [label for label, _, _ in jobs]
     assert labels[:5] == ["ppo_tc 3x256 seed 0", "ppo_tc 3x256 seed 1", "ppo_tc 3x256 seed 2",
                           "ppo_tc 3x32 seeds [0, 1, 2]", "cppo 3x512/3x32 seed 0"]
+    # every claim's arm has a seed before the costliest arms' others run
+    assert labels[8:] == ["ppo_tc 3x512/3x32 seed 0", "cppo 3x512 seed 0", "ppo_tc 3x512/3x32 seed 1",
+                          "ppo_tc 3x512/3x32 seed 2", "cppo 3x512 seed 1", "cppo 3x512 seed 2"]
     first = jobs[0][1]
     assert first[:3] == ["-m", "experiment=overfitting", "threads=1"] and first[-3:] == ["algo=ppo_tc", "net=256",
                                                                                         "seed=0"]

@@ -22,7 +22,7 @@ from peglab.algos import ALGOS
 from peglab.cells.identity import flatten, format_value, label
 from peglab.evaluation.confusion import BOX_EDGE, box_edge
 from peglab.schema import budget
-from peglab.schema.presets import Arm, selected_arms
+from peglab.schema.presets import Arm, planned_seeds, selected_arms
 
 
 @dataclass
@@ -58,8 +58,11 @@ class Pool:
                 for a in selected_arms(experiment, self.scale.get("arms"))]
 
     def expected(self, experiment: str) -> list[tuple[Arm, int]]:
+        """The (arm, seed) cells the scale trains: every seed of each arm, or those its `scale.arms` entries name."""
         seeds = self.scale.get("seeds") or []
-        return [(arm, s) for arm in self.arms(experiment) for s in seeds]
+        planned = planned_seeds(self.scale.get("arms"), seeds)
+        return [(arm, s) for arm in self.arms(experiment)
+                for s in planned.get((arm.algo, arm.actor, arm.critic), seeds)]
 
     def variant_of(self, cell: Cell) -> str:
         """A trained cell's swept keys as it ran them (`arm_words`: `algo.lr=0.0001 (default)`, `algo.lr=0.0003`);

@@ -34,8 +34,11 @@ from peglab.schema import budget
 from peglab.schema.presets import (
     CONF_DIR,
     PRESETS,
+    WIDE_SPLIT_MIN_WIDTH,
     arm_of,
+    entry_seeds,
     evaluates_checkpoints,
+    planned_seeds,
     preset_arms,
     selected_arms,
     trained_by,
@@ -84,7 +87,6 @@ def presets_of(scale: dict) -> list[str]:
 FLOP_MODEL_MIN_WIDTH = 128
 UPDATE_GFLOPS = 45.0
 COLLECTION_SHARE = 0.1
-WIDE_SPLIT_MIN_WIDTH = 128  # scale.arms: from this width an arm's seeds run one process each (no group gain)
 
 
 def _env() -> dict:
@@ -144,6 +146,7 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
     seen: set = set()
     out = {}
     seeds = len(scale["seeds"])
+    planned = planned_seeds(scale.get("arms"), scale["seeds"])  # what scale.arms trains of each arm
     for exp in presets_of(scale):
         secs = 0.0
         for arm in selected_arms(exp, scale.get("arms")):
@@ -158,15 +161,16 @@ def estimate_cpu_hours(scale: dict) -> dict[str, float]:
                 continue
             seen.add(key)
             split = scale.get("arms") is not None and width >= WIDE_SPLIT_MIN_WIDTH
-            secs += 3600 * arm_hours(arm, sc, seeds, grouped=not split)
+            secs += 3600 * arm_hours(arm, sc, len(planned.get(key, scale["seeds"])), grouped=not split)
         out[exp] = secs / 3600
     return out
 
 
 def arm_jobs(scale: dict, common: list[str], threads: int) -> list[tuple[str, list[str], float]]:
     """`scale.arms` as a queue of jobs in its order: (label, the command line's arguments, CPU-hours): an arm's
-    seeds one process each from WIDE_SPLIT_MIN_WIDTH units on (a group gains nothing there), else one replicate
-    group; each arm under the first training preset whose grid holds it."""
+    seeds (those its entry names after "@", else the scale's) one process each from WIDE_SPLIT_MIN_WIDTH units on
+    (a group gains nothing there), else one replicate group; each arm under the first training preset whose grid
+    holds it."""
     jobs = []
     trains = [p for p in presets_of(scale) if not evaluates_checkpoints(p)]
     for entry in scale["arms"]:
@@ -176,7 +180,7 @@ def arm_jobs(scale: dict, common: list[str], threads: int) -> list[tuple[str, li
         base = ["-m", f"experiment={exp}", f"threads={threads}", *common, f"algo={algo}", f"net={net}"]
         if max(arm.actor, arm.critic) >= WIDE_SPLIT_MIN_WIDTH:
             hours = arm_hours(arm, sc, 1, grouped=False)
-            jobs += [(f"{arm.label} seed {s}", [*base, f"seed={s}"], hours) for s in scale["seeds"]]
+            jobs += [(f"{arm.label} seed {s}", [*base, f"seed={s}"], hours) for s in entry_seeds(entry, scale["seeds"])]
         else:
             jobs.append((f"{arm.label} seeds {scale['seeds']}", base, arm_hours(arm, sc, len(scale["seeds"]), True)))
     return jobs
@@ -228,9 +232,11 @@ def main(argv: list[str] | None = None) -> int:
     common = [f"scale={args.scale}", f"name={args.name}", f"out_dir={args.out_dir}", *args.overrides]
     try:
         queue = arm_jobs(scale, common, max(1, (os.cpu_count() or 1) // args.jobs)) if arms else []
-    except (ValueError, StopIteration):
+    except ValueError as exc:
+        raise SystemExit(f"peglab reproduce: error: scale.arms of conf/scale/{args.scale}.yaml: {exc}") from None
+    except StopIteration:
         raise SystemExit(f"peglab reproduce: error: scale.arms={arms} of conf/scale/{args.scale}.yaml: each entry "
-                         "algo:net, in a grid of the scale's presets") from None
+                         "algo:net[@seeds], in a grid of the scale's presets") from None
     if args.scale != "tiny":
         est = estimate_cpu_hours(scale)
         print(f"Estimated CPU-hours at scale={args.scale} (one core per job, each job a replicate group of the "

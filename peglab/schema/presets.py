@@ -64,13 +64,45 @@ def preset_arms(experiment: str) -> list[Arm]:
     return [Arm(a, *_net_option(n)) for a in _options(params["algo"]) for n in _options(params["net"])]
 
 
+WIDE_SPLIT_MIN_WIDTH = 128  # scale.arms: from this width an arm's seeds run one process each (no group gain)
+
+
 def arm_of(entry: str) -> tuple[str, str, Arm]:
-    """A `scale.arms` entry, "algo:net" (a conf/net option), as (algo, net option, its Arm); ValueError otherwise."""
-    algo, sep, net = str(entry).partition(":")
+    """A `scale.arms` entry, "algo:net" (a conf/net option) with the seeds it trains after an optional "@"
+    (`entry_seeds`), as (algo, net option, its Arm); ValueError otherwise."""
+    algo, sep, net = str(entry).partition("@")[0].partition(":")
     options = sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
     if not sep or not algo or net not in options:
-        raise ValueError(f"{entry!r} is not an arm: write it algo:net, net one of {', '.join(options)}")
+        raise ValueError(f"{entry!r} is not an arm: write it algo:net or algo:net@seeds (e.g. cppo:512@1+2), net "
+                         f"one of {', '.join(options)}")
     return algo, net, Arm(algo, *_net_option(net))
+
+
+def entry_seeds(entry: str, seeds: list[int]) -> list[int]:
+    """The seeds a `scale.arms` entry trains: those after its "@", joined by "+" ("cppo:512@1+2": 1 and 2), in
+    `seeds`' order; without "@" every one of `seeds` (the scale's). ValueError for a seed not in `seeds`. A wide
+    arm may so run its first seed before another arm's and its others later (a narrow arm trains its seeds as one
+    replicate group: validation refuses "@" there)."""
+    _, at, text = str(entry).partition("@")
+    if not at:
+        return list(seeds)
+    try:
+        named = {int(s) for s in text.split("+")}
+    except ValueError:
+        raise ValueError(f"{entry!r}: the seeds after @ are integers joined by + (e.g. @0 or @1+2)") from None
+    if not named <= set(seeds):
+        raise ValueError(f"{entry!r}: seeds {sorted(named - set(seeds))} are not in scale.seeds={list(seeds)}")
+    return [s for s in seeds if s in named]
+
+
+def planned_seeds(arms: list[str] | None, seeds: list[int]) -> dict[tuple[str, int, int], list[int]]:
+    """(algo, actor, critic) -> the seeds `scale.arms` trains of it, over all its entries, in `seeds`' order
+    (empty for None: every arm trains `seeds`)."""
+    out: dict[tuple[str, int, int], set[int]] = {}
+    for e in arms or []:
+        a = arm_of(e)[2]
+        out.setdefault((a.algo, a.actor, a.critic), set()).update(entry_seeds(e, seeds))
+    return {k: [s for s in seeds if s in v] for k, v in out.items()}
 
 
 def selected_arms(experiment: str, arms: list[str] | None) -> list[Arm]:

@@ -119,15 +119,24 @@ def validate_scale(scale: ScaleConfig, job: str) -> None:
                  f"must train: list one of {presets.trained_by(p, list(PRESETS))} too")
     if scale.arms is not None:
         grids = {(a.algo, a.actor, a.critic) for p in scale.presets for a in presets.preset_arms(p)}
-        if not scale.arms or len(set(scale.arms)) != len(scale.arms):
-            fail("scale.arms", scale.arms, "must be null or a non-empty list of distinct algo:net entries")
+        if not scale.arms:
+            fail("scale.arms", scale.arms, "must be null or a non-empty list of algo:net[@seeds] entries")
+        runs: set = set()
         for i, entry in enumerate(scale.arms):
             try:
                 _, _, arm = presets.arm_of(entry)
+                seeds = presets.entry_seeds(entry, list(scale.seeds))
             except ValueError as exc:
                 fail(f"scale.arms[{i}]", entry, str(exc))
-            if (arm.algo, arm.actor, arm.critic) not in grids:
+            key = (arm.algo, arm.actor, arm.critic)
+            if key not in grids:
                 fail(f"scale.arms[{i}]", entry, f"is in no grid of scale.presets={list(scale.presets)}")
+            if "@" in str(entry) and max(arm.actor, arm.critic) < presets.WIDE_SPLIT_MIN_WIDTH:
+                fail(f"scale.arms[{i}]", entry, "names seeds of a narrow arm, which trains all of scale.seeds as one "
+                     f"replicate group: only arms from {presets.WIDE_SPLIT_MIN_WIDTH} units take @seeds")
+            if twice := sorted(s for s in seeds if (key, s) in runs):
+                fail(f"scale.arms[{i}]", entry, f"trains seeds {twice} an earlier entry of the same arm trains")
+            runs.update((key, s) for s in seeds)
     if scale.failure_window == 1 or scale.failure_window < 0:
         fail("scale.failure_window", scale.failure_window,
               "must be 0 (no failure classes) or >= 2 steps (a longer window than the test horizon takes it all)")
