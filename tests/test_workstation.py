@@ -15,7 +15,7 @@ from peglab.schema.presets import Arm, arm_of, selected_arms
 
 def test_the_workstation_scale_lists_its_arms_in_the_claims_order():
     cfg = compose(["scale=workstation", "experiment=overfitting"])
-    assert cfg.scale.arms[:3] == ["ppo_tc:256", "ppo_tc:32", "cppo:512c32"] and cfg.scale.wide is None
+    assert cfg.scale.arms[:3] == ["ppo_tc:256", "ppo_tc:32", "cppo:512c32@0+1"] and cfg.scale.wide is None
     assert cfg.scale.episodes == 3000 and cfg.scale.eval_trajectories == 1000
     assert arm_of("cppo:512c32") == ("cppo", "512c32", Arm("cppo", 512, 32))
     assert selected_arms("overfitting", ["cppo:512c32", "ppo_tc:256"]) == [Arm("ppo_tc", 256, 256),
@@ -92,7 +92,8 @@ def test_the_queue_runs_each_arm_in_order_wide_seeds_apart():
     assert labels[:5] == ["ppo_tc 3x256 seed 0", "ppo_tc 3x256 seed 1", "ppo_tc 3x256 seed 2",
                           "ppo_tc 3x32 seeds [0, 1, 2]", "cppo 3x512/3x32 seed 0"]
     # every claim's arm has a seed before the costliest arms' others run
-    assert labels[8:] == ["ppo_tc 3x512/3x32 seed 0", "cppo 3x512 seed 0", "ppo_tc 3x512/3x32 seed 1",
+    assert labels[5:] == ["cppo 3x512/3x32 seed 1", "cppo 3x32 seeds [0, 1, 2]", "cppo 3x512/3x32 seed 2",
+                          "ppo_tc 3x512/3x32 seed 0", "cppo 3x512 seed 0", "ppo_tc 3x512/3x32 seed 1",
                           "ppo_tc 3x512/3x32 seed 2", "cppo 3x512 seed 1", "cppo 3x512 seed 2"]
     first = jobs[0][1]
     assert first[:3] == ["-m", "experiment=overfitting", "threads=1"] and first[-3:] == ["algo=ppo_tc", "net=256",

@@ -15,7 +15,9 @@ seeds: [0, 1, 2]
 generalization_episode: 3000  # experiment=generalization evaluates this checkpoint (not run at this scale)
 failure_window: 1000  # tail steps (2 s) kept per test trajectory to classify its failure
 presets: [overfitting]  # what `make reproduce-paper SCALE=workstation` runs
-arms: [ppo_tc:256, ppo_tc:32, cppo:512c32, cppo:32, ppo_tc:512c32@0, cppo:512@0, ppo_tc:512c32@1+2, cppo:512@1+2]
+arms: [ppo_tc:256, ppo_tc:32, cppo:512c32@0+1, cppo:32, cppo:512c32@2, ppo_tc:512c32@0, cppo:512@0,
+       ppo_tc:512c32@1+2, cppo:512@1+2]
   # of the overfitting grid, in the order they run: PPO 3x256 (collapses?) and its 3x32 control, C-PPO 3x512/3x32
-  # (learns?) and its control, then one seed each of PPO 3x512/3x32 (fails?) and C-PPO 3x512/3x512 (unstable?), the
-  # costliest, so that every claim has a seed before either arm's others run (`@seeds`: the seeds an entry trains)
+  # (learns?) with its control before its third seed (its verdict needs the control), then one seed each of PPO
+  # 3x512/3x32 (fails?) and C-PPO 3x512/3x512 (unstable?), the costliest, before either arm's others: every claim
+  # has a seed first (`@seeds`: the seeds an entry trains)
