@@ -165,7 +165,10 @@ def test_reaudit_gives_an_older_cell_the_audit_and_predictions_a_new_run_writes(
     new_audit[~new_audit["metric"].isin(["pred_gt_0.2", "pred_gt_0.4", "eq_windup"])].to_csv(files.audit.path,
                                                                                              index=False)
     files.write_provenance(checksums=files.checksums())
+    summary = files.read_summary()
+    files.write_summary({**summary, "audit": {k: v for k, v in summary["audit"].items() if "pred_gt" not in k}})
     assert reaudit_main([str(tmp_path / "sweep")]) == 0
+    assert files.read_summary() == summary  # its audit section from the new rows, the rest as it was
     again = pd.read_csv(files.eval.path, keep_default_na=False)
     assert tuple(again.columns) == names.eval_columns(PEG)
     pd.testing.assert_frame_equal(again.drop(columns=added), new_eval.drop(columns=added))

@@ -244,8 +244,11 @@ class CellFiles:
         """sha256 of each metrics table, as recorded when the cell is done and verified by the aggregator."""
         return {t.path.name: c for t in self.tables() if (c := t.checksum()) is not None}
 
-    def mark_done(self, summary: dict[str, Any]) -> None:
+    def write_summary(self, summary: dict[str, Any]) -> None:
         atomic_write(self.summary, json.dumps(summary, indent=2) + "\n")
+
+    def mark_done(self, summary: dict[str, Any]) -> None:
+        self.write_summary(summary)
         self.write_provenance(checksums=self.checksums())
         self.finish(names.DONE)
         atomic_write(self.done, now() + "\n")

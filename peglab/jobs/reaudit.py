@@ -4,7 +4,8 @@ each test trajectory, on the policies a cell already evaluated, without rolling 
 A change of the audit is measured on the same policies: the cell's eval rows carry each test trajectory's (mu,
 goal) beside what its rollout measured, so the prediction of each is recomputed from those alone (the rollout's
 numbers, `final_error` and the rest, are kept as written; `final_x` / `final_z` stay empty where the rollout did
-not keep them), and every audited (mark, distribution) is audited again on the same draws (`audit_seed`). The
+not keep them), and every audited (mark, distribution) is audited again on the same draws (`audit_seed`), and
+summary.json's audit section rewritten from the new rows. The
 policy of a mark is the checkpoint that evaluation read: the cell's own (`CellFiles.checkpoint_at`), a
 generalization cell's source checkpoint (its sha256 checked), or the policy as built for an untrained one (PI).
 The tables are rewritten atomically, the checksums in provenance.json renewed and the re-audit recorded there
@@ -24,7 +25,7 @@ from peglab.cells.checkpoints import cell_config, policy_at
 from peglab.cells.store import CellFiles, git_state, now, sha256_file
 from peglab.config import RunConfig
 from peglab.envs import task
-from peglab.evaluation.protocol import audit_bounds, audit_seed, predict
+from peglab.evaluation.protocol import audit_bounds, audit_seed, predict, summarize
 from peglab.learning.policy import mean_module
 from peglab.runtime import speedups
 from peglab.runtime.device import resolve_device
@@ -83,6 +84,8 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
                                   if m in res.fractions]  # the task's own (the peg's: all)
         files.eval.rewrite(evals)
         files.audit.rewrite([dict(zip(names.AUDIT_COLUMNS, map(str, row), strict=True)) for row in new_audit])
+        # summary.json's audit is its last mark's rows: rewritten from them (the rest of it read back unchanged)
+        files.write_summary({**files.read_summary(), "audit": summarize(cfg, files)["audit"]})
         prov = files.read_provenance()
         record = {"time": now(), "git": git_state(), "seconds": round(time.perf_counter() - t0, 1)}
         files.write_provenance(checksums=files.checksums(), reaudits=[*prov.get("reaudits", []), record])
