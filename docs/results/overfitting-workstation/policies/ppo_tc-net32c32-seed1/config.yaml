@@ -102,10 +102,13 @@ scale:
   arms:
   - ppo_tc:256
   - ppo_tc:32
-  - cppo:512c32
+  - cppo:512c32@0+1
   - cppo:32
-  - ppo_tc:512c32
-  - cppo:512
+  - cppo:512c32@2
+  - ppo_tc:512c32@0
+  - cppo:512@0
+  - ppo_tc:512c32@1+2
+  - cppo:512@1+2
 audit:
   samples: 20000
   contact_fraction: 0.5
@@ -138,6 +141,18 @@ final_window: 5
 device: cpu
 threads: '1'
 compile: auto
+speedups:
+  fused_adam: true
+  head_log_prob: true
+  shared_loss_params: true
+  no_explained_variance: true
+  trusted_guards: true
+  untracked_trajectories: true
+  fused_exploration: true
+  batched_matmuls: true
+  weight_cache: true
+  sigmoid_tanh: true
+  unchecked_tensordicts: true
 name: paper
 out_dir: outputs
 logger: none
