@@ -227,3 +227,33 @@ def test_the_goal_integral_state_is_found_where_a_full_newton_step_overshoots():
     sigma, ok = solve_goal_equilibrium(fn, torch.full((1, 2), 0.5, dtype=torch.float64), 2, 50, 1e-12)
     assert ok.all()
     assert sigma.tolist() == [pytest.approx([lo, lo], abs=1e-10)]
+
+
+def test_the_goal_integral_state_is_found_from_the_start_grid_where_sigma_zero_cannot_move():
+    """pi(0, sigma) = 2 cos(sigma) - 1 per channel, u* = -2: sigma = 0 is a maximum of the map (dpi/dsigma = 0, no
+    Newton step), so the single start there stalled with residual 3 and the audit read windup (a start that cannot
+    reach the root: ppo_tc 3x256 seed 2 of overfitting-workstation read windup so on 998 of 1000 draws whose rollouts
+    settled); from the grid point whose
+    output lies nearest u* (|sigma| = 10^(1/3)) Newton converges to a root, |sigma| = 2 pi / 3."""
+    from peglab.stability.goal import solve_goal_equilibrium
+
+    def fn(S):
+        return 2 * torch.cos(S[..., 2:]) - 1
+
+    u_star = torch.full((3, 2), -2.0, dtype=torch.float64)
+    sigma, ok = solve_goal_equilibrium(fn, u_star, 2, 50, 1e-12)
+    assert ok.all()
+    assert sigma.abs().flatten().tolist() == pytest.approx([2 * math.pi / 3] * 6, abs=1e-9)
+    assert not solve_goal_equilibrium(fn, u_star, 2, 50, 1e-12, starts=0)[1].any()
+
+
+def test_the_start_grid_is_zero_and_a_symmetric_log_scale_per_channel_within_its_budget():
+    from peglab.stability.goal import start_grid
+
+    one = start_grid(1, torch.float64, "cpu")
+    assert one.shape == (39, 1) and one[0, 0] == 0
+    assert sorted(one[1:20, 0].tolist()) == pytest.approx([10 ** (k / 3) for k in range(-9, 10)])
+    assert torch.equal(one[20:], -one[1:20])
+    assert start_grid(2, torch.float64, "cpu").shape == (39 ** 2, 2)
+    three = start_grid(3, torch.float64, "cpu")
+    assert len(three) <= 4096 and three.shape[1] == 3 and (three == 0).all(-1).any()

@@ -25,17 +25,22 @@ def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, -2)
 
 
-def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, tol: float, halvings: int = 8
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+def start_grid(channels: int, dtype: torch.dtype, device: torch.device | str, budget: int = 4096) -> torch.Tensor:
+    """Integral states to start the goal's solve from where sigma = 0 fails [G, channels]: per channel 0 and
+    +-10^k on a log scale from 1e-3 to 1e3 (the integral's scale is the policy's to choose and differs by channel),
+    the product over channels, at most `budget` points (fewer values per channel with more channels)."""
+    per = max(1, min(19, int((budget ** (1 / channels) - 1) / 2)))
+    mags = torch.logspace(-3, 3, per, dtype=dtype, device=device)
+    values = torch.cat([mags.new_zeros(1), mags, -mags])
+    return torch.cartesian_prod(*[values] * channels).reshape(-1, channels)
 
-    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) scaled by the one of 1, 1/2, ...,
-    1/2^(halvings-1) whose residual is smallest (the first that lowers it at all overshot: a full step from sigma = 0
-    can land far out on a tanh network's flat part, a little lower than where it started, and stall there); a row
-    whose residual no scale lowers has no reachable equilibrium from here and leaves the iteration.
-    """
+
+def _damped_newton(fn, sigma: torch.Tensor, u_star: torch.Tensor, iters: int, tol: float, halvings: int
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton for pi(0, sigma) = u* from `sigma` (each row its own start); returns (sigma, residual)."""
     n, actions = u_star.shape
-    sigma = torch.zeros(n, channels, dtype=u_star.dtype, device=u_star.device)
+    channels = sigma.shape[-1]
+    sigma = sigma.clone()
 
     def residual(sig, target):
         return fn(torch.cat([torch.zeros_like(sig), sig], -1)) - target
@@ -57,4 +62,36 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, 
         sa[improved], Ra[improved] = cand[best, pick][improved], Rc[best, pick][improved]
         sigma[active], R[active] = sa, Ra
         active = active[improved & (Ra.norm(dim=-1) > tol)]
-    return sigma, R.norm(dim=-1) <= tol
+    return sigma, R.norm(dim=-1)
+
+
+def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, tol: float, halvings: int = 8,
+                           starts: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
+
+    Each iteration takes the Newton step (pseudo-inverse of dpi/dsigma) scaled by the one of 1, 1/2, ...,
+    1/2^(halvings-1) whose residual is smallest (the first that lowers it at all overshot: a full step from sigma = 0
+    can land far out on a tanh network's flat part, a little lower than where it started, and stall there); a row
+    whose residual no scale lowers leaves the iteration. The first start is sigma = 0; a row it misses starts again
+    from the `starts` points of `start_grid` whose pi(0, sigma) lies nearest its u* (pi(0, sigma) does not depend on
+    the row, so the grid is one batch), in that order, until one converges: from sigma = 0 a policy's map can
+    offer no descent that reaches the root its rollouts settle at.
+    """
+    n = len(u_star)
+    sigma, r = _damped_newton(fn, u_star.new_zeros(n, channels), u_star, iters, tol, halvings)
+    ok = r <= tol
+    missed = torch.nonzero(~ok).squeeze(-1)
+    if missed.numel() and starts > 0:
+        grid = start_grid(channels, u_star.dtype, u_star.device)
+        out = fn(torch.cat([torch.zeros_like(grid), grid], -1))  # [G, actions]
+        nearest = torch.cat([torch.cdist(part, out).topk(min(starts, len(grid)), largest=False).indices
+                             for part in u_star[missed].split(4096)])  # [m, starts]
+        for k in range(nearest.shape[1]):
+            left = ~ok[missed]
+            if not left.any():
+                break
+            rows = missed[left]
+            s_k, r_k = _damped_newton(fn, grid[nearest[left, k]], u_star[rows], iters, tol, halvings)
+            hit = r_k <= tol
+            sigma[rows[hit]], ok[rows[hit]] = s_k[hit], True
+    return sigma, ok
