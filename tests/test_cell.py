@@ -102,8 +102,11 @@ def test_interrupted_cell_resumes_to_the_same_metrics(tiny_cfg, tmp_path):
 def test_a_done_cell_is_not_rerun_and_a_changed_config_is_refused(tiny_cfg, tmp_path):
     run_cell(tiny_cfg(), tmp_path / "cell")
     mtime = (tmp_path / "cell" / names.CURVE_FILE).stat().st_mtime_ns
+    written = (tmp_path / "cell" / names.CONFIG_FILE).read_text()
     run_cell(tiny_cfg("device=cpu", "threads=2"), tmp_path / "cell")  # runtime keys may differ
     assert (tmp_path / "cell" / names.CURVE_FILE).stat().st_mtime_ns == mtime
+    # ... and its config.yaml still says what it ran (the visit's threads=2 not written over it)
+    assert (tmp_path / "cell" / names.CONFIG_FILE).read_text() == written
     with pytest.raises(ValueError, match="differs in: algo.lr"):
         run_cell(tiny_cfg("algo.lr=0.001"), tmp_path / "cell")
 

@@ -153,7 +153,8 @@ class CellFiles:
         """Create the folder and write config.yaml, or check that an existing cell ran the same config.
 
         Keys in `runtime_keys` (device, threads, ...; dotted for nested ones) may differ between a run and its
-        resumption; any other difference is refused, so one folder never mixes two configs. With `restart`, a
+        resumption (config.yaml then holds the resumption's); any other difference is refused, so one folder never
+        mixes two configs. A done cell's config.yaml is left as it is: it says what ran. With `restart`, a
         folder holding another config is moved aside (to `<folder>.replaced-<time>`, nothing is deleted) and the
         cell starts afresh.
         """
@@ -180,6 +181,8 @@ class CellFiles:
                     "rerun with the same config to resume it, give this run its own folder (name=... or "
                     "out_dir=...), or force a fresh run with restart=true (the old folder is moved aside, not "
                     "deleted)")
+            elif self.done.exists():
+                return
         atomic_write(self.config, yaml.safe_dump(config, sort_keys=False))
 
     def read_config(self) -> dict[str, Any]:

@@ -187,13 +187,24 @@ def _finite_or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def last_eval_mark(evals: list[dict[str, str]]) -> int | None:
+    """The latest mark of a cell's eval rows (None without any): the one its summary reports."""
+    return max((int(r[names.EVAL_MARK]) for r in evals), default=None)
+
+
+def audit_summary(audit_rows: list[dict[str, str]], mark: int | None) -> dict[str, float | None]:
+    """A summary's audit section: the audit rows of `mark` as {distribution/metric: value}."""
+    return {f"{r[names.DISTRIBUTION]}/{r['metric']}": _finite_or_none(float(r["value"]))
+            for r in audit_rows if int(r[names.EVAL_MARK]) == mark}
+
+
 def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
     """Headline numbers of a finished cell, read back from its own tables."""
     curve = files.curve.read()
     returns = [float(r["value"]) for r in curve if r["metric"] == names.TRAIN_RETURN]
     k = names.tenth(len(returns))
     evals = files.eval.read()
-    last_mark = max((int(r[names.EVAL_MARK]) for r in evals), default=None)
+    last_mark = last_eval_mark(evals)
     fractions: dict[str, dict[str, float]] = {}
     for r in evals:
         if int(r[names.EVAL_MARK]) != last_mark:
@@ -212,8 +223,7 @@ def summarize(cfg: RunConfig, files: CellFiles) -> dict[str, Any]:
         names.TRAIN_RETURN_LAST: sum(returns[-k:]) / k if returns else None,
         "eval_mark": last_mark,
         "final_error_fractions": fractions,
-        "audit": {f"{r[names.DISTRIBUTION]}/{r['metric']}": _finite_or_none(float(r["value"]))
-                  for r in files.audit.read() if int(r[names.EVAL_MARK]) == last_mark},
+        "audit": audit_summary(files.audit.read(), last_mark),
         "cell_dir": str(files.root),
     }
 

@@ -25,7 +25,7 @@ from peglab.cells.checkpoints import cell_config, policy_at
 from peglab.cells.store import CellFiles, git_state, now, sha256_file
 from peglab.config import RunConfig
 from peglab.envs import task
-from peglab.evaluation.protocol import audit_bounds, audit_seed, predict, summarize
+from peglab.evaluation.protocol import audit_bounds, audit_seed, audit_summary, last_eval_mark, predict
 from peglab.learning.policy import mean_module
 from peglab.runtime import speedups
 from peglab.runtime.device import resolve_device
@@ -83,9 +83,10 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
                     new_audit += [(mark, dist, m, res.fractions[m], res.n[m]) for m in names.AUDIT_METRICS
                                   if m in res.fractions]  # the task's own (the peg's: all)
         files.eval.rewrite(evals)
-        files.audit.rewrite([dict(zip(names.AUDIT_COLUMNS, map(str, row), strict=True)) for row in new_audit])
+        audit_rows = [dict(zip(names.AUDIT_COLUMNS, map(str, row), strict=True)) for row in new_audit]
+        files.audit.rewrite(audit_rows)
         # summary.json's audit is its last mark's rows: rewritten from them (the rest of it read back unchanged)
-        files.write_summary({**files.read_summary(), "audit": summarize(cfg, files)["audit"]})
+        files.write_summary({**files.read_summary(), "audit": audit_summary(audit_rows, last_eval_mark(evals))})
         prov = files.read_provenance()
         record = {"time": now(), "git": git_state(), "seconds": round(time.perf_counter() - t0, 1)}
         files.write_provenance(checksums=files.checksums(), reaudits=[*prov.get("reaudits", []), record])
