@@ -38,9 +38,10 @@ reproduce-paper: $(STAMP) ## the scale's presets (scale.presets) + report: SCALE
 status: $(STAMP) ## where each cell of the paper's sweeps stands: make status SCALE=quick (launches nothing)
 	$(PY) -m peglab.status outputs/paper/$(SCALE)
 
-pack: ## a sweep folder's resumable state as one archive, to carry a long run to another machine: make pack DIR=outputs/paper/paper TO=run.tar.xz [LATEST=1: each cell's latest checkpoint only, what a resume needs]
+pack: ## a sweep folder's resumable state as one archive, to carry a long run to another machine: make pack DIR=outputs/paper/paper TO=run.tar.xz [LATEST=1: each cell's latest checkpoint only, what a resume needs] [LIVE=1: no checkpoints of done cells, which are not rerun (their weights: peglab policies)]
 	@test -d "$(DIR)" -a -n "$(TO)" || { echo "make pack: give DIR=<sweep folder> TO=<archive.tar.xz>"; exit 2; }
 	cd $(dir $(abspath $(DIR))) && find $(notdir $(abspath $(DIR))) -type f ! -name .lock ! -path '*/report/*' | sort \
+	  $(if $(LIVE),| awk '{ line[NR] = $$0 } /\/DONE$$/ { d = $$0; sub(/\/DONE$$/, "", d); done[d] = 1 } END { for (i = 1; i <= NR; i++) { c = line[i]; if (sub(/\/checkpoints\/.*/, "", c) && (c in done)) continue; print line[i] } }') \
 	  $(if $(LATEST),| awk '/\/checkpoints\/[^/]*\.pt$$/ { d = $$0; sub(/\/[^/]*$$/, "", d); last[d] = $$0; next } { print } END { for (d in last) print last[d] }') \
 	  | tar -cJf $(abspath $(TO)) --no-recursion -T -
 	@ls -l $(TO)

@@ -330,6 +330,33 @@ def test_a_killed_cell_packed_unpacked_elsewhere_resumes_to_the_uninterrupted_ta
     assert make("pack", "DIR=", "TO=").returncode == 2  # a missing argument says what to give
 
 
+def test_pack_live_leaves_out_the_checkpoints_of_done_cells_only(tmp_path):
+    """LIVE=1: a done cell is not rerun, so its checkpoints stay out of the archive (its tables and DONE marker go
+    in); a cell still under way keeps them (with LATEST=1, its latest only)."""
+    sweep = tmp_path / "sweep"
+    for cell_name, done in (("a", True), ("b", False), ("b-DONE-not", False)):
+        (sweep / cell_name / names.CHECKPOINT_DIR).mkdir(parents=True)
+        for f in (names.CURVE_FILE, *(f"{names.CHECKPOINT_DIR}/ep0000{e}-it00000{e}.pt" for e in (16, 32))):
+            (sweep / cell_name / f).write_text("x")
+        if done:
+            (sweep / cell_name / names.DONE_FILE).write_text("")
+
+    def members(*flags):
+        archive = tmp_path / f"{'-'.join(flags)}.tar.xz"
+        res = subprocess.run(["make", "--no-print-directory", "pack", f"DIR={sweep}", f"TO={archive}", *flags],
+                             cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        return sorted(tarfile.open(archive).getnames())
+
+    a, b, c = "sweep/a", "sweep/b", "sweep/b-DONE-not"
+    ck = lambda cell_name, e: f"{cell_name}/{names.CHECKPOINT_DIR}/ep0000{e}-it00000{e}.pt"  # noqa: E731
+    tables = [f"{a}/{names.CURVE_FILE}", f"{a}/{names.DONE_FILE}", f"{b}/{names.CURVE_FILE}",
+              f"{c}/{names.CURVE_FILE}"]
+    assert members("LIVE=1") == sorted([*tables, ck(b, 16), ck(b, 32), ck(c, 16), ck(c, 32)])
+    assert members("LIVE=1", "LATEST=1") == sorted([*tables, ck(b, 32), ck(c, 32)])
+    assert members() == sorted([*tables, *(ck(x, e) for x in (a, b, c) for e in (16, 32))])
+
+
 @pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_a_stopped_joblib_sweep_loses_no_cell_and_starts_no_other(tmp_path):
     """SIGTERM to a joblib multirun's parent: it passes the stop to its workers and waits; each running cell
