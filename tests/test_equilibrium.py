@@ -233,8 +233,8 @@ def test_the_goal_integral_state_is_found_from_the_start_grid_where_sigma_zero_c
     """pi(0, sigma) = 2 cos(sigma) - 1 per channel, u* = -2: sigma = 0 is a maximum of the map (dpi/dsigma = 0, no
     Newton step), so the single start there stalled with residual 3 and the audit read windup (a start that cannot
     reach the root: ppo_tc 3x256 seed 2 of overfitting-workstation read windup so on 998 of 1000 draws whose rollouts
-    settled); from the grid point whose
-    output lies nearest u* (|sigma| = 10^(1/3)) Newton converges to a root, |sigma| = 2 pi / 3."""
+    settled); from the grid point with the shortest Newton step to u* (|sigma| = 10^(1/3)) Newton converges to a
+    root, |sigma| = 2 pi / 3."""
     from peglab.stability.goal import solve_goal_equilibrium
 
     def fn(S):
@@ -257,3 +257,18 @@ def test_the_start_grid_is_zero_and_a_symmetric_log_scale_per_channel_within_its
     assert start_grid(2, torch.float64, "cpu").shape == (39 ** 2, 2)
     three = start_grid(3, torch.float64, "cpu")
     assert len(three) <= 4096 and three.shape[1] == 3 and (three == 0).all(-1).any()
+
+
+def test_grid_starts_rank_by_the_newton_step_and_put_a_singular_point_last():
+    """pi(0, sigma) = 2 cos(sigma) - 1, u* = -2, on the 1-channel grid: at sigma = +-10^(1/3) = +-2.1544 the map is
+    -2.1020 with slope -+1.6690, a step of 0.0612 (by hand), the shortest of the grid; sigma = 0 (slope 0, no step
+    reaches u*) ranks last."""
+    from peglab.stability.goal import _grid_starts, start_grid
+
+    grid = start_grid(1, torch.float64, "cpu")
+    u_star = torch.full((1, 1), -2.0, dtype=torch.float64)
+    order = _grid_starts(lambda S: 2 * torch.cos(S[..., 1:]) - 1, grid, u_star, len(grid))[0]
+    assert sorted(grid[order[:2], 0].tolist()) == pytest.approx([-10 ** (1 / 3), 10 ** (1 / 3)])
+    assert grid[order[-1], 0] == 0
+    step = (-2 - (2 * math.cos(10 ** (1 / 3)) - 1)) / (-2 * math.sin(10 ** (1 / 3)))
+    assert abs(step) == pytest.approx(0.0612, abs=1e-4)

@@ -65,6 +65,26 @@ def _damped_newton(fn, sigma: torch.Tensor, u_star: torch.Tensor, iters: int, to
     return sigma, R.norm(dim=-1)
 
 
+def _grid_starts(fn, grid: torch.Tensor, u_star: torch.Tensor, starts: int, chunk: int = 1024) -> torch.Tensor:
+    """For each row of u_star, the indices [n, starts] of the grid points whose Newton step to it is shortest
+    (pinv(dpi/dsigma) (u* - pi(0, sigma)) at each point, one batch: pi(0, sigma) does not depend on the row); a
+    point whose linear model cannot reach u* (dpi/dsigma singular there, as on a tanh network's flat part or at a
+    maximum) ranks last. Shortest step rather than nearest output: a flat part's outputs can lie near u* with no
+    root there."""
+    out = fn(torch.cat([torch.zeros_like(grid), grid], -1))  # [G, actions]
+    J = _sigma_jacobian(fn, grid).to(torch.float64)  # [G, actions, channels]
+    P = torch.linalg.pinv(J)  # [G, channels, actions]
+    k = min(starts, len(grid))
+    picks = []
+    for part in u_star.split(chunk):
+        gap = (part[:, None] - out[None]).to(torch.float64)  # [m, G, actions]
+        step = torch.einsum("gca,mga->mgc", P, gap)
+        unreached = (torch.einsum("gac,mgc->mga", J, step) - gap).norm(dim=-1) > 1e-6 * gap.norm(dim=-1).clamp_min(1)
+        score = torch.where(unreached, torch.full_like(step[..., 0], float("inf")), step.norm(dim=-1))
+        picks.append(score.topk(k, largest=False).indices)
+    return torch.cat(picks)
+
+
 def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, tol: float, halvings: int = 8,
                            starts: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
     """Damped Newton for pi(0, sigma) = u* per row; returns (sigma*, converged).
@@ -73,9 +93,9 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, 
     1/2^(halvings-1) whose residual is smallest (the first that lowers it at all overshot: a full step from sigma = 0
     can land far out on a tanh network's flat part, a little lower than where it started, and stall there); a row
     whose residual no scale lowers leaves the iteration. The first start is sigma = 0; a row it misses starts again
-    from the `starts` points of `start_grid` whose pi(0, sigma) lies nearest its u* (pi(0, sigma) does not depend on
-    the row, so the grid is one batch), in that order, until one converges: from sigma = 0 a policy's map can
-    offer no descent that reaches the root its rollouts settle at.
+    from the `starts` points of `start_grid` with the shortest Newton step to its u* (`_grid_starts`), in that
+    order, until one converges: from sigma = 0 a policy's map can offer no descent that reaches the root its
+    rollouts settle at.
     """
     n = len(u_star)
     sigma, r = _damped_newton(fn, u_star.new_zeros(n, channels), u_star, iters, tol, halvings)
@@ -83,9 +103,7 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, 
     missed = torch.nonzero(~ok).squeeze(-1)
     if missed.numel() and starts > 0:
         grid = start_grid(channels, u_star.dtype, u_star.device)
-        out = fn(torch.cat([torch.zeros_like(grid), grid], -1))  # [G, actions]
-        nearest = torch.cat([torch.cdist(part, out).topk(min(starts, len(grid)), largest=False).indices
-                             for part in u_star[missed].split(4096)])  # [m, starts]
+        nearest = _grid_starts(fn, grid, u_star[missed], starts)  # [m, starts]
         for k in range(nearest.shape[1]):
             left = ~ok[missed]
             if not left.any():
