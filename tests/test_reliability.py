@@ -524,6 +524,47 @@ def test_a_sweeps_process_counts_a_repeated_stop_once_and_starts_no_cell_after_i
     assert res.returncode == 0, res.stderr[-3000:]
 
 
+STOP_INSIDE_A_COMPILED_CALL = """
+import os, signal, threading, time, torch
+from peglab.runtime import compiling
+from peglab.runtime.interrupts import StopRequests
+
+def body(x):
+    for _ in range(30):
+        x = torch.tanh(x @ x)
+        if x[0, 0].item() > 10:  # a graph break each step: Python runs between the graphs
+            x = x * 2
+    return x.sum()
+
+f = compiling.Trusted(torch.compile(body, dynamic=False), warmup=3, name="update")
+x = torch.randn(400, 400) / 20
+handled = 0
+for trial in range(6):
+    with StopRequests() as stop:
+        for _ in range(4):
+            f(x)
+        timer = threading.Timer(0.002 * trial, os.kill, (os.getpid(), signal.SIGTERM))
+        timer.start()
+        f(x)
+        timer.join()
+        time.sleep(0.01)
+        handled += stop.requested
+print(handled, f.retries)
+"""
+
+
+def test_a_stop_signal_inside_a_compiled_call_under_trusted_guards_is_not_lost():
+    """SIGTERM while a compiled update runs (a graph break between its graphs, the trusted-guards stance): the
+    handler runs and the stop is recorded each time. Before interrupts._unseen_by_dynamo, torch.compile's frame hook
+    took the handler for code to compile and raised "Recompilation triggered" in its place: 1 of 10 such signals
+    was recorded, the other 9 calls were retried as data-dependent branches and the cell trained on (a cppo
+    3x512/3x32 cell of overfitting-workstation, 8 minutes past its SIGTERM)."""
+    res = subprocess.run([sys.executable, "-c", STOP_INSIDE_A_COMPILED_CALL], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.split() == ["6", "0"]  # every stop recorded, no call retried
+
+
 # --------------------------------------------------------------------------------- concurrency
 @pytest.mark.slow  # a long end-to-end run: `make test-slow` (CI runs both)
 def test_two_concurrent_launches_of_a_sweep_train_each_cell_once(tmp_path):

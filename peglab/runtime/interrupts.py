@@ -39,11 +39,30 @@ def _record(signum: int) -> bool:
     return now - _FIRST[1] >= REPEAT_WINDOW_S
 
 
+def _unseen_by_dynamo(handler: Callable[[int, Any], None]) -> None:
+    """Make torch.compile's frame hook leave `handler` (and what it calls) alone. Python runs a signal handler
+    between two bytecodes of whatever frame is running; inside a compiled call (between the graphs around a graph
+    break) that is the hook's, which then treats the handler as code to compile: under the trusted-guards stance
+    (peglab.runtime.compiling.Trusted) that raised "Recompilation triggered" instead of running it, the call was
+    retried as a data-dependent branch, and the stop request was lost (a cell went on training after SIGTERM).
+    Nothing to do where torch is not loaded: nothing compiled runs there."""
+    if "torch" not in sys.modules:
+        return
+    try:
+        from torch._dynamo.eval_frame import set_code_exec_strategy
+        from torch._dynamo.types import FrameAction, FrameExecStrategy
+    except ImportError:  # a torch without the hook's per-code strategies
+        return
+    code = getattr(handler, "__func__", handler).__code__
+    set_code_exec_strategy(code, FrameExecStrategy(FrameAction.SKIP, FrameAction.SKIP))
+
+
 def _install(handler: Callable[[int, Any], None]) -> dict[int, Any]:
     """`handler` for SIGINT and SIGTERM; the handlers it replaced. Outside the main thread signals are left alone
     (Python only lets the main thread set them): nothing is replaced."""
     if threading.current_thread() is not threading.main_thread():
         return {}
+    _unseen_by_dynamo(handler)
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
