@@ -65,6 +65,7 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
         raise ValueError(f"{files.root} is {status}: only a done cell is re-audited (its tables are final)")
     cfg = cell_config(files)
     dev = resolve_device(device)
+    git = git_state()  # the checkout as the audit starts (a commit made while it runs is not what ran)
     t0 = time.perf_counter()
     with files.lock(), speedups.applied(cfg.speedups):  # the switches the cell ran with
         evals, audits = files.eval.read(), files.audit.read()
@@ -88,7 +89,7 @@ def reaudit_cell(cell_dir: Path | str, *, device: str = "cpu") -> dict[str, int]
         # summary.json's audit is its last mark's rows: rewritten from them (the rest of it read back unchanged)
         files.write_summary({**files.read_summary(), "audit": audit_summary(audit_rows, last_eval_mark(evals))})
         prov = files.read_provenance()
-        record = {"time": now(), "git": git_state(), "seconds": round(time.perf_counter() - t0, 1)}
+        record = {"time": now(), "git": git, "seconds": round(time.perf_counter() - t0, 1)}
         files.write_provenance(checksums=files.checksums(), reaudits=[*prov.get("reaudits", []), record])
     LOG.info(f"re-audited {files.root}: {len(evals)} eval rows, {len(points)} audit points in "
              f"{time.perf_counter() - t0:.1f} s")
