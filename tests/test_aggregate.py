@@ -239,7 +239,7 @@ def test_the_audit_beside_the_rollouts_by_hand(tmp_path):
     assert t.loc[("pi", 0, 10, "shifted"), "frac_gt_0.2"] == 0.75 and not t.loc[("pi", 0, 10, "shifted"), "agree"]
     trained, pi = audit_claims(pool)
     assert (trained.value, trained.n, trained.verdict) == (pytest.approx(2 / 3), 3, NOT_REPRODUCED)  # < 80%
-    assert "67% of 3 points agree" in trained.ours and "seed 0 at 10 (train)" in trained.ours  # the largest gap
+    assert "2 of 3 points agree (66.7%;" in trained.ours and "seed 0 at 10 (train)" in trained.ours  # the largest gap
     assert (pi.value, pi.n, pi.verdict) == (0.0, 1, NOT_REPRODUCED)
     assert aggregate_main([str(sweep)]) == 0
     written = pd.read_csv(sweep / "report" / AUDIT_CSV)

@@ -63,7 +63,8 @@ def audit_claims(pool: Pool) -> list[Claim]:
         worst = pick.loc[gap.idxmax()] if n else None
         which = " of those that do not" if len(pick) < n else ""
         both = n and worst["predicted_gt_0.4"] == worst["predicted_gt_0.4"]  # a threshold of 0.4 compared too
-        ours = (f"{share:.0%} of {n} points agree (train {int((t['distribution'] == 'train').sum())}, shifted "
+        agree = int(t["agree"].sum()) if n else 0
+        ours = (f"{agree} of {n} points agree ({share:.1%}; train {int((t['distribution'] == 'train').sum())}, shifted "
                 f"{int((t['distribution'] == 'shifted').sum())}); largest gap{which}: {worst['arm']} seed "
                 f"{worst['seed']} at {worst['mark']} ({worst['distribution']}): predicted "
                 f"{pct(worst['predicted'])}" + (f" / {pct(worst['predicted_gt_0.4'])}" if both else "")
