@@ -26,9 +26,10 @@ def _sigma_jacobian(fn, sigma: torch.Tensor) -> torch.Tensor:
 
 
 def start_grid(channels: int, dtype: torch.dtype, device: torch.device | str, budget: int = 4096) -> torch.Tensor:
-    """Integral states to start the goal's solve from where sigma = 0 fails [G, channels]: per channel 0 and
-    +-10^k on a log scale from 1e-3 to 1e3 (the integral's scale is the policy's to choose and differs by channel),
-    the product over channels, at most `budget` points (fewer values per channel with more channels)."""
+    """Integral states to start the goal's solve from where sigma = 0 fails [G, channels]: per channel 0 and +- up
+    to 19 magnitudes evenly spaced on a log scale from 1e-3 to 1e3 (19: 10^(k/3); the integral's scale is the
+    policy's to choose and differs by channel), the product over channels, at most `budget` points (fewer
+    magnitudes with more channels)."""
     per = max(1, min(19, int((budget ** (1 / channels) - 1) / 2)))
     mags = torch.logspace(-3, 3, per, dtype=dtype, device=device)
     values = torch.cat([mags.new_zeros(1), mags, -mags])
