@@ -104,13 +104,13 @@ def solve_goal_equilibrium(fn, u_star: torch.Tensor, channels: int, iters: int, 
     missed = torch.nonzero(~ok).squeeze(-1)
     if missed.numel() and starts > 0:
         grid = start_grid(channels, u_star.dtype, u_star.device)
-        nearest = _grid_starts(fn, grid, u_star[missed], starts)  # [m, starts]
-        for k in range(nearest.shape[1]):
+        order = _grid_starts(fn, grid, u_star[missed], starts)  # [m, starts], the shortest step first
+        for k in range(order.shape[1]):
             left = ~ok[missed]
             if not left.any():
                 break
             rows = missed[left]
-            s_k, r_k = _damped_newton(fn, grid[nearest[left, k]], u_star[rows], iters, tol, halvings)
+            s_k, r_k = _damped_newton(fn, grid[order[left, k]], u_star[rows], iters, tol, halvings)
             hit = r_k <= tol
             sigma[rows[hit]], ok[rows[hit]] = s_k[hit], True
     return sigma, ok
