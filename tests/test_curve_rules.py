@@ -149,3 +149,38 @@ def test_an_arm_done_while_others_run_is_judged_on_its_own_cells():
     assert (ppo.verdict, ppo.episode) == (NOT_REPRODUCED, 3000) and ppo.ours.startswith("0 of 3 seeds:")
     cppo = by["C-PPO 3x512/3x32 learns (no collapse)"]
     assert (cppo.verdict, cppo.episode) == (NOT_YET, 300)
+
+
+def test_an_arm_the_scale_does_not_train_reads_not_run_with_its_cost_and_command():
+    """scale.arms leaves PPO 3x512 out: its claim reads `not run at this scale` with the cost model's CPU-hours
+    and the entry to add, not `not reached yet` for ever; an arm of scale.arms with no cell yet is still waited
+    for; an arm outside scale.arms whose cells are in the folder is judged on them."""
+    from peglab import names
+    from peglab.aggregate.claims import NOT_RUN, NOT_YET, Claims
+    from peglab.aggregate.data import Pool
+    from peglab.aggregate.experiments import overfitting
+    from peglab.schema.costs import queued_arm_hours
+    from peglab.schema.presets import Arm
+
+    scale = {"name": "workstation", "episodes": 3000, "presets": ["overfitting"], "seeds": [0, 1, 2],
+             "eval_marks": [1000, 1500, 2000, 3000], "eval_trajectories": 1000,
+             "arms": ["ppo_tc:256", "ppo_tc:32", "cppo:512c32", "ppo_tc:512c32@0"]}
+    curves = [rows(learn, seed=s, episodes=1000).assign(algo="cppo", actor=256, critic=256, seed=s, variant="",
+                                                        metric=names.TRAIN_RETURN) for s in range(3)]
+    pool = Pool(scale=scale, curve=pd.concat(curves), partial={"x": 1000}, reached=1000)
+    c = Claims(pool)
+    overfitting.claims(pool, c)
+    by = {r.claim: r for r in c.rows}
+    ppo512 = by["PPO 3x512 collapses"]
+    hours = queued_arm_hours(scale, Arm("ppo_tc", 512, 512), 3)
+    # by hand: 63.17 MFLOP an env-step (2 x 10 epochs x 3 158 528 multiply-adds) at 45 GFLOP/s over 0.9 of an
+    # iteration, 4000 steps x 3000 episodes; 4 marks x 8 M rollout steps at 16 s a million over 1.69 compiled
+    seed = 3000 * 4000 * 63.17056e6 / 45e9 / 0.9 + 4 * 8.0 * 16.0 / 1.69
+    assert ppo512.verdict == NOT_RUN and hours == pytest.approx(3 * seed / 3600)
+    assert ppo512.ours.startswith(f"ppo_tc 3x512 is not in scale.arms (not trained at scale=workstation): "
+                                  f"~{hours:.1f} CPU-hours for seeds [0, 1, 2]")
+    assert "add `ppo_tc:512` to scale.arms in conf/scale/workstation.yaml" in ppo512.ours
+    assert by["C-PPO 3x512/3x512 learns unstably"].verdict == NOT_RUN  # cppo:512 is not in these arms either
+    assert by["PPO 3x512/3x32 fails"].verdict == NOT_YET  # in scale.arms, no cell read yet
+    cppo256 = by["C-PPO 3x256 learns (no collapse)"]  # not in scale.arms, but its cells are here
+    assert cppo256.verdict != NOT_RUN and cppo256.ours.startswith("0 of 3 seeds:")

@@ -206,7 +206,8 @@ def test_a_group_runs_from_the_command_line_into_one_folder_per_seed(tmp_path):
 
 
 def test_the_paper_estimate_counts_each_job_as_a_group():
-    from peglab.cli.reproduce import GROUP_GAIN, estimate_cpu_hours, group_gain, scale_config
+    from peglab.cli.reproduce import estimate_cpu_hours, scale_config
+    from peglab.schema.costs import GROUP_GAIN, group_gain
 
     assert group_gain(32, 5) == GROUP_GAIN[32] and group_gain(64, 5) == GROUP_GAIN[32]
     assert group_gain(128, 5) == GROUP_GAIN[256] and group_gain(512, 5) == GROUP_GAIN[512]

@@ -10,6 +10,7 @@ import pytest
 from peglab.cells.store import config_diff
 from peglab.cli import compose
 from peglab.cli import reproduce as rp
+from peglab.schema import costs
 from peglab.schema.presets import Arm, arm_of, selected_arms
 
 
@@ -72,17 +73,17 @@ def test_update_flops_by_hand():
     # of every layer, input gradients of all but the first; 2 FLOPs a multiply-add, 10 epochs
     actor = 4 * 256 + 2 * 256 * 256 + 256 * 2
     critic = 4 * 256 + 2 * 256 * 256 + 256 * 1
-    assert rp.update_flops("ppo_tc", 256, 256) == 10 * 2 * (3 * actor - 4 * 256 + 3 * critic - 4 * 256)
+    assert costs.update_flops("ppo_tc", 256, 256) == 10 * 2 * (3 * actor - 4 * 256 + 3 * critic - 4 * 256)
     # C-PPO: two monotone nets 1-512-512-512-1 (one per channel) and a 3x32 critic: twice PPO's actor FLOPs
     mono = 512 + 2 * 512 * 512 + 512
     critic32 = 4 * 32 + 2 * 32 * 32 + 32
-    assert rp.update_flops("cppo", 512, 32) == 10 * 2 * (2 * (3 * mono - 512) + 3 * critic32 - 4 * 32)
-    ratio = rp.update_flops("cppo", 512, 32) / rp.update_flops("ppo_tc", 512, 32)
+    assert costs.update_flops("cppo", 512, 32) == 10 * 2 * (2 * (3 * mono - 512) + 3 * critic32 - 4 * 32)
+    ratio = costs.update_flops("cppo", 512, 32) / costs.update_flops("ppo_tc", 512, 32)
     assert 1.95 < ratio < 2.05
     # wide cells cost their FLOPs at UPDATE_GFLOPS plus the rest of an iteration; narrow ones the measured table
-    secs = 4000 * rp.update_flops("ppo_tc", 256, 256) / (rp.UPDATE_GFLOPS * 1e9) / (1 - rp.COLLECTION_SHARE)
-    assert rp.seconds_per_episode("ppo_tc", 256, 256, True) == pytest.approx(secs)
-    assert rp.seconds_per_episode("ppo_tc", 32, 32, False) == rp.SECONDS_PER_EPISODE[32]
+    secs = 4000 * costs.update_flops("ppo_tc", 256, 256) / (costs.UPDATE_GFLOPS * 1e9) / (1 - costs.COLLECTION_SHARE)
+    assert costs.seconds_per_episode("ppo_tc", 256, 256, True) == pytest.approx(secs)
+    assert costs.seconds_per_episode("ppo_tc", 32, 32, False) == costs.SECONDS_PER_EPISODE[32]
 
 
 def test_the_queue_runs_each_arm_in_order_wide_seeds_apart():
@@ -101,8 +102,8 @@ def test_the_queue_runs_each_arm_in_order_wide_seeds_apart():
     assert not any(a.startswith("seed=") for a in jobs[3][1])  # a narrow arm: its seeds as one replicate group
     by = {label: hours for label, _, hours in jobs}
     # a wide seed's hours: 3000 episodes at the FLOP model's seconds, plus 4 evaluations of 1000 x 8000 steps
-    train = 3000 * rp.seconds_per_episode("cppo", 512, 32, True)
-    evals = 4 * 1000 * 8000 / 1e6 * rp.EVAL_SECONDS_PER_MILLION_STEPS[512] / rp.EVAL_COMPILE_GAIN
+    train = 3000 * costs.seconds_per_episode("cppo", 512, 32, True)
+    evals = 4 * 1000 * 8000 / 1e6 * costs.EVAL_SECONDS_PER_MILLION_STEPS[512] / costs.EVAL_COMPILE_GAIN
     assert by["cppo 3x512/3x32 seed 0"] == pytest.approx((train + evals) / 3600)
     assert rp.estimate_cpu_hours(scale)["overfitting"] == pytest.approx(sum(by.values()))
 

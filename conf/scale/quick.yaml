@@ -2,7 +2,7 @@
 # (every cell 3x16 .. 3x64) at 2000 episodes (22% of the paper's 9000), three seeds, the stability test every 500
 # episodes on 2000 test trajectories (fractions resolve to 0.05%), the generalisation test on the final policy.
 # The overfitting preset is not run at this scale: its 3x128 .. 3x512 cells cost many times a 3x32 cell per
-# episode (the cost model: peglab/cli/reproduce.py SECONDS_PER_EPISODE) and nothing of its budget is left; its
+# episode (the cost model: peglab/schema/costs.py SECONDS_PER_EPISODE) and nothing of its budget is left; its
 # collapse claim (from ~episode 2000 on) needs scale=paper on a GPU or a cluster. Its shared 3x32/3x64 cells are in
 # the report all the same. What it cost on a 2-core machine: docs/reproducing.md, "The commands", and
 # docs/results/quick/; <sweep>/reproduce_timings.csv records each preset.

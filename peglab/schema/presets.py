@@ -41,6 +41,15 @@ def _net_option(option: str) -> tuple[int, int]:
     return int(node["actor"]), int(node["critic"])
 
 
+def net_option(actor: int, critic: int) -> str:
+    """The conf/net option of an (actor, critic) pair, the first by name where several are; ValueError if none."""
+    options = sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
+    for option in options:
+        if _net_option(option) == (actor, critic):
+            return option
+    raise ValueError(f"no conf/net option has actor={actor} and critic={critic}; the options: {', '.join(options)}")
+
+
 def _options(value: object) -> list[str]:
     return [v.strip().strip("'\"") for v in str(value).split(",") if v.strip()]
 

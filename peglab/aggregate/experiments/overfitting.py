@@ -18,10 +18,12 @@ import pandas as pd
 
 from peglab import names
 from peglab.aggregate import curve_rules as rules
-from peglab.aggregate.claims import Claims
+from peglab.aggregate.claims import NOT_RUN, Claims
 from peglab.aggregate.criteria import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
 from peglab.aggregate.data import Arm, Pool
 from peglab.aggregate.tables import arm_rows, audit_table
+from peglab.schema.costs import queued_arm_hours
+from peglab.schema.presets import net_option
 
 NAME = "overfitting"
 PAPER_SECTION = "V-E-3"  # the paper's section: the report walks the experiments in this order
@@ -138,20 +140,35 @@ def seed_text(r: SeedResult) -> str:
 
 def claims(pool: Pool, c: Claims) -> None:
     (variant,) = pool.variants
+    trained = {(a.algo, a.actor, a.critic) for a in pool.arms(NAME)}  # the grid, or the scale's `scale.arms`
     for base, expect, text in CLAIMS:
         arm = Arm(base.algo, base.actor, base.critic, variant)
         results = arm_results(pool, arm)
         met = [meets(r, expect) for r in results]
+        criterion = f"per seed: {EXPECT_RULE[expect]}; over seeds: all (reproduced), none (not), else inconclusive"
         if results:
             ours = f"{sum(m is True for m in met)} of {len(met)} seeds: " + "; ".join(map(seed_text, results))
         elif NAME not in pool.scale.get("presets", [NAME]):
             ours = "preset not run at this scale (scale.presets)"
+        elif (arm.algo, arm.actor, arm.critic) not in trained:  # judged all the same where its cells are there
+            c.note(NAME, text, paper=expect, ours=not_trained(pool.scale, arm), verdict=NOT_RUN,
+                   criterion=criterion, episode=0)
+            continue
         else:
             ours = "n/a"
         reached = arm_reached(pool, arm)
         c.add(NAME, text, paper=expect, ours=ours, ok=over_seeds(met), needs=NEEDS, n=len(results),
-              criterion=f"per seed: {EXPECT_RULE[expect]}; over seeds: all (reproduced), none (not), else "
-                        "inconclusive", episode=reached, reached=reached)
+              criterion=criterion, episode=reached, reached=reached)
+
+
+def not_trained(scale: dict, arm: Arm) -> str:
+    """What a claim says of an arm its scale's `scale.arms` leaves out: what training it would cost, and how."""
+    seeds, name = list(scale.get("seeds") or []), scale.get("name", "<scale>")
+    hours = queued_arm_hours(scale, arm, len(seeds))
+    return (f"{arm.label} is not in scale.arms (not trained at scale={name}): ~{hours:.1f} CPU-hours for seeds "
+            f"{seeds} by `peglab reproduce`'s cost model; to train it, add "
+            f"`{arm.algo}:{net_option(arm.actor, arm.critic)}` to scale.arms in conf/scale/{name}.yaml and rerun "
+            f"`make reproduce-paper SCALE={name}`")
 
 
 def arm_reached(pool: Pool, arm: Arm) -> int:
