@@ -184,3 +184,28 @@ def test_an_arm_the_scale_does_not_train_reads_not_run_with_its_cost_and_command
     assert by["PPO 3x512/3x32 fails"].verdict == NOT_YET  # in scale.arms, no cell read yet
     cppo256 = by["C-PPO 3x256 learns (no collapse)"]  # not in scale.arms, but its cells are here
     assert cppo256.verdict != NOT_RUN and cppo256.ours.startswith("0 of 3 seeds:")
+
+
+def test_a_run_under_way_waits_for_the_seeds_the_scale_plans_before_a_verdict():
+    """scale.arms plans PPO 3x512/3x32's seeds 0 (first) and 1, 2 (later): with only seed 0 read, collapsed, its
+    claim shows that seed but reads `not reached yet` while the run is under way (--partial), not `reproduced` on
+    1 of 3; read without --partial (the run ended short of them), it is judged on the seed there."""
+    from peglab import names
+    from peglab.aggregate.claims import NOT_YET, Claims
+    from peglab.aggregate.criteria import REPRODUCED
+    from peglab.aggregate.data import Pool
+    from peglab.aggregate.experiments import overfitting
+
+    collapse = lambda e: learn(e) if e < 2000 else 1500  # noqa: E731
+    curves = [rows(collapse).assign(algo="ppo_tc", actor=512, critic=32, seed=0, variant="",
+                                    metric=names.TRAIN_RETURN)]
+    scale = {"name": "workstation", "episodes": 3000, "presets": ["overfitting"], "seeds": [0, 1, 2],
+             "eval_marks": [3000], "eval_trajectories": 100,
+             "arms": ["ppo_tc:32", "ppo_tc:512c32@0", "ppo_tc:512c32@1+2"]}
+    for partial, verdict in (({"cppo-x": 500}, NOT_YET), ({}, REPRODUCED)):
+        pool = Pool(scale=scale, curve=pd.concat(curves), partial=partial, reached=500 if partial else None)
+        c = Claims(pool)
+        overfitting.claims(pool, c)
+        fails = {r.claim: r for r in c.rows}["PPO 3x512/3x32 fails"]
+        assert (fails.verdict, fails.episode) == (verdict, 3000), partial
+        assert fails.ours.startswith("1 of 1 seeds: s0: collapsed at 20")

@@ -157,8 +157,9 @@ def claims(pool: Pool, c: Claims) -> None:
         else:
             ours = "n/a"
         reached = arm_reached(pool, arm)
+        unread = pool.partial and any(a == arm and s not in {r.seed for r in results} for a, s in pool.expected(NAME))
         c.add(NAME, text, paper=expect, ours=ours, ok=over_seeds(met), needs=NEEDS, n=len(results),
-              criterion=criterion, episode=reached, reached=reached)
+              criterion=criterion, episode=reached, reached=0 if unread else reached)
 
 
 def not_trained(scale: dict, arm: Arm) -> str:
@@ -173,7 +174,8 @@ def not_trained(scale: dict, arm: Arm) -> str:
 
 def arm_reached(pool: Pool, arm: Arm) -> int:
     """The episodes every seed of the arm read has reached (at most the scale's; the pool's where it has none):
-    an arm done while others still run is judged on its own cells."""
+    an arm done while others still run is judged on its own cells, once every seed the scale plans for it is
+    there (`claims`: a run under way with a planned seed not started yet waits for it)."""
     curve = arm_rows(pool.curve, arm) if not pool.curve.empty else pool.curve
     if curve.empty:
         return pool.episodes
