@@ -41,9 +41,14 @@ def _net_option(option: str) -> tuple[int, int]:
     return int(node["actor"]), int(node["critic"])
 
 
+def _net_options() -> list[str]:
+    """conf/net's options, by name."""
+    return sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
+
+
 def net_option(actor: int, critic: int) -> str:
     """The conf/net option of an (actor, critic) pair, the first by name where several are; ValueError if none."""
-    options = sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
+    options = _net_options()
     for option in options:
         if _net_option(option) == (actor, critic):
             return option
@@ -80,7 +85,7 @@ def arm_of(entry: str) -> tuple[str, str, Arm]:
     """A `scale.arms` entry, "algo:net" (a conf/net option) with the seeds it trains after an optional "@"
     (`entry_seeds`), as (algo, net option, its Arm); ValueError otherwise."""
     algo, sep, net = str(entry).partition("@")[0].partition(":")
-    options = sorted(p.stem for p in (CONF_DIR / "net").glob("*.yaml"))
+    options = _net_options()
     if not sep or not algo or net not in options:
         raise ValueError(f"{entry!r} is not an arm: write it algo:net or algo:net@seeds (e.g. cppo:512@1+2), net "
                          f"one of {', '.join(options)}")

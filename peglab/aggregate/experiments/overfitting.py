@@ -157,7 +157,8 @@ def claims(pool: Pool, c: Claims) -> None:
         else:
             ours = "n/a"
         reached = arm_reached(pool, arm)
-        unread = pool.partial and any(a == arm and s not in {r.seed for r in results} for a, s in pool.expected(NAME))
+        read = {r.seed for r in results}
+        unread = bool(pool.partial) and any(a == arm and s not in read for a, s in pool.expected(NAME))
         c.add(NAME, text, paper=expect, ours=ours, ok=over_seeds(met), needs=NEEDS, n=len(results),
               criterion=criterion, episode=reached, reached=0 if unread else reached)
 
