@@ -209,3 +209,28 @@ def test_a_run_under_way_waits_for_the_seeds_the_scale_plans_before_a_verdict():
         fails = {r.claim: r for r in c.rows}["PPO 3x512/3x32 fails"]
         assert (fails.verdict, fails.episode) == (verdict, 3000), partial
         assert fails.ours.startswith("1 of 1 seeds: s0: collapsed at 20")
+
+
+def test_a_pool_of_the_seeds_that_reached_the_goal_waits_for_no_dropped_seed():
+    """The report gives a claim again over the seeds that reached the goal (`Pool.drop_seeds`): while the run is
+    under way, that pool must not wait for the seed it left out on purpose. PPO 3x32's seeds 0 and 2 learned
+    without a collapse, seed 1 was dropped: its claim reads `reproduced` on 2 of 2, not `not reached yet`."""
+    from peglab import names
+    from peglab.aggregate.claims import NOT_YET, Claims
+    from peglab.aggregate.criteria import REPRODUCED
+    from peglab.aggregate.data import Pool
+    from peglab.aggregate.experiments import overfitting
+
+    curves = [rows(learn).assign(algo="ppo_tc", actor=32, critic=32, seed=s, variant="", metric=names.TRAIN_RETURN)
+              for s in (0, 1, 2)]
+    scale = {"name": "workstation", "episodes": 3000, "presets": ["overfitting"], "seeds": [0, 1, 2],
+             "eval_marks": [3000], "eval_trajectories": 100, "arms": ["ppo_tc:32", "ppo_tc:512c32@0"]}
+    pool = Pool(scale=scale, curve=pd.concat(curves), partial={"ppo_tc-net512c32-seed0": 500}, reached=500)
+    stuck = pd.DataFrame([{"algo": "ppo_tc", "actor": 32, "critic": 32, "variant": "", "seed": 1}])
+    for p, (verdict, count) in ((pool, (REPRODUCED, "3 of 3")), (pool.drop_seeds(stuck), (REPRODUCED, "2 of 2"))):
+        c = Claims(p)
+        overfitting.claims(p, c)
+        control = {r.claim: r for r in c.rows}["PPO 3x32 (the control) does not collapse"]
+        assert control.verdict == verdict != NOT_YET and control.ours.startswith(f"{count} seeds:"), control
+    kept = pool.drop_seeds(stuck).expected("overfitting")
+    assert [s for a, s in kept if (a.algo, a.actor) == ("ppo_tc", 32)] == [0, 2]

@@ -45,6 +45,7 @@ class Pool:
     wide: dict | None = None  # the budget the widest cells ran (peglab.schema.budget), if any cell read ran one
     varies: tuple[str, ...] = ()  # scale keys the cells read do not share (a pool of arms only, `mixed_scale`)
     swept: tuple[str, ...] = ()  # identity keys some trained cell overrides beyond `common` (`variant_of`)
+    dropped: frozenset = frozenset()  # (algo, actor, critic, variant, seed) left out on purpose (`drop_seeds`)
 
     @property
     def episodes(self) -> int:
@@ -58,11 +59,13 @@ class Pool:
                 for a in selected_arms(experiment, self.scale.get("arms"))]
 
     def expected(self, experiment: str) -> list[tuple[Arm, int]]:
-        """The (arm, seed) cells the scale trains: every seed of each arm, or those its `scale.arms` entries name."""
+        """The (arm, seed) cells the scale trains: every seed of each arm, or those its `scale.arms` entries name;
+        none `drop_seeds` left out (a pool of the seeds that reached the goal waits for no other)."""
         seeds = self.scale.get("seeds") or []
         planned = planned_seeds(self.scale.get("arms"), seeds)
         return [(arm, s) for arm in self.arms(experiment)
-                for s in planned.get((arm.algo, arm.actor, arm.critic), seeds)]
+                for s in planned.get((arm.algo, arm.actor, arm.critic), seeds)
+                if (arm.algo, arm.actor, arm.critic, arm.variant, s) not in self.dropped]
 
     def variant_of(self, cell: Cell) -> str:
         """A trained cell's swept keys as it ran them (`arm_words`: `algo.lr=0.0001 (default)`, `algo.lr=0.0003`);
@@ -95,7 +98,8 @@ class Pool:
         if not audit.empty:
             audit = pd.concat([keep(audit[audit["source"] != PI_SOURCE]), audit[audit["source"] == PI_SOURCE]])
         return replace(self, curve=keep(self.curve), eval=keep(self.eval), general=keep(self.general),
-                       audit=audit, knobs=keep(self.knobs))
+                       audit=audit, knobs=keep(self.knobs),
+                       dropped=self.dropped | set(seeds[keys].itertuples(index=False, name=None)))
 
     def only(self, variant: str) -> Pool:
         """The same pool restricted to one variant's cells."""
