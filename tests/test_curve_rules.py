@@ -216,7 +216,7 @@ def test_a_pool_of_the_seeds_that_reached_the_goal_waits_for_no_dropped_seed():
     under way, that pool must not wait for the seed it left out on purpose. PPO 3x32's seeds 0 and 2 learned
     without a collapse, seed 1 was dropped: its claim reads `reproduced` on 2 of 2, not `not reached yet`."""
     from peglab import names
-    from peglab.aggregate.claims import NOT_YET, Claims
+    from peglab.aggregate.claims import Claims
     from peglab.aggregate.criteria import REPRODUCED
     from peglab.aggregate.data import Pool
     from peglab.aggregate.experiments import overfitting
@@ -227,10 +227,10 @@ def test_a_pool_of_the_seeds_that_reached_the_goal_waits_for_no_dropped_seed():
              "eval_marks": [3000], "eval_trajectories": 100, "arms": ["ppo_tc:32", "ppo_tc:512c32@0"]}
     pool = Pool(scale=scale, curve=pd.concat(curves), partial={"ppo_tc-net512c32-seed0": 500}, reached=500)
     stuck = pd.DataFrame([{"algo": "ppo_tc", "actor": 32, "critic": 32, "variant": "", "seed": 1}])
-    for p, (verdict, count) in ((pool, (REPRODUCED, "3 of 3")), (pool.drop_seeds(stuck), (REPRODUCED, "2 of 2"))):
+    for p, count in ((pool, "3 of 3"), (pool.drop_seeds(stuck), "2 of 2")):
         c = Claims(p)
         overfitting.claims(p, c)
         control = {r.claim: r for r in c.rows}["PPO 3x32 (the control) does not collapse"]
-        assert control.verdict == verdict != NOT_YET and control.ours.startswith(f"{count} seeds:"), control
+        assert control.verdict == REPRODUCED and control.ours.startswith(f"{count} seeds:"), control
     kept = pool.drop_seeds(stuck).expected("overfitting")
     assert [s for a, s in kept if (a.algo, a.actor) == ("ppo_tc", 32)] == [0, 2]
