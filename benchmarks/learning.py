@@ -10,13 +10,19 @@ deterministic policy, beside an independent implementation of the same PPO.
    protocol on the same test trajectories: `reference`, `benchmarks/reference_ppo.py` (pure torch, written to
    match peglab: same seed, same random stream, so it checks TorchRL's pieces rather than giving another sample),
    and `sb3`, Stable-Baselines3 PPO (`benchmarks/sb3_ppo.py`: its own code, init and random streams, so an
-   independent run); results in `<out>/<name>/<impl>-seed<seed>.json` (a finished one is not rerun).
+   independent run); results in `<out>/<name>/<impl>-seed<seed>.json` (a finished one is not rerun), with the
+   whole training curve. `sb3` saves its state (model, optimiser, envs, random streams) about every
+   `--resume-every` episodes to `<impl>-seed<seed>.json.state` and, rerun, goes on from there exactly as if it
+   had not stopped (`benchmarks/others.py`); `--algos ''` trains the others alone (e.g. SB3 at 3x256 for 3000
+   episodes beside an existing sweep's cells: `--algos '' --impls sb3 --episodes 3000 --marks 1000,2000,3000
+   net=256 scale.eval_trajectories=1000` trains and evaluates what `scale=workstation`'s ppo_tc 3x256 cells did).
 3. a table per (implementation, algorithm, seed, mark): the training return (mean of the last `num_envs`
    episodes before the mark, stochastic policy), the deterministic return (first 4000 steps of the test
    trajectories), the fractions with final error > 0.4 and > 0.2, the mean final |e_x| and |e_f|, the action std,
    the fractions of trajectories ending with the peg pinned at the position box's lower edge (`x at edge`: the
    command sits below the clip box) or off the surface (`no contact`), and the failure classes of those above
-   0.4; then the mean over seeds with its min-max. Written to `<out>/<name>/learning.md` and `.csv`.
+   0.4; then the mean over seeds with its min-max; then each run's training curve judged by the report's
+   collapse rule (peglab.aggregate.curve_rules). Written to `<out>/<name>/learning.md` and `.csv`.
 
 A benchmark, not a test, and resumable (hours on a 2-core machine: docs/performance.md); `--impls sb3` leaves the
 reference out.
@@ -36,6 +42,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from benchmarks import others
 from peglab import names
 from peglab.cli import cell_dir
 
@@ -46,7 +53,8 @@ COLUMNS = ("impl", "algo", "seed", "mark", "train_return", "det_return", "frac_g
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m benchmarks.learning", description=__doc__.split("\n\n")[0])
-    p.add_argument("--algos", default="ppo_tc,cppo", help="algorithms (default ppo_tc,cppo)")
+    p.add_argument("--algos", default="ppo_tc,cppo",
+                   help="peglab's algorithms (default ppo_tc,cppo); '' for none: only the other implementations")
     p.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
     p.add_argument("--episodes", type=int, default=800, help="training episodes per cell (default 800)")
     p.add_argument("--marks", default="400,800", help="evaluation marks in episodes (default 400,800)")
@@ -54,6 +62,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--impls", default="reference,sb3",
                    help="other implementations of ppo_tc to train and evaluate beside peglab: reference "
                         "(benchmarks/reference_ppo.py), sb3 (needs the bench extra); '' for none (default both)")
+    p.add_argument("--resume-every", type=int, default=250,
+                   help="episodes between the saved states of an implementation that can stop and go on (sb3), "
+                        "each rounded to an episode boundary that is also a batch's (default 250)")
     p.add_argument("--out", type=Path, default=ROOT / "outputs", help="out_dir of the cells (default outputs/)")
     p.add_argument("--name", default="bench-learning", help="folder under --out (default bench-learning)")
     p.add_argument("overrides", nargs="*", help="extra peglab overrides for every implementation, e.g. "
@@ -62,11 +73,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     args.seeds = [int(s) for s in args.seeds.split(",")]
     args.marks = [int(m) for m in args.marks.split(",")]
-    args.algos = args.algos.split(",")
+    args.algos = [a for a in args.algos.split(",") if a]
     args.impls = [i for i in args.impls.split(",") if i]
-    unknown = sorted(set(args.impls) - set(IMPLS))
+    unknown = sorted(set(args.impls) - set(others.IMPLS))
     if unknown:
-        p.error(f"--impls: unknown {', '.join(unknown)}; allowed: {', '.join(IMPLS)}")
+        p.error(f"--impls: unknown {', '.join(unknown)}; allowed: {', '.join(others.IMPLS)}")
     return args
 
 
@@ -132,76 +143,22 @@ def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
     return rows
 
 
-class _Reference:
-    """benchmarks/reference_ppo.py, trained episode by episode."""
-
-    def __init__(self, cfg):
-        from benchmarks.reference_ppo import ReferencePPO
-
-        self.ref = ReferencePPO(cfg)
-
-    def train_to(self, episodes: int) -> None:
-        while len(self.ref.episode_returns) < episodes:
-            self.ref.iteration()
-
-    def returns(self) -> list[float]:
-        return self.ref.episode_returns
-
-    def mean(self, obs):
-        return self.ref.actor(obs)
-
-    def action_std(self) -> float:
-        return float(self.ref.log_std.detach().exp().mean())
+def resume_points(every: int | None, align: int | None, last: int) -> list[int]:
+    """Where a run that can stop and go on saves its state: about every `every` episodes, each rounded to the
+    nearest multiple of `align` (the episodes at which a save holds no half-done episode), before `last`."""
+    if not every or not align:
+        return []
+    return sorted(p for p in {max(1, round(k * every / align)) * align for k in range(1, last // every + 1)}
+                  if p < last)
 
 
-class _SB3:
-    """Stable-Baselines3 PPO (benchmarks/sb3_ppo.py, peglab's settings and init), trained episode by episode."""
-
-    def __init__(self, cfg):
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        from benchmarks.sb3_ppo import make_ppo
-
-        self.model = make_ppo(cfg, cfg.seed)
-        self.frames_per_episode = cfg.env.train_horizon
-        episode_returns: list[float] = []
-        self.episode_returns = episode_returns
-        running = [0.0] * cfg.env.num_envs
-
-        class Returns(BaseCallback):
-            def _on_step(self) -> bool:
-                for i, (r, d) in enumerate(zip(self.locals["rewards"], self.locals["dones"], strict=True)):
-                    running[i] += float(r)
-                    if d:
-                        episode_returns.append(running[i])
-                        running[i] = 0.0
-                return True
-
-        self.callback = Returns()
-
-    def train_to(self, episodes: int) -> None:
-        frames = episodes * self.frames_per_episode - self.model.num_timesteps
-        if frames > 0:
-            self.model.learn(total_timesteps=frames, callback=self.callback, reset_num_timesteps=False,
-                             progress_bar=False)
-
-    def returns(self) -> list[float]:
-        return self.episode_returns
-
-    def mean(self, obs):
-        policy = self.model.policy
-        return policy.action_net(policy.mlp_extractor.forward_actor(obs))
-
-    def action_std(self) -> float:
-        return float(self.model.policy.log_std.detach().exp().mean())
-
-
-IMPLS = {"reference": _Reference, "sb3": _SB3}
-
-
-def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], path: str) -> str:
+def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], path: str,
+               resume_every: int | None = None) -> str:
     """Train another implementation of ppo_tc with `seed`; at each mark evaluate its mean action as a peglab cell
-    does (same protocol, same test trajectories); write the rows' data to `path` (JSON)."""
+    does (same protocol, same test trajectories); write the rows' data and the whole training curve to `path`
+    (JSON). An implementation that can stop and go on (`save`) saves its state at `resume_points` to
+    `<path>.state` and, rerun, goes on from there: an interrupted benchmark loses at most `resume_every`
+    episodes."""
     import torch
 
     from peglab.cli import compose
@@ -211,24 +168,37 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
 
     torch.set_num_threads(1)
     cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}"])
-    run = IMPLS[impl](cfg)
+    kind, state = others.IMPLS[impl], Path(path + ".state")
+    if state.exists():
+        run, out = kind.restore(cfg, state)
+        print(f"{impl} seed {seed}: going on from episode {len(run.returns())} ({state})", flush=True)
+    else:
+        run, out = kind(cfg), {"impl": impl, "seed": seed, "marks": {}}
 
     class Mean(torch.nn.Module):  # as peglab's rollout calls a policy: (error, error_integral)
         def forward(self, *inputs):
             return run.mean(torch.cat(inputs, -1))
 
-    out = {"impl": impl, "seed": seed, "marks": {}}
-    for mark in marks:
-        run.train_to(mark)
-        with torch.no_grad():
-            res = rollout(Mean(), cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
-                          seed=eval_seed(cfg, "train"), distribution="train", integral_input=True,
-                          final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
-        cols = {k: v.tolist() for k, v in res.items()}
-        cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
-        out["marks"][str(mark)] = {"eval": cols, "train_returns": run.returns()[:mark][-cfg.env.num_envs:],
-                                   "action_std": run.action_std()}
+    saves, start = resume_points(resume_every, run.resume_every, max(marks)), len(run.returns())
+    for stop in sorted({*marks, *saves}):
+        if stop <= start and (stop not in marks or str(stop) in out["marks"]):
+            continue  # done before the state was saved
+        run.train_to(stop)
+        if stop in marks:
+            with torch.no_grad():
+                res = rollout(Mean(), cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
+                              seed=eval_seed(cfg, "train"), distribution="train", integral_input=True,
+                              final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+            cols = {k: v.tolist() for k, v in res.items()}
+            cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
+            out["marks"][str(stop)] = {"eval": cols, "train_returns": run.returns()[-cfg.env.num_envs:],
+                                       "action_std": run.action_std()}
+            print(f"{impl} seed {seed}: mark {stop} evaluated", flush=True)
+        if stop in saves:
+            run.save(state, out)
+    out["curve"] = run.curve()
     Path(path).write_text(json.dumps(out))
+    state.unlink(missing_ok=True)  # the JSON is the finished run
     return path
 
 
@@ -240,8 +210,8 @@ def run_others(args) -> None:
     todo = [(impl, s) for impl in args.impls for s in args.seeds if not other_path(args, impl, s).exists()]
     (args.out / args.name).mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(other_seed, impl, s, cell_overrides(args), args.marks, str(other_path(args, impl, s)))
-                   for impl, s in todo]
+        futures = [pool.submit(other_seed, impl, s, cell_overrides(args), args.marks, str(other_path(args, impl, s)),
+                               args.resume_every) for impl, s in todo]
         for f in futures:
             print("done:", f.result(), flush=True)
 
@@ -291,18 +261,49 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def curves(args) -> list[tuple[str, str, int, pd.DataFrame]]:
+    """Every finished run's per-episode training returns (`iteration`, `episodes`, `value`), peglab's and the
+    others' (a JSON written before the curve was kept has none)."""
+    out = []
+    for algo in args.algos:
+        for seed in args.seeds:
+            cell = cell_dir([*cell_overrides(args), f"algo={algo}", f"seed={seed}"])
+            if (cell / names.DONE_FILE).exists():
+                curve = pd.read_csv(cell / names.CURVE_FILE)
+                out.append(("peglab", algo, seed, curve[curve.metric == names.TRAIN_RETURN]))
+    for impl in args.impls:
+        for seed in args.seeds:
+            path = other_path(args, impl, seed)
+            data = json.loads(path.read_text()) if path.exists() else {}
+            if "curve" in data:
+                out.append((impl, "ppo_tc", seed, pd.DataFrame(data["curve"])))
+    return out
+
+
+def verdicts(runs: list[tuple[str, str, int, pd.DataFrame]]) -> str:
+    """Each run's training curve judged by the report's rules (peglab.aggregate.curve_rules): collapsed or not,
+    its best and final smoothed return, its drops."""
+    from peglab.aggregate import curve_rules
+
+    lines = [f"Training curves, by the report's rule ({curve_rules.COLLAPSE_RULE}):", ""]
+    for impl, algo, seed, rows in runs:
+        verdict = curve_rules.judge(curve_rules.smoothed(rows))
+        lines.append(f"- {impl} {algo} seed {seed}: {verdict.text() if verdict else 'no episodes'}")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     args.out = args.out.resolve()
-    rc = run_peglab(args)
-    if "ppo_tc" not in args.algos:
+    rc = run_peglab(args) if args.algos else 0
+    if args.algos and "ppo_tc" not in args.algos:
         args.impls = []
     run_others(args)
     from peglab.cli import compose
 
     env = compose(cell_overrides(args)).env
     rows = peglab_rows(args, env.num_envs, env.u_x_clip[0]) + other_rows(args, env.u_x_clip[0])
-    text = table(rows)
+    text = table(rows) + "\n" + verdicts(curves(args))
     print(text)
     folder = args.out / args.name
     (folder / "learning.md").write_text(text)

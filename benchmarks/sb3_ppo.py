@@ -21,8 +21,13 @@ the same.
 
 from __future__ import annotations
 
+import io
 import math
+import os
+import pickle
+import random
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -124,6 +129,43 @@ def make_ppo(cfg: RunConfig, seed: int):
                clip_range=a.clip_epsilon, clip_range_vf=a.clip_epsilon if a.clip_value else None,
                normalize_advantage=a.normalize_advantage, ent_coef=a.entropy_coeff, vf_coef=ppo.critic_coeff,
                max_grad_norm=a.max_grad_norm, policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0)
+
+
+def aligned_episodes(cfg: RunConfig) -> int:
+    """The smallest number of episodes after which a collector batch and an episode end together: every env steps
+    in lockstep and truncates at `env.train_horizon`, so the `num_envs` episodes of a group end at the same frame; a
+    state saved there (`save_state`) holds no half-done episode or rollout."""
+    per_group = cfg.env.num_envs * cfg.env.train_horizon  # frames of one group of num_envs episodes
+    return math.lcm(per_group, cfg.algo.frames_per_batch) // cfg.env.train_horizon
+
+
+def save_state(model, extra: dict, path: Path) -> None:
+    """What a stopped run needs to go on as if it had not stopped, in one file written atomically: the model (policy
+    and optimiser, SB3's own zip), the vec env (each env's trajectory and generator), the observation the next
+    rollout starts from, the global random states SB3 draws from (torch: the action noise; numpy: the minibatch
+    order; python), and `extra` (the caller's own record). Call it at an `aligned_episodes` boundary."""
+    buf = io.BytesIO()
+    model.save(buf)
+    state = dict(model=buf.getvalue(), env=model.get_env(), last_obs=model._last_obs,
+                 last_episode_starts=model._last_episode_starts, torch_rng=torch.get_rng_state(),
+                 numpy_rng=np.random.get_state(), python_rng=random.getstate(), extra=extra)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(pickle.dumps(state))
+    os.replace(tmp, path)  # a stop while writing leaves the previous state whole
+
+
+def load_state(path: Path):
+    """`save_state`'s file back: (the model, ready for `learn(..., reset_num_timesteps=False)`, the caller's
+    `extra`). The random states are set after the model is built, whose init draws from torch's."""
+    if not AVAILABLE:
+        raise ImportError(MISSING)
+    state = pickle.loads(path.read_bytes())
+    model = PPO.load(io.BytesIO(state["model"]), env=state["env"], device="cpu")
+    model._last_obs, model._last_episode_starts = state["last_obs"], state["last_episode_starts"]
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(state["numpy_rng"])
+    random.setstate(state["python_rng"])
+    return model, state["extra"]
 
 
 def train_timed(model, iterations: int, frames_per_batch: int) -> list[float]:

@@ -1,0 +1,111 @@
+"""The other implementations of ppo_tc that `benchmarks/learning.py` trains beside peglab, episode by episode:
+`reference` (benchmarks/reference_ppo.py) and `sb3` (benchmarks/sb3_ppo.py). Each trains to a number of episodes
+and gives its returns, its whole training curve (`curve`: per episode the batch it ended in and its return), its
+mean action and its action std; one that can stop and go on has `save(path, out)`, `restore(cfg, path)` and a
+`resume_every` (the episodes between points where a save holds no half-done episode), the others
+`resume_every = None`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ReferenceRun:
+    """benchmarks/reference_ppo.py, trained episode by episode (it cannot stop and go on: no `save`)."""
+
+    resume_every = None
+
+    def __init__(self, cfg):
+        from benchmarks.reference_ppo import ReferencePPO
+
+        self.ref = ReferencePPO(cfg)
+        self.iterations: list[int] = []  # per episode, the batch it ended in
+        self.batches = 0
+
+    def train_to(self, episodes: int) -> None:
+        while len(self.ref.episode_returns) < episodes:
+            self.ref.iteration()
+            self.iterations += [self.batches] * (len(self.ref.episode_returns) - len(self.iterations))
+            self.batches += 1
+
+    def returns(self) -> list[float]:
+        return self.ref.episode_returns
+
+    def curve(self) -> dict:
+        return {"episodes": list(range(1, len(self.ref.episode_returns) + 1)), "iteration": self.iterations,
+                "value": self.ref.episode_returns}
+
+    def mean(self, obs):
+        return self.ref.actor(obs)
+
+    def action_std(self) -> float:
+        return float(self.ref.log_std.detach().exp().mean())
+
+
+class SB3Run:
+    """Stable-Baselines3 PPO (benchmarks/sb3_ppo.py, peglab's settings and init), trained episode by episode; it can
+    stop and go on (`save`, `restore`) at `resume_every` episodes."""
+
+    def __init__(self, cfg, model=None, record: dict | None = None):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        from benchmarks.sb3_ppo import aligned_episodes, make_ppo
+
+        self.model = model if model is not None else make_ppo(cfg, cfg.seed)
+        self.num_envs, self.horizon = cfg.env.num_envs, cfg.env.train_horizon
+        self.resume_every = aligned_episodes(cfg)
+        frames_per_batch = cfg.algo.frames_per_batch
+        record = record or {"returns": [], "iterations": []}
+        self.episode_returns, self.iterations = record["returns"], record["iterations"]
+        episode_returns, iterations = self.episode_returns, self.iterations
+        running = [0.0] * cfg.env.num_envs  # saved at episode boundaries only, where it is 0
+
+        class Returns(BaseCallback):
+            def _on_step(self) -> bool:
+                for i, (r, d) in enumerate(zip(self.locals["rewards"], self.locals["dones"], strict=True)):
+                    running[i] += float(r)
+                    if d:
+                        episode_returns.append(running[i])
+                        iterations.append((self.num_timesteps - 1) // frames_per_batch)  # the batch it ended in
+                        running[i] = 0.0
+                return True
+
+        self.callback = Returns()
+
+    def train_to(self, episodes: int) -> None:
+        """Until `episodes` have ended, rounded up to whole groups of `num_envs` (they end together), as peglab's
+        marks are: its mark 1000 is the batch that ends episodes 993-1008."""
+        groups = -(-episodes // self.num_envs)
+        frames = groups * self.num_envs * self.horizon - self.model.num_timesteps
+        if frames > 0:
+            self.model.learn(total_timesteps=frames, callback=self.callback, reset_num_timesteps=False,
+                             progress_bar=False)
+
+    def save(self, path: Path, out: dict) -> None:
+        from benchmarks.sb3_ppo import save_state
+
+        save_state(self.model, {"returns": self.episode_returns, "iterations": self.iterations, "out": out}, path)
+
+    @classmethod
+    def restore(cls, cfg, path: Path) -> tuple[SB3Run, dict]:
+        from benchmarks.sb3_ppo import load_state
+
+        model, extra = load_state(path)
+        return cls(cfg, model, extra), extra["out"]
+
+    def returns(self) -> list[float]:
+        return self.episode_returns
+
+    def curve(self) -> dict:
+        return {"episodes": list(range(1, len(self.episode_returns) + 1)), "iteration": self.iterations,
+                "value": self.episode_returns}
+
+    def mean(self, obs):
+        policy = self.model.policy
+        return policy.action_net(policy.mlp_extractor.forward_actor(obs))
+
+    def action_std(self) -> float:
+        return float(self.model.policy.log_std.detach().exp().mean())
+
+
+IMPLS = {"reference": ReferenceRun, "sb3": SB3Run}

@@ -1,0 +1,115 @@
+"""benchmarks/others.py and learning.py's long runs: an SB3 run stopped at a saved state and started again in a fresh
+object goes on exactly as the run that never stopped; where it saves; the curve verdicts the benchmark prints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from benchmarks import learning, others, sb3_ppo
+from peglab.cli import compose
+
+SMALL = ["progress=none", "net=16", "env.num_envs=2", "env.train_horizon=64", "algo.frames_per_batch=128",
+         "algo.num_epochs=2", "algo.num_minibatches=2", "seed=3"]
+
+
+def test_resume_points_round_to_the_aligned_episodes():
+    # every 250 episodes on 16 envs x 4000 steps with batches of 2048 frames: a group ends with a batch every 64
+    # episodes (lcm(64000, 2048) = 256000 frames), so 250 -> 256, 500 -> 512, 750 -> 768, 1000 -> 1024
+    cfg = compose(["progress=none"])
+    assert sb3_ppo.aligned_episodes(cfg) == 64
+    assert learning.resume_points(250, 64, 1100) == [256, 512, 768, 1024]
+    assert learning.resume_points(250, 64, 1024) == [256, 512, 768]  # none at or after the last mark
+    assert learning.resume_points(250, None, 3000) == [] and learning.resume_points(None, 64, 3000) == []
+    assert learning.resume_points(10, 64, 200) == [64, 128, 192]  # rounding never gives 0; repeats collapse
+
+
+@pytest.mark.skipif(not sb3_ppo.AVAILABLE, reason=sb3_ppo.MISSING)
+def test_sb3_run_goes_on_after_a_stop_as_if_it_never_stopped(tmp_path):
+    cfg = compose(SMALL)
+    assert sb3_ppo.aligned_episodes(cfg) == 2  # 2 envs x 64 steps = one batch of 128 frames
+    straight = others.SB3Run(cfg)
+    straight.train_to(4)
+    straight.save(tmp_path / "s.state", {"marks": {"4": "evaluated"}})
+    straight.train_to(10)
+
+    torch.manual_seed(12345)  # whatever the process did in between, the state brings its own random streams
+    np.random.seed(12345)
+    resumed, out = others.SB3Run.restore(cfg, tmp_path / "s.state")
+    assert out == {"marks": {"4": "evaluated"}} and resumed.returns() == straight.returns()[:4]
+    resumed.train_to(10)
+    assert len(straight.returns()) == 10 and resumed.returns() == straight.returns()
+    assert resumed.curve() == straight.curve()
+    assert resumed.curve()["iteration"] == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4]  # a batch ends each group of 2 episodes
+    for a, b in zip(resumed.model.policy.parameters(), straight.model.policy.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+@pytest.mark.skipif(not sb3_ppo.AVAILABLE, reason=sb3_ppo.MISSING)
+def test_sb3_run_without_the_saved_random_state_would_differ(tmp_path):
+    """The resume test's control: the same stop, but the global random state not restored, gives other returns,
+    so that test can fail."""
+    cfg = compose(SMALL)
+    straight = others.SB3Run(cfg)
+    straight.train_to(4)
+    straight.save(tmp_path / "s.state", {})
+    straight.train_to(8)
+    resumed, _ = others.SB3Run.restore(cfg, tmp_path / "s.state")
+    torch.manual_seed(12345)  # after the restore: the action noise draws another stream
+    resumed.train_to(8)
+    assert resumed.returns()[:4] == straight.returns()[:4] and resumed.returns()[4:] != straight.returns()[4:]
+
+
+def test_train_to_rounds_up_to_whole_groups():
+    cfg = compose(SMALL)
+    run = others.ReferenceRun(cfg)
+    run.train_to(3)  # 2 envs end their episodes together: 4
+    assert len(run.returns()) == 4 and run.curve()["iteration"] == [0, 0, 1, 1]
+    assert run.resume_every is None
+
+
+@pytest.mark.skipif(not sb3_ppo.AVAILABLE, reason=sb3_ppo.MISSING)
+def test_other_seed_saves_goes_on_and_leaves_the_json(tmp_path, monkeypatch):
+    """other_seed on the small config to 8 episodes, marks 4 and 8, a save every 2 episodes: stopped after its
+    first save (the run raises there), rerun, it goes on from the state and writes what the straight run writes."""
+    overrides = [o for o in SMALL if not o.startswith("seed=")] + ["scale=tiny", "scale.eval_trajectories=4",
+                                                                  "env.test_horizon=50", "scale.failure_window=10"]
+    straight = tmp_path / "straight.json"
+    learning.other_seed("sb3", 3, overrides, [4, 8], str(straight), resume_every=2)
+    assert not (tmp_path / "straight.json.state").exists()  # a finished run keeps the JSON only
+
+    stopped = tmp_path / "stopped.json"
+    save = others.SB3Run.save
+    calls = []
+
+    def save_then_stop(self, path, out):
+        save(self, path, out)
+        calls.append(len(self.returns()))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(others.SB3Run, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        learning.other_seed("sb3", 3, overrides, [4, 8], str(stopped), resume_every=2)
+    assert calls == [2, 4] and not stopped.exists() and (tmp_path / "stopped.json.state").exists()
+    monkeypatch.setattr(others.SB3Run, "save", save)
+    learning.other_seed("sb3", 3, overrides, [4, 8], str(stopped), resume_every=2)
+    a, b = json.loads(straight.read_text()), json.loads(stopped.read_text())
+    assert a == b and sorted(a["marks"]) == ["4", "8"] and len(a["curve"]["value"]) == 8
+
+
+def test_verdicts_judge_each_curve_by_the_report_rule():
+    # a curve that learns from -9000 to -1000 by episode 1000, then sits at -3000 from 1100 to 2000: collapsed
+    ep = np.arange(1, 2001)
+    value = np.where(ep <= 1000, -9000 + 8 * ep, np.where(ep <= 1100, -1000.0, -3000.0))
+    rows = pd.DataFrame({"iteration": (ep - 1) // 16, "episodes": ep, "value": value})
+    flat = rows.assign(value=np.where(ep <= 1000, -9000 + 8 * ep, -1000.0))
+    text = learning.verdicts([("sb3", "ppo_tc", 0, rows), ("peglab", "ppo_tc", 1, flat)])
+    # by hand: the best 100-episode mean is the batch ending at 1088 (12 ramp episodes -1088..-1000, 88 at -1000:
+    # -1005); the batch ending at 1152 is the first whose mean (48 x -1000, 52 x -3000: -2040) is past 2 x 1005
+    assert "- sb3 ppo_tc seed 0: collapsed at 1152 (best -1005 at 1088, final -3000, 1 drop)" in text
+    assert "- peglab ppo_tc seed 1: no collapse (best -1000" in text
