@@ -154,11 +154,11 @@ def resume_points(every: int | None, align: int | None, last: int) -> list[int]:
 
 def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], path: str,
                resume_every: int | None = None) -> str:
-    """Train another implementation of ppo_tc with `seed`; at each mark evaluate its mean action as a peglab cell
-    does (same protocol, same test trajectories); write the rows' data and the whole training curve to `path`
-    (JSON). An implementation that can stop and go on (`save`) saves its state at `resume_points` to
-    `<path>.state` and, rerun, goes on from there: an interrupted benchmark loses at most `resume_every`
-    episodes."""
+    """Train another implementation of ppo_tc with `seed`; at each mark evaluate its mean action as a peglab cell does
+    (same protocol, same test trajectories) and keep its weights (`<path stem>-ep<mark>.pt`); write the rows' data
+    and the whole training curve to `path` (JSON). An implementation that can stop and go on (`save`) saves its
+    state at `resume_points` to `<path>.state` and, rerun, goes on from there: an interrupted benchmark loses at
+    most `resume_every` episodes."""
     import torch
 
     from peglab.cli import compose
@@ -191,8 +191,10 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
                               final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
             cols = {k: v.tolist() for k, v in res.items()}
             cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
+            weights = Path(f"{path[:-len('.json')]}-ep{stop}.pt")  # kept: a later check needs no retraining
+            torch.save(run.weights(), weights)
             out["marks"][str(stop)] = {"eval": cols, "train_returns": run.returns()[-cfg.env.num_envs:],
-                                       "action_std": run.action_std()}
+                                       "action_std": run.action_std(), "weights": weights.name}
             print(f"{impl} seed {seed}: mark {stop} evaluated", flush=True)
         if stop in saves:
             run.save(state, out)

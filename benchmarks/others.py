@@ -1,9 +1,9 @@
 """The other implementations of ppo_tc that `benchmarks/learning.py` trains beside peglab, episode by episode:
-`reference` (benchmarks/reference_ppo.py) and `sb3` (benchmarks/sb3_ppo.py). Each trains to a number of episodes
-and gives its returns, its whole training curve (`curve`: per episode the batch it ended in and its return), its
-mean action and its action std; one that can stop and go on has `save(path, out)`, `restore(cfg, path)` and a
-`resume_every` (the episodes between points where a save holds no half-done episode), the others
-`resume_every = None`."""
+`reference` (benchmarks/reference_ppo.py) and `sb3` (benchmarks/sb3_ppo.py). Each trains to a number of episodes and
+gives its returns, its whole training curve (`curve`: per episode the batch it ended in and its return), its mean
+action, its action std and its weights (`weights`: actor, critic and log-std, no optimiser state); one that can stop
+and go on has `save(path, out)`, `restore(cfg, path)` and a `resume_every` (the episodes between points where a save
+holds no half-done episode), the others `resume_every = None`."""
 
 from __future__ import annotations
 
@@ -37,6 +37,10 @@ class ReferenceRun:
 
     def mean(self, obs):
         return self.ref.actor(obs)
+
+    def weights(self) -> dict:
+        return {"actor": self.ref.actor.state_dict(), "critic": self.ref.critic.state_dict(),
+                "log_std": self.ref.log_std.detach().clone()}
 
     def action_std(self) -> float:
         return float(self.ref.log_std.detach().exp().mean())
@@ -99,6 +103,9 @@ class SB3Run:
     def curve(self) -> dict:
         return {"episodes": list(range(1, len(self.episode_returns) + 1)), "iteration": self.iterations,
                 "value": self.episode_returns}
+
+    def weights(self) -> dict:
+        return self.model.policy.state_dict()  # actor, critic and log-std; no optimiser
 
     def mean(self, obs):
         policy = self.model.policy

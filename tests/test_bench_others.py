@@ -1,5 +1,6 @@
 """benchmarks/others.py and learning.py's long runs: an SB3 run stopped at a saved state and started again in a fresh
-object goes on exactly as the run that never stopped; where it saves; the curve verdicts the benchmark prints."""
+object goes on exactly as the run that never stopped; where it saves; the weights it keeps at each mark; the curve
+verdicts the benchmark prints."""
 
 from __future__ import annotations
 
@@ -99,7 +100,19 @@ def test_other_seed_saves_goes_on_and_leaves_the_json(tmp_path, monkeypatch):
     monkeypatch.setattr(others.SB3Run, "save", save)
     learning.other_seed("sb3", 3, overrides, [4, 8], str(stopped), resume_every=2)
     a, b = json.loads(straight.read_text()), json.loads(stopped.read_text())
+    assert [a["marks"][m].pop("weights") for m in ("4", "8")] == ["straight-ep4.pt", "straight-ep8.pt"]
+    assert [b["marks"][m].pop("weights") for m in ("4", "8")] == ["stopped-ep4.pt", "stopped-ep8.pt"]
     assert a == b and sorted(a["marks"]) == ["4", "8"] and len(a["curve"]["value"]) == 8
+    # each mark's weights (the policy's only) beside the JSON, the same for both runs; they give the mark's policy
+    for m in ("4", "8"):
+        w = torch.load(tmp_path / f"stopped-ep{m}.pt", weights_only=True)
+        assert not any("optimizer" in k for k in w) and "log_std" in w
+        straight_w = torch.load(tmp_path / f"straight-ep{m}.pt", weights_only=True)
+        assert all(torch.equal(w[k], straight_w[k]) for k in w)
+    run = others.SB3Run(compose([*overrides, "seed=3"]))
+    run.model.policy.load_state_dict(torch.load(tmp_path / "stopped-ep8.pt", weights_only=True))
+    assert run.action_std() == pytest.approx(a["marks"]["8"]["action_std"], rel=1e-6)
+    assert not torch.equal(torch.load(tmp_path / "stopped-ep4.pt")["log_std"], run.model.policy.log_std.detach())
 
 
 def test_verdicts_judge_each_curve_by_the_report_rule():
