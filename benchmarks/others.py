@@ -10,6 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def curve(returns: list[float], iterations: list[int]) -> dict:
+    """A run's training curve as peglab's curve rows are read (peglab.aggregate.curve_rules): per episode, in the
+    order they ended, its number, the batch it ended in and its return."""
+    return {"episodes": list(range(1, len(returns) + 1)), "iteration": iterations, "value": returns}
+
+
 class ReferenceRun:
     """benchmarks/reference_ppo.py, trained episode by episode (it cannot stop and go on: no `save`)."""
 
@@ -32,8 +38,7 @@ class ReferenceRun:
         return self.ref.episode_returns
 
     def curve(self) -> dict:
-        return {"episodes": list(range(1, len(self.ref.episode_returns) + 1)), "iteration": self.iterations,
-                "value": self.ref.episode_returns}
+        return curve(self.ref.episode_returns, self.iterations)
 
     def mean(self, obs):
         return self.ref.actor(obs)
@@ -101,8 +106,7 @@ class SB3Run:
         return self.episode_returns
 
     def curve(self) -> dict:
-        return {"episodes": list(range(1, len(self.episode_returns) + 1)), "iteration": self.iterations,
-                "value": self.episode_returns}
+        return curve(self.episode_returns, self.iterations)
 
     def weights(self) -> dict:
         return self.model.policy.state_dict()  # actor, critic and log-std; no optimiser
