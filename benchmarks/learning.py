@@ -163,8 +163,7 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
 
     from peglab.cli import compose
     from peglab.evaluation.failures import CLASSES
-    from peglab.evaluation.protocol import eval_seed
-    from peglab.evaluation.rollout import rollout
+    from peglab.evaluation.protocol import rollout_test_set
 
     torch.set_num_threads(1)
     cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}"])
@@ -186,9 +185,7 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
         run.train_to(stop)
         if stop in marks:
             with torch.no_grad():
-                res = rollout(Mean(), cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
-                              seed=eval_seed(cfg, "train"), distribution="train", integral_input=True,
-                              final_window=cfg.final_window, tail_window=cfg.scale.failure_window)
+                res = rollout_test_set(cfg, Mean(), "train")
             cols = {k: v.tolist() for k, v in res.items()}
             cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
             weights = Path(f"{path[:-len('.json')]}-ep{stop}.pt")  # kept: a later check needs no retraining

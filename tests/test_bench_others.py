@@ -126,3 +126,29 @@ def test_verdicts_judge_each_curve_by_the_report_rule():
     # -1005); the batch ending at 1152 is the first whose mean (48 x -1000, 52 x -3000: -2040) is past 2 x 1005
     assert "- sb3 ppo_tc seed 0: collapsed at 1152 (best -1005 at 1088, final -3000, 1 drop)" in text
     assert "- peglab ppo_tc seed 1: no collapse (best -1000" in text
+
+
+def test_other_seed_is_tested_on_the_cells_own_trajectories(tmp_path):
+    """Another implementation's policy at a mark is tested as a peglab cell's is: on the same test trajectories
+    (parameters, goals, initial states, row for row) as the cell's own eval rows at that mark, with every column
+    the cell's eval.csv has from the rollout."""
+    import peglab
+    from peglab import names
+    from peglab.envs.registry import task
+
+    overrides = [o for o in SMALL if not o.startswith("seed=")] + ["scale=tiny", "scale.eval_trajectories=4",
+                                                                  "env.test_horizon=50", "scale.failure_window=10"]
+    path = tmp_path / "sb3.json"
+    learning.other_seed("sb3", 3, overrides, [4], str(path))
+    (cell,) = peglab.run([*overrides, "seed=3", "algo=ppo_tc", "scale.episodes=4", "scale.eval_marks=[4]",
+                          "scale.checkpoint_marks=[4]", "audit.samples=64", f"out_dir={tmp_path / 'cells'}"])
+    own = cell.tables()["eval"]
+    own = own[own[names.DISTRIBUTION] == "train"].reset_index(drop=True)
+    theirs = pd.DataFrame(json.loads(path.read_text())["marks"]["4"]["eval"])
+    t = task(cell.config.env.name)
+    drawn = [*t.params, *t.goals, *t.inits]
+    rollout_columns = set(own.columns) - {names.EVAL_MARK, names.DISTRIBUTION, names.TRAJ, *names.PREDICTION_COLUMNS}
+    assert len(own) == len(theirs) == 4 and set(theirs.columns) == rollout_columns and drawn
+    for c in drawn:
+        np.testing.assert_allclose(theirs[c], own[c], rtol=1e-6, err_msg=c)
+    assert not np.allclose(theirs[names.FINAL_ERROR], own[names.FINAL_ERROR])  # two policies, one test set

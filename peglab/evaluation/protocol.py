@@ -57,6 +57,18 @@ def curve_rows(metrics: Metrics, iteration: int, frames: int, episodes: int) -> 
     return [(iteration, frames, episodes, name, value) for name, value in metrics.items()]
 
 
+def rollout_test_set(cfg: RunConfig, policy: nn.Module, distribution: str, *, device: torch.device | str = "cpu",
+                     replicas: int = 1, compile: bool = False) -> dict[str, torch.Tensor]:
+    """The stability test's rollout of a mean action `policy` (inputs as the cell's algorithm gives them): the cell's
+    `scale.eval_trajectories` test trajectories of `distribution` for `env.test_horizon` steps, with its failure
+    classes (`peglab.evaluation.rollout`). One call for every evaluator, so that another implementation's policy is
+    tested on the same trajectories the same way."""
+    return rollout(policy, cfg.env, n=cfg.scale.eval_trajectories, horizon=cfg.env.test_horizon,
+                   seed=eval_seed(cfg, distribution), distribution=distribution,
+                   integral_input=cfg.algo.integral_input, final_window=cfg.final_window, device=device,
+                   tail_window=cfg.scale.failure_window, replicas=replicas, compile=compile)
+
+
 def evaluate_policy(cfg: RunConfig, actor, device: torch.device, mark: int, files: CellFiles,
                     threads: int | CellThreads = 0, compile: bool = False) -> Metrics:
     """Evaluate and audit one deterministic policy with `threads` torch threads (0: as set; a CellThreads: its
@@ -119,10 +131,7 @@ def _evaluate_group(cfg: RunConfig, group_policy: nn.Module, policies: list[nn.M
 
     def run(policy: nn.Module, dist: str, replicas: int) -> dict[str, torch.Tensor]:
         with torch_threads(rollout_threads):
-            return rollout(policy, cfg.env, n=n, horizon=cfg.env.test_horizon, seed=eval_seed(cfg, dist),
-                           distribution=dist, integral_input=cfg.algo.integral_input,
-                           final_window=cfg.final_window, device=device, tail_window=cfg.scale.failure_window,
-                           replicas=replicas, compile=compile)
+            return rollout_test_set(cfg, policy, dist, device=device, replicas=replicas, compile=compile)
 
     for dist in cfg.scale.eval_distributions:
         how = "" if k == 1 else ", one batch" if batched else ", one policy after the other"
