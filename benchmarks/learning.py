@@ -174,10 +174,6 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
     else:
         run, out = kind(cfg), {"impl": impl, "seed": seed, "marks": {}}
 
-    class Mean(torch.nn.Module):  # as peglab's rollout calls a policy: (error, error_integral)
-        def forward(self, *inputs):
-            return run.mean(torch.cat(inputs, -1))
-
     saves, start = resume_points(resume_every, run.resume_every, max(marks)), len(run.returns())
     for stop in sorted({*marks, *saves}):
         if stop <= start and (stop not in marks or str(stop) in out["marks"]):
@@ -185,7 +181,7 @@ def other_seed(impl: str, seed: int, overrides: list[str], marks: list[int], pat
         run.train_to(stop)
         if stop in marks:
             with torch.no_grad():
-                res = rollout_test_set(cfg, Mean(), "train")
+                res = rollout_test_set(cfg, others.MeanAction(run), "train")
             cols = {k: v.tolist() for k, v in res.items()}
             cols[names.FAILURE_CLASS] = [CLASSES[c] for c in cols[names.FAILURE_CLASS]]
             weights = Path(f"{path[:-len('.json')]}-ep{stop}.pt")  # kept: a later check needs no retraining

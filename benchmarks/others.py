@@ -1,13 +1,29 @@
 """The other implementations of ppo_tc that `benchmarks/learning.py` trains beside peglab, episode by episode:
 `reference` (benchmarks/reference_ppo.py) and `sb3` (benchmarks/sb3_ppo.py). Each trains to a number of episodes and
 gives its returns, its whole training curve (`curve`: per episode the batch it ended in and its return), its mean
-action, its action std and its weights (`weights`: actor, critic and log-std, no optimiser state); one that can stop
-and go on has `save(path, out)`, `restore(cfg, path)` and a `resume_every` (the episodes between points where a save
-holds no half-done episode), the others `resume_every = None`."""
+action (`actor`), its action std and its weights (`weights`: actor, critic and log-std, no optimiser state;
+`load_weights` puts them back); one that can stop and go on has `save(path, out)`, `restore(cfg, path)` and a
+`resume_every` (the episodes between points where a save holds no half-done episode), the others
+`resume_every = None`."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import torch
+
+
+class MeanAction(torch.nn.Module):
+    """A run's mean action (`run.actor()`, observation -> mean) as peglab's rollout and audit call a policy:
+    `(error, error_integral)` -> command. It holds the actor's modules only, so that the audit's float64 copy
+    copies the network and not the run."""
+
+    def __init__(self, run):
+        super().__init__()
+        self.actor = run.actor()
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.actor(torch.cat(inputs, -1))
 
 
 def curve(returns: list[float], iterations: list[int]) -> dict:
@@ -40,12 +56,18 @@ class ReferenceRun:
     def curve(self) -> dict:
         return curve(self.ref.episode_returns, self.iterations)
 
-    def mean(self, obs):
-        return self.ref.actor(obs)
+    def actor(self) -> torch.nn.Module:
+        return self.ref.actor
 
     def weights(self) -> dict:
         return {"actor": self.ref.actor.state_dict(), "critic": self.ref.critic.state_dict(),
                 "log_std": self.ref.log_std.detach().clone()}
+
+    def load_weights(self, weights: dict) -> None:
+        self.ref.actor.load_state_dict(weights["actor"])
+        self.ref.critic.load_state_dict(weights["critic"])
+        with torch.no_grad():
+            self.ref.log_std.copy_(weights["log_std"])
 
     def action_std(self) -> float:
         return float(self.ref.log_std.detach().exp().mean())
@@ -111,9 +133,12 @@ class SB3Run:
     def weights(self) -> dict:
         return self.model.policy.state_dict()  # actor, critic and log-std; no optimiser
 
-    def mean(self, obs):
-        policy = self.model.policy
-        return policy.action_net(policy.mlp_extractor.forward_actor(obs))
+    def load_weights(self, weights: dict) -> None:
+        self.model.policy.load_state_dict(weights)
+
+    def actor(self) -> torch.nn.Module:
+        policy = self.model.policy  # its features extractor flattens, an identity on these 1-D observations
+        return torch.nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)
 
     def action_std(self) -> float:
         return float(self.model.policy.log_std.detach().exp().mean())

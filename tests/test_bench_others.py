@@ -152,3 +152,50 @@ def test_other_seed_is_tested_on_the_cells_own_trajectories(tmp_path):
     for c in drawn:
         np.testing.assert_allclose(theirs[c], own[c], rtol=1e-6, err_msg=c)
     assert not np.allclose(theirs[names.FINAL_ERROR], own[names.FINAL_ERROR])  # two policies, one test set
+
+
+def test_mean_action_is_each_runs_own_mean():
+    """The module the rollout and the audit call is the implementation's own deterministic action: SB3's
+    distribution mean, the reference's actor, on (error, error_integral) split as peglab passes them."""
+    cfg = compose(SMALL)
+    obs = torch.randn(5, 4, generator=torch.Generator().manual_seed(0))
+    sb3 = others.SB3Run(cfg)
+    mean = sb3.model.policy.get_distribution(obs).distribution.mean
+    torch.testing.assert_close(others.MeanAction(sb3)(obs[:, :2], obs[:, 2:]), mean)
+    ref = others.ReferenceRun(cfg)
+    torch.testing.assert_close(others.MeanAction(ref)(obs[:, :2], obs[:, 2:]), ref.ref.actor(obs))
+
+
+def test_load_weights_gives_back_the_kept_policy():
+    cfg = compose(SMALL)
+    for kind in (others.SB3Run, others.ReferenceRun):
+        trained, fresh = kind(cfg), kind(compose([*SMALL[:-1], "seed=4"]))
+        trained.train_to(4)
+        obs = torch.randn(3, 4)
+        assert not torch.allclose(others.MeanAction(fresh)(obs), others.MeanAction(trained)(obs))
+        fresh.load_weights(trained.weights())
+        torch.testing.assert_close(others.MeanAction(fresh)(obs), others.MeanAction(trained)(obs))
+        assert fresh.action_std() == pytest.approx(trained.action_std())
+
+
+def test_audit_others_writes_each_mark_once_beside_the_run(tmp_path):
+    """The audit of a finished run's kept policies: audit.csv's rows per mark plus the test set's measured fraction
+    (the JSON's own) and its per-trajectory prediction; a rerun audits no mark again."""
+    from benchmarks import audit_others
+
+    overrides = [o for o in SMALL if not o.startswith("seed=")] + ["scale=tiny", "scale.eval_trajectories=4",
+                                                                  "env.test_horizon=50", "scale.failure_window=10"]
+    learning.other_seed("sb3", 3, overrides, [4, 8], str(tmp_path / "sb3-seed3.json"))
+    small_audit = [*overrides, "audit.samples=32"]
+    out = audit_others.audit_run(tmp_path, "sb3", 3, [8], small_audit)
+    rows = pd.read_csv(out)
+    assert set(rows["mark"]) == {8} and set(rows["distribution"]) == {"train"}
+    got = rows.set_index("metric")["value"]
+    final = np.array(json.loads((tmp_path / "sb3-seed3.json").read_text())["marks"]["8"]["eval"]["final_error"])
+    assert got["test_gt_0.2"] == pytest.approx((final > 0.2).mean())
+    assert rows.set_index("metric").loc["pred_gt_0.2", "n"] == 32
+    assert {"pred_gt_0.2", "eq_missing", "eq_unstable", "test_pred_gt_0.2"} <= set(got.index)
+    audit_others.audit_run(tmp_path, "sb3", 3, None, small_audit)  # mark 8 is there: only 4 is added
+    again = pd.read_csv(out)
+    assert sorted(again["mark"].unique()) == [4, 8] and len(again) == 2 * len(rows)
+    pd.testing.assert_frame_equal(again[again["mark"] == 8].reset_index(drop=True), rows)
