@@ -100,6 +100,10 @@ def test_the_queue_runs_each_arm_in_order_wide_seeds_apart():
     assert first[:3] == ["-m", "experiment=overfitting", "threads=1"] and first[-3:] == ["algo=ppo_tc", "net=256",
                                                                                         "seed=0"]
     assert not any(a.startswith("seed=") for a in jobs[3][1])  # a narrow arm: its seeds as one replicate group
+    # threads on the command line (`make reproduce-paper ARGS=threads=1`) replace the share of the cores per job
+    given = rp.arm_jobs(scale, ["scale=workstation", "threads=1"], threads=2)[0][1]
+    assert [a for a in given if a.startswith("threads=")] == ["threads=1"]
+    assert [a for a in rp.arm_jobs(scale, [], threads=2)[0][1] if a.startswith("threads=")] == ["threads=2"]
     by = {label: hours for label, _, hours in jobs}
     # a wide seed's hours: 3000 episodes at the FLOP model's seconds, plus 4 evaluations of 1000 x 8000 steps
     train = 3000 * costs.seconds_per_episode("cppo", 512, 32, True)

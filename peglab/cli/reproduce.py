@@ -102,7 +102,8 @@ def arm_jobs(scale: dict, common: list[str], threads: int) -> list[tuple[str, li
     for entry in scale["arms"]:
         algo, net, arm = arm_of(entry)
         exp = next(p for p in trains if arm in preset_arms(p))
-        base = ["-m", f"experiment={exp}", f"threads={threads}", *common, f"algo={algo}", f"net={net}"]
+        own = [] if any(o.startswith("threads=") for o in common) else [f"threads={threads}"]  # the user's wins
+        base = ["-m", f"experiment={exp}", *own, *common, f"algo={algo}", f"net={net}"]
         if max(arm.actor, arm.critic) >= WIDE_SPLIT_MIN_WIDTH:
             hours = queued_arm_hours(scale, arm, 1)
             jobs += [(f"{arm.label} seed {s}", [*base, f"seed={s}"], hours) for s in entry_seeds(entry, scale["seeds"])]
