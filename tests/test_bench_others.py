@@ -199,3 +199,33 @@ def test_audit_others_writes_each_mark_once_beside_the_run(tmp_path):
     again = pd.read_csv(out)
     assert sorted(again["mark"].unique()) == [4, 8] and len(again) == 2 * len(rows)
     pd.testing.assert_frame_equal(again[again["mark"] == 8].reset_index(drop=True), rows)
+
+
+def test_spread_keeps_labels_apart_and_near_their_lines():
+    from benchmarks.plot_others import spread
+
+    assert spread([-1000.0, -1010.0, -3000.0], 100.0) == [-910.0, -1010.0, -3000.0]
+    assert spread([5.0, 1.0], 1.0) == [5.0, 1.0]  # already apart: as they are
+
+
+def test_plot_others_judges_each_run_by_the_report_rule(tmp_path):
+    """A run that learns then sits at 3x its best cost is drawn with its onset and judged collapsed; one that stays
+    is not; a peglab cell folder (curve.csv, eval.csv) is read as a run."""
+    from benchmarks import plot_others
+
+    ep = np.arange(1, 2001)
+    learn = -9000 + 8 * np.minimum(ep, 1000)
+    fall = np.where(ep <= 1100, learn, -3000.0)
+    rows = lambda v: pd.DataFrame({"iteration": (ep - 1) // 16, "episodes": ep, "value": v})  # noqa: E731
+    cell = tmp_path / "ppo_tc-net256c256-seed2"
+    cell.mkdir()
+    rows(learn).assign(metric="train_return").to_csv(cell / "curve.csv", index=False)
+    pd.DataFrame({"mark": [1000, 2000], "distribution": "train", "return_train_horizon": [-900.0, -950.0]}).to_csv(
+        cell / "eval.csv", index=False)
+    runs = [dict(impl="sb3", seed=1, rows=rows(fall), det={1000: -800.0, 2000: -6000.0}, going=False),
+            plot_others.cell_run(cell)]
+    assert runs[1]["seed"] == 2 and runs[1]["det"] == {1000: -900.0, 2000: -950.0} and runs[1]["going"]
+    verdicts = plot_others.draw(runs, tmp_path / "f.png", "test").set_index("impl")
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+    assert verdicts.loc["sb3", "collapsed"] and 1100 <= verdicts.loc["sb3", "onset"] <= 1200
+    assert not verdicts.loc["peglab", "collapsed"] and verdicts.loc["peglab", "best"] == pytest.approx(-1000, abs=5)
