@@ -54,10 +54,10 @@ def cell_run(cell: Path) -> Run:
 
 def spread(ys: list[float], gap: float) -> list[float]:
     """Label heights at least `gap` apart, each as near its own y as that allows (in the order of ys)."""
-    order = sorted(range(len(ys)), key=lambda i: ys[i])
+    order = sorted(range(len(ys)), key=lambda i: -ys[i])  # from the top down: the returns' top is the axes' edge
     placed = [0.0] * len(ys)
     for k, i in enumerate(order):
-        placed[i] = ys[i] if k == 0 else max(ys[i], placed[order[k - 1]] + gap)
+        placed[i] = ys[i] if k == 0 else min(ys[i], placed[order[k - 1]] - gap)
     return placed
 
 

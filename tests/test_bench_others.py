@@ -204,7 +204,7 @@ def test_audit_others_writes_each_mark_once_beside_the_run(tmp_path):
 def test_spread_keeps_labels_apart_and_near_their_lines():
     from benchmarks.plot_others import spread
 
-    assert spread([-1000.0, -1010.0, -3000.0], 100.0) == [-910.0, -1010.0, -3000.0]
+    assert spread([-1000.0, -1010.0, -3000.0], 100.0) == [-1000.0, -1100.0, -3000.0]
     assert spread([5.0, 1.0], 1.0) == [5.0, 1.0]  # already apart: as they are
 
 
