@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
-import pickle
 from pathlib import Path
 
 import torch
@@ -32,16 +30,6 @@ from peglab.stability.audit import audit_policy
 
 COLUMNS = (names.EVAL_MARK, names.DISTRIBUTION, "metric", "value", "n")
 THRESHOLD = 0.2
-
-
-def marks_of(run_dir: Path, impl: str, seed: int) -> dict[str, dict]:
-    """The run's evaluated marks, {mark: its JSON entry}, from the finished JSON or the state of a run going on."""
-    done, state = run_dir / f"{impl}-seed{seed}.json", run_dir / f"{impl}-seed{seed}.json.state"
-    if done.exists():
-        return json.loads(done.read_text())["marks"]
-    if state.exists():
-        return pickle.loads(state.read_bytes())["extra"]["out"]["marks"]
-    raise FileNotFoundError(f"neither {done} nor {state}: no run of {impl} seed {seed} in {run_dir}")
 
 
 def audit_mark(cfg, run, entry: dict, mark: int, weights: Path) -> list[tuple]:
@@ -67,7 +55,7 @@ def audit_mark(cfg, run, entry: dict, mark: int, weights: Path) -> list[tuple]:
 def audit_run(run_dir: Path, impl: str, seed: int, marks: list[int] | None, overrides: list[str]) -> Path:
     from peglab.cli import compose
 
-    entries = marks_of(run_dir, impl, seed)
+    entries = others.read_run(run_dir / f"{impl}-seed{seed}.json")[0]["marks"]
     n = len(next(iter(entries.values()))["eval"][names.FINAL_ERROR])
     cfg = compose([*overrides, "algo=ppo_tc", f"seed={seed}", f"scale.eval_trajectories={n}"])
     out = run_dir / f"{impl}-seed{seed}-audit.csv"

@@ -4,10 +4,12 @@ gives its returns, its whole training curve (`curve`: per episode the batch it e
 action (`actor`), its action std and its weights (`weights`: actor, critic and log-std, no optimiser state;
 `load_weights` puts them back); one that can stop and go on has `save(path, out)`, `restore(cfg, path)` and a
 `resume_every` (the episodes between points where a save holds no half-done episode), the others
-`resume_every = None`."""
+`resume_every = None`. `read_run` reads a run's file back (the JSON, or the state of one going on)."""
 
 from __future__ import annotations
 
+import json
+import pickle
 from pathlib import Path
 
 import torch
@@ -30,6 +32,21 @@ def curve(returns: list[float], iterations: list[int]) -> dict:
     """A run's training curve as peglab's curve rows are read (peglab.aggregate.curve_rules): per episode, in the
     order they ended, its number, the batch it ended in and its return."""
     return {"episodes": list(range(1, len(returns) + 1)), "iteration": iterations, "value": returns}
+
+
+def read_run(path: Path) -> tuple[dict, dict, bool]:
+    """A `benchmarks.learning` run file read back: (its record, {impl, seed, marks, ...}; its training curve, as
+    `curve` gives it; whether it is still going on). `path` is the run's JSON (written when it finished) or its
+    `.state` (saved while it goes on); given the JSON's name, the state stands in while there is no JSON."""
+    path = Path(path)
+    state = path if path.name.endswith(".state") else path.with_name(path.name + ".state")
+    if path != state and path.exists():
+        out = json.loads(path.read_text())
+        return out, out["curve"], False
+    if state.exists():
+        extra = pickle.loads(state.read_bytes())["extra"]  # the state's own record: see SB3Run.save
+        return extra["out"], curve(extra["returns"], extra["iterations"]), True
+    raise FileNotFoundError(f"neither {path} nor {state}: no run there")
 
 
 class ReferenceRun:

@@ -11,14 +11,12 @@ markers), and a cross where the collapse rule puts an onset. The other implement
 from __future__ import annotations
 
 import argparse
-import json
-import pickle
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from benchmarks.others import curve
+from benchmarks import others
 from peglab import names
 from peglab.aggregate import curve_rules
 
@@ -30,13 +28,8 @@ Run = dict  # impl, seed, rows (curve rows: iteration, episodes, value), det ({m
 
 def other_run(path: Path) -> Run:
     """A `benchmarks.learning` JSON (finished) or `.state` (going on) as a Run."""
-    going = path.name.endswith(".state")
-    if going:
-        extra = pickle.loads(path.read_bytes())["extra"]
-        out, rows = extra["out"], pd.DataFrame(curve(extra["returns"], extra["iterations"]))
-    else:
-        out = json.loads(path.read_text())
-        rows = pd.DataFrame(out["curve"])
+    out, rows, going = others.read_run(path)
+    rows = pd.DataFrame(rows)
     det = {int(m): float(np.mean(e["eval"][names.RETURN_TRAIN_HORIZON])) for m, e in out["marks"].items()}
     return dict(impl=out["impl"], seed=int(out["seed"]), rows=rows, det=det, going=going)
 

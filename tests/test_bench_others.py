@@ -97,8 +97,21 @@ def test_other_seed_saves_goes_on_and_leaves_the_json(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         learning.other_seed("sb3", 3, overrides, [4, 8], str(stopped), resume_every=2)
     assert calls == [2, 4] and not stopped.exists() and (tmp_path / "stopped.json.state").exists()
+    # read back while it goes on, by the JSON's name or the state's, as the audit and the figure read it
+    out, rows, going = others.read_run(stopped)
+    assert going and sorted(out["marks"]) == ["4"] and rows["episodes"] == [1, 2, 3, 4]
+    assert others.read_run(tmp_path / "stopped.json.state")[0] == out
+    from benchmarks import plot_others
+
+    drawn = plot_others.other_run(tmp_path / "stopped.json.state")
+    assert drawn["going"] and list(drawn["det"]) == [4] and len(drawn["rows"]) == 4
     monkeypatch.setattr(others.SB3Run, "save", save)
     learning.other_seed("sb3", 3, overrides, [4, 8], str(stopped), resume_every=2)
+    out, rows, going = others.read_run(stopped)
+    assert not going and sorted(out["marks"]) == ["4", "8"] and len(rows["value"]) == 8
+    assert not plot_others.other_run(stopped)["going"]
+    with pytest.raises(FileNotFoundError, match="no run there"):
+        others.read_run(tmp_path / "never.json")
     a, b = json.loads(straight.read_text()), json.loads(stopped.read_text())
     assert [a["marks"][m].pop("weights") for m in ("4", "8")] == ["straight-ep4.pt", "straight-ep8.pt"]
     assert [b["marks"][m].pop("weights") for m in ("4", "8")] == ["stopped-ep4.pt", "stopped-ep8.pt"]
