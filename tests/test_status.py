@@ -140,3 +140,27 @@ def test_the_table_has_an_overrides_column_only_when_a_cell_has_overrides():
         "2 cells: 1 done, 1 failed"]
     assert format_states([CellState("b-seed0", "pending")]).splitlines() == [
         "cell     status       detail", "b-seed0  pending", "1 cells: 1 pending"]
+
+
+def test_a_relaunch_with_other_runtime_keys_keeps_the_sweeps_record(tmp_path):
+    """Resuming a sweep with another thread share (as `peglab reproduce` does) or on another device rewrites its
+    record, holding the latest launch; another definition (an identity key, a preset's params) gets its own."""
+    from omegaconf import OmegaConf
+
+    from peglab.cli.sweep import write_record
+
+    def record(overrides, params=None):
+        cfg = OmegaConf.create({"hydra": {"overrides": {"task": overrides}, "sweeper": {"params": params},
+                                          "runtime": {"choices": {"experiment": "overfitting"}},
+                                          "sweep": {"dir": str(tmp_path)}}})
+        return write_record(cfg)
+
+    first = record(["experiment=overfitting", "threads=2", "seed=1"])
+    again = record(["experiment=overfitting", "threads=1", "device=cpu", "seed=1"])
+    assert again == first and first.name.startswith("overfitting-")
+    assert yaml.safe_load(first.read_text())["overrides"][1:3] == ["threads=1", "device=cpu"]
+    others = {record(["experiment=overfitting", "threads=1", "seed=2"]),
+              record(["experiment=overfitting", "threads=1", "seed=1", "algo.lr=0.001"]),
+              record(["experiment=overfitting", "seed=1"], {"net": "32,256"})}
+    assert first not in others and len(others) == 3
+    assert len(list((tmp_path / names.SWEEPS_DIR).glob("*.yaml"))) == 4
