@@ -84,9 +84,10 @@ class ReferencePPO:
 
     def __init__(self, cfg: RunConfig, seed: int | None = None):
         a, net = cfg.algo, cfg.net
-        if a.name not in ("ppo", "ppo_tc") or a.entropy_coeff > 0 or not (a.clip_value and a.normalize_advantage):
-            raise ValueError("the reference implements unconstrained PPO with peglab's clip_value and "
-                             "normalize_advantage, without an entropy bonus")
+        if a.name not in ("ppo", "ppo_tc") or a.entropy_coeff > 0 or not (a.clip_value and a.normalize_advantage) \
+                or a.value_clip_rule != "max":
+            raise ValueError("the reference implements unconstrained PPO with peglab's clip_value "
+                             "(value_clip_rule=max) and normalize_advantage, without an entropy bonus")
         self.cfg = cfg
         seed = cfg.seed if seed is None else seed
         torch.manual_seed(seed)

@@ -16,7 +16,8 @@ advantage normalisation, `depth` x `width` tanh actor and critic initialised as 
 `ortho_init`, its default, is baselines' scheme: hidden gain sqrt 2, action mean 0.01, value 1, biases 0; off for
 `torch_default`) and log-std init. One difference SB3 does not allow us to remove: its clipped value loss uses the
 clipped prediction alone, where baselines and TorchRL take max(unclipped, clipped) (`clip_range_vf`); the cost is
-the same.
+the same. peglab's `algo.value_clip_rule=clipped` scores SB3's way, so the difference can be measured from peglab's
+side.
 """
 
 from __future__ import annotations

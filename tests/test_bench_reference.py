@@ -226,3 +226,32 @@ def test_learning_table_names_failure_modes_by_hand():
     assert row["det_return"] == -250.0 and row["train_return"] == -15.0
     assert row["failures_gt_0_4"] == "drifting 1 stuck 1"
     assert "| peglab | ppo_tc | 0 | 800 | -15 | -250 | 50.0% | 50.0% |" in table([row])
+
+
+def test_value_clip_rule_clipped_scores_the_clipped_prediction_alone(collected):
+    """algo.value_clip_rule=clipped (Stable-Baselines3's value loss): per sample critic_coeff (R - V_clip)^2 with
+    V_clip = V_old + clamp(V - V_old, -eps, eps), so no critic gradient where the clamp binds; the default `max`
+    (baselines) is never smaller and is larger where V moved away from R past the clip."""
+    cfg, batch, actor, critic, max_loss, _ = collected
+    clipped_loss, _ = make_loss(compose([*SMALL, "algo.value_clip_rule=clipped"]), actor, critic)
+    mb = batch.reshape(-1)[: settings(cfg).minibatch_size].unsqueeze(0)
+    v_old, target = mb["state_value"], mb["value_target"]
+    assert (target < v_old).all()  # here every return lies below the critic's start: V moving up moves away
+    torch.manual_seed(1)
+    with torch.no_grad():  # move the critic so that V - V_old spreads both ways, past the clip on many samples
+        for p in critic.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+        critic.module.net[-1].bias.sub_((critic(mb.clone())["state_value"] - v_old).median())
+    eps, coeff = cfg.algo.clip_epsilon, settings(cfg).critic_coeff
+    v = critic(mb.clone())["state_value"]
+    by_hand = coeff * (target - (v_old + (v - v_old).clamp(-eps, eps))).pow(2)
+    got = clipped_loss.loss_critic(mb.clone())[0]
+    assert torch.allclose(got, by_hand, rtol=1e-6, atol=1e-6)
+    bound = ((v - v_old).abs() > eps).squeeze(-1)
+    assert 0 < int(bound.sum()) < bound.numel()  # the clamp binds on some samples, not all
+    grads = torch.autograd.grad(got.sum(), list(critic.parameters()), allow_unused=True, retain_graph=True)
+    only_free = torch.autograd.grad(got.squeeze(-1)[~bound].sum(), list(critic.parameters()), allow_unused=True)
+    for g, h in zip(grads, only_free, strict=True):  # the bound samples give the critic nothing
+        assert torch.allclose(g, h, atol=1e-6)
+    pessimistic = max_loss.loss_critic(mb.clone())[0]
+    assert (pessimistic >= got - 1e-6).all() and (pessimistic > got + 1e-3).any()

@@ -164,3 +164,9 @@ def test_a_cell_written_before_a_key_was_added_still_matches_its_config():
     wider = to_dict(compose(["algo=cppo_lam"]))
     assert "algo.constraint.lam_range" in config_diff(old, wider)
     assert config_diff(to_dict(compose([])), to_dict(compose([]))) == []  # no constraint section: nothing added
+    # algo.value_clip_rule came later too: its old behaviour is baselines' max
+    old = to_dict(compose([]))
+    del old["algo"]["value_clip_rule"]
+    assert ADDED_KEYS["algo.value_clip_rule"] == "max" == compose([]).algo.value_clip_rule
+    assert config_diff(old, to_dict(compose([]))) == []
+    assert config_diff(old, to_dict(compose(["algo.value_clip_rule=clipped"]))) == ["algo.value_clip_rule"]

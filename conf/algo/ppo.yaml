@@ -9,6 +9,8 @@ lr: 1.0e-4  # Adam learning rate, constant
 adam_eps: 1.0e-5  # Adam epsilon (baselines)
 clip_epsilon: 0.1  # PPO clip range
 clip_value: true  # clip the value update with clip_epsilon too (baselines)
+value_clip_rule: max  # with clip_value: max = the larger of the unclipped and clipped losses (baselines, TorchRL);
+  # clipped = the clipped prediction's loss alone (Stable-Baselines3), an ablation of that difference
 vf_coef: 1.0  # the paper's "vf coefficient": weight on 0.5 (V - R)^2 as in baselines
 entropy_coeff: 0.0  # entropy bonus (off)
 max_grad_norm: 0.5  # global gradient-norm clip over actor and critic

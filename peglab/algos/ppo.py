@@ -13,6 +13,9 @@ from omegaconf import MISSING
 from peglab.algos.registry import Algorithm, Learner, register, register_learner
 from peglab.schema.checks import check_positive, check_within, fail
 
+# how a clipped value update is scored (with clip_value): the larger of the unclipped and the clipped prediction's
+# losses (baselines PPO2, TorchRL), or the clipped prediction's alone (Stable-Baselines3)
+VALUE_CLIP_RULES = ("max", "clipped")
 INIT_LOG_STD_RANGE = (-10.0, 2.0)  # exp(2) = 7.4 already spans the widest clip box; below exp(-10) nothing explores
 
 
@@ -27,6 +30,7 @@ class PPOSettings:
     adam_eps: float = MISSING
     clip_epsilon: float = MISSING
     clip_value: bool = MISSING
+    value_clip_rule: str = MISSING
     vf_coef: float = MISSING
     entropy_coeff: float = MISSING
     max_grad_norm: float = MISSING
@@ -52,6 +56,8 @@ def validate_settings(algo: PPOSettings, env: Any) -> None:
     check_within("algo.lr", algo.lr, 0, 1, open_lo=True)
     check_within("algo.clip_epsilon", algo.clip_epsilon, 0, 1, open_lo=True, open_hi=True)
     check_within("algo.init_log_std", algo.init_log_std, *INIT_LOG_STD_RANGE)
+    if algo.value_clip_rule not in VALUE_CLIP_RULES:
+        fail("algo.value_clip_rule", algo.value_clip_rule, f"must be one of {', '.join(VALUE_CLIP_RULES)}")
     for key in ("vf_coef", "entropy_coeff"):
         if getattr(algo, key) < 0:
             fail(f"algo.{key}", getattr(algo, key), "must be >= 0")

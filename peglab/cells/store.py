@@ -38,7 +38,7 @@ RUNTIME_KEYS = ("device", "threads", "compile", "speedups", "logger", "progress"
 # config.yaml without one reads as holding that value, so the cells it describes still resume and still match.
 # (Keys it lost for some algorithms: the learner settings an algorithm does not read, which a PI cell's config.yaml
 # held before algorithms had learners, are left out of both sides: `registry.without_unread`.)
-ADDED_KEYS: dict[str, Any] = {"algo.constraint.lam_range": [1.0, 1.0]}
+ADDED_KEYS: dict[str, Any] = {"algo.constraint.lam_range": [1.0, 1.0], "algo.value_clip_rule": "max"}
 PACKAGES = ("peglab", "torch", "torchrl", "tensordict", "hydra-core", "omegaconf", "numpy", "pandas")
 
 

@@ -133,6 +133,7 @@ def make_loss(cfg: RunConfig, actor, critic) -> tuple[ClipPPOLoss, GAE]:
         entropy_coeff=a.entropy_coeff if a.entropy_coeff > 0 else None, critic_coeff=a.critic_coeff,
         loss_critic_type="l2", normalize_advantage=a.normalize_advantage,
         clip_value=a.clip_epsilon if a.clip_value else None,
+        clip_prediction_only=a.clip_value and a.value_clip_rule == "clipped",
         functional=not speedups.on("shared_loss_params"),  # the modules' own parameters: same numbers, cheaper
         log_explained_variance=not speedups.on("no_explained_variance"),  # nothing reads it; it costs each minibatch
         reduction="none",  # per-sample losses, [K, m]: ppo_update takes each seed's mean
@@ -160,13 +161,22 @@ class PegPPOLoss(ClipPPOLoss):
     without the TensorDictModule round trips (a few percent of a narrow minibatch's forward+backward:
     docs/performance.md, "Measurements behind design choices in the code")."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, clip_prediction_only: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         self.head_log_prob = speedups.on("head_log_prob")
+        self.clip_prediction_only = clip_prediction_only  # algo.value_clip_rule=clipped
         if self.clip_value is not None:  # a Python float, not ClipPPOLoss's 0-d buffer: `if self.clip_value:` in
             clip = float(self.clip_value)  # loss_critic is then no data-dependent branch, which torch.compile
             del self._buffers["clip_value"]  # cannot trace (same numbers: clamp casts it to the tensor's dtype)
             self.clip_value = clip
+
+    def _critic_loss_inputs(self, target_return, state_value, old_state_value):
+        """With `clip_prediction_only` (SB3's rule), the prediction is the clipped one, V_old + clamp(V - V_old):
+        ClipPPOLoss's max of (R - V)^2 and (R - V_clip)^2 then compares V_clip with itself, so the loss is
+        (R - V_clip)^2 alone, with no gradient where the clamp binds."""
+        if self.clip_prediction_only:
+            state_value = old_state_value + (state_value - old_state_value).clamp(-self.clip_value, self.clip_value)
+        return target_return, state_value, old_state_value
 
     def _get_cur_log_prob(self, tensordict, params=None):
         # the plain path (speedups.head_log_prob off), a functional copy or target parameters: TorchRL's own
