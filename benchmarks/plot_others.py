@@ -11,6 +11,7 @@ markers), and a cross where the collapse rule puts an onset. The other implement
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from peglab import names
 from peglab.aggregate import curve_rules
 
 COLOURS = {"peglab": "tab:blue", "sb3": "tab:red", "reference": "tab:green"}
+MORE_COLOURS = ("tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan", "tab:pink")  # other labels, in turn
 
 
 Run = dict  # impl, seed, rows (curve rows: iteration, episodes, value), det ({mark: deterministic return}), going
@@ -34,14 +36,22 @@ def other_run(path: Path) -> Run:
     return dict(impl=out["impl"], seed=int(out["seed"]), rows=rows, det=det, going=going)
 
 
+def cell_label(cell: Path) -> str:
+    """`peglab`, and the cell's identity overrides beyond the budget (`scale.*`) where it has some (provenance.json):
+    `peglab algo.value_clip_rule=clipped` is drawn apart from the defaults' cells."""
+    prov = cell / names.PROVENANCE_FILE
+    identity = json.loads(prov.read_text()).get("identity", {}) if prov.exists() else {}
+    return " ".join(["peglab", *(f"{k}={v}" for k, v in sorted(identity.items()) if not k.startswith("scale."))])
+
+
 def cell_run(cell: Path) -> Run:
-    """A peglab cell folder (its curve.csv and eval.csv, training distribution) as a Run."""
+    """A peglab cell folder (its curve.csv and eval.csv, training distribution) as a Run, labelled `cell_label`."""
     c = pd.read_csv(cell / names.CURVE_FILE)
     rows = c[c.metric == names.TRAIN_RETURN][["iteration", "episodes", "value"]]
     ev = pd.read_csv(cell / names.EVAL_FILE)
     ev = ev[ev[names.DISTRIBUTION] == "train"]
     det = ev.groupby(names.EVAL_MARK)[names.RETURN_TRAIN_HORIZON].mean().to_dict()
-    return dict(impl="peglab", seed=int(cell.name.rsplit("seed", 1)[1].split("-")[0]), rows=rows,
+    return dict(impl=cell_label(cell), seed=int(cell.name.split("-seed", 1)[1].split("-")[0]), rows=rows,
                 det={int(m): float(v) for m, v in det.items()}, going=not (cell / names.DONE_FILE).exists())
 
 
@@ -63,8 +73,10 @@ def draw(runs: list[Run], out: Path, title: str) -> pd.DataFrame:
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     verdicts, labelled, ends = [], set(), []
+    extra = sorted({r["impl"] for r in runs} - set(COLOURS))
+    colours = {**COLOURS, **{impl: MORE_COLOURS[i % len(MORE_COLOURS)] for i, impl in enumerate(extra)}}
     for run in sorted(runs, key=lambda r: (r["impl"], r["seed"])):
-        impl, det, colour = run["impl"], run["det"], COLOURS.get(run["impl"], "tab:gray")
+        impl, det, colour = run["impl"], run["det"], colours[run["impl"]]
         sm = curve_rules.smoothed(run["rows"])
         v = curve_rules.judge(sm)
         label = None if impl in labelled else f"{impl}: smoothed training return (each seed)"

@@ -5,6 +5,7 @@ verdicts the benchmark prints."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -238,7 +239,15 @@ def test_plot_others_judges_each_run_by_the_report_rule(tmp_path):
     runs = [dict(impl="sb3", seed=1, rows=rows(fall), det={1000: -800.0, 2000: -6000.0}, going=False),
             plot_others.cell_run(cell)]
     assert runs[1]["seed"] == 2 and runs[1]["det"] == {1000: -900.0, 2000: -950.0} and runs[1]["going"]
+    # a cell with identity overrides is labelled by them (not its budget's), apart from the defaults' cells
+    variant = tmp_path / "ppo_tc-net256c256-seed0-algo.value_clip_rule=clipped,scale.episodes=1000"
+    shutil.copytree(cell, variant)
+    (variant / "provenance.json").write_text(json.dumps(
+        {"identity": {"scale.episodes": 1000, "algo.value_clip_rule": "clipped"}}))
+    runs.append(plot_others.cell_run(variant))
+    assert runs[1]["impl"] == "peglab" and runs[2]["impl"] == "peglab algo.value_clip_rule=clipped"
     verdicts = plot_others.draw(runs, tmp_path / "f.png", "test").set_index("impl")
+    assert len(verdicts) == 3 and verdicts.loc["peglab algo.value_clip_rule=clipped", "seed"] == 0
     assert (tmp_path / "f.png").stat().st_size > 10_000
     assert verdicts.loc["sb3", "collapsed"] and 1100 <= verdicts.loc["sb3", "onset"] <= 1200
     assert not verdicts.loc["peglab", "collapsed"] and verdicts.loc["peglab", "best"] == pytest.approx(-1000, abs=5)
