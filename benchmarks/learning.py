@@ -23,6 +23,8 @@ deterministic policy, beside an independent implementation of the same PPO.
    command sits below the clip box) or off the surface (`no contact`), and the failure classes of those above
    0.4; then the mean over seeds with its min-max; then each run's training curve judged by the report's
    collapse rule (peglab.aggregate.curve_rules). Written to `<out>/<name>/learning.md` and `.csv`.
+   `--cells CELL ...` tabulates finished cell folders of any sweep the same way instead of training (each
+   labelled by its identity overrides beyond the budget: `peglab algo.value_clip_rule=clipped`).
 
 A benchmark, not a test, and resumable (hours on a 2-core machine: docs/performance.md); `--impls sb3` leaves the
 reference out.
@@ -67,6 +69,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "each rounded to an episode boundary that is also a batch's (default 250)")
     p.add_argument("--out", type=Path, default=ROOT / "outputs", help="out_dir of the cells (default outputs/)")
     p.add_argument("--name", default="bench-learning", help="folder under --out (default bench-learning)")
+    p.add_argument("--cells", type=Path, nargs="*", default=[],
+                   help="tabulate these finished cell folders (any sweep, at the --marks they evaluated, each "
+                        "labelled by its identity overrides beyond the budget) instead of training")
     p.add_argument("overrides", nargs="*", help="extra peglab overrides for every implementation, e.g. "
                    "net.init=torch_default; give such a variant its own --name (a cell folder holding another config "
                    "is refused)")
@@ -122,6 +127,24 @@ def eval_row(impl: str, algo: str, seed: int, mark: int, ev: pd.DataFrame, train
                 failures_gt_0_4=" ".join(f"{k} {v}" for k, v in sorted(classes.items())) or "-")
 
 
+def cell_rows(cell: Path, impl: str, algo: str, seed: int, marks: list[int], num_envs: int, x_lo: float
+              ) -> list[dict]:
+    """A finished cell's table rows at `marks` (its eval.csv's training distribution, its curve.csv's returns and
+    action std up to the batch that reached each mark)."""
+    curve = pd.read_csv(cell / names.CURVE_FILE)
+    evals = pd.read_csv(cell / names.EVAL_FILE)
+    returns = curve[curve.metric == names.TRAIN_RETURN]
+    stds = curve[curve.metric == names.ACTION_STD]
+    rows = []
+    for mark in marks:
+        before = returns[returns.episodes <= mark].value.tolist()[-num_envs:]
+        at = returns[returns.episodes >= mark].iteration.min()  # the iteration that reached the mark
+        std = stds[stds.iteration <= at].value.tolist()
+        ev = evals[(evals[names.EVAL_MARK] == mark) & (evals[names.DISTRIBUTION] == "train")]
+        rows.append(eval_row(impl, algo, seed, mark, ev, before, std[-1] if std else math.nan, x_lo))
+    return rows
+
+
 def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
     rows = []
     for algo in args.algos:
@@ -130,17 +153,36 @@ def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
             if not (cell / names.DONE_FILE).exists():
                 print(f"missing or unfinished cell {cell}: left out of the table", flush=True)
                 continue
-            curve = pd.read_csv(cell / names.CURVE_FILE)
-            evals = pd.read_csv(cell / names.EVAL_FILE)
-            returns = curve[curve.metric == names.TRAIN_RETURN]
-            stds = curve[curve.metric == names.ACTION_STD]
-            for mark in args.marks:
-                before = returns[returns.episodes <= mark].value.tolist()[-num_envs:]
-                at = returns[returns.episodes >= mark].iteration.min()  # the iteration that reached the mark
-                std = stds[stds.iteration <= at].value.tolist()
-                ev = evals[(evals[names.EVAL_MARK] == mark) & (evals[names.DISTRIBUTION] == "train")]
-                rows.append(eval_row("peglab", algo, seed, mark, ev, before, std[-1] if std else math.nan, x_lo))
+            rows += cell_rows(cell, "peglab", algo, seed, args.marks, num_envs, x_lo)
     return rows
+
+
+def cell_label(cell: Path) -> str:
+    """`peglab`, and the cell's identity overrides beyond the budget (`scale.*`) where it has some (provenance.json):
+    `peglab algo.value_clip_rule=clipped` stands apart from the defaults' cells."""
+    prov = cell / names.PROVENANCE_FILE
+    identity = json.loads(prov.read_text()).get("identity", {}) if prov.exists() else {}
+    return " ".join(["peglab", *(f"{k}={v}" for k, v in sorted(identity.items()) if not k.startswith("scale."))])
+
+
+def given_cells(args) -> tuple[list[dict], list[tuple[str, str, int, pd.DataFrame]]]:
+    """`--cells`: finished cell folders of any sweep, each labelled `cell_label`, at the marks it evaluated that
+    `--marks` names (the table rows, the training curves)."""
+    from omegaconf import OmegaConf
+
+    rows, runs = [], []
+    for cell in args.cells:
+        if not (cell / names.DONE_FILE).exists():
+            print(f"unfinished cell {cell}: left out of the table", flush=True)
+            continue
+        cfg = OmegaConf.load(cell / names.CONFIG_FILE)
+        evaluated = set(pd.read_csv(cell / names.EVAL_FILE)[names.EVAL_MARK])
+        label, seed = cell_label(cell), int(cfg.seed)
+        marks = [m for m in args.marks if m in evaluated]
+        rows += cell_rows(cell, label, cfg.algo.name, seed, marks, cfg.env.num_envs, cfg.env.u_x_clip[0])
+        curve = pd.read_csv(cell / names.CURVE_FILE)
+        runs.append((label, cfg.algo.name, seed, curve[curve.metric == names.TRAIN_RETURN]))
+    return rows, runs
 
 
 def resume_points(every: int | None, align: int | None, last: int) -> list[int]:
@@ -290,6 +332,9 @@ def verdicts(runs: list[tuple[str, str, int, pd.DataFrame]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     args.out = args.out.resolve()
+    if args.cells:
+        rows, runs = given_cells(args)
+        return write_table(args, rows, runs)
     rc = run_peglab(args) if args.algos else 0
     if args.algos and "ppo_tc" not in args.algos:
         args.impls = []
@@ -298,16 +343,22 @@ def main(argv: list[str] | None = None) -> int:
 
     env = compose(cell_overrides(args)).env
     rows = peglab_rows(args, env.num_envs, env.u_x_clip[0]) + other_rows(args, env.u_x_clip[0])
-    text = table(rows) + "\n" + verdicts(curves(args))
+    return write_table(args, rows, curves(args)) or rc
+
+
+def write_table(args, rows: list[dict], runs: list[tuple[str, str, int, pd.DataFrame]]) -> int:
+    """The table and the curves' verdicts, printed and written to `<out>/<name>/learning.md` and `.csv`."""
+    text = table(rows) + "\n" + verdicts(runs)
     print(text)
     folder = args.out / args.name
+    folder.mkdir(parents=True, exist_ok=True)
     (folder / "learning.md").write_text(text)
     with open(folder / "learning.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
         w.writerows(rows)
     print(f"wrote {folder / 'learning.md'} and learning.csv", flush=True)
-    return rc
+    return 0
 
 
 if __name__ == "__main__":

@@ -11,13 +11,12 @@ markers), and a cross where the collapse rule puts an onset. The other implement
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from benchmarks import others
+from benchmarks import learning, others
 from peglab import names
 from peglab.aggregate import curve_rules
 
@@ -36,22 +35,15 @@ def other_run(path: Path) -> Run:
     return dict(impl=out["impl"], seed=int(out["seed"]), rows=rows, det=det, going=going)
 
 
-def cell_label(cell: Path) -> str:
-    """`peglab`, and the cell's identity overrides beyond the budget (`scale.*`) where it has some (provenance.json):
-    `peglab algo.value_clip_rule=clipped` is drawn apart from the defaults' cells."""
-    prov = cell / names.PROVENANCE_FILE
-    identity = json.loads(prov.read_text()).get("identity", {}) if prov.exists() else {}
-    return " ".join(["peglab", *(f"{k}={v}" for k, v in sorted(identity.items()) if not k.startswith("scale."))])
-
-
 def cell_run(cell: Path) -> Run:
-    """A peglab cell folder (its curve.csv and eval.csv, training distribution) as a Run, labelled `cell_label`."""
+    """A peglab cell folder (its curve.csv and eval.csv, training distribution) as a Run, labelled
+    `benchmarks.learning.cell_label`."""
     c = pd.read_csv(cell / names.CURVE_FILE)
     rows = c[c.metric == names.TRAIN_RETURN][["iteration", "episodes", "value"]]
     ev = pd.read_csv(cell / names.EVAL_FILE)
     ev = ev[ev[names.DISTRIBUTION] == "train"]
     det = ev.groupby(names.EVAL_MARK)[names.RETURN_TRAIN_HORIZON].mean().to_dict()
-    return dict(impl=cell_label(cell), seed=int(cell.name.split("-seed", 1)[1].split("-")[0]), rows=rows,
+    return dict(impl=learning.cell_label(cell), seed=int(cell.name.split("-seed", 1)[1].split("-")[0]), rows=rows,
                 det={int(m): float(v) for m, v in det.items()}, going=not (cell / names.DONE_FILE).exists())
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -255,3 +256,38 @@ def test_value_clip_rule_clipped_scores_the_clipped_prediction_alone(collected):
         assert torch.allclose(g, h, atol=1e-6)
     pessimistic = max_loss.loss_critic(mb.clone())[0]
     assert (pessimistic >= got - 1e-6).all() and (pessimistic > got + 1e-3).any()
+
+
+def test_learning_tabulates_given_cells_by_their_overrides(tmp_path):
+    """`python -m benchmarks.learning --cells ...`: a finished cell of any sweep is tabulated at the marks it
+    evaluated, labelled by its identity overrides beyond the budget; an unfinished one is left out."""
+    from omegaconf import OmegaConf
+
+    from benchmarks import learning
+
+    cell = tmp_path / "ppo_tc-net32c32-seed4-algo.value_clip_rule=clipped,scale.episodes=32"
+    cell.mkdir()
+    OmegaConf.save(compose(["seed=4", "algo.value_clip_rule=clipped"]), cell / "config.yaml")
+    (cell / "provenance.json").write_text('{"identity": {"algo.value_clip_rule": "clipped", "scale.episodes": 32}}')
+    ep = np.arange(1, 33)
+    curve = pd.concat([pd.DataFrame({"iteration": (ep - 1) // 16, "episodes": ep, "metric": "train_return",
+                                     "value": -ep.astype(float)}),
+                       pd.DataFrame({"iteration": [0, 1], "episodes": [16, 32], "metric": "action_std",
+                                     "value": [0.9, 0.7]})])
+    curve.to_csv(cell / "curve.csv", index=False)
+    pd.DataFrame({"mark": 32, "distribution": "train", "final_error": [0.1, 0.3], "final_e_x": [0.1, 0.3],
+                  "final_e_f": [0.0, 0.0], "x_d": [2.0, 2.0], "f_d": [-1.0, -1.0],
+                  "return_train_horizon": [-100.0, -300.0], "failure_class": ["none", "none"]}).to_csv(
+        cell / "eval.csv", index=False)
+    (cell / "DONE").write_text("")
+    going = tmp_path / "ppo_tc-net32c32-seed5"
+    going.mkdir()
+    assert learning.main(["--cells", str(cell), str(going), "--marks", "16,32", "--out", str(tmp_path),
+                          "--name", "t"]) == 0
+    rows = pd.read_csv(tmp_path / "t" / "learning.csv")
+    assert len(rows) == 1  # only mark 32 was evaluated; the unfinished cell is left out
+    r = rows.iloc[0]
+    assert r["impl"] == "peglab algo.value_clip_rule=clipped" and r["seed"] == 4 and r["mark"] == 32
+    assert r["det_return"] == -200.0 and r["frac_gt_0.2"] == 0.5 and r["action_std"] == 0.7
+    assert r["train_return"] == pytest.approx(-np.arange(17, 33).mean())  # the 16 episodes before the mark
+    assert "peglab algo.value_clip_rule=clipped ppo_tc seed 4" in (tmp_path / "t" / "learning.md").read_text()
