@@ -195,7 +195,7 @@ def test_a_cell_written_before_learners_is_the_same_cell(algo, tmp_path):
     assert config_diff(old, new) == []
     assert config_diff(to_dict(from_dict(old)), new) == []
     dropped = set(old["algo"]) - set(new["algo"])
-    assert dropped == (PPO_KEYS if algo == "pi" else set())
+    assert dropped == (PPO_KEYS - {"value_clip_rule"} if algo == "pi" else set())  # d58fa7a's: that key came later
     assert without_unread(old) == ({**old, "algo": new["algo"]} if algo == "pi" else old)
     cell = CellFiles(job.run_dir)
     cell.root.mkdir(parents=True)

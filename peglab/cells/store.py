@@ -88,12 +88,13 @@ def config_diff(old: dict[str, Any], new: dict[str, Any], runtime_keys: Sequence
     """The semantic keys in which two cell configs differ (runtime keys ignored; a key of ADDED_KEYS that a config
     lacks reads as its old value; the learner keys a config's algorithm does not read left out): [] means the same
     cell."""
-    old, new = _with_added(without_unread(old)), _with_added(without_unread(new))
+    old, new = without_unread(with_added(old)), without_unread(with_added(new))
     return sorted(_diff_keys(_drop_keys(old, runtime_keys), _drop_keys(new, runtime_keys)))
 
 
-def _with_added(config: dict[str, Any]) -> dict[str, Any]:
-    """`config` with each ADDED_KEYS key it lacks set to its old value, where the key's section exists."""
+def with_added(config: dict[str, Any]) -> dict[str, Any]:
+    """`config` with each ADDED_KEYS key it lacks set to its old value, where the key's section exists (a learner
+    key the config's algorithm does not read is then dropped by `without_unread`, as any other)."""
     out = copy.deepcopy(config)
     for dotted, value in ADDED_KEYS.items():
         *parents, leaf = dotted.split(".")

@@ -263,10 +263,13 @@ def validate(cfg: RunConfig) -> RunConfig:
 def from_dict(data: dict[str, Any]) -> RunConfig:
     """A RunConfig from a plain dict (a cell's config.yaml), type-checked against the schema and validated; the
     learner keys its algorithm does not read are dropped (a PI cell written when every algo section held PPO's
-    settings reads as one written now)."""
+    settings reads as one written now) and the keys added since it was written (`store.ADDED_KEYS`) read as their
+    old values."""
     from omegaconf import OmegaConf
 
-    data = without_unread(data)
+    from peglab.cells.store import with_added
+
+    data = without_unread(with_added(data))  # a key added since the cell was written reads as its old value
     schema = OmegaConf.merge(OmegaConf.structured(RunConfig), {"env": OmegaConf.structured(env_schema(data))})
     return validate(OmegaConf.to_object(OmegaConf.merge(schema, data)))
 
