@@ -47,6 +47,13 @@ def cell_run(cell: Path) -> Run:
                 det={int(m): float(v) for m, v in det.items()}, going=not (cell / names.DONE_FILE).exists())
 
 
+def short(impl: str) -> str:
+    """A run's label at its curve's end: its implementation, or for a cell labelled by overrides their values
+    (`peglab algo.value_clip_rule=clipped` -> `clipped`; the legend names them in full)."""
+    overrides = impl.split()[1:]
+    return ",".join(o.split("=", 1)[1] for o in overrides) if overrides else impl
+
+
 def spread(ys: list[float], gap: float) -> list[float]:
     """Label heights at least `gap` apart, each as near its own y as that allows (in the order of ys)."""
     order = sorted(range(len(ys)), key=lambda i: -ys[i])  # from the top down: the returns' top is the axes' edge
@@ -77,7 +84,7 @@ def draw(runs: list[Run], out: Path, title: str) -> pd.DataFrame:
         marks = sorted(det)
         ax.plot(marks, [det[m] for m in marks], color=colour, ls="--", lw=0.8, marker="o", ms=3)
         note = f" (at {int(sm['episode'].iloc[-1])}, going on)" if run["going"] else ""
-        ends.append((sm["episode"].iloc[-1], sm["smoothed"].iloc[-1], f"{impl} {run['seed']}{note}", colour))
+        ends.append((sm["episode"].iloc[-1], sm["smoothed"].iloc[-1], f"{short(impl)} {run['seed']}{note}", colour))
         if v is not None and v.collapsed:
             at = sm.loc[(sm["episode"] - v.onset).abs().idxmin()]
             ax.plot([at["episode"]], [at["smoothed"]], marker="x", ms=9, mew=2, color=colour)

@@ -248,6 +248,7 @@ def test_plot_others_judges_each_run_by_the_report_rule(tmp_path):
     assert runs[1]["impl"] == "peglab" and runs[2]["impl"] == "peglab algo.value_clip_rule=clipped"
     verdicts = plot_others.draw(runs, tmp_path / "f.png", "test").set_index("impl")
     assert len(verdicts) == 3 and verdicts.loc["peglab algo.value_clip_rule=clipped", "seed"] == 0
+    assert plot_others.short("peglab algo.value_clip_rule=clipped") == "clipped" and plot_others.short("sb3") == "sb3"
     assert (tmp_path / "f.png").stat().st_size > 10_000
     assert verdicts.loc["sb3", "collapsed"] and 1100 <= verdicts.loc["sb3", "onset"] <= 1200
     assert not verdicts.loc["peglab", "collapsed"] and verdicts.loc["peglab", "best"] == pytest.approx(-1000, abs=5)
