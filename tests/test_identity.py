@@ -170,3 +170,8 @@ def test_a_cell_written_before_a_key_was_added_still_matches_its_config():
     assert ADDED_KEYS["algo.value_clip_rule"] == "max" == compose([]).algo.value_clip_rule
     assert config_diff(old, to_dict(compose([]))) == []
     assert config_diff(old, to_dict(compose(["algo.value_clip_rule=clipped"]))) == ["algo.value_clip_rule"]
+
+
+def test_override_key_is_the_dotted_key_whatever_the_prefix():
+    assert [identity.override_key(o) for o in ("algo.lr=3e-4", "+a.b=1", "~a.b", "++x=[1,2]", "k=a=b")] == \
+        ["algo.lr", "a.b", "a.b", "x", "k"]

@@ -26,6 +26,7 @@ import yaml
 from peglab import names
 from peglab.aggregate.cells import Cell
 from peglab.aggregate.data import _is_general, _trained, common_overrides
+from peglab.cells.identity import override_key
 from peglab.schema.presets import PRESETS, preset_arms
 
 PRESET_FOLDER = "paper"  # every preset's `name`: outputs/paper/<scale>
@@ -56,7 +57,7 @@ def _records(root: Path) -> dict[str, list[str]]:
             overrides = (yaml.safe_load(path.read_text()) or {}).get("overrides") or []
         except (OSError, yaml.YAMLError):
             overrides = []
-        keys = [str(o).split("=", 1)[0].lstrip("+~") for o in overrides if "=" in str(o)]
+        keys = [override_key(str(o)) for o in overrides if "=" in str(o)]
         out.setdefault(path.stem.rsplit("-", 1)[0], []).extend(keys)
     return out
 

@@ -68,6 +68,11 @@ def _runtime(key: str) -> bool:
     return any(key == n or key.startswith(n + ".") for n in NOT_IDENTITY)
 
 
+def override_key(override: str) -> str:
+    """The dotted key a command-line override names: `algo.lr=3e-4`, `+a.b=1` and `~a.b` -> `algo.lr`, `a.b`."""
+    return override.split("=", 1)[0].lstrip("+~")
+
+
 def format_value(value: Any) -> str:
     """A value as it reads on the command line: 0.0003, true, [1.0,20.0], null."""
     return json.dumps(value, separators=(",", ":")).replace('"', "")

@@ -73,9 +73,10 @@ def section_error(overrides: list[str]) -> str | None:
     with algo=ppo_tc: OmegaConf asserts on the unset section), naming the algorithms that own it; None if no
     override is of that kind."""
     from peglab.algos import REGISTRY, SECTIONS
+    from peglab.cells.identity import override_key
 
     for arg in overrides:
-        key = arg.split("=", 1)[0].lstrip("+~")
+        key = override_key(arg)
         parts = key.split(".")
         if len(parts) >= 3 and parts[0] == "algo" and parts[1] in SECTIONS:
             owners = [name for name, a in REGISTRY.items() if a.section == parts[1]]

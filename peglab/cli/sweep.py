@@ -69,6 +69,7 @@ def write_record(config: DictConfig) -> Path:
     """Save the sweep's definition under <sweep dir>/sweeps/. The same definition keeps its file, relaunched with
     other runtime keys too (`threads`, `device`, ...: how the cells run, not which; the file holds the latest
     launch's overrides), so that resuming a sweep with another thread share adds no record."""
+    from peglab.cells.identity import override_key
     from peglab.cells.store import RUNTIME_KEYS, atomic_write, now
 
     overrides = [str(o) for o in config.hydra.overrides.task]
@@ -76,7 +77,7 @@ def write_record(config: DictConfig) -> Path:
     params = {} if raw is None else {str(k): str(v) for k, v in OmegaConf.to_container(raw, resolve=True).items()}
     experiment = config.hydra.runtime.choices.get("experiment") or "sweep"
     sweeper = str(config.hydra.sweeper.get("_target_", BASIC))
-    defining = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in RUNTIME_KEYS]
+    defining = [o for o in overrides if override_key(o) not in RUNTIME_KEYS]
     digest = hashlib.sha256(json.dumps([defining, params, sweeper]).encode()).hexdigest()[:8]
     path = Path(config.hydra.sweep.dir) / names.SWEEPS_DIR / f"{experiment}-{digest}.yaml"
     atomic_write(path, yaml.safe_dump({"overrides": overrides, "params": params, "sweeper": sweeper,
