@@ -127,12 +127,10 @@ def eval_row(impl: str, algo: str, seed: int, mark: int, ev: pd.DataFrame, train
                 failures_gt_0_4=" ".join(f"{k} {v}" for k, v in sorted(classes.items())) or "-")
 
 
-def cell_rows(cell: Path, impl: str, algo: str, seed: int, marks: list[int], num_envs: int, x_lo: float
-              ) -> list[dict]:
-    """A finished cell's table rows at `marks` (its eval.csv's training distribution, its curve.csv's returns and
-    action std up to the batch that reached each mark)."""
-    curve = pd.read_csv(cell / names.CURVE_FILE)
-    evals = pd.read_csv(cell / names.EVAL_FILE)
+def cell_rows(curve: pd.DataFrame, evals: pd.DataFrame, impl: str, algo: str, seed: int, marks: list[int],
+              num_envs: int, x_lo: float) -> list[dict]:
+    """A finished cell's table rows at `marks` from its curve.csv and eval.csv (the training distribution's rows;
+    the returns and action std up to the batch that reached each mark)."""
     returns = curve[curve.metric == names.TRAIN_RETURN]
     stds = curve[curve.metric == names.ACTION_STD]
     rows = []
@@ -153,16 +151,19 @@ def peglab_rows(args, num_envs: int, x_lo: float) -> list[dict]:
             if not (cell / names.DONE_FILE).exists():
                 print(f"missing or unfinished cell {cell}: left out of the table", flush=True)
                 continue
-            rows += cell_rows(cell, "peglab", algo, seed, args.marks, num_envs, x_lo)
+            rows += cell_rows(pd.read_csv(cell / names.CURVE_FILE), pd.read_csv(cell / names.EVAL_FILE), "peglab",
+                              algo, seed, args.marks, num_envs, x_lo)
     return rows
 
 
 def cell_label(cell: Path) -> str:
     """`peglab`, and the cell's identity overrides beyond the budget (`scale.*`) where it has some (provenance.json):
     `peglab algo.value_clip_rule=clipped` stands apart from the defaults' cells."""
+    from peglab.cells.identity import label
+
     prov = cell / names.PROVENANCE_FILE
-    identity = json.loads(prov.read_text()).get("identity", {}) if prov.exists() else {}
-    return " ".join(["peglab", *(f"{k}={v}" for k, v in sorted(identity.items()) if not k.startswith("scale."))])
+    over = json.loads(prov.read_text()).get("identity", {}) if prov.exists() else {}
+    return " ".join(["peglab", label({k: v for k, v in over.items() if not k.startswith("scale.")})]).rstrip()
 
 
 def given_cells(args) -> tuple[list[dict], list[tuple[str, str, int, pd.DataFrame]]]:
@@ -176,11 +177,10 @@ def given_cells(args) -> tuple[list[dict], list[tuple[str, str, int, pd.DataFram
             print(f"unfinished cell {cell}: left out of the table", flush=True)
             continue
         cfg = OmegaConf.load(cell / names.CONFIG_FILE)
-        evaluated = set(pd.read_csv(cell / names.EVAL_FILE)[names.EVAL_MARK])
+        curve, evals = pd.read_csv(cell / names.CURVE_FILE), pd.read_csv(cell / names.EVAL_FILE)
         label, seed = cell_label(cell), int(cfg.seed)
-        marks = [m for m in args.marks if m in evaluated]
-        rows += cell_rows(cell, label, cfg.algo.name, seed, marks, cfg.env.num_envs, cfg.env.u_x_clip[0])
-        curve = pd.read_csv(cell / names.CURVE_FILE)
+        marks = [m for m in args.marks if m in set(evals[names.EVAL_MARK])]
+        rows += cell_rows(curve, evals, label, cfg.algo.name, seed, marks, cfg.env.num_envs, cfg.env.u_x_clip[0])
         runs.append((label, cfg.algo.name, seed, curve[curve.metric == names.TRAIN_RETURN]))
     return rows, runs
 
@@ -333,8 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     args.out = args.out.resolve()
     if args.cells:
-        rows, runs = given_cells(args)
-        return write_table(args, rows, runs)
+        write_table(args, *given_cells(args))
+        return 0
     rc = run_peglab(args) if args.algos else 0
     if args.algos and "ppo_tc" not in args.algos:
         args.impls = []
@@ -343,10 +343,11 @@ def main(argv: list[str] | None = None) -> int:
 
     env = compose(cell_overrides(args)).env
     rows = peglab_rows(args, env.num_envs, env.u_x_clip[0]) + other_rows(args, env.u_x_clip[0])
-    return write_table(args, rows, curves(args)) or rc
+    write_table(args, rows, curves(args))
+    return rc
 
 
-def write_table(args, rows: list[dict], runs: list[tuple[str, str, int, pd.DataFrame]]) -> int:
+def write_table(args, rows: list[dict], runs: list[tuple[str, str, int, pd.DataFrame]]) -> None:
     """The table and the curves' verdicts, printed and written to `<out>/<name>/learning.md` and `.csv`."""
     text = table(rows) + "\n" + verdicts(runs)
     print(text)
@@ -358,7 +359,6 @@ def write_table(args, rows: list[dict], runs: list[tuple[str, str, int, pd.DataF
         w.writeheader()
         w.writerows(rows)
     print(f"wrote {folder / 'learning.md'} and learning.csv", flush=True)
-    return 0
 
 
 if __name__ == "__main__":
